@@ -1,0 +1,24 @@
+# Quick start: `make demo` renders the phantom into results/, `make test` runs the suite.
+# Both create .venv/ on first use and check that Dr.Jit finds a usable libLLVM.
+PY      := .venv/bin/python
+STAMP   := .venv/.installed
+
+.PHONY: demo test setup clean
+
+setup: $(STAMP)
+	@bash scripts/check_llvm.sh $(PY)
+
+$(STAMP): pyproject.toml
+	python3 -m venv .venv
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	@touch $(STAMP)
+
+demo: setup
+	$(PY) scripts/demo.py
+
+test: setup
+	$(PY) -m pytest -q tests
+
+clean:
+	rm -rf .venv build *.egg-info plugins/*.egg-info

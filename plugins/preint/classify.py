@@ -1,0 +1,116 @@
+"""The one owner of the classification modes.
+
+A :class:`Classifier` answers two questions for the integrator:
+
+* ``fetch(p)``: what is stored per sample point ``p`` (unit-cube coordinates) --
+  the scalar s, or for pre-classification the interpolated (kappa, kappa c);
+* ``segment(f, b, dt)``: (C, alpha) of the segment of length dt between the
+  front sample ``f`` and the back sample ``b`` (the formulas of
+  ``shared/design/preintegration.md``, section 2).
+
+Compositing does not care which mode produced (C, alpha).  Table modes are built
+for the render's step ``d``; a shorter last segment dt uses
+``alpha' = 1 - (1 - alpha)^(dt/d)`` and ``C' = C alpha' / alpha``.
+"""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from . import tables
+from .errors import PreintError
+
+MODES = ("post", "pre", "preint", "preint_nosa", "preint_1d")
+
+
+def _texture1d(table):
+    return mi.Texture1f(mi.TensorXf(table), filter_mode=dr.FilterMode.Linear,
+                        wrap_mode=dr.WrapMode.Clamp)
+
+
+class Classifier:
+    def __init__(self, mode, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES):
+        if mode not in MODES:
+            raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
+        self.mode, self.n, self.d = mode, int(n), float(d)
+        self.medium = medium
+        tf = medium.tf
+        tf_tab = tables.get_table("tf", tf, n)
+        self.tf_tex = _texture1d(tf_tab)
+        if mode == "pre":
+            # Classify the voxels first (through the same N-entry TF), then interpolate.
+            grid = np.linspace(0.0, 1.0, self.n)
+            kappa = np.interp(medium.data, grid, tf_tab[:, 0])
+            kc = [kappa * np.interp(medium.data, grid, tf_tab[:, 1 + c]) for c in range(3)]
+            vox = np.stack([kappa] + kc, axis=-1).astype(np.float32)
+            self.vol_tex = mi.Texture3f(mi.TensorXf(vox), filter_mode=dr.FilterMode.Linear,
+                                        wrap_mode=dr.WrapMode.Clamp)
+        elif mode == "preint":
+            t = tables.get_table("full2d", tf, n, d, max_table_bytes)
+            self.tex2 = mi.Texture2f(mi.TensorXf(t), filter_mode=dr.FilterMode.Linear,
+                                     wrap_mode=dr.WrapMode.Clamp)
+        elif mode == "preint_nosa":
+            self.int_tex = _texture1d(tables.get_table("nosa", tf, n))
+        elif mode == "preint_1d":
+            self.int_tex = _texture1d(tables.get_table("mean1d", tf, n, d))
+
+    # -- per sample ----------------------------------------------------------
+    def fetch(self, p):
+        if self.mode == "pre":
+            v = self.vol_tex.eval(p)
+            return mi.Vector4f(v[0], v[1], v[2], v[3])
+        return self.medium.eval_scalar(p)
+
+    def _u(self, s):
+        return mi.Point1f(tables.coord(s, self.n))
+
+    def _tf(self, s):
+        """(kappa, c) of the N-entry TF at s."""
+        v = self.tf_tex.eval(self._u(s))
+        return v[0], mi.Color3f(v[1], v[2], v[3])
+
+    # -- per segment ---------------------------------------------------------
+    def segment(self, s_f, s_b, dt):
+        mode = self.mode
+        if mode == "post":
+            kappa, c = self._tf(s_f)
+            alpha = 1.0 - dr.exp(-kappa * dt)
+            return c * alpha, alpha
+
+        if mode == "pre":
+            kappa, kc = s_f.x, mi.Color3f(s_f.y, s_f.z, s_f.w)
+            alpha = 1.0 - dr.exp(-kappa * dt)
+            return kc * dr.select(kappa > 0.0, alpha / dr.maximum(kappa, 1e-30), dt), alpha
+
+        if mode == "preint":
+            # table[i_front, i_back]: texture (x, y) = (s_b, s_f)
+            v = self.tex2.eval(mi.Point2f(tables.coord(s_b, self.n), tables.coord(s_f, self.n)))
+            return self._rescale(mi.Color3f(v[0], v[1], v[2]), v[3], dt)
+
+        # Integral-function modes: (F(s_b) - F(s_f)) / (s_b - s_f), or its limit at
+        # s_mean when the two are less than one table bin apart.
+        ds = s_b - s_f
+        near = dr.abs(ds) < 1.0 / (self.n - 1)
+        inv_ds = dr.rcp(dr.select(near, 1.0, ds))
+        F_f, F_b = self.int_tex.eval(self._u(s_f)), self.int_tex.eval(self._u(s_b))
+        q = [(b - f) * inv_ds for f, b in zip(F_f, F_b)]
+        kappa_m, c_m = self._tf(0.5 * (s_f + s_b))
+
+        if mode == "preint_nosa":
+            kappa_mean = dr.select(near, kappa_m, q[0])
+            kc_mean = dr.select(near, kappa_m * c_m, mi.Color3f(q[1], q[2], q[3]))
+            alpha = 1.0 - dr.exp(-kappa_mean * dt)
+            return kc_mean * dt, alpha
+
+        # preint_1d: arithmetic means of exp(-kappa d) and c (1 - exp(-kappa d))
+        trans_m = dr.exp(-kappa_m * self.d)
+        alpha = 1.0 - dr.select(near, trans_m, q[0])
+        C = dr.select(near, c_m * (1.0 - trans_m), mi.Color3f(q[1], q[2], q[3]))
+        return self._rescale(C, alpha, dt)
+
+    def _rescale(self, C, alpha, dt):
+        """Table entries are for length d; rescale for a segment of length dt."""
+        r = dt / self.d
+        alpha = dr.clip(alpha, 0.0, 1.0)
+        alpha_r = 1.0 - dr.power(1.0 - alpha, r)
+        C = C * dr.select(alpha > 1e-6, alpha_r / dr.maximum(alpha, 1e-6), r)
+        return C, alpha_r

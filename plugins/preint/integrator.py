@@ -1,0 +1,163 @@
+"""The ``preint`` integrator: front-to-back ray marching through a ``tfmedium``."""
+import drjit as dr
+import mitsuba as mi
+
+from . import tables
+from .classify import MODES, Classifier
+from .errors import PreintError
+from .props import get_float, get_int, get_string
+
+
+class PreintIntegrator(mi.SamplingIntegrator):
+    r"""
+    .. _integrator-preint:
+
+    Emission-absorption ray marcher with pre-integration (:monosp:`preint`)
+    ------------------------------------------------------------------------
+
+    .. pluginparameters::
+
+     * - classification
+       - |string|
+       - ``post``, ``pre``, ``preint`` (full 2-D table, self-attenuation), ``preint_nosa``
+         (integral functions, no self-attenuation), ``preint_1d`` (the 1-D arithmetic-mean
+         table). (Default: ``preint``)
+     * - step_size
+       - |float|
+       - Segment length in voxel lengths (of the smallest voxel edge). (Default: 1)
+     * - table_size
+       - |int|
+       - Entries per TF axis of every table. (Default: 256)
+     * - ert_threshold
+       - |float|
+       - Transmittance below which a ray stops; 0 disables early ray termination.
+         (Default: 1e-3)
+     * - max_table_mib
+       - |float|
+       - Memory budget of one classification table in MiB. (Default: 256)
+
+    Renders I = int kappa c exp(-int kappa) + T L_bg through the scene's ``tfmedium``
+    (one per scene), where L_bg is what the scene's emitters show behind the volume
+    (``null``-BSDF surfaces are passed through; a ``constant`` emitter gives T L_bg).
+    Samples lie at lambda_0 + i d from the ray's entry into the volume box; the last,
+    partial segment is rescaled as the design page says.  Opaque surfaces inside the
+    volume are not composited with it (limitation).
+
+    .. tabs::
+        .. code-tab:: xml
+
+            <integrator type="preint">
+                <string name="classification" value="preint"/>
+                <float name="step_size" value="1"/>
+            </integrator>
+    """
+
+    def __init__(self, props):
+        mi.SamplingIntegrator.__init__(self, props)
+        self.mode = get_string(props, "classification", "preint")
+        if self.mode not in MODES:
+            raise PreintError(f"classification: unknown mode '{self.mode}' "
+                              f"(one of {', '.join(MODES)})")
+        self.step_size = get_float(props, "step_size", 1.0)
+        if not self.step_size > 0:
+            raise PreintError(f"step_size: must be > 0 (in voxel lengths), got {self.step_size:g}")
+        self.table_size = get_int(props, "table_size", 256)
+        if self.table_size < 2:
+            raise PreintError(f"table_size: needs at least 2 entries, got {self.table_size}")
+        self.ert_threshold = get_float(props, "ert_threshold", 1e-3)
+        if not 0 <= self.ert_threshold < 1:
+            raise PreintError(f"ert_threshold: must lie in [0, 1), got {self.ert_threshold:g}")
+        self.max_table_bytes = int(get_float(props, "max_table_mib",
+                                             tables.DEFAULT_MAX_TABLE_BYTES / 2**20) * 2**20)
+        if self.mode == "preint":  # refuse a table over budget before any work starts
+            need = tables.table_bytes("full2d", self.table_size)
+            if need > self.max_table_bytes:
+                raise PreintError(
+                    f"table_size: the full 2-D table at {self.table_size}^2 needs "
+                    f"{need / 2**20:.0f} MiB, over max_table_mib = {self.max_table_bytes / 2**20:.0f}; "
+                    f"lower table_size or use classification 'preint_1d' or 'preint_nosa'")
+        if not (mi.is_rgb or mi.is_monochromatic) or mi.is_polarized:
+            raise PreintError(f"preint: variant '{mi.variant()}' is not supported (use an RGB or mono variant)")
+        self._classifier = None
+
+    # -- scene set-up (Python level, once per render) ---------------------------
+    def volume(self, scene):
+        media = []
+        for shape in scene.shapes():
+            m = shape.interior_medium()
+            if m is not None and getattr(m, "is_tfmedium", False) and m not in media:
+                media.append(m)
+        if len(media) != 1:
+            raise PreintError(f"preint: the scene needs exactly one tfmedium (found {len(media)}); "
+                              f"make it the interior medium of a cube with a null BSDF")
+        return media[0]
+
+    def classifier(self, medium):
+        d = self.step_size * medium.voxel_size
+        key = (id(medium), medium.tf.key, self.mode, self.table_size, d)
+        if self._classifier is None or self._classifier[0] != key:
+            self._classifier = (key, Classifier(self.mode, medium, self.table_size, d,
+                                                self.max_table_bytes))
+        return self._classifier[1]
+
+    # -- per ray -------------------------------------------------------------
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        vol = self.volume(scene)
+        cls = self.classifier(vol)
+        ray_l = vol.local_ray(ray)
+        hit, t0, t1 = mi.BoundingBox3f([0.0, 0.0, 0.0], [1.0, 1.0, 1.0]).ray_intersect(ray_l)
+        t0 = dr.maximum(t0, 0.0)
+        inside = mi.Bool(active) & hit & (t1 > t0)
+        C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside)
+        L = self.to_spectrum(C) + T * self.background(scene, ray, active)
+        return L, mi.Bool(active), []
+
+    @dr.syntax
+    def march(self, cls, o, w, t0, t1, active):
+        """Front-to-back compositing of the segments [t_i, t_i+1] along o + t w."""
+        d = cls.d
+        ert = self.ert_threshold
+        C = mi.Color3f(0.0)           # accumulated radiance
+        T = mi.Float(1.0)             # accumulated transmittance
+        i = mi.UInt32(0)              # segment index
+        t = mi.Float(t0)              # front of the current segment
+        s_f = cls.fetch(o + t * w)    # front sample
+        active = mi.Bool(active)
+        while dr.hint(active, label="preint_march"):
+            t_b = dr.minimum(t0 + mi.Float(i + 1) * d, t1)   # no drift from t += d
+            s_b = cls.fetch(o + t_b * w)
+            C_i, alpha_i = cls.segment(s_f, s_b, t_b - t)
+            C += T * C_i
+            T *= 1.0 - alpha_i
+            t, s_f, i = t_b, s_b, i + 1
+            active &= (t < t1) & (T >= ert)
+        return C, T
+
+    @dr.syntax
+    def background(self, scene, ray, active):
+        """Radiance of the first emitter seen behind the volume (null surfaces skipped)."""
+        ray = mi.Ray3f(ray)
+        si = scene.ray_intersect(ray, active)
+        k = mi.UInt32(0)
+        through = active & si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+        while dr.hint(through, label="preint_background"):
+            ray = si.spawn_ray(ray.d)
+            si_next = scene.ray_intersect(ray, through)
+            si = dr.select(through, si_next, si)
+            k += 1
+            through &= si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null) & (k < 16)
+        return dr.select(active, si.emitter(scene).eval(si, active), 0.0)
+
+    @staticmethod
+    def to_spectrum(C):
+        return C if mi.is_rgb else mi.Spectrum(mi.luminance(C))
+
+    def aov_names(self):
+        return []
+
+    def to_string(self):
+        return (f"PreintIntegrator[classification='{self.mode}', step_size={self.step_size:g}, "
+                f"table_size={self.table_size}, ert_threshold={self.ert_threshold:g}]")
+
+
+mi.register_integrator("preint", lambda props: PreintIntegrator(props))

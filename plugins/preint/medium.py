@@ -1,0 +1,155 @@
+"""The ``tfmedium`` plugin: a scalar volume with a transfer function, as a Mitsuba medium."""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .errors import PreintError
+from .props import get_bool, get_float, get_int, get_string, get_transform, resolve_path
+from .tf import TransferFunction, dr_interp
+from .volume import load_volume
+
+
+class TFMedium(mi.Medium):
+    r"""
+    .. _medium-tfmedium:
+
+    Transfer-function medium (:monosp:`tfmedium`)
+    ---------------------------------------------
+
+    .. pluginparameters::
+
+     * - filename
+       - |string|
+       - Scalar volume: ``.npy`` (indexed (z, y, x)) or ``.nrrd`` / ``.nhdr``.
+     * - transfer_function
+       - |string|
+       - JSON file ``{"points": [...], "color": [[r, g, b], ...], "extinction": [...]}``:
+         points strictly increasing in [0, 1], linear RGB, extinction per unit world length.
+     * - bits
+       - |int|
+       - Significant bits of integer data (e.g. 12 gives s = v / 4095). Default: the type's width.
+     * - range
+       - |string|
+       - ``"lo hi"``: map raw values in [lo, hi] to [0, 1] (floats are otherwise taken as s).
+     * - extinction_scale
+       - |float|
+       - Multiplies the TF's extinction. (Default: 1)
+     * - honor_spacing
+       - |bool|
+       - Give the unit cube the file's physical proportions (NRRD spacing), largest axis 1.
+         (Default: true)
+     * - to_world
+       - |transform|
+       - Maps the unit cube [0, 1]^3 to the world, as in ``gridvolume``. (Default: identity)
+
+    The interior medium of a ``cube`` (``null`` BSDF) that covers the same box.  For Mitsuba's
+    own integrators it is a pure absorber, sigma_t = kappa(s(x)), sigma_s = 0, so ``volpath``
+    renders its transmittance; the ``preint`` integrator reads its volume and TF directly.
+    s(x) is the trilinear interpolation of the voxels, centres at (i + 0.5) / n, clamped.
+
+    .. tabs::
+        .. code-tab:: xml
+
+            <shape type="cube">
+                <transform name="to_world"><translate value="0.5 0.5 0.5"/><scale value="0.5"/></transform>
+                <bsdf type="null"/>
+                <medium type="tfmedium" name="interior">
+                    <string name="filename" value="volume.npy"/>
+                    <string name="transfer_function" value="tf.json"/>
+                </medium>
+            </shape>
+    """
+
+    is_tfmedium = True  # duck-typed by the integrator (classes are rebuilt per variant)
+
+    def __init__(self, props):
+        mi.Medium.__init__(self, props)
+        self.m_is_homogeneous = False
+        self.m_has_spectral_extinction = False
+
+        filename = resolve_path(get_string(props, "filename", required=True), "filename")
+        tf_path = resolve_path(get_string(props, "transfer_function", required=True), "transfer_function")
+        bits = get_int(props, "bits", 0)
+        if bits < 0:
+            raise PreintError(f"bits: must be positive, got {bits}")
+        value_range = None
+        if props.has_property("range"):
+            parts = get_string(props, "range").split()
+            try:
+                value_range = tuple(float(p) for p in parts)
+            except ValueError:
+                value_range = ()
+            if len(value_range) != 2:
+                raise PreintError(f"range: expected \"lo hi\", got '{' '.join(parts)}'")
+        self.extinction_scale = get_float(props, "extinction_scale", 1.0)
+        if not self.extinction_scale >= 0:
+            raise PreintError(f"extinction_scale: must be >= 0, got {self.extinction_scale:g}")
+        honor_spacing = get_bool(props, "honor_spacing", True)
+        to_world = get_transform(props, "to_world")
+
+        self.tf = TransferFunction.from_json(tf_path).scaled(self.extinction_scale)
+        self.data, spacing = load_volume(filename, bits or None, value_range)
+        self.filename = filename
+
+        # Box proportions: physical extent (x, y, z) normalised so the largest axis is 1.
+        nz, ny, nx = self.data.shape
+        extent = np.array([nx, ny, nz], dtype=np.float64)
+        if honor_spacing and spacing is not None:
+            extent = extent * spacing
+            extent = extent / extent.max()
+        else:
+            extent = np.ones(3)
+        self.to_world = to_world @ mi.ScalarTransform4f().scale(mi.ScalarVector3f(extent))
+        self.to_local = self.to_world.inverse()
+
+        # World length of the smallest voxel edge: the unit of ``step_size``.
+        M = np.array(self.to_world.matrix, dtype=np.float64)[:3, :3]
+        self.voxel_size = float(min(np.linalg.norm(M[:, k]) / n
+                                    for k, n in enumerate((nx, ny, nz))))
+
+        corners = [self.to_world @ mi.ScalarPoint3f(x, y, z)
+                   for x in (0, 1) for y in (0, 1) for z in (0, 1)]
+        self.bbox = mi.ScalarBoundingBox3f(corners[0])
+        for c in corners[1:]:
+            self.bbox.expand(c)
+
+        self.s_tex = mi.Texture3f(mi.TensorXf(self.data[..., None]),
+                                  filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+        self.majorant = self.tf.max_extinction
+
+    # -- scalar field -------------------------------------------------------
+    def local_ray(self, ray):
+        """The ray in unit-cube coordinates; its parameter t is still world distance."""
+        to_local = mi.Transform4f(self.to_local)
+        return mi.Ray3f(to_local @ ray.o, to_local @ ray.d)
+
+    def eval_scalar(self, p_local):
+        return self.s_tex.eval(p_local)[0]
+
+    # -- Mitsuba's Medium interface ------------------------------------------
+    def get_majorant(self, mei, active=True):
+        return mi.UnpolarizedSpectrum(self.majorant)
+
+    def intersect_aabb(self, ray):
+        return mi.BoundingBox3f(self.bbox.min, self.bbox.max).ray_intersect(ray)
+
+    def get_scattering_coefficients(self, mei, active=True):
+        # sigma_t = kappa(s(x)) of the exact TF; sigma_n = majorant - sigma_t; no scattering.
+        q = mi.Transform4f(self.to_local) @ mei.p
+        inside = dr.all((q >= 0.0) & (q <= 1.0))
+        kappa = dr_interp(self.eval_scalar(q), self.tf.points, self.tf.extinction)
+        sigma_t = mi.UnpolarizedSpectrum(dr.select(inside & active, kappa, 0.0))
+        sigma_n = mi.UnpolarizedSpectrum(self.majorant) - sigma_t
+        return mi.UnpolarizedSpectrum(0.0), sigma_n, sigma_t
+
+    def traverse(self, callback):
+        pass
+
+    def to_string(self):
+        nz, ny, nx = self.data.shape
+        return (f"TFMedium[filename='{self.filename}', resolution={nx}x{ny}x{nz}, "
+                f"tf='{self.tf.source}', extinction_scale={self.extinction_scale:g}, "
+                f"majorant={self.majorant:g}]")
+
+
+mi.register_medium("tfmedium", lambda props: TFMedium(props))

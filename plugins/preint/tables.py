@@ -1,0 +1,192 @@
+"""Classification tables, built from a TF for one table size N (and step d where needed).
+
+Every table samples the TF at N entries s_j = j / (N - 1) and is read with linear
+interpolation between entries (``coord`` maps s to the texel coordinate), so the
+renderer's TF is the piecewise-linear interpolant through those entries, and the
+tables integrate exactly that interpolant.
+
+Kinds (channels last, float32):
+
+* ``tf``      (N, 4): [kappa, c_r, c_g, c_b]                      post, limits
+* ``nosa``    (N, 4): [T, K_r, K_g, K_b], T = int kappa, K = int kappa c
+* ``mean1d``  (N, 4): [E, G_r, G_g, G_b], E = int exp(-kappa d), G = int c (1 - exp(-kappa d))
+* ``full2d``  (N, N, 4): [C_r, C_g, C_b, alpha] of a whole segment of length d.
+  **Axis order: table[i_front, i_back]**, i.e. rows are s_f and columns s_b, so
+  a 2-D texture over it is evaluated at (x, y) = (s_b, s_f).
+"""
+from collections import OrderedDict
+
+import numpy as np
+
+from .errors import PreintError
+
+KINDS = ("tf", "nosa", "mean1d", "full2d")
+#: Largest full 2-D table (final float32 bytes) built unless the caller raises it.
+DEFAULT_MAX_TABLE_BYTES = 256 * 2**20
+
+
+def coord(s, n):
+    """Texel coordinate of scalar s in an N-entry table with entries at j / (N - 1)."""
+    return (s * (n - 1) + 0.5) / n
+
+
+def table_bytes(kind, n):
+    return 16 * n * n if kind == "full2d" else 16 * n
+
+
+# -- 1-D tables ----------------------------------------------------------------
+def _prefix_trapezoid(f, ds):
+    """F_j = int_0^{s_j} f for f linear between entries (exact), along axis 0."""
+    out = np.zeros_like(f)
+    out[1:] = np.cumsum(0.5 * (f[1:] + f[:-1]) * ds, axis=0)
+    return out
+
+
+def _bin_mean_kc(kappa, color):
+    """Exact mean of kappa * c over each bin [s_j, s_j+1] (kappa, c both linear there)."""
+    k0, k1 = kappa[:-1, None], kappa[1:, None]
+    c0, c1 = color[:-1], color[1:]
+    return (k0 * c0 + k1 * c1) / 3.0 + (k0 * c1 + k1 * c0) / 6.0
+
+
+def tf_table(tf, n):
+    kappa, color = tf.sample(n)
+    return np.concatenate([kappa[:, None], color], axis=1)
+
+
+def nosa_table(tf, n):
+    """Integral functions T(s) = int_0^s kappa and K(s) = int_0^s kappa c."""
+    kappa, color = tf.sample(n)
+    ds = 1.0 / (n - 1)
+    T = _prefix_trapezoid(kappa, ds)
+    K = np.zeros((n, 3))
+    K[1:] = np.cumsum(_bin_mean_kc(kappa, color) * ds, axis=0)
+    return np.concatenate([T[:, None], K], axis=1)
+
+
+def mean1d_table(tf, n, d):
+    """The slides' 1-D table: E(s) = int exp(-kappa d), G(s) = int c (1 - exp(-kappa d))."""
+    kappa, color = tf.sample(n)
+    ds = 1.0 / (n - 1)
+    trans = np.exp(-kappa * d)
+    E = _prefix_trapezoid(trans, ds)
+    G = _prefix_trapezoid(color * (1.0 - trans)[:, None], ds)
+    return np.concatenate([E[:, None], G], axis=1)
+
+
+# -- full 2-D table ------------------------------------------------------------
+def full2d_table(tf, n, d):
+    """Pre-integrated (C, alpha) for every (s_f, s_b) pair, self-attenuation included.
+
+    A segment from entry a to entry b = a +- m crosses m bins, each of optical
+    thickness h * kbar_j with h = d / m.  alpha follows from the prefix sum of
+    kbar.  The colour is the front-to-back composite of the m bins; for all
+    windows of one length m it obeys, from the far end of the table down,
+
+        W(a) = C_a + t_a * (W(a + 1) - C_{a+m} * exp(-h (S_{a+m} - S_{a+1})))
+
+    (drop the bin that leaves the window, put the new one in front): O(N^2) work,
+    one Dr.Jit lane per (m, direction), N symbolic-loop iterations.  Bins are
+    exact in alpha and use the extinction-weighted mean colour inside a bin.
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    kappa, color = tf.sample(n)
+    kbar = 0.5 * (kappa[:-1] + kappa[1:])
+    Kbar = _bin_mean_kc(kappa, color)
+    nb = n - 1                                     # bins
+    L = 2 * n                                      # bins incl. zero padding past the end
+
+    def padded(kb, Kb):
+        kp = np.zeros(L); kp[:nb] = kb
+        Kp = np.zeros((L, 3)); Kp[:nb] = Kb
+        S = np.concatenate([[0.0], np.cumsum(kp)])  # L + 1 entries
+        return kp, Kp, S
+
+    up, down = padded(kbar, Kbar), padded(kbar[::-1], Kbar[::-1])
+    F64, I32 = mi.Float64, mi.Int32
+    kb_all = F64(np.concatenate([up[0], down[0]]))
+    S_all = F64(np.concatenate([up[2], down[2]]))
+    K_all = [F64(np.concatenate([up[1][:, c], down[1][:, c]])) for c in range(3)]
+
+    lane = dr.arange(I32, 2 * nb)
+    direction = lane // nb                          # 0: s_b > s_f, 1: s_b < s_f
+    m = lane - direction * nb + 1                   # window length in bins
+    h = F64(d) / F64(m)
+    off_b, off_S = direction * L, direction * (L + 1)
+    out = [dr.zeros(F64, n * n) for _ in range(3)]
+
+    def bin_colour(j):
+        tau = h * dr.gather(F64, kb_all, off_b + j)
+        # phi = (1 - e^-tau) / tau, by its series where the quotient would cancel
+        phi = dr.select(tau > 1e-4, (1.0 - dr.exp(-tau)) / dr.maximum(tau, 1e-4),
+                        1.0 - tau * (0.5 - tau / 6.0))
+        return tau, [dr.gather(F64, K_all[c], off_b + j) * h * phi for c in range(3)]
+
+    def cond(a, W0, W1, W2):
+        return a >= 0
+
+    def body(a, W0, W1, W2):
+        tau_a, C_a = bin_colour(a)
+        _, C_end = bin_colour(a + m)
+        S_end = dr.gather(F64, S_all, off_S + a + m)
+        S_next = dr.gather(F64, S_all, off_S + a + 1)
+        keep = dr.exp(-h * (S_end - S_next))        # transmittance of the bins a+1 .. a+m-1
+        t_a = dr.exp(-tau_a)
+        W = [C_a[c] + t_a * (Wc - C_end[c] * keep) for c, Wc in enumerate((W0, W1, W2))]
+        valid = a + m <= nb
+        front = dr.select(direction == 0, a, nb - a)
+        back = dr.select(direction == 0, a + m, nb - a - m)
+        for c in range(3):
+            dr.scatter(out[c], W[c], front * n + back, valid)
+        return a - 1, W[0], W[1], W[2]
+
+    zero = dr.zeros(F64, 2 * nb)
+    dr.while_loop((dr.full(I32, n - 1, 2 * nb), zero, zero, zero), cond, body,
+                  label="preint_table")
+    C = np.stack([np.asarray(o).reshape(n, n) for o in out], axis=-1)
+
+    # alpha from the prefix sum of kbar (same in both directions); diagonal: limit.
+    S = np.concatenate([[0.0], np.cumsum(kbar)])
+    i = np.arange(n)
+    dm = np.abs(i[None, :] - i[:, None])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean_k = np.abs(S[None, :] - S[:, None]) / dm
+    mean_k[i, i] = kappa
+    alpha = -np.expm1(-d * mean_k)
+    C[i, i] = color * alpha[i, i][:, None]
+    return np.concatenate([C, alpha[..., None]], axis=-1)
+
+
+# -- cache ---------------------------------------------------------------------
+_cache = OrderedDict()
+_CACHE_SIZE = 8
+
+
+def get_table(kind, tf, n, d=None, max_bytes=DEFAULT_MAX_TABLE_BYTES):
+    """A cached table keyed by (kind, TF content, N, d)."""
+    if kind not in KINDS:
+        raise PreintError(f"unknown table kind '{kind}' (one of {', '.join(KINDS)})")
+    if table_bytes(kind, n) > max_bytes:
+        raise PreintError(
+            f"table_size: a {kind} table of {n} x {n} entries needs "
+            f"{table_bytes(kind, n) / 2**20:.0f} MiB, over the budget of {max_bytes / 2**20:.0f} MiB; "
+            f"use a smaller table_size or classification 'preint_1d' / 'preint_nosa' (1-D tables)")
+    key = (kind, tf.key, int(n), None if d is None else float(d))
+    if key in _cache:
+        _cache.move_to_end(key)
+        return _cache[key]
+    if kind == "tf":
+        t = tf_table(tf, n)
+    elif kind == "nosa":
+        t = nosa_table(tf, n)
+    elif kind == "mean1d":
+        t = mean1d_table(tf, n, d)
+    else:
+        t = full2d_table(tf, n, d)
+    t = np.ascontiguousarray(t, dtype=np.float32)
+    _cache[key] = t
+    while len(_cache) > _CACHE_SIZE:
+        _cache.popitem(last=False)
+    return t
