@@ -5,6 +5,7 @@ import mitsuba as mi
 from . import tables
 from .classify import MODES, Classifier
 from .errors import PreintError
+from .medium import unit_box_interval
 from .props import get_float, get_int, get_string
 
 
@@ -105,9 +106,9 @@ class PreintIntegrator(mi.SamplingIntegrator):
         vol = self.volume(scene)
         cls = self.classifier(vol)
         ray_l = vol.local_ray(ray)
-        hit, t0, t1 = mi.BoundingBox3f([0.0, 0.0, 0.0], [1.0, 1.0, 1.0]).ray_intersect(ray_l)
+        t0, t1 = unit_box_interval(ray_l.o, ray_l.d)
         t0 = dr.maximum(t0, 0.0)
-        inside = mi.Bool(active) & hit & (t1 > t0)
+        inside = mi.Bool(active) & (t1 > t0)
         C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside)
         L = self.to_spectrum(C) + T * self.background(scene, ray, active)
         return L, mi.Bool(active), []

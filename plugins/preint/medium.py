@@ -9,6 +9,22 @@ from .tf import TransferFunction, dr_interp
 from .volume import load_volume
 
 
+def unit_box_interval(o, w):
+    """(t0, t1) of the rays o + t w through [0, 1]^3; empty where t1 < t0.
+
+    (Our own slab test: in mono variants ``BoundingBox3f.ray_intersect`` rejects
+    the variant's own ``Ray3f``.)
+    """
+    inv = dr.rcp(w)
+    ta, tb = -o * inv, (1.0 - o) * inv
+    lo, hi = dr.minimum(ta, tb), dr.maximum(ta, tb)
+    parallel, inside = w == 0.0, (o >= 0.0) & (o <= 1.0)  # avoid 0 * inf on a face
+    lo = dr.select(parallel, dr.select(inside, -dr.inf, dr.inf), lo)
+    hi = dr.select(parallel, dr.select(inside, dr.inf, -dr.inf), hi)
+    return (dr.maximum(dr.maximum(lo.x, lo.y), lo.z),
+            dr.minimum(dr.minimum(hi.x, hi.y), hi.z))
+
+
 class TFMedium(mi.Medium):
     r"""
     .. _medium-tfmedium:
@@ -73,7 +89,7 @@ class TFMedium(mi.Medium):
         if bits < 0:
             raise PreintError(f"bits: must be positive, got {bits}")
         value_range = None
-        if props.has_property("range"):
+        if "range" in props:
             parts = get_string(props, "range").split()
             try:
                 value_range = tuple(float(p) for p in parts)
@@ -131,7 +147,9 @@ class TFMedium(mi.Medium):
         return mi.UnpolarizedSpectrum(self.majorant)
 
     def intersect_aabb(self, ray):
-        return mi.BoundingBox3f(self.bbox.min, self.bbox.max).ray_intersect(ray)
+        lo, size = mi.Vector3f(self.bbox.min), mi.Vector3f(self.bbox.extents())
+        t0, t1 = unit_box_interval((ray.o - lo) / size, ray.d / size)
+        return t1 >= t0, t0, t1
 
     def get_scattering_coefficients(self, mei, active=True):
         # sigma_t = kappa(s(x)) of the exact TF; sigma_n = majorant - sigma_t; no scattering.

@@ -7,7 +7,7 @@ from .errors import PreintError
 
 
 def _get(props, name, default, kind, required=False):
-    if not props.has_property(name):
+    if not name in props:
         if required:
             raise PreintError(f"{name}: required property is missing")
         return default
@@ -48,14 +48,18 @@ def get_bool(props, name, default):
 
 
 def get_transform(props, name):
-    if not props.has_property(name):
+    if not name in props:
         return mi.ScalarTransform4f()
-    return mi.ScalarTransform4f(props[name])
+    v = props[name]  # stored in double precision (ScalarAffineTransform4d)
+    try:
+        return mi.ScalarTransform4f(mi.ScalarMatrix4f(v.matrix))
+    except (AttributeError, TypeError):
+        raise PreintError(f"{name}: expected a transform, got {v!r}")
 
 
 def resolve_path(path, name):
     """Resolve relative to the scene file (Mitsuba's file resolver), as built-in plugins do."""
-    resolved = str(mi.Thread.thread().file_resolver().resolve(path))
+    resolved = str(mi.file_resolver().resolve(path))
     if not os.path.isfile(resolved):
         raise PreintError(f"{name}: file not found: {path}")
     return resolved

@@ -1,0 +1,115 @@
+"""``preint`` command line: render a scene to EXR/PNG.
+
+    preint render SCENE.xml -o OUT.exr|OUT.png [--spp N] [-D name=value ...] [--variant V]
+
+A package of its own because ``import preint`` needs a Mitsuba variant already
+set, and the CLI is what sets it (``--variant``).
+"""
+import argparse
+import os
+import sys
+import tempfile
+
+MARK = "PreintError: "  # how Mitsuba's XML-loader wrapper shows our exception
+
+
+class UsageError(ValueError):
+    """A bad command line, found before any plugin is loaded."""
+
+
+def plugin_message(exc):
+    """The plugin's own sentence from inside Mitsuba's XML-loader wrapper, if there is one."""
+    text = str(exc)
+    i = text.rfind(MARK)
+    if i < 0:
+        return None
+    return text[i + len(MARK):].splitlines()[0].strip()
+
+
+def error_message(exc):
+    if isinstance(exc, UsageError) or type(exc).__name__ == "PreintError":
+        return str(exc)
+    text = str(exc).strip()
+    return plugin_message(exc) or (text.splitlines()[0] if text else type(exc).__name__)
+
+
+def write_image(img, path):
+    """Write EXR (linear) or PNG (sRGB, 8 bit) via a temporary file, then rename."""
+    import mitsuba as mi
+    ext = os.path.splitext(path)[1].lower()
+    bmp = mi.Bitmap(img)
+    if ext == ".png":
+        bmp = bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
+    fd, tmp = tempfile.mkstemp(prefix=".preint-", suffix=ext,
+                               dir=os.path.dirname(os.path.abspath(path)))
+    os.close(fd)
+    try:
+        bmp.write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def parse_defines(items):
+    params = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise UsageError(f"-D: expected name=value, got '{item}'")
+        params[name] = value
+    return params
+
+
+def load_variant(variant):
+    """Set the variant, then import and register the plugins for it."""
+    import mitsuba as mi
+    if variant not in mi.variants():
+        raise UsageError(f"--variant: '{variant}' is not available (have: {', '.join(mi.variants())})")
+    mi.set_variant(variant)
+    import preint
+    preint.register()
+    return mi
+
+
+def cmd_render(args):
+    # Every check that needs no rendering comes first: a failed run writes nothing.
+    if not os.path.isfile(args.scene):
+        raise UsageError(f"scene: file not found: {args.scene}")
+    if os.path.splitext(args.output)[1].lower() not in (".exr", ".png"):
+        raise UsageError(f"-o: output must end in .exr or .png, got '{args.output}'")
+    out_dir = os.path.dirname(os.path.abspath(args.output))
+    if not os.path.isdir(out_dir):
+        raise UsageError(f"-o: folder does not exist: {out_dir}")
+    if args.spp is not None and args.spp < 1:
+        raise UsageError(f"--spp: must be >= 1, got {args.spp}")
+    params = parse_defines(args.define)
+    mi = load_variant(args.variant)
+    scene = mi.load_file(args.scene, **params)
+    img = mi.render(scene, spp=args.spp or 0)
+    write_image(img, args.output)
+    print(f"preint: wrote {args.output}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="preint", description="Pre-integrated volume rendering with Mitsuba 3")
+    sub = ap.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("render", help="render a Mitsuba scene to EXR (linear) or PNG (sRGB)")
+    r.add_argument("scene")
+    r.add_argument("-o", "--output", required=True)
+    r.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
+    r.add_argument("-D", dest="define", action="append", metavar="name=value",
+                   help="fill an XML $name default (repeatable)")
+    r.add_argument("--variant", default="llvm_ad_rgb")
+    r.set_defaults(func=cmd_render)
+    args = ap.parse_args(argv)
+    try:
+        args.func(args)
+    except Exception as e:  # Mitsuba wraps plugin errors raised during XML loading
+        print(f"preint: error: {error_message(e)}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

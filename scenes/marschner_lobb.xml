@@ -1,0 +1,51 @@
+<!-- Marschner-Lobb test signal (64^3, generated in code) with a high-frequency comb TF.
+     Generate the volume with preint.synthetic.ensure_generated("scenes/generated").
+ -->
+<scene version="3.0.0">
+    <default name="volume" value="generated/marschner_lobb.npy"/>
+    <default name="tf" value="tf/comb.json"/>
+    <default name="classification" value="preint"/>
+    <default name="step" value="1"/>
+    <default name="table_size" value="256"/>
+    <default name="res" value="256"/>
+    <default name="spp" value="1"/>
+
+    <integrator type="preint">
+        <string name="classification" value="$classification"/>
+        <float name="step_size" value="$step"/>
+        <integer name="table_size" value="$table_size"/>
+    </integrator>
+
+    <sensor type="perspective">
+        <float name="fov" value="30"/>
+        <transform name="to_world">
+            <lookat origin="1.7, -1.9, 2.2" target="0.5, 0.5, 0.45" up="0, 0, 1"/>
+        </transform>
+        <sampler type="stratified">
+            <integer name="sample_count" value="$spp"/>
+            <boolean name="jitter" value="false"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$res"/>
+            <integer name="height" value="$res"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+
+    <emitter type="constant">
+        <rgb name="radiance" value="0.05, 0.05, 0.08"/>
+    </emitter>
+
+    <shape type="cube">
+        <transform name="to_world">
+            <translate value="0.5, 0.5, 0.5"/>
+            <scale value="0.5"/>
+        </transform>
+        <bsdf type="null"/>
+        <medium type="tfmedium" name="interior">
+            <string name="filename" value="$volume"/>
+            <string name="transfer_function" value="$tf"/>
+            
+        </medium>
+    </shape>
+</scene>

@@ -1,0 +1,51 @@
+<!-- Demo: a 12-bit 3-D Shepp-Logan head phantom generated in code
+     (`python -c "import preint.synthetic as s; s.ensure_generated('scenes/generated')"`,
+     which `make demo` runs), with a skin/bone-style TF. -->
+<scene version="3.0.0">
+    <default name="volume" value="generated/phantom.npy"/>
+    <default name="tf" value="tf/phantom_skin_bone.json"/>
+    <default name="classification" value="preint"/>
+    <default name="step" value="1"/>
+    <default name="table_size" value="256"/>
+    <default name="res" value="256"/>
+    <default name="spp" value="1"/>
+
+    <integrator type="preint">
+        <string name="classification" value="$classification"/>
+        <float name="step_size" value="$step"/>
+        <integer name="table_size" value="$table_size"/>
+    </integrator>
+
+    <sensor type="perspective">
+        <float name="fov" value="30"/>
+        <transform name="to_world">
+            <lookat origin="1.2, -0.9, 2.6" target="0.5, 0.5, 0.5" up="0, 1, 0"/>
+        </transform>
+        <sampler type="stratified">
+            <integer name="sample_count" value="$spp"/>
+            <boolean name="jitter" value="false"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$res"/>
+            <integer name="height" value="$res"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+
+    <emitter type="constant">
+        <rgb name="radiance" value="0.05, 0.05, 0.08"/>
+    </emitter>
+
+    <shape type="cube">
+        <transform name="to_world">
+            <translate value="0.5, 0.5, 0.5"/>
+            <scale value="0.5"/>
+        </transform>
+        <bsdf type="null"/>
+        <medium type="tfmedium" name="interior">
+            <string name="filename" value="$volume"/>
+            <string name="transfer_function" value="$tf"/>
+            <integer name="bits" value="12"/>
+        </medium>
+    </shape>
+</scene>

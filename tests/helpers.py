@@ -1,0 +1,106 @@
+"""Scene builders and camera rays shared by the tests."""
+import json
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+T = mi.ScalarTransform4f
+UNIT_CUBE = T().translate([0.5, 0.5, 0.5]) @ T().scale(0.5)
+MODES = ("post", "pre", "preint", "preint_nosa", "preint_1d")
+
+
+def write_tf(path, points, color, extinction):
+    with open(path, "w") as f:
+        json.dump({"points": list(map(float, points)), "color": np.asarray(color).tolist(),
+                   "extinction": list(map(float, extinction))}, f)
+    return str(path)
+
+
+def ortho_z(res=8, half=0.4, flip=False, center=(0.5, 0.5)):
+    """Orthographic camera looking down -z (or +z with flip) through the unit cube."""
+    cx, cy = center
+    z0, z1 = (-2.0, 0.0) if flip else (3.0, 0.0)
+    return {"type": "orthographic",
+            "to_world": T().look_at(origin=[cx, cy, z0], target=[cx, cy, z1], up=[0, 1, 0])
+            @ T().scale([half, half, 1]),
+            "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
+            "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
+                     "pixel_format": "rgb"}}
+
+
+def perspective(res=16, origin=(1.6, -1.2, 2.0), target=(0.5, 0.5, 0.5), fov=35):
+    return {"type": "perspective", "fov": fov,
+            "to_world": T().look_at(origin=list(origin), target=list(target), up=[0, 0, 1]),
+            "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
+            "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
+                     "pixel_format": "rgb"}}
+
+
+def scene(volume, tf, integrator, sensor=None, bg=0.5, to_world=UNIT_CUBE, medium=None):
+    med = {"type": "tfmedium", "filename": str(volume), "transfer_function": str(tf)}
+    med.update(medium or {})
+    if to_world is not UNIT_CUBE:
+        med["to_world"] = to_world @ UNIT_CUBE.inverse()
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": integrator,
+        "sensor": sensor or ortho_z(),
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": [bg] * 3}},
+        "cube": {"type": "cube", "to_world": to_world, "bsdf": {"type": "null"}, "interior": med},
+    })
+
+
+def preint_integrator(mode, step=1.0, **kw):
+    d = {"type": "preint", "classification": mode, "step_size": float(step)}
+    d.update(kw)
+    return d
+
+
+def render(sc, spp=None):
+    img = np.array(mi.render(sc, spp=spp or 0), dtype=np.float64)
+    if img.ndim == 2:
+        img = img[..., None]
+    return img
+
+
+def camera_rays(sc):
+    """World origins and directions of the rays through every pixel centre, row-major."""
+    sensor = sc.sensors()[0]
+    W, H = sensor.film().size()
+    iy, ix = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+    pos = mi.Point2f(((ix.ravel() + 0.5) / W).astype(np.float32),
+                     ((iy.ravel() + 0.5) / H).astype(np.float32))
+    ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
+    o = np.array(ray.o, dtype=np.float64).reshape(3, -1).T if np.array(ray.o).shape[0] == 3 \
+        else np.array(ray.o, dtype=np.float64)
+    d = np.array(ray.d, dtype=np.float64).reshape(3, -1).T if np.array(ray.d).shape[0] == 3 \
+        else np.array(ray.d, dtype=np.float64)
+    return o, d, (H, W)
+
+
+def medium_of(sc):
+    for s in sc.shapes():
+        m = s.interior_medium()
+        if getattr(m, "is_tfmedium", False):
+            return m
+    raise LookupError("no tfmedium")
+
+
+def reference_image(sc, h_voxels=1 / 64, field="scalar", bg=0.5, tf_table=None):
+    """Fine-step quadrature (numpy) of the scene's tfmedium through its camera."""
+    from preint.reference import fine_step
+    m = medium_of(sc)
+    o, d, (H, W) = camera_rays(sc)
+    to_local = np.array(m.to_local.matrix, dtype=np.float64)
+    img, T = fine_step(m.data.astype(np.float64), m.tf, to_local, o, d, bg,
+                       h_voxels * m.voxel_size, field=field, tf_table=tf_table)
+    return img.reshape(H, W, 3), T.reshape(H, W)
+
+
+def rel_rmse(a, b):
+    return float(np.sqrt(np.mean((a - b) ** 2)) / max(np.sqrt(np.mean(b ** 2)), 1e-12))
+
+
+def luminance(rgb):
+    return rgb @ np.array([0.212671, 0.715160, 0.072169])

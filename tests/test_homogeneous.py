@@ -1,0 +1,85 @@
+"""A constant volume: every mode against the closed form c (1 - e^{-kL}) + e^{-kL} L_bg."""
+import numpy as np
+import pytest
+
+from helpers import (MODES, T, UNIT_CUBE, luminance, ortho_z, preint_integrator, render,
+                     scene, write_tf)
+
+KAPPA, COLOR, BG, N = 3.0, np.array([0.8, 0.4, 0.2]), 0.5, 16
+
+
+@pytest.fixture
+def files(tmp_path):
+    vol = tmp_path / "const.npy"
+    np.save(vol, np.full((N, N, N), 0.5, np.float32))  # constant: no min/max normalisation
+    tf = write_tf(tmp_path / "tf.json", [0, 1], [COLOR, COLOR], [KAPPA, KAPPA])
+    black = write_tf(tmp_path / "black.json", [0, 1], [[0, 0, 0]] * 2, [KAPPA, KAPPA])
+    return vol, tf, black
+
+
+def expect(L, color=COLOR):
+    return color * (1 - np.exp(-KAPPA * L)) + np.exp(-KAPPA * L) * BG
+
+
+def to_variant(rgb, img):
+    return rgb if img.shape[-1] == 3 else luminance(rgb)[..., None]
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("step", [1.0, 2.5, 7.0])
+def test_closed_form_every_mode(files, mode, step, variant):
+    vol, tf, black = files
+    integ = preint_integrator(mode, step, ert_threshold=0.0)
+    img = render(scene(vol, tf, integ, bg=BG))
+    opacity = render(scene(vol, black, integ, bg=BG))
+    # Opacity (black TF: image = T L_bg) is exact in every mode.
+    np.testing.assert_allclose(opacity, np.exp(-KAPPA) * BG, rtol=5e-3)
+    if mode == "preint_nosa":
+        return  # its colour neglects self-attenuation: see the next test
+    np.testing.assert_allclose(img, np.broadcast_to(to_variant(expect(1.0), img), img.shape), rtol=5e-3)
+
+
+@pytest.mark.parametrize("step", [1.0, 2.0, 4.0])
+def test_nosa_colour_is_its_own_closed_form(files, step, variant):
+    """Sum_i e^{-k i d} k c d + e^{-kL} L_bg when the step divides the path."""
+    vol, tf, _ = files
+    d = step / N
+    n_seg = int(round(1.0 / d))
+    expected = sum(np.exp(-KAPPA * i * d) * KAPPA * COLOR * d for i in range(n_seg)) \
+        + np.exp(-KAPPA) * BG
+    img = render(scene(vol, tf, preint_integrator("preint_nosa", step, ert_threshold=0.0), bg=BG))
+    np.testing.assert_allclose(img, np.broadcast_to(to_variant(expected, img), img.shape), rtol=5e-3)
+    # and it is not the exact answer: the approximation is visible at these steps
+    assert abs(img.mean() / to_variant(expect(1.0), img).mean() - 1) > 0.02
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_box_follows_to_world(files, mode):
+    """A box stretched to 2 x 1 x 0.5 along the view: path length 0.5, any step."""
+    vol, tf, _ = files
+    box = T().scale([2.0, 1.0, 0.5]) @ UNIT_CUBE
+    sensor = ortho_z(res=6, center=(1.0, 0.5))
+    img = render(scene(vol, tf, preint_integrator(mode, 1.5, ert_threshold=0.0), sensor=sensor,
+                       to_world=box, bg=BG))
+    if mode != "preint_nosa":
+        np.testing.assert_allclose(img, np.broadcast_to(expect(0.5), img.shape), rtol=5e-3)
+
+
+def test_rays_that_miss_see_the_background(files):
+    vol, tf, _ = files
+    sensor = ortho_z(res=8, half=1.0)  # covers [-0.5, 1.5]^2: the border misses the cube
+    img = render(scene(vol, tf, preint_integrator("preint"), sensor=sensor, bg=BG))
+    np.testing.assert_allclose(img[0, 0], BG, rtol=1e-6)
+    np.testing.assert_allclose(img[4, 4], expect(1.0), rtol=5e-3)
+
+
+def test_early_ray_termination_bounds_the_error(tmp_path):
+    vol = tmp_path / "const.npy"
+    np.save(vol, np.full((N, N, N), 0.5, np.float32))
+    tf = write_tf(tmp_path / "dense.json", [0, 1], [COLOR, COLOR], [12.0, 12.0])
+    exact = render(scene(vol, tf, preint_integrator("post", ert_threshold=0.0), bg=BG))
+    ert = render(scene(vol, tf, preint_integrator("post", ert_threshold=0.05), bg=BG))
+    full = COLOR * (1 - np.exp(-12.0)) + np.exp(-12.0) * BG
+    np.testing.assert_allclose(exact[4, 4], full, rtol=1e-4)
+    diff = np.abs(ert - exact).max()
+    assert 0 < diff <= 0.05 * max(COLOR.max(), BG)  # stopped early; bias below T_stop * radiance
