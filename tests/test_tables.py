@@ -1,0 +1,105 @@
+"""The tables against independent quadratures, and the slides' worked 1-D examples."""
+import types
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from preint import tables
+from preint.classify import Classifier
+from preint.tf import TransferFunction
+
+ASYM = TransferFunction([0, 0.3, 0.5, 0.7, 1], [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 1, 1]],
+                        [0, 5, 40, 2, 10])
+
+
+def segment_quadrature(tf, n, d, s_f, s_b, m=20000):
+    """(C, alpha) of one segment of the N-entry piecewise-linear TF, by the midpoint rule."""
+    grid = np.linspace(0, 1, n)
+    k_tab, c_tab = tf.sample(n)
+    w = (np.arange(m) + 0.5) / m
+    s = (1 - w) * s_f + w * s_b
+    kappa = np.interp(s, grid, k_tab)
+    c = np.stack([np.interp(s, grid, c_tab[:, i]) for i in range(3)], -1)
+    tau = np.cumsum(kappa * d / m) - kappa * d / m / 2
+    C = (kappa[:, None] * c * np.exp(-tau)[:, None] * d / m).sum(0)
+    return C, 1 - np.exp(-(kappa * d / m).sum())
+
+
+@pytest.mark.parametrize("pair", [(3, 50), (50, 3), (10, 11), (20, 20), (0, 63), (63, 0), (12, 40)])
+def test_full2d_against_quadrature(pair):
+    n, d = 64, 0.1
+    tab = tables.full2d_table(ASYM, n, d)
+    i_f, i_b = pair
+    C, alpha = segment_quadrature(ASYM, n, d, i_f / (n - 1), i_b / (n - 1))
+    np.testing.assert_allclose(tab[i_f, i_b, 3], alpha, rtol=1e-6)
+    np.testing.assert_allclose(tab[i_f, i_b, :3], C, atol=5e-4)
+
+
+def test_full2d_axis_order_is_front_back():
+    tab = tables.full2d_table(ASYM, 64, 0.1)
+    # from s = 0.05 (red, thin) to s = 0.6 (blue/yellow, dense) differs from the reverse
+    C_fb, _ = segment_quadrature(ASYM, 64, 0.1, 3 / 63, 40 / 63)
+    assert np.abs(tab[3, 40, :3] - tab[40, 3, :3]).max() > 0.02
+    np.testing.assert_allclose(tab[3, 40, :3], C_fb, atol=5e-4)
+
+
+def test_integral_functions_against_closed_form():
+    n, d = 256, 0.05
+    grid = np.linspace(0, 1, n)
+    nosa = tables.nosa_table(ASYM, n)
+    # T(s) = int_0^s kappa: trapezoid is exact for the piecewise-linear interpolant
+    fine = np.linspace(0, 1, 200001)
+    k_fine, c_fine = ASYM(fine)
+    T_ref = np.concatenate([[0], np.cumsum(0.5 * (k_fine[1:] + k_fine[:-1]) * np.diff(fine))])
+    np.testing.assert_allclose(nosa[:, 0], np.interp(grid, fine, T_ref), atol=2e-3)
+    mean = tables.mean1d_table(ASYM, n, d)
+    E_ref = np.concatenate([[0], np.cumsum(np.exp(-0.5 * (k_fine[1:] + k_fine[:-1]) * d) * np.diff(fine))])
+    np.testing.assert_allclose(mean[:, 0], np.interp(grid, fine, E_ref), atol=1e-4)
+
+
+def blocks_tf(transparencies, d, eps=1e-6):
+    """A TF whose transparency exp(-kappa d) is constant over four blocks of s."""
+    kap = [-np.log(t) / d for t in transparencies]
+    pts, ext = [], []
+    edges = [0.2, 0.4, 0.6, 0.8, 1.0]
+    for i, k in enumerate(kap):
+        lo, hi = edges[i], edges[i + 1]
+        pts += [lo + (eps if i else 0.0), hi]
+        ext += [k, k]
+    return TransferFunction([0.0] + pts, [[1, 1, 1]] * (len(pts) + 1), [kap[0]] + ext)
+
+
+def segment_alpha(mode, tf, n, d, s_f, s_b):
+    """alpha of one segment through the project's own classifier (textures and all)."""
+    med = types.SimpleNamespace(tf=tf, data=np.zeros((2, 2, 2), np.float32))
+    cls = Classifier(mode, med, n, d)
+    _, alpha = cls.segment(mi.Float(s_f), mi.Float(s_b), mi.Float(d))
+    return float(alpha[0])
+
+
+@pytest.mark.parametrize("trans,arith,geom", [
+    ((0.4, 0.6, 0.3, 0.2), 0.625, 1 - (0.4 * 0.6 * 0.3 * 0.2) ** 0.25),   # ~0.6536
+    ((0.4, 0.5, 0.6, 0.4), 0.525, 1 - 0.048 ** 0.25),                     # ~0.532, not 1 - 0.048
+])
+def test_slides_worked_examples(trans, arith, geom):
+    d, n = 1.0, 4096
+    tf = blocks_tf(trans, d)
+    s_f, s_b = 0.2, 1.0  # the segment crosses the four blocks equally
+    a1d = segment_alpha("preint_1d", tf, n, d, s_f, s_b)
+    a2d = segment_alpha("preint_nosa", tf, n, d, s_f, s_b)  # exact opacity, no table for d
+    assert a1d == pytest.approx(arith, abs=2e-3)            # 1 - arithmetic mean
+    assert a2d == pytest.approx(geom, abs=2e-3)             # 1 - geometric mean
+    assert abs(a2d - (1 - np.prod(trans))) > 0.1             # not the product of four blocks
+    # and through the full 2-D table (smaller N: the slides' "too large" 12-bit case)
+    a_full = segment_alpha("preint", tf, 1024, d, s_f, s_b)
+    assert a_full == pytest.approx(geom, abs=3e-3)
+
+
+def test_table_cache_and_budget():
+    t1 = tables.get_table("full2d", ASYM, 32, 0.1)
+    assert tables.get_table("full2d", ASYM, 32, 0.1) is t1
+    assert tables.get_table("full2d", ASYM, 32, 0.2) is not t1
+    with pytest.raises(ValueError, match="table_size.*4096.*256 MiB.*preint_1d"):
+        tables.get_table("full2d", ASYM, 4096, 0.1, max_bytes=64 * 2**20)
