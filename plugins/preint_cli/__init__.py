@@ -27,10 +27,17 @@ def plugin_message(exc):
 
 
 def error_message(exc):
-    if isinstance(exc, UsageError) or type(exc).__name__ == "PreintError":
-        return str(exc)
+    """Our own sentence: from the exception, its causes (mi.render chains them) or
+    the text of Mitsuba's XML-loader wrapper; else the first line of the outermost."""
+    e = exc
+    while e is not None:
+        if isinstance(e, UsageError) or type(e).__name__ == "PreintError":
+            return str(e)
+        if plugin_message(e):
+            return plugin_message(e)
+        e = e.__cause__ or e.__context__
     text = str(exc).strip()
-    return plugin_message(exc) or (text.splitlines()[0] if text else type(exc).__name__)
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def write_image(img, path):

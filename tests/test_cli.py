@@ -1,0 +1,88 @@
+"""`preint render`: renders an XML scene to EXR/PNG; bad input exits non-zero, writes nothing."""
+import os
+import subprocess
+import sys
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from helpers import write_tf
+
+SCENE = """<scene version="3.0.0">
+    <default name="mode" value="preint"/>
+    <default name="kappa_file" value="tf.json"/>
+    <integrator type="preint">
+        <string name="classification" value="$mode"/>
+        <float name="ert_threshold" value="0"/>
+    </integrator>
+    <sensor type="orthographic">
+        <transform name="to_world">
+            <scale value="0.4, 0.4, 1"/>
+            <lookat origin="0.5, 0.5, 3" target="0.5, 0.5, 0" up="0, 1, 0"/>
+        </transform>
+        <sampler type="stratified"><integer name="sample_count" value="1"/><boolean name="jitter" value="false"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="4"/><integer name="height" value="4"/><rfilter type="box"/></film>
+    </sensor>
+    <emitter type="constant"><rgb name="radiance" value="0.5, 0.5, 0.5"/></emitter>
+    <shape type="cube">
+        <transform name="to_world"><translate value="0.5, 0.5, 0.5"/><scale value="0.5"/></transform>
+        <bsdf type="null"/>
+        <medium type="tfmedium" name="interior">
+            <string name="filename" value="v.npy"/>
+            <string name="transfer_function" value="$kappa_file"/>
+        </medium>
+    </shape>
+</scene>
+"""
+
+
+@pytest.fixture
+def xml(tmp_path):
+    np.save(tmp_path / "v.npy", np.full((8, 8, 8), 0.5, np.float32))
+    write_tf(tmp_path / "tf.json", [0, 1], [[0.8, 0.4, 0.2]] * 2, [2, 2])
+    (tmp_path / "scene.xml").write_text(SCENE)
+    return tmp_path / "scene.xml"
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "preint_cli", *map(str, args)],
+                          capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("mode", ["post", "preint", "preint_1d"])
+def test_render_exr_matches_closed_form(xml, tmp_path, mode):
+    out = tmp_path / f"{mode}.exr"
+    r = run("render", xml, "-o", out, "-D", f"mode={mode}")
+    assert r.returncode == 0, r.stderr
+    img = np.array(mi.Bitmap(str(out)))
+    expected = np.array([0.8, 0.4, 0.2]) * (1 - np.exp(-2)) + np.exp(-2) * 0.5
+    np.testing.assert_allclose(img[..., :3], np.broadcast_to(expected, (4, 4, 3)), rtol=5e-3)
+
+
+def test_render_png_is_srgb(xml, tmp_path):
+    out = tmp_path / "x.png"
+    assert run("render", xml, "-o", out).returncode == 0
+    png = np.array(mi.Bitmap(str(out)), dtype=np.float64)[..., :3] / 255
+    lin = np.array([0.8, 0.4, 0.2]) * (1 - np.exp(-2)) + np.exp(-2) * 0.5
+    srgb = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * lin ** (1 / 2.4) - 0.055)
+    np.testing.assert_allclose(png[1, 1], srgb, atol=1.5 / 255)
+
+
+@pytest.mark.parametrize("args,match", [
+    (["-D", "mode=bogus"], "classification: unknown mode 'bogus'"),
+    (["-D", "kappa_file=missing.json"], "transfer_function: file not found"),
+    (["-D", "novalue"], "-D: expected name=value"),
+    (["--spp", "0"], "--spp: must be >= 1"),
+])
+def test_errors_exit_nonzero_without_output(xml, tmp_path, args, match):
+    out = tmp_path / "fail.exr"
+    r = run("render", xml, "-o", out, *args)
+    assert r.returncode != 0
+    assert match in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists() and not [p for p in os.listdir(tmp_path) if p.startswith(".preint-")]
+
+
+def test_missing_scene(tmp_path):
+    r = run("render", tmp_path / "none.xml", "-o", tmp_path / "x.exr")
+    assert r.returncode != 0 and "scene: file not found" in r.stderr

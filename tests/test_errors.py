@@ -1,0 +1,98 @@
+"""Bad input gets a clear error naming the property or file, before any work starts."""
+import json
+import os
+import subprocess
+import sys
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from helpers import preint_integrator, scene, write_tf
+
+PY = sys.executable
+
+
+@pytest.fixture
+def good(tmp_path):
+    np.save(tmp_path / "v.npy", np.full((4, 4, 4), 0.5, np.float32))
+    return tmp_path / "v.npy", write_tf(tmp_path / "tf.json", [0, 1], [[1, 1, 1]] * 2, [1, 1])
+
+
+def raises(match, vol, tf, integ=None, **medium):
+    with pytest.raises(Exception, match=match):
+        scene(vol, tf, integ or preint_integrator("preint"), medium=medium)
+
+
+def test_integrator_properties(good):
+    vol, tf = good
+    raises(r"classification: unknown mode 'bogus'", vol, tf, preint_integrator("bogus"))
+    raises(r"step_size: must be > 0", vol, tf, preint_integrator("post", 0.0))
+    raises(r"step_size: must be > 0", vol, tf, preint_integrator("post", -1.0))
+    raises(r"table_size: needs at least 2", vol, tf, preint_integrator("post", table_size=1))
+    raises(r"ert_threshold", vol, tf, preint_integrator("post", ert_threshold=1.5))
+    raises(r"table_size: the full 2-D table at 4096\^2 needs 256 MiB.*preint_1d", vol, tf,
+           preint_integrator("preint", table_size=4096, max_table_mib=64))
+
+
+def test_volume_files(good, tmp_path):
+    _, tf = good
+    raises(r"filename: file not found", tmp_path / "missing.npy", tf)
+    np.save(tmp_path / "flat.npy", np.zeros((4, 4), np.float32))
+    raises(r"filename: .*flat.npy is not a 3-D volume", tmp_path / "flat.npy", tf)
+    bad = np.full((4, 4, 4), 0.5, np.float32)
+    bad[1, 2, 3] = np.nan
+    np.save(tmp_path / "nan.npy", bad)
+    raises(r"filename: .*nan.npy has 1 NaN or infinite voxel", tmp_path / "nan.npy", tf)
+    (tmp_path / "junk.nrrd").write_bytes(b"not a nrrd file")
+    raises(r"filename: cannot read volume .*junk.nrrd", tmp_path / "junk.nrrd", tf)
+
+
+@pytest.mark.parametrize("content,match", [
+    ("{not json", r"malformed JSON"),
+    (json.dumps({"points": [0, 1], "color": [[1, 1, 1]] * 2}), r"missing key.*'extinction'"),
+    (json.dumps({"points": [0.5, 0.2], "color": [[1, 1, 1]] * 2, "extinction": [1, 1]}),
+     r"'points' must be strictly increasing"),
+    (json.dumps({"points": [], "color": [], "extinction": []}), r"non-empty"),
+    (json.dumps({"points": [0, 1], "color": [[1, 1, 1]] * 2, "extinction": [1]}),
+     r"'extinction' has 1 entries but 'points' has 2"),
+    (json.dumps({"points": [0, 1], "color": [[1, 1, 1]] * 2, "extinction": [1, -2]}),
+     r"'extinction' must be >= 0"),
+    (json.dumps({"points": [0, 1], "color": [[1, 1, 2], [1, 1, 1]], "extinction": [1, 1]}),
+     r"'color' must lie in \[0, 1\]"),
+])
+def test_transfer_function_files(good, tmp_path, content, match):
+    vol, _ = good
+    (tmp_path / "bad.json").write_text(content)
+    raises(r"transfer_function .*bad.json: .*" + match if "JSON" not in match
+           else r"transfer_function: malformed JSON in .*bad.json", vol, tmp_path / "bad.json")
+
+
+def test_missing_tf_file(good, tmp_path):
+    vol, _ = good
+    raises(r"transfer_function: file not found", vol, tmp_path / "nope.json")
+
+
+def test_scene_without_tfmedium():
+    sc = mi.load_dict({"type": "scene", "integrator": {"type": "preint"},
+                       "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 2, "height": 2}}})
+    with pytest.raises(Exception) as info:
+        mi.render(sc)
+    # mi.render wraps it; the cause says what is wrong
+    assert "exactly one tfmedium (found 0)" in str(info.value.__cause__)
+
+
+@pytest.mark.parametrize("setup,match", [
+    ("", "no Mitsuba variant is set"),
+    ("mi.set_variant('scalar_rgb');", "variant 'scalar_rgb' is scalar"),
+])
+def test_import_needs_a_vector_variant(setup, match):
+    r = subprocess.run([PY, "-c", f"import mitsuba as mi; {setup} import preint"],
+                       capture_output=True, text=True)
+    assert r.returncode != 0 and match in r.stderr
+
+
+def test_import_never_sets_a_variant():
+    r = subprocess.run([PY, "-c", "import mitsuba as mi; mi.set_variant('llvm_ad_mono'); import preint;"
+                        "print(mi.variant())"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "llvm_ad_mono"

@@ -1,0 +1,48 @@
+"""Every scene in scenes/ loads from XML and renders with every mode, close to the
+fine-step quadrature of the same scene."""
+import glob
+import os
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from conftest import ROOT, SHARED_DATA
+from helpers import MODES, medium_of, reference_image, rel_rmse, render
+from preint import tables
+
+SCENES = sorted(glob.glob(os.path.join(ROOT, "scenes", "*.xml")))
+
+
+def load(path, generated, **params):
+    name = os.path.basename(path)
+    if name == "phantom.xml":
+        params.setdefault("volume", generated["phantom.npy"])
+    elif name == "marschner_lobb.xml":
+        params.setdefault("volume", generated["marschner_lobb.npy"])
+    elif name == "headsq.xml":
+        params.setdefault("volume", os.path.join(SHARED_DATA, "headsq.nrrd"))
+    return mi.load_file(path, res="12", **params)
+
+
+def test_scene_list():
+    assert {os.path.basename(s) for s in SCENES} >= {"phantom.xml", "marschner_lobb.xml", "headsq.xml"}
+
+
+@pytest.mark.parametrize("path", SCENES, ids=os.path.basename)
+@pytest.mark.parametrize("mode", MODES)
+def test_scene_every_mode(generated, path, mode):
+    # Fine steps: the comb on Marschner-Lobb needs them (s is far from linear inside a
+    # voxel there); preint_nosa is first order, so it gets a finer one still.
+    step = "0.015625" if mode == "preint_nosa" else "0.0625"
+    # 1024 table entries: the comb's narrow peaks survive the TF's resampling
+    sc = load(path, generated, classification=mode, step=step, table_size="1024")
+    img = render(sc)
+    bg = np.array([0.05, 0.05, 0.08])
+    if mode == "pre":
+        tf_tab = tables.get_table("tf", medium_of(sc).tf, 1024)
+        ref, _ = reference_image(sc, 1 / 32, field="preclassified", bg=bg, tf_table=tf_tab)
+    else:
+        ref, _ = reference_image(sc, 1 / 32, bg=bg)
+    err = rel_rmse(img, ref)
+    assert err < 0.01, (os.path.basename(path), mode, err)
