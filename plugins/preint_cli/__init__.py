@@ -52,6 +52,9 @@ def write_image(img, path):
     os.close(fd)
     try:
         bmp.write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp made it private
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
