@@ -4,9 +4,10 @@ import mitsuba as mi
 import numpy as np
 
 from .errors import PreintError
-from .props import get_bool, get_float, get_int, get_string, get_transform, resolve_path
+from .props import (get_bool, get_float, get_int, get_numbers, get_string, get_transform,
+                    resolve_path)
 from .tf import TransferFunction, dr_interp
-from .volume import load_volume
+from .volume import RawLayout, load_volume
 
 
 def unit_box_interval(o, w):
@@ -36,11 +37,31 @@ class TFMedium(mi.Medium):
 
      * - filename
        - |string|
-       - Scalar volume: ``.npy`` (indexed (z, y, x)) or ``.nrrd`` / ``.nhdr``.
+       - Scalar volume: ``.npy`` (indexed (z, y, x)), ``.nrrd`` / ``.nhdr``, Mitsuba ``.vol``,
+         or a headerless raw file when ``dimensions`` is given.
+     * - dimensions, dtype, byte_order, header_bytes
+       - |string|, |string|, |string|, |int|
+       - Raw files: ``"x y z"`` voxels, one of uint8, int8, uint16, int16, uint32, int32, float32,
+         float64 (default uint8), ``little`` or ``big`` (default little), bytes to skip (default 0).
+     * - spacing
+       - |string|
+       - ``"sx sy sz"`` voxel spacing, overriding the file's (NRRD spacing, .vol bounding box).
      * - transfer_function
        - |string|
        - JSON file ``{"points": [...], "color": [[r, g, b], ...], "extinction": [...]}``:
-         points strictly increasing in [0, 1], linear RGB, extinction per unit world length.
+         points strictly increasing in [0, 1], linear RGB, extinction per unit world length;
+         or a ParaView preset file (``RGBPoints``, ``Points`` with midpoint and sharpness).
+     * - tf_preset
+       - |string|
+       - Name of the preset to use from a ParaView file holding several. (Default: the first)
+     * - tf_range
+       - |string|
+       - ``"lo hi"`` raw data values the preset's x range maps onto. (Default: the data's range,
+         as ParaView rescales a preset)
+     * - opacity_unit_distance
+       - |float|
+       - World length over which a preset's opacity holds: kappa = -ln(1 - o) / u.
+         (Default: one voxel)
      * - bits
        - |int|
        - Significant bits of integer data (e.g. 12 gives s = v / 4095). Default: the type's width.
@@ -88,23 +109,26 @@ class TFMedium(mi.Medium):
         bits = get_int(props, "bits", 0)
         if bits < 0:
             raise PreintError(f"bits: must be positive, got {bits}")
-        value_range = None
-        if "range" in props:
-            parts = get_string(props, "range").split()
-            try:
-                value_range = tuple(float(p) for p in parts)
-            except ValueError:
-                value_range = ()
-            if len(value_range) != 2:
-                raise PreintError(f"range: expected \"lo hi\", got '{' '.join(parts)}'")
+        value_range = get_numbers(props, "range", 2)
+        raw = None
+        if "dimensions" in props:
+            raw = RawLayout(get_numbers(props, "dimensions", 3, int), get_string(props, "dtype", "uint8"),
+                            get_string(props, "byte_order", "little"), get_int(props, "header_bytes", 0))
+        spacing_prop = get_numbers(props, "spacing", 3)
+        if spacing_prop is not None and min(spacing_prop) <= 0:
+            raise PreintError(f"spacing: must be positive, got {' '.join(map(str, spacing_prop))}")
         self.extinction_scale = get_float(props, "extinction_scale", 1.0)
         if not self.extinction_scale >= 0:
             raise PreintError(f"extinction_scale: must be >= 0, got {self.extinction_scale:g}")
         honor_spacing = get_bool(props, "honor_spacing", True)
         to_world = get_transform(props, "to_world")
+        preset = get_string(props, "tf_preset", "") or None
+        tf_range = get_numbers(props, "tf_range", 2)
+        unit_distance = get_float(props, "opacity_unit_distance", 0.0) if "opacity_unit_distance" in props else None
 
-        self.tf = TransferFunction.from_json(tf_path).scaled(self.extinction_scale)
-        self.data, spacing = load_volume(filename, bits or None, value_range)
+        self.data, spacing, to_s = load_volume(filename, bits or None, value_range, raw)
+        if spacing_prop is not None:
+            spacing = np.asarray(spacing_prop, dtype=np.float64)
         self.filename = filename
 
         # Box proportions: physical extent (x, y, z) normalised so the largest axis is 1.
@@ -115,6 +139,7 @@ class TFMedium(mi.Medium):
             extent = extent / extent.max()
         else:
             extent = np.ones(3)
+        self.extent = extent
         self.to_world = to_world @ mi.ScalarTransform4f().scale(mi.ScalarVector3f(extent))
         self.to_local = self.to_world.inverse()
 
@@ -122,6 +147,21 @@ class TFMedium(mi.Medium):
         M = np.array(self.to_world.matrix, dtype=np.float64)[:3, :3]
         self.voxel_size = float(min(np.linalg.norm(M[:, k]) / n
                                     for k, n in enumerate((nx, ny, nz))))
+
+        # TF last: a ParaView preset is mapped onto the data's range (or tf_range, raw
+        # values), its opacity per unit distance (default: one voxel) made extinction.
+        if tf_range is not None:
+            s_range = tuple(float(v) for v in to_s(np.asarray(tf_range)))
+            if not s_range[1] > s_range[0]:
+                raise PreintError(f"tf_range: needs lo < hi, got {tf_range[0]:g} {tf_range[1]:g}")
+        else:
+            s_range = (float(self.data.min()), float(self.data.max()))
+        if unit_distance is None:
+            unit_distance = self.voxel_size
+        elif not unit_distance > 0:
+            raise PreintError(f"opacity_unit_distance: must be > 0, got {unit_distance:g}")
+        self.tf = TransferFunction.from_json(tf_path, preset, s_range, unit_distance) \
+            .scaled(self.extinction_scale)
 
         corners = [self.to_world @ mi.ScalarPoint3f(x, y, z)
                    for x in (0, 1) for y in (0, 1) for z in (0, 1)]

@@ -47,6 +47,20 @@ def get_bool(props, name, default):
     return v
 
 
+def get_numbers(props, name, count, kind=float):
+    """``count`` numbers from a string property such as "lo hi"; None when absent."""
+    if name not in props:
+        return None
+    text = get_string(props, name)
+    try:
+        values = tuple(kind(float(v)) if kind is int else kind(v) for v in text.replace(",", " ").split())
+    except ValueError:
+        values = ()
+    if len(values) != count:
+        raise PreintError(f"{name}: expected {count} numbers, got '{text}'")
+    return values
+
+
 def get_transform(props, name):
     if not name in props:
         return mi.ScalarTransform4f()

@@ -13,6 +13,18 @@ import numpy as np
 from .errors import PreintError
 
 
+def read_json(path):
+    if not os.path.isfile(path):
+        raise PreintError(f"transfer_function: file not found: {path}")
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, UnicodeDecodeError) as e:
+        raise PreintError(f"transfer_function: cannot read {path}: {e}")
+    except json.JSONDecodeError as e:
+        raise PreintError(f"transfer_function: malformed JSON in {path}: {e}")
+
+
 class TransferFunction:
     def __init__(self, points, color, extinction, source="transfer function"):
         self.source = source
@@ -49,17 +61,17 @@ class TransferFunction:
 
     # -- construction -------------------------------------------------------
     @classmethod
-    def from_json(cls, path):
-        if not os.path.isfile(path):
-            raise PreintError(f"transfer_function: file not found: {path}")
-        try:
-            with open(path) as f:
-                d = json.load(f)
-        except (OSError, UnicodeDecodeError) as e:
-            raise PreintError(f"transfer_function: cannot read {path}: {e}")
-        except json.JSONDecodeError as e:
-            raise PreintError(f"transfer_function: malformed JSON in {path}: {e}")
-        return cls.from_dict(d, source=f"transfer_function {path}")
+    def from_json(cls, path, preset=None, s_range=(0.0, 1.0), unit_distance=1.0):
+        """The project's JSON, or a ParaView preset (its x range mapped onto ``s_range``,
+        opacity per ``unit_distance`` of world length)."""
+        from . import paraview
+        d = read_json(path)
+        source = f"transfer_function {path}"
+        if paraview.is_preset(d):
+            return paraview.preset_to_tf(paraview.pick(d, preset, source), s_range, unit_distance, source)
+        if preset:
+            raise PreintError(f"tf_preset: '{preset}' given, but {path} is not a ParaView preset file")
+        return cls.from_dict(d, source=source)
 
     @classmethod
     def from_dict(cls, d, source="transfer function"):
