@@ -86,3 +86,81 @@ def test_errors_exit_nonzero_without_output(xml, tmp_path, args, match):
 def test_missing_scene(tmp_path):
     r = run("render", tmp_path / "none.xml", "-o", tmp_path / "x.exr")
     assert r.returncode != 0 and "scene: file not found" in r.stderr
+
+
+BAD_SCENE = """<scene version="3.0.0">
+    <default name="volume" value="v.npy"/>
+    <default name="tf" value="tf.json"/>
+    <default name="mode" value="preint"/>
+    <default name="step" value="1"/>
+    <default name="table_size" value="256"/>
+    <integrator type="preint">
+        <string name="classification" value="$mode"/>
+        <float name="step_size" value="$step"/>
+        <integer name="table_size" value="$table_size"/>
+    </integrator>
+    <sensor type="orthographic">
+        <film type="hdrfilm"><integer name="width" value="4"/><integer name="height" value="4"/></film>
+    </sensor>
+    <shape type="cube">
+        <bsdf type="null"/>
+        <medium type="tfmedium" name="interior">
+            <string name="filename" value="$volume"/>
+            <string name="transfer_function" value="$tf"/>
+            RAW
+        </medium>
+    </shape>
+</scene>
+"""
+
+
+@pytest.fixture
+def bad_inputs(tmp_path):
+    import json
+    np.save(tmp_path / "v.npy", np.full((4, 4, 4), 0.5, np.float32))
+    np.save(tmp_path / "flat.npy", np.zeros((4, 4), np.float32))
+    nan = np.full((4, 4, 4), 0.5, np.float32)
+    nan[0, 0, 0] = np.inf
+    np.save(tmp_path / "nan.npy", nan)
+    (tmp_path / "junk.npy").write_bytes(b"\x00garbage")
+    np.zeros(10, np.uint8).tofile(tmp_path / "v.raw")
+    ok = {"points": [0, 1], "color": [[1, 1, 1]] * 2, "extinction": [1, 1]}
+    tfs = {"tf.json": ok, "unsorted.json": dict(ok, points=[0.6, 0.4]),
+           "lengths.json": dict(ok, extinction=[1, 1, 1]), "negative.json": dict(ok, extinction=[1, -1]),
+           "colour.json": dict(ok, color=[[1, 1, 1], [0, 1.5, 0]])}
+    for name, d in tfs.items():
+        (tmp_path / name).write_text(json.dumps(d))
+    (tmp_path / "malformed.json").write_text('{"points": [0, 1], ')
+    (tmp_path / "scene.xml").write_text(BAD_SCENE.replace("RAW", ""))
+    (tmp_path / "raw.xml").write_text(BAD_SCENE.replace("RAW", '<string name="dimensions" value="4 4 4"/>'))
+    return tmp_path
+
+
+@pytest.mark.parametrize("xml,defines,match", [
+    ("scene.xml", ["volume=missing.npy"], "filename: file not found: missing.npy"),
+    ("scene.xml", ["volume=junk.npy"], "filename: cannot read volume"),
+    ("scene.xml", ["tf=missing.json"], "transfer_function: file not found: missing.json"),
+    ("scene.xml", ["tf=malformed.json"], "transfer_function: malformed JSON in"),
+    ("scene.xml", ["volume=flat.npy"], "is not a 3-D volume (shape [4, 4])"),
+    ("scene.xml", ["volume=nan.npy"], "nan.npy has 1 NaN or infinite voxel(s)"),
+    ("raw.xml", ["volume=v.raw"], "v.raw has 10 bytes, but dimensions 4 x 4 x 4 of uint8"),
+    ("scene.xml", ["mode=postclassified"], "classification: unknown mode 'postclassified'"),
+    ("scene.xml", ["step=0"], "step_size: must be > 0"),
+    ("scene.xml", ["step=-2"], "step_size: must be > 0"),
+    ("scene.xml", ["tf=unsorted.json"], "unsorted.json: 'points' must be strictly increasing"),
+    ("scene.xml", ["tf=lengths.json"], "lengths.json: 'extinction' has 3 entries but 'points' has 2"),
+    ("scene.xml", ["tf=negative.json"], "negative.json: 'extinction' must be >= 0"),
+    ("scene.xml", ["tf=colour.json"], "colour.json: 'color' must lie in [0, 1]"),
+    ("scene.xml", ["table_size=8192"], "table_size: the full 2-D table at 8192^2 needs 1024 MiB"),
+])
+def test_bad_input_through_the_cli(bad_inputs, xml, defines, match):
+    out = bad_inputs / "out.png"
+    args = ["render", bad_inputs / xml, "-o", out]
+    for d in defines:
+        args += ["-D", d]
+    r = run(*args)
+    assert r.returncode == 2, r.stderr
+    assert match in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+    assert not [p for p in os.listdir(bad_inputs) if p.startswith(".preint-")]

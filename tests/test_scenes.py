@@ -20,13 +20,14 @@ def load(path, generated, **params):
         params.setdefault("volume", generated["phantom.npy"])
     elif name == "marschner_lobb.xml":
         params.setdefault("volume", generated["marschner_lobb.npy"])
-    elif name == "headsq.xml":
+    elif name.startswith("headsq"):
         params.setdefault("volume", os.path.join(SHARED_DATA, "headsq.nrrd"))
     return mi.load_file(path, res="12", **params)
 
 
 def test_scene_list():
-    assert {os.path.basename(s) for s in SCENES} >= {"phantom.xml", "marschner_lobb.xml", "headsq.xml"}
+    assert {os.path.basename(s) for s in SCENES} >= {"phantom.xml", "marschner_lobb.xml", "headsq.xml",
+                                                     "headsq_paraview.xml"}
 
 
 @pytest.mark.parametrize("path", SCENES, ids=os.path.basename)

@@ -115,7 +115,7 @@ def full2d_table(tf, n, d):
     m = lane - direction * nb + 1                   # window length in bins
     h = F64(d) / F64(m)
     off_b, off_S = direction * L, direction * (L + 1)
-    out = [dr.zeros(F64, n * n) for _ in range(3)]
+    out = [dr.zeros(mi.Float, n * n) for _ in range(3)]   # float32 results, float64 sums
 
     def bin_colour(j):
         tau = h * dr.gather(F64, kb_all, off_b + j)
@@ -139,24 +139,31 @@ def full2d_table(tf, n, d):
         front = dr.select(direction == 0, a, nb - a)
         back = dr.select(direction == 0, a + m, nb - a - m)
         for c in range(3):
-            dr.scatter(out[c], W[c], front * n + back, valid)
+            dr.scatter(out[c], mi.Float(W[c]), front * n + back, valid)
         return a - 1, W[0], W[1], W[2]
 
     zero = dr.zeros(F64, 2 * nb)
     dr.while_loop((dr.full(I32, n - 1, 2 * nb), zero, zero, zero), cond, body,
                   label="preint_table")
-    C = np.stack([np.asarray(o).reshape(n, n) for o in out], axis=-1)
 
-    # alpha from the prefix sum of kbar (same in both directions); diagonal: limit.
+    table = np.empty((n, n, 4), dtype=np.float32)
+    for c in range(3):
+        table[..., c] = np.asarray(out[c]).reshape(n, n)
+    # alpha from the prefix sum of kbar (same in both directions), row blocks to bound
+    # memory at N = 4096; the diagonal takes its limit.
     S = np.concatenate([[0.0], np.cumsum(kbar)])
     i = np.arange(n)
-    dm = np.abs(i[None, :] - i[:, None])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        mean_k = np.abs(S[None, :] - S[:, None]) / dm
-    mean_k[i, i] = kappa
-    alpha = -np.expm1(-d * mean_k)
-    C[i, i] = color * alpha[i, i][:, None]
-    return np.concatenate([C, alpha[..., None]], axis=-1)
+    for r0 in range(0, n, 256):
+        r = i[r0:r0 + 256, None]
+        dm = np.abs(i[None, :] - r).astype(np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mean_k = np.abs(S[None, :] - S[r]) / dm
+        rows = np.arange(len(r))
+        mean_k[rows, r[:, 0]] = kappa[r[:, 0]]
+        table[r0:r0 + 256, :, 3] = -np.expm1(-d * mean_k)
+    diag = table[i, i, 3].astype(np.float64)
+    table[i, i, :3] = color * diag[:, None]
+    return table
 
 
 # -- cache ---------------------------------------------------------------------

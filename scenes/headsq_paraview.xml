@@ -1,0 +1,60 @@
+<!-- The real 12-bit CT head with a ParaView preset from scenes/tf/paraview_presets.json
+     (-D preset=CT-Bone or CT-Skin-Bone; their x values are raw 12-bit values, hence
+     tf_range "0 4095"; opacity per 0.02 world units). The head (Kitware vtk-js headsq,
+     see ../../shared/data/README.md),
+     64 x 64 x 93 voxels with spacing 3.2 x 3.2 x 1.5: the box is 1 x 1 x 0.681,
+     which tfmedium derives from the file and the cube below repeats.
+     Override the path with -D volume=/path/to/headsq.nrrd. -->
+<scene version="3.0.0">
+    <default name="volume" value="../../shared/data/headsq.nrrd"/>
+    <default name="tf" value="tf/paraview_presets.json"/>
+    <default name="preset" value="CT-Skin-Bone"/>
+    <default name="classification" value="preint"/>
+    <default name="step" value="1"/>
+    <default name="table_size" value="256"/>
+    <default name="res" value="256"/>
+    <default name="spp" value="1"/>
+
+    <integrator type="preint">
+        <string name="classification" value="$classification"/>
+        <float name="step_size" value="$step"/>
+        <integer name="table_size" value="$table_size"/>
+    </integrator>
+
+    <sensor type="perspective">
+        <float name="fov" value="30"/>
+        <transform name="to_world">
+            <lookat origin="-1.3, -1.7, 0.1" target="0.5, 0.5, 0.34" up="0, 0, -1"/>
+        </transform>
+        <sampler type="stratified">
+            <integer name="sample_count" value="$spp"/>
+            <boolean name="jitter" value="false"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$res"/>
+            <integer name="height" value="$res"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+
+    <emitter type="constant">
+        <rgb name="radiance" value="0.05, 0.05, 0.08"/>
+    </emitter>
+
+    <shape type="cube">
+        <transform name="to_world">
+            <scale value="1, 1, 0.68115"/>
+            <translate value="0.5, 0.5, 0.5"/>
+            <scale value="0.5"/>
+        </transform>
+        <bsdf type="null"/>
+        <medium type="tfmedium" name="interior">
+            <string name="filename" value="$volume"/>
+            <string name="transfer_function" value="$tf"/>
+            <integer name="bits" value="12"/>
+            <string name="tf_preset" value="$preset"/>
+            <string name="tf_range" value="0 4095"/>
+            <float name="opacity_unit_distance" value="0.02"/>
+        </medium>
+    </shape>
+</scene>
