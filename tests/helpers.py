@@ -89,7 +89,7 @@ def medium_of(sc):
 
 def reference_image(sc, h_voxels=1 / 64, field="scalar", bg=0.5, tf_table=None):
     """Fine-step quadrature (numpy) of the scene's tfmedium through its camera."""
-    from preint.reference import fine_step
+    from preint.references import fine_step
     m = medium_of(sc)
     o, d, (H, W) = camera_rays(sc)
     to_local = np.array(m.to_local.matrix, dtype=np.float64)

@@ -11,7 +11,7 @@ import mitsuba as mi
 from .errors import PreintError
 
 __version__ = "0.1.0"
-_PLUGIN_MODULES = ("props", "tf", "medium", "classify", "integrator")
+_PLUGIN_MODULES = ("props", "tf", "medium", "classify", "integrator", "dtemission")
 
 
 def register():

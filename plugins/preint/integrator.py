@@ -6,7 +6,42 @@ from . import tables
 from .classify import MODES, Classifier
 from .errors import PreintError
 from .medium import unit_box_interval
-from .props import get_float, get_int, get_string
+from .props import get_bool, get_float, get_int, get_string
+
+
+def to_spectrum(C):
+    """Linear RGB to the variant's spectrum (mono: luminance)."""
+    return C if mi.is_rgb else mi.Spectrum(mi.luminance(C))
+
+
+@dr.syntax
+def background(scene, ray, active):
+    """Radiance of the first emitter seen along the ray past null surfaces (the
+    volume's bounding cube): an emitting surface behind, or the environment."""
+    ray = mi.Ray3f(ray)
+    si = scene.ray_intersect(ray, active)
+    k = mi.UInt32(0)
+    through = active & si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+    while dr.hint(through, label="preint_background"):
+        ray = si.spawn_ray(ray.d)
+        si_next = scene.ray_intersect(ray, through)
+        si = dr.select(through, si_next, si)
+        k += 1
+        through &= si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null) & (k < 16)
+    return dr.select(active, si.emitter(scene).eval(si, active), 0.0)
+
+
+def find_tfmedium(scene, who):
+    """The scene's one tfmedium (duck-typed: plugin classes are rebuilt per variant)."""
+    media = []
+    for shape in scene.shapes():
+        m = shape.interior_medium()
+        if m is not None and getattr(m, "is_tfmedium", False) and m not in media:
+            media.append(m)
+    if len(media) != 1:
+        raise PreintError(f"{who}: the scene needs exactly one tfmedium (found {len(media)}); "
+                          f"make it the interior medium of a cube with a null BSDF")
+    return media[0]
 
 
 class PreintIntegrator(mi.SamplingIntegrator):
@@ -33,6 +68,10 @@ class PreintIntegrator(mi.SamplingIntegrator):
        - |float|
        - Transmittance below which a ray stops; 0 disables early ray termination.
          (Default: 1e-3)
+     * - emission
+       - |bool|
+       - false renders only the transmittance T L_bg (what ``volpath`` renders for a
+         ``tfmedium``, a pure absorber), for opacity comparisons. (Default: true)
      * - max_table_mib
        - |float|
        - Memory budget of one classification table in MiB. (Default: 256)
@@ -68,6 +107,7 @@ class PreintIntegrator(mi.SamplingIntegrator):
         self.ert_threshold = get_float(props, "ert_threshold", 1e-3)
         if not 0 <= self.ert_threshold < 1:
             raise PreintError(f"ert_threshold: must lie in [0, 1), got {self.ert_threshold:g}")
+        self.emission = get_bool(props, "emission", True)
         self.max_table_bytes = int(get_float(props, "max_table_mib",
                                              tables.DEFAULT_MAX_TABLE_BYTES / 2**20) * 2**20)
         if self.mode == "preint":  # refuse a table over budget before any work starts
@@ -82,17 +122,6 @@ class PreintIntegrator(mi.SamplingIntegrator):
         self._classifier = None
 
     # -- scene set-up (Python level, once per render) ---------------------------
-    def volume(self, scene):
-        media = []
-        for shape in scene.shapes():
-            m = shape.interior_medium()
-            if m is not None and getattr(m, "is_tfmedium", False) and m not in media:
-                media.append(m)
-        if len(media) != 1:
-            raise PreintError(f"preint: the scene needs exactly one tfmedium (found {len(media)}); "
-                              f"make it the interior medium of a cube with a null BSDF")
-        return media[0]
-
     def classifier(self, medium):
         d = self.step_size * medium.voxel_size
         key = (id(medium), medium.tf.key, self.mode, self.table_size, d)
@@ -103,14 +132,16 @@ class PreintIntegrator(mi.SamplingIntegrator):
 
     # -- per ray -------------------------------------------------------------
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        vol = self.volume(scene)
+        vol = find_tfmedium(scene, "preint")
         cls = self.classifier(vol)
         ray_l = vol.local_ray(ray)
         t0, t1 = unit_box_interval(ray_l.o, ray_l.d)
         t0 = dr.maximum(t0, 0.0)
         inside = mi.Bool(active) & (t1 > t0)
         C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside)
-        L = self.to_spectrum(C) + T * self.background(scene, ray, active)
+        L = T * background(scene, ray, active)
+        if self.emission:
+            L += to_spectrum(C)
         return L, mi.Bool(active), []
 
     @dr.syntax
@@ -133,25 +164,6 @@ class PreintIntegrator(mi.SamplingIntegrator):
             t, s_f, i = t_b, s_b, i + 1
             active &= (t < t1) & (T >= ert)
         return C, T
-
-    @dr.syntax
-    def background(self, scene, ray, active):
-        """Radiance of the first emitter seen behind the volume (null surfaces skipped)."""
-        ray = mi.Ray3f(ray)
-        si = scene.ray_intersect(ray, active)
-        k = mi.UInt32(0)
-        through = active & si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
-        while dr.hint(through, label="preint_background"):
-            ray = si.spawn_ray(ray.d)
-            si_next = scene.ray_intersect(ray, through)
-            si = dr.select(through, si_next, si)
-            k += 1
-            through &= si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null) & (k < 16)
-        return dr.select(active, si.emitter(scene).eval(si, active), 0.0)
-
-    @staticmethod
-    def to_spectrum(C):
-        return C if mi.is_rgb else mi.Spectrum(mi.luminance(C))
 
     def aov_names(self):
         return []

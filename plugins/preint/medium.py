@@ -182,6 +182,16 @@ class TFMedium(mi.Medium):
     def eval_scalar(self, p_local):
         return self.s_tex.eval(p_local)[0]
 
+    def eval_exact(self, p_world):
+        """(kappa, c) of the exact TF at s(x), x in world space; zero outside the box."""
+        q = mi.Transform4f(self.to_local) @ p_world
+        inside = dr.all((q >= 0.0) & (q <= 1.0))
+        s = self.eval_scalar(q)
+        tf = self.tf
+        kappa = dr_interp(s, tf.points, tf.extinction)
+        c = mi.Color3f(*(dr_interp(s, tf.points, tf.color[:, i]) for i in range(3)))
+        return dr.select(inside, kappa, 0.0), c
+
     # -- Mitsuba's Medium interface ------------------------------------------
     def get_majorant(self, mei, active=True):
         return mi.UnpolarizedSpectrum(self.majorant)
@@ -196,7 +206,7 @@ class TFMedium(mi.Medium):
         q = mi.Transform4f(self.to_local) @ mei.p
         inside = dr.all((q >= 0.0) & (q <= 1.0))
         kappa = dr_interp(self.eval_scalar(q), self.tf.points, self.tf.extinction)
-        sigma_t = mi.UnpolarizedSpectrum(dr.select(inside & active, kappa, 0.0))
+        sigma_t = mi.UnpolarizedSpectrum(dr.select(inside & mi.Bool(active), kappa, 0.0))
         sigma_n = mi.UnpolarizedSpectrum(self.majorant) - sigma_t
         return mi.UnpolarizedSpectrum(0.0), sigma_n, sigma_t
 

@@ -1,6 +1,7 @@
-"""``preint`` command line: render a scene to EXR/PNG.
+"""``preint`` command line: render a scene, compare two images.
 
     preint render SCENE.xml -o OUT.exr|OUT.png [--spp N] [-D name=value ...] [--variant V]
+    preint compare TEST REFERENCE [--json OUT.json] [--heatmap OUT.png]
 
 A package of its own because ``import preint`` needs a Mitsuba variant already
 set, and the CLI is what sets it (``--variant``).
@@ -9,6 +10,8 @@ import argparse
 import os
 import sys
 import tempfile
+
+import numpy as np
 
 MARK = "PreintError: "  # how Mitsuba's XML-loader wrapper shows our exception
 
@@ -47,18 +50,7 @@ def write_image(img, path):
     bmp = mi.Bitmap(img)
     if ext == ".png":
         bmp = bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
-    fd, tmp = tempfile.mkstemp(prefix=".preint-", suffix=ext,
-                               dir=os.path.dirname(os.path.abspath(path)))
-    os.close(fd)
-    try:
-        bmp.write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp made it private
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    write_atomic(path, bmp.write)
 
 
 def parse_defines(items):
@@ -101,6 +93,49 @@ def cmd_render(args):
     print(f"preint: wrote {args.output}")
 
 
+def write_atomic(path, write):
+    """Call write(tmp) on a temporary file beside ``path``, then rename it into place."""
+    ext = os.path.splitext(path)[1]
+    fd, tmp = tempfile.mkstemp(prefix=".preint-", suffix=ext, dir=os.path.dirname(os.path.abspath(path)))
+    os.close(fd)
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp made it private
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def cmd_compare(args):
+    import json
+    for opt, path, ext in (("--json", args.json, (".json",)), ("--heatmap", args.heatmap, (".png",))):
+        if path and os.path.splitext(path)[1].lower() not in ext:
+            raise UsageError(f"{opt}: must end in {ext[0]}, got '{path}'")
+        if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+            raise UsageError(f"{opt}: folder does not exist: {os.path.dirname(os.path.abspath(path))}")
+    mi = load_variant(args.variant)
+    from preint import metrics
+    test = metrics.read_image(args.test, "test image")
+    ref = metrics.read_image(args.reference, "reference image")
+    result = metrics.compare(test, ref, with_flip=False)
+    result["flip"], flip_map = metrics.flip(test, ref)
+    rows = [("RMSE", f"{result['rmse']:.6g}"), ("relative RMSE", f"{result['rel_rmse']:.6g}"),
+            ("PSNR [dB]", f"{result['psnr']:.2f}"), ("FLIP (LDR, mean)", f"{result['flip']:.6g}")]
+    print(f"{'metric':<18} value")
+    for name, value in rows:
+        print(f"{name:<18} {value}")
+    if args.json:
+        doc = dict(result, test=os.path.abspath(args.test), reference=os.path.abspath(args.reference))
+        write_atomic(args.json, lambda tmp: open(tmp, "w").write(json.dumps(doc, indent=2) + "\n"))
+    if args.heatmap:
+        heat = mi.Bitmap(np.ascontiguousarray(flip_map, dtype=np.float32))
+        write_atomic(args.heatmap, lambda tmp: heat.convert(
+            mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=False).write(tmp))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="preint", description="Pre-integrated volume rendering with Mitsuba 3")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -112,6 +147,13 @@ def main(argv=None):
                    help="fill an XML $name default (repeatable)")
     r.add_argument("--variant", default="llvm_ad_rgb")
     r.set_defaults(func=cmd_render)
+    c = sub.add_parser("compare", help="error metrics of TEST against REFERENCE (EXR or PNG)")
+    c.add_argument("test")
+    c.add_argument("reference")
+    c.add_argument("--json", help="also write the numbers as JSON")
+    c.add_argument("--heatmap", help="write the FLIP error map as PNG")
+    c.add_argument("--variant", default="llvm_ad_rgb")
+    c.set_defaults(func=cmd_compare)
     args = ap.parse_args(argv)
     try:
         args.func(args)

@@ -1,0 +1,189 @@
+"""Fine-step quadrature of the emission-absorption integral, in plain numpy.
+
+A deliberately separate, simple code path (no Dr.Jit, no tables, the exact TF):
+the ground truth that the production modes are compared against.  Each step of
+length h takes s at its midpoint and composites c (1 - e^{-kappa h}); the sum
+converges to I of the design page, section 1, at second order in h.
+"""
+import numpy as np
+
+
+def trilinear(vol, q):
+    """s at unit-cube points q (..., 3) = (x, y, z): voxel centres (i + 0.5) / n, clamped."""
+    nz, ny, nx = vol.shape
+    out_idx, out_w = [], []
+    for k, n in enumerate((nx, ny, nz)):
+        u = np.clip(q[..., k] * n - 0.5, 0.0, n - 1)
+        i0 = np.minimum(np.floor(u).astype(np.int64), max(n - 2, 0))
+        out_idx.append((i0, np.minimum(i0 + 1, n - 1)))
+        out_w.append(u - i0)
+    (x0, x1), (y0, y1), (z0, z1) = out_idx
+    wx, wy, wz = out_w
+    v = 0.0
+    for zi, fz in ((z0, 1 - wz), (z1, wz)):
+        for yi, fy in ((y0, 1 - wy), (y1, wy)):
+            for xi, fx in ((x0, 1 - wx), (x1, wx)):
+                v = v + vol[zi, yi, xi] * (fz * fy * fx)
+    return v
+
+
+def box_interval(o, d):
+    """Entry and exit distance of rays o + t d through [0, 1]^3 (t0 >= 0; empty: t1 <= t0)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        ta, tb = (0.0 - o) * inv, (1.0 - o) * inv
+    tmin = np.nan_to_num(np.minimum(ta, tb), nan=-np.inf)
+    tmax = np.nan_to_num(np.maximum(ta, tb), nan=np.inf)
+    return np.maximum(tmin.max(axis=-1), 0.0), tmax.min(axis=-1)
+
+
+def fine_step(vol, tf, to_local, origins, directions, background, h, field="scalar", tf_table=None):
+    """Radiance along world rays through a volume, by the midpoint rule with step h.
+
+    ``to_local``: 4x4 matrix world -> unit cube.  ``background``: radiance behind
+    (broadcast to (M, 3)).  ``field='preclassified'`` interpolates kappa and kappa c
+    of the classified voxels instead of s (the model that pre-classification
+    converges to); ``tf_table`` (N, 4) then classifies through that table.
+    """
+    A = np.asarray(to_local, dtype=np.float64)
+    o = origins @ A[:3, :3].T + A[:3, 3]
+    w = directions @ A[:3, :3].T
+    t0, t1 = box_interval(o, w)
+    M = len(o)
+    C = np.zeros((M, 3))
+    T = np.ones(M)
+    if field == "preclassified":
+        if tf_table is not None:
+            grid = np.linspace(0.0, 1.0, len(tf_table))
+            kappa_v = np.interp(vol, grid, tf_table[:, 0])
+            kc_v = [kappa_v * np.interp(vol, grid, tf_table[:, 1 + c]) for c in range(3)]
+        else:
+            kappa_v, col = tf(vol)
+            kc_v = [kappa_v * col[..., c] for c in range(3)]
+    length = np.maximum(t1 - t0, 0.0)
+    steps = int(np.ceil(length.max() / h)) if M and length.max() > 0 else 0
+    for i in range(steps):
+        a = t0 + i * h
+        b = np.minimum(a + h, t1)
+        dt = np.maximum(b - a, 0.0)
+        q = o + (0.5 * (a + b))[:, None] * w
+        if field == "preclassified":
+            kappa = trilinear(kappa_v, q)
+            kc = np.stack([trilinear(k, q) for k in kc_v], axis=-1)
+            c = np.where(kappa[:, None] > 0, kc / np.maximum(kappa, 1e-30)[:, None], 0.0)
+        else:
+            kappa, c = tf(trilinear(vol, q))
+        alpha = 1.0 - np.exp(-kappa * dt)
+        C += T[:, None] * c * alpha[:, None]
+        T *= 1.0 - alpha
+    return C + T[:, None] * np.broadcast_to(background, (M, 3)), T
+
+
+# -- references through a Mitsuba scene's camera -------------------------------------
+def camera_rays(scene):
+    """World origins, directions (M, 3) of the rays through every pixel centre (row-major),
+    and the film size (H, W): the rays a 1-spp, non-jittered stratified render traces."""
+    import mitsuba as mi
+    sensor = scene.sensors()[0]
+    W, H = sensor.film().size()
+    iy, ix = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+    pos = mi.Point2f(((ix.ravel() + 0.5) / W).astype(np.float32),
+                     ((iy.ravel() + 0.5) / H).astype(np.float32))
+    ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
+    # (an orthographic camera's directions come back as one broadcast value)
+    as_rows = lambda v: np.stack([np.broadcast_to(np.array(v[i], dtype=np.float64), (H * W,))
+                                  for i in range(3)], axis=-1)
+    return as_rows(ray.o), as_rows(ray.d), (H, W)
+
+
+def _tfmedium(scene):
+    for shape in scene.shapes():
+        m = shape.interior_medium()
+        if getattr(m, "is_tfmedium", False):
+            return m
+    raise ValueError("the scene has no tfmedium")
+
+
+def constant_background(scene):
+    """RGB radiance of the scene's constant environment (0 without one)."""
+    import mitsuba as mi
+    env = scene.environment()
+    if env is None:
+        return np.zeros(3)
+    si = mi.SurfaceInteraction3f()
+    si.wi = mi.Vector3f(0, 0, 1)
+    v = np.array(env.eval(si), dtype=np.float64).ravel()
+    return np.broadcast_to(v, (3,)).copy() if v.size in (1, 3) else v[:3]
+
+
+def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=1e-4, h_min=1 / 256):
+    """The fine-step quadrature through the scene's camera, as an (H, W, 3) image.
+
+    With ``h_voxels`` None the step starts at voxel/16 and halves until the image
+    changes by less than ``tol`` (relative RMS) and is at most voxel/64.
+    Returns (image, transmittance, h_voxels used).
+    """
+    m = _tfmedium(scene)
+    o, d, (H, W) = camera_rays(scene)
+    bg = constant_background(scene)
+    to_local = np.array(m.to_local.matrix, dtype=np.float64)
+    vol = m.data.astype(np.float64)
+
+    def run(h):
+        img, T = fine_step(vol, m.tf, to_local, o, d, bg, h * m.voxel_size, field, tf_table)
+        return img.reshape(H, W, 3), T.reshape(H, W)
+
+    if h_voxels is not None:
+        return (*run(h_voxels), h_voxels)
+    h = 1 / 16
+    prev = run(h)
+    while True:
+        h /= 2
+        cur = run(h)
+        change = np.sqrt(np.mean((cur[0] - prev[0]) ** 2)) / max(np.sqrt(np.mean(cur[0] ** 2)), 1e-12)
+        if (change < tol and h <= 1 / 64) or h <= h_min:
+            return (*cur, h)
+        prev = cur
+
+
+def mc_image(scene, integrator, spp, seed=0, lanes=1 << 20):
+    """Mean and standard error per pixel of a Monte-Carlo integrator through the pixel
+    centres (the rays of ``camera_rays``), with an independent sampler.
+    Returns (mean (H, W, C), stderr (H, W, C))."""
+    import drjit as dr
+    import mitsuba as mi
+    o, d, (H, W) = camera_rays(scene)
+    M = len(o)
+    batch = max(1, lanes // M)         # samples per launch: about ``lanes`` paths at once
+    total, total_sq, n = 0.0, 0.0, 0
+    b = 0
+    while n < spp:
+        k = min(batch, spp - n)
+        sampler = mi.load_dict({"type": "independent"})
+        sampler.seed(seed * 1000003 + b, M * k)
+        ray = mi.RayDifferential3f(mi.Point3f(*[np.tile(o[:, i], k).astype(np.float32) for i in range(3)]),
+                                   mi.Vector3f(*[np.tile(d[:, i], k).astype(np.float32) for i in range(3)]))
+        L, _, _ = integrator.sample(scene, sampler, ray, None, True)
+        L = np.array(L, dtype=np.float64)
+        L = L.reshape(-1, k, M) if L.ndim == 2 else L.reshape(1, k, M)
+        total = total + L.sum(axis=1)
+        total_sq = total_sq + (L ** 2).sum(axis=1)
+        n += k
+        b += 1
+        dr.eval()
+    mean = total / n
+    var = np.maximum(total_sq / n - mean ** 2, 0.0) * n / max(n - 1, 1)
+    to_img = lambda a: np.moveaxis(a, 0, -1).reshape(H, W, -1)
+    return to_img(mean), to_img(np.sqrt(var / n))
+
+
+def volpath_image(scene, spp, seed=0):
+    """Mitsuba's own volpath on the same scene: T L_bg for a tfmedium (a pure absorber)."""
+    import mitsuba as mi
+    return mc_image(scene, mi.load_dict({"type": "volpath", "max_depth": -1}), spp, seed)
+
+
+def dtemission_image(scene, spp, seed=0):
+    """The delta-tracking emission estimator on the same scene: I of the model."""
+    import mitsuba as mi
+    return mc_image(scene, mi.load_dict({"type": "dtemission"}), spp, seed)
