@@ -9,11 +9,13 @@
     <default name="table_size" value="256"/>
     <default name="res" value="256"/>
     <default name="spp" value="1"/>
+    <default name="emission" value="true"/>
 
     <integrator type="preint">
         <string name="classification" value="$classification"/>
         <float name="step_size" value="$step"/>
         <integer name="table_size" value="$table_size"/>
+        <boolean name="emission" value="$emission"/>
     </integrator>
 
     <sensor type="perspective">

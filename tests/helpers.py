@@ -1,9 +1,11 @@
 """Scene builders and camera rays shared by the tests."""
 import json
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
+
+from preint import references
+from preint.metrics import rel_rmse  # noqa: F401  (re-exported for the tests)
 
 T = mi.ScalarTransform4f
 UNIT_CUBE = T().translate([0.5, 0.5, 0.5]) @ T().scale(0.5)
@@ -64,21 +66,6 @@ def render(sc, spp=None):
     return img
 
 
-def camera_rays(sc):
-    """World origins and directions of the rays through every pixel centre, row-major."""
-    sensor = sc.sensors()[0]
-    W, H = sensor.film().size()
-    iy, ix = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
-    pos = mi.Point2f(((ix.ravel() + 0.5) / W).astype(np.float32),
-                     ((iy.ravel() + 0.5) / H).astype(np.float32))
-    ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
-    o = np.array(ray.o, dtype=np.float64).reshape(3, -1).T if np.array(ray.o).shape[0] == 3 \
-        else np.array(ray.o, dtype=np.float64)
-    d = np.array(ray.d, dtype=np.float64).reshape(3, -1).T if np.array(ray.d).shape[0] == 3 \
-        else np.array(ray.d, dtype=np.float64)
-    return o, d, (H, W)
-
-
 def medium_of(sc):
     for s in sc.shapes():
         m = s.interior_medium()
@@ -87,19 +74,10 @@ def medium_of(sc):
     raise LookupError("no tfmedium")
 
 
-def reference_image(sc, h_voxels=1 / 64, field="scalar", bg=0.5, tf_table=None):
-    """Fine-step quadrature (numpy) of the scene's tfmedium through its camera."""
-    from preint.references import fine_step
-    m = medium_of(sc)
-    o, d, (H, W) = camera_rays(sc)
-    to_local = np.array(m.to_local.matrix, dtype=np.float64)
-    img, T = fine_step(m.data.astype(np.float64), m.tf, to_local, o, d, bg,
-                       h_voxels * m.voxel_size, field=field, tf_table=tf_table)
-    return img.reshape(H, W, 3), T.reshape(H, W)
-
-
-def rel_rmse(a, b):
-    return float(np.sqrt(np.mean((a - b) ** 2)) / max(np.sqrt(np.mean(b ** 2)), 1e-12))
+def reference_image(sc, h_voxels=1 / 64, field="scalar", tf_table=None):
+    """Fine-step quadrature (numpy) of the scene's tfmedium through its camera: (image, T)."""
+    r = references.fine_step_image(sc, h_voxels, field=field, tf_table=tf_table)
+    return r.image, r.T
 
 
 def luminance(rgb):

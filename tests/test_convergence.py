@@ -31,14 +31,14 @@ def ml_scene(ml, mode, step, tf=None, **kw):
 @pytest.fixture(scope="module")
 def references(ml):
     sc = ml_scene(ml, "post", 1.0)
-    ref, _ = reference_image(sc, 1 / 64, bg=0.3)
+    ref, _ = reference_image(sc, 1 / 64)
     tf_tab = tables.get_table("tf", medium_of(sc).tf, 256)
-    ref_pre, _ = reference_image(sc, 1 / 64, field="preclassified", bg=0.3, tf_table=tf_tab)
+    ref_pre, _ = reference_image(sc, 1 / 64, field="preclassified", tf_table=tf_tab)
     return ref, ref_pre
 
 
 def test_fine_step_reference_has_converged(ml, references):
-    coarser, _ = reference_image(ml_scene(ml, "post", 1.0), 1 / 16, bg=0.3)
+    coarser, _ = reference_image(ml_scene(ml, "post", 1.0), 1 / 16)
     assert rel_rmse(coarser, references[0]) < 1e-3
 
 

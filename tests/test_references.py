@@ -26,7 +26,7 @@ def slab(tmp_path_factory):
 
 
 def test_fine_step_closed_form(slab):
-    img, T, h = references.fine_step_image(slab)
+    img, T, h, _ = references.fine_step_image(slab)
     expected = COLOR * (1 - np.exp(-KAPPA)) + np.exp(-KAPPA) * BG
     np.testing.assert_allclose(img, np.broadcast_to(expected, img.shape), rtol=1e-4)
     np.testing.assert_allclose(T, np.exp(-KAPPA), rtol=1e-4)
@@ -77,7 +77,7 @@ def ml_scene(ml, integrator, res=10):
 @pytest.fixture(scope="module")
 def ml_refs(ml):
     sc = ml_scene(ml, preint_integrator("post"))
-    fine, T, _ = references.fine_step_image(sc)
+    fine, T, _, _ = references.fine_step_image(sc)
     dt, dt_se = references.dtemission_image(sc, 8192, seed=3)
     vp, vp_se = references.volpath_image(sc, 8192, seed=4)
     return dict(fine=fine, T=T, dt=dt, dt_se=dt_se, vp=vp[..., 0], vp_se=vp_se[..., 0])

@@ -39,11 +39,10 @@ def test_scene_every_mode(generated, path, mode):
     # 1024 table entries: the comb's narrow peaks survive the TF's resampling
     sc = load(path, generated, classification=mode, step=step, table_size="1024")
     img = render(sc)
-    bg = np.array([0.05, 0.05, 0.08])
     if mode == "pre":
         tf_tab = tables.get_table("tf", medium_of(sc).tf, 1024)
-        ref, _ = reference_image(sc, 1 / 32, field="preclassified", bg=bg, tf_table=tf_tab)
+        ref, _ = reference_image(sc, 1 / 32, field="preclassified", tf_table=tf_tab)
     else:
-        ref, _ = reference_image(sc, 1 / 32, bg=bg)
+        ref, _ = reference_image(sc, 1 / 32)
     err = rel_rmse(img, ref)
     assert err < 0.01, (os.path.basename(path), mode, err)

@@ -5,6 +5,8 @@ the ground truth that the production modes are compared against.  Each step of
 length h takes s at its midpoint and composites c (1 - e^{-kappa h}); the sum
 converges to I of the design page, section 1, at second order in h.
 """
+from collections import namedtuple
+
 import numpy as np
 
 
@@ -62,20 +64,24 @@ def fine_step(vol, tf, to_local, origins, directions, background, h, field="scal
             kc_v = [kappa_v * col[..., c] for c in range(3)]
     length = np.maximum(t1 - t0, 0.0)
     steps = int(np.ceil(length.max() / h)) if M and length.max() > 0 else 0
-    for i in range(steps):
-        a = t0 + i * h
-        b = np.minimum(a + h, t1)
+    chunk = max(1, min(steps, (1 << 21) // max(M, 1)))   # steps per vectorised block
+    for i0 in range(0, steps, chunk):
+        i = np.arange(i0, min(i0 + chunk, steps))
+        a = t0[:, None] + i[None, :] * h                  # (M, K) step fronts
+        b = np.minimum(a + h, t1[:, None])
         dt = np.maximum(b - a, 0.0)
-        q = o + (0.5 * (a + b))[:, None] * w
+        q = o[:, None, :] + (0.5 * (a + b))[..., None] * w[:, None, :]
         if field == "preclassified":
             kappa = trilinear(kappa_v, q)
             kc = np.stack([trilinear(k, q) for k in kc_v], axis=-1)
-            c = np.where(kappa[:, None] > 0, kc / np.maximum(kappa, 1e-30)[:, None], 0.0)
+            c = np.where(kappa[..., None] > 0, kc / np.maximum(kappa, 1e-30)[..., None], 0.0)
         else:
             kappa, c = tf(trilinear(vol, q))
-        alpha = 1.0 - np.exp(-kappa * dt)
-        C += T[:, None] * c * alpha[:, None]
-        T *= 1.0 - alpha
+        tau = kappa * dt
+        alpha = -np.expm1(-tau)
+        T_before = T[:, None] * np.exp(-(np.cumsum(tau, axis=1) - tau))  # T at each step's front
+        C += np.einsum("mk,mkc->mc", T_before * alpha, c)
+        T = T * np.exp(-tau.sum(axis=1))
     return C + T[:, None] * np.broadcast_to(background, (M, 3)), T
 
 
@@ -116,12 +122,16 @@ def constant_background(scene):
     return np.broadcast_to(v, (3,)).copy() if v.size in (1, 3) else v[:3]
 
 
-def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=1e-4, h_min=1 / 256):
+FineStep = namedtuple("FineStep", "image T h_voxels change")
+
+
+def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-4, h_min=1 / 256):
     """The fine-step quadrature through the scene's camera, as an (H, W, 3) image.
 
     With ``h_voxels`` None the step starts at voxel/16 and halves until the image
-    changes by less than ``tol`` (relative RMS) and is at most voxel/64.
-    Returns (image, transmittance, h_voxels used).
+    changes by less than ``tol`` (relative RMS) and is at most voxel/64, or reaches
+    ``h_min``.  Returns a ``FineStep``: image, transmittance, the step used (voxels) and
+    the relative change of the last halving (an estimate of the remaining error).
     """
     m = _tfmedium(scene)
     o, d, (H, W) = camera_rays(scene)
@@ -134,7 +144,7 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=1e-
         return img.reshape(H, W, 3), T.reshape(H, W)
 
     if h_voxels is not None:
-        return (*run(h_voxels), h_voxels)
+        return FineStep(*run(h_voxels), h_voxels, None)
     h = 1 / 16
     prev = run(h)
     while True:
@@ -142,7 +152,7 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=1e-
         cur = run(h)
         change = np.sqrt(np.mean((cur[0] - prev[0]) ** 2)) / max(np.sqrt(np.mean(cur[0] ** 2)), 1e-12)
         if (change < tol and h <= 1 / 64) or h <= h_min:
-            return (*cur, h)
+            return FineStep(*cur, h, change)
         prev = cur
 
 
