@@ -6,6 +6,7 @@ from . import tables
 from .classify import MODES, Classifier
 from .errors import PreintError
 from .medium import unit_box_interval
+from .traversal import MacroGrid
 from .props import get_bool, get_float, get_int, get_string
 
 
@@ -68,6 +69,17 @@ class PreintIntegrator(mi.SamplingIntegrator):
        - |float|
        - Transmittance below which a ray stops; 0 disables early ray termination.
          (Default: 1e-3)
+     * - empty_space_skipping
+       - |bool|
+       - Skip macro cells of ``macro_cell`` voxels whose scalar range has zero extinction
+         (exact: only zero contributions are skipped). (Default: true)
+     * - macro_cell
+       - |int|
+       - Macro cell edge in voxels. (Default: 8)
+     * - jitter
+       - |bool|
+       - Offset each ray's samples by a random fraction of a step: slicing artefacts become
+         noise. (Default: false)
      * - emission
        - |bool|
        - false renders only the transmittance T L_bg (what ``volpath`` renders for a
@@ -108,6 +120,12 @@ class PreintIntegrator(mi.SamplingIntegrator):
         if not 0 <= self.ert_threshold < 1:
             raise PreintError(f"ert_threshold: must lie in [0, 1), got {self.ert_threshold:g}")
         self.emission = get_bool(props, "emission", True)
+        self.skipping = get_bool(props, "empty_space_skipping", True)
+        self.macro_cell = get_int(props, "macro_cell", 8)
+        if self.macro_cell < 1:
+            raise PreintError(f"macro_cell: must be >= 1 voxel, got {self.macro_cell}")
+        self.jitter = get_bool(props, "jitter", False)
+        self.grid = None
         self.max_table_bytes = int(get_float(props, "max_table_mib",
                                              tables.DEFAULT_MAX_TABLE_BYTES / 2**20) * 2**20)
         if self.mode == "preint":  # refuse a table over budget before any work starts
@@ -123,11 +141,15 @@ class PreintIntegrator(mi.SamplingIntegrator):
 
     # -- scene set-up (Python level, once per render) ---------------------------
     def classifier(self, medium):
+        """The classifier (tables) and macro grid for this medium, rebuilt only on change."""
         d = self.step_size * medium.voxel_size
         key = (id(medium), medium.tf.key, self.mode, self.table_size, d)
         if self._classifier is None or self._classifier[0] != key:
             self._classifier = (key, Classifier(self.mode, medium, self.table_size, d,
                                                 self.max_table_bytes))
+        grid_key = (id(medium), self.macro_cell)
+        if self.skipping and (self.grid is None or self._grid_key != grid_key):
+            self.grid, self._grid_key = MacroGrid(medium.data, self.macro_cell), grid_key
         return self._classifier[1]
 
     # -- per ray -------------------------------------------------------------
@@ -138,30 +160,47 @@ class PreintIntegrator(mi.SamplingIntegrator):
         t0, t1 = unit_box_interval(ray_l.o, ray_l.d)
         t0 = dr.maximum(t0, 0.0)
         inside = mi.Bool(active) & (t1 > t0)
-        C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside)
+        u = sampler.next_1d(active) if self.jitter else mi.Float(1.0)
+        C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside, u)
         L = T * background(scene, ray, active)
         if self.emission:
             L += to_spectrum(C)
         return L, mi.Bool(active), []
 
     @dr.syntax
-    def march(self, cls, o, w, t0, t1, active):
-        """Front-to-back compositing of the segments [t_i, t_i+1] along o + t w."""
+    def march(self, cls, o, w, t0, t1, active, u):
+        """Front-to-back compositing of segments [lambda_i, lambda_i+1] along o + t w.
+
+        lambda_0 = t0, lambda_i = t0 + (i + u - 1) d (u = 1 without jitter): a jittered
+        ray starts with a partial segment.  With a macro grid, a front sample in an
+        empty cell jumps to the last sample position inside that cell, so every sample
+        taken lies where it would lie without skipping, and only zeros are skipped.
+        """
         d = cls.d
         ert = self.ert_threshold
+        grid = self.grid
         C = mi.Color3f(0.0)           # accumulated radiance
         T = mi.Float(1.0)             # accumulated transmittance
-        i = mi.UInt32(0)              # segment index
+        i = mi.UInt32(0)              # index of the segment whose front is t
         t = mi.Float(t0)              # front of the current segment
         s_f = cls.fetch(o + t * w)    # front sample
         active = mi.Bool(active)
         while dr.hint(active, label="preint_march"):
-            t_b = dr.minimum(t0 + mi.Float(i + 1) * d, t1)   # no drift from t += d
-            s_b = cls.fetch(o + t_b * w)
-            C_i, alpha_i = cls.segment(s_f, s_b, t_b - t)
-            C += T * C_i
-            T *= 1.0 - alpha_i
-            t, s_f, i = t_b, s_b, i + 1
+            t_next = dr.minimum(t0 + (mi.Float(i) + u) * d, t1)   # no drift from t += d
+            i_next = i + 1
+            skip = mi.Bool(False)
+            if dr.hint(grid is not None, mode="scalar"):
+                s_lo, s_hi, cell = grid.cell_range(o + t * w)
+                t_exit = grid.exit_distance(cell, o, w)
+                i_skip = mi.UInt32(dr.maximum(dr.floor((t_exit - t0) / d - u + 1.0), 0.0))
+                skip = cls.zero_extinction(s_lo, s_hi) & (i_skip > i)
+                t_next = dr.select(skip, t0 + (mi.Float(i_skip) + u - 1.0) * d, t_next)
+                i_next = dr.select(skip, i_skip, i_next)
+            s_b = cls.fetch(o + t_next * w)
+            C_i, alpha_i = cls.segment(s_f, s_b, t_next - t)
+            C += dr.select(skip, 0.0, T * C_i)
+            T *= dr.select(skip, 1.0, 1.0 - alpha_i)
+            t, s_f, i = t_next, s_b, i_next
             active &= (t < t1) & (T >= ert)
         return C, T
 
@@ -170,7 +209,9 @@ class PreintIntegrator(mi.SamplingIntegrator):
 
     def to_string(self):
         return (f"PreintIntegrator[classification='{self.mode}', step_size={self.step_size:g}, "
-                f"table_size={self.table_size}, ert_threshold={self.ert_threshold:g}]")
+                f"table_size={self.table_size}, ert_threshold={self.ert_threshold:g}, "
+                f"empty_space_skipping={self.skipping}, macro_cell={self.macro_cell}, "
+                f"jitter={self.jitter}]")
 
 
 mi.register_integrator("preint", lambda props: PreintIntegrator(props))

@@ -1,0 +1,56 @@
+"""Empty-space skipping: a grid of macro cells and the distance to leave an empty one.
+
+Each macro cell of ``B`` voxels per axis stores the min and max of the scalar over every
+voxel that the trilinear interpolant inside the cell can reach (the cell's voxels
+dilated by one), so s(x) anywhere in the cell lies in [min, max].  Whether a cell is
+empty is not stored: the integrator asks the TF's integral function,
+T(max) - T(min) == 0 (kappa >= 0), so the grid follows TF edits without a rebuild.
+"""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+
+def _dilate(a, op):
+    """op over each voxel's 3x3x3 neighbourhood (edges clamped), separably."""
+    for axis in range(3):
+        p = np.pad(a, [(1, 1) if k == axis else (0, 0) for k in range(3)], mode="edge")
+        sl = lambda lo, hi: tuple(slice(lo, p.shape[k] - hi) if k == axis else slice(None) for k in range(3))
+        a = op(op(p[sl(0, 2)], p[sl(1, 1)]), p[sl(2, 0)])
+    return a
+
+
+def minmax_grid(data, block):
+    """(min, max) arrays of shape (cz, cy, cx) over blocks of ``block`` voxels."""
+    lo, hi = _dilate(data, np.minimum), _dilate(data, np.maximum)
+    shape = [int(np.ceil(n / block)) for n in data.shape]
+    pad = [(0, c * block - n) for c, n in zip(shape, data.shape)]
+    lo = np.pad(lo, pad, mode="edge").reshape(shape[0], block, shape[1], block, shape[2], block)
+    hi = np.pad(hi, pad, mode="edge").reshape(shape[0], block, shape[1], block, shape[2], block)
+    return lo.min(axis=(1, 3, 5)), hi.max(axis=(1, 3, 5))
+
+
+class MacroGrid:
+    def __init__(self, data, block=8):
+        lo, hi = minmax_grid(data, block)
+        self.cells = [int(n) for n in lo.shape[::-1]]                    # (cx, cy, cz)
+        # Cell extent in unit-cube coordinates: block voxels of size 1 / n
+        nz, ny, nx = data.shape
+        self.cell_size = [float(block / n) for n in (nx, ny, nz)]
+        self.lo, self.hi = mi.Float(lo.ravel()), mi.Float(hi.ravel())
+
+    def cell_range(self, q):
+        """(s_min, s_max, cell index) of the macro cell holding unit-cube point q."""
+        size = mi.Vector3f(*self.cell_size)
+        c = dr.clip(mi.Vector3i(dr.floor(q / size)), 0, mi.Vector3i(*(n - 1 for n in self.cells)))
+        idx = mi.UInt32((c.z * self.cells[1] + c.y) * self.cells[0] + c.x)
+        return dr.gather(mi.Float, self.lo, idx), dr.gather(mi.Float, self.hi, idx), c
+
+    def exit_distance(self, c, o, w):
+        """Ray parameter t where o + t w leaves macro cell c (the next DDA boundary)."""
+        size = mi.Vector3f(*self.cell_size)
+        lo = mi.Vector3f(c) * size
+        hi = lo + size
+        inv = dr.rcp(w)
+        t_far = dr.select(w > 0, (hi - o) * inv, dr.select(w < 0, (lo - o) * inv, dr.inf))
+        return dr.minimum(dr.minimum(t_far.x, t_far.y), t_far.z)
