@@ -41,9 +41,10 @@
 
     <shape type="cube">
         <transform name="to_world">
-            <scale value="1, 1, 0.68115"/>
-            <translate value="0.5, 0.5, 0.5"/>
+            <!-- applied in this order: [-1, 1]^3 -> [0, 1]^3 -> the 1 x 1 x 0.681 box -->
             <scale value="0.5"/>
+            <translate value="0.5, 0.5, 0.5"/>
+            <scale value="1, 1, 0.68115"/>
         </transform>
         <bsdf type="null"/>
         <medium type="tfmedium" name="interior">

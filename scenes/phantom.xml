@@ -40,8 +40,9 @@
 
     <shape type="cube">
         <transform name="to_world">
-            <translate value="0.5, 0.5, 0.5"/>
+            <!-- applied in this order: [-1, 1]^3 -> [0, 1]^3, the tfmedium's box -->
             <scale value="0.5"/>
+            <translate value="0.5, 0.5, 0.5"/>
         </transform>
         <bsdf type="null"/>
         <medium type="tfmedium" name="interior">

@@ -39,11 +39,16 @@ def perspective(res=16, origin=(1.6, -1.2, 2.0), target=(0.5, 0.5, 0.5), fov=35)
                      "pixel_format": "rgb"}}
 
 
-def scene(volume, tf, integrator, sensor=None, bg=0.5, to_world=UNIT_CUBE, medium=None):
+def scene(volume, tf, integrator, sensor=None, bg=0.5, to_world=UNIT_CUBE, medium=None, box=None):
+    """A tfmedium inside a null cube.  ``to_world`` places the cube (and the medium's unit
+    cube with it); ``box`` (x, y, z) is the proportions the medium derives from the file's
+    spacing, which only the cube must be told about."""
     med = {"type": "tfmedium", "filename": str(volume), "transfer_function": str(tf)}
     med.update(medium or {})
     if to_world is not UNIT_CUBE:
         med["to_world"] = to_world @ UNIT_CUBE.inverse()
+    if box is not None:
+        to_world = to_world @ UNIT_CUBE.inverse() @ T().scale(list(box)) @ UNIT_CUBE
     return mi.load_dict({
         "type": "scene",
         "integrator": integrator,

@@ -26,7 +26,7 @@ SCENE = """<scene version="3.0.0">
     </sensor>
     <emitter type="constant"><rgb name="radiance" value="0.5, 0.5, 0.5"/></emitter>
     <shape type="cube">
-        <transform name="to_world"><translate value="0.5, 0.5, 0.5"/><scale value="0.5"/></transform>
+        <transform name="to_world"><scale value="0.5"/><translate value="0.5, 0.5, 0.5"/></transform>
         <bsdf type="null"/>
         <medium type="tfmedium" name="interior">
             <string name="filename" value="v.npy"/>

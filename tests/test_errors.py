@@ -96,3 +96,17 @@ def test_import_never_sets_a_variant():
     r = subprocess.run([PY, "-c", "import mitsuba as mi; mi.set_variant('llvm_ad_mono'); import preint;"
                         "print(mi.variant())"], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "llvm_ad_mono"
+
+
+def test_cube_must_cover_the_medium(good):
+    """A cube placed elsewhere than the medium's box would make volpath and preint disagree."""
+    vol, tf = good
+    from helpers import T, UNIT_CUBE
+    sc = mi.load_dict({"type": "scene", "integrator": {"type": "preint"},
+                       "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 2, "height": 2}},
+                       "cube": {"type": "cube", "to_world": T().scale(0.5) @ T().translate([0.5, 0.5, 0.5]),
+                                "bsdf": {"type": "null"},
+                                "interior": {"type": "tfmedium", "filename": str(vol), "transfer_function": str(tf)}}})
+    with pytest.raises(Exception) as info:
+        mi.render(sc)
+    assert "the shape holding the tfmedium spans [-0.25..0.75" in str(info.value.__cause__)

@@ -20,8 +20,8 @@ def ml16():
     return synthetic.marschner_lobb(16)
 
 
-def render_file(path, tf, **medium):
-    sc = scene(path, tf, preint_integrator("preint", 1.0), sensor=perspective(10), medium=medium)
+def render_file(path, tf, box=None, **medium):
+    sc = scene(path, tf, preint_integrator("preint", 1.0), sensor=perspective(10), medium=medium, box=box)
     return render(sc), medium_of(sc)
 
 
@@ -132,7 +132,7 @@ def test_real_volumes_load_with_their_proportions(tmp_path, name, bits, extent):
     tf = write_tf(tmp_path / "tf.json", [0, 0.2, 0.5, 1], [[1, 1, 1]] * 4, [0, 0, 8, 8])
     path = os.path.join(SHARED_DATA, name)
     extra = {"bits": bits} if bits else {}
-    img, m = render_file(path, tf, **extra)
+    img, m = render_file(path, tf, box=extent, **extra)
     np.testing.assert_allclose(m.extent, extent, rtol=1e-6)
     corner = np.array(m.to_world @ mi.ScalarPoint3f(1, 1, 1))
     np.testing.assert_allclose(corner, extent, rtol=1e-6)      # the box itself, not squashed
@@ -148,7 +148,6 @@ def test_twelve_bit_tables_on_the_ct_head(tmp_path, mode):
     step = 0.0625 if mode == "preint_1d" else 0.015625
     sc = scene(path, tf, preint_integrator(mode, step, table_size=4096, ert_threshold=0.0),
                sensor=perspective(10, origin=(0.5, -2.2, 0.4), target=(0.5, 0.5, 0.34)),
-               medium={"bits": 12}, to_world=mi.ScalarTransform4f().scale([1, 1, 93 * 1.5 / 204.8])
-               @ mi.ScalarTransform4f().translate([0.5, 0.5, 0.5]) @ mi.ScalarTransform4f().scale(0.5))
+               medium={"bits": 12}, box=(1, 1, 93 * 1.5 / 204.8))
     ref, _ = reference_image(sc, 1 / 32)
     assert rel_rmse(render(sc), ref) < 0.01

@@ -36,10 +36,11 @@ def bone(tmp_path_factory):
 def test_skipping_leaves_the_image_unchanged(bone, mode, step):
     vol, tf = bone
     cam = perspective(24, origin=(0.5, -2.2, 0.4), target=(0.5, 0.5, 0.34))
+    box = (1, 1, 93 * 1.5 / 204.8)
     on = render(scene(vol, tf, preint_integrator(mode, step, empty_space_skipping=True), sensor=cam,
-                      medium={"bits": 12}))
+                      medium={"bits": 12}, box=box))
     off = render(scene(vol, tf, preint_integrator(mode, step, empty_space_skipping=False), sensor=cam,
-                       medium={"bits": 12}))
+                       medium={"bits": 12}, box=box))
     assert on.std() > 0.01                    # the bone is there
     np.testing.assert_allclose(on, off, atol=1e-5)
 

@@ -132,7 +132,7 @@ def test_dtemission_from_xml(tmp_path):
         </sensor>
         <emitter type="constant"><rgb name="radiance" value="0.5"/></emitter>
         <shape type="cube">
-            <transform name="to_world"><translate value="0.5, 0.5, 0.5"/><scale value="0.5"/></transform>
+            <transform name="to_world"><scale value="0.5"/><translate value="0.5, 0.5, 0.5"/></transform>
             <bsdf type="null"/>
             <medium type="tfmedium" name="interior">
                 <string name="filename" value="c.npy"/><string name="transfer_function" value="tf.json"/>

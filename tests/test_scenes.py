@@ -22,7 +22,8 @@ def load(path, generated, **params):
         params.setdefault("volume", generated["marschner_lobb.npy"])
     elif name.startswith("headsq"):
         params.setdefault("volume", os.path.join(SHARED_DATA, "headsq.nrrd"))
-    return mi.load_file(path, res="12", **params)
+    params.setdefault("res", "12")
+    return mi.load_file(path, **params)
 
 
 def test_scene_list():
@@ -46,3 +47,18 @@ def test_scene_every_mode(generated, path, mode):
         ref, _ = reference_image(sc, 1 / 32)
     err = rel_rmse(img, ref)
     assert err < 0.01, (os.path.basename(path), mode, err)
+
+
+@pytest.mark.parametrize("path", SCENES, ids=os.path.basename)
+def test_scene_transmittance_matches_volpath(generated, path):
+    """Mitsuba's volpath sees the medium only inside the scene's cube: the shipped scenes'
+    cubes must cover the box that the ray marcher reads."""
+    from preint import references
+    sc = load(path, generated, res="8")
+    fine = references.fine_step_image(sc, 1 / 16)
+    vp, se = references.volpath_image(sc, 2048, seed=5)
+    bg = references.constant_background(sc)
+    T_vp = vp[..., 2] / bg[2]
+    p = np.clip(fine.T, 1 / 2048, 1 - 1 / 2048)
+    z = (T_vp - fine.T) / np.sqrt(p * (1 - p) / 2048)
+    assert np.abs(z).max() < 5 and np.mean(z ** 2) < 2

@@ -33,16 +33,29 @@ def background(scene, ray, active):
 
 
 def find_tfmedium(scene, who):
-    """The scene's one tfmedium (duck-typed: plugin classes are rebuilt per variant)."""
-    media = []
+    """The scene's one tfmedium (duck-typed: plugin classes are rebuilt per variant).
+
+    The shape holding it must cover the medium's box: the ray marcher reads the box, but
+    Mitsuba's own integrators see the medium only inside the shape, and a cube placed
+    elsewhere would make the two disagree without a word.
+    """
+    found = []
     for shape in scene.shapes():
         m = shape.interior_medium()
-        if m is not None and getattr(m, "is_tfmedium", False) and m not in media:
-            media.append(m)
-    if len(media) != 1:
-        raise PreintError(f"{who}: the scene needs exactly one tfmedium (found {len(media)}); "
+        if m is not None and getattr(m, "is_tfmedium", False) and m not in [f[1] for f in found]:
+            found.append((shape, m))
+    if len(found) != 1:
+        raise PreintError(f"{who}: the scene needs exactly one tfmedium (found {len(found)}); "
                           f"make it the interior medium of a cube with a null BSDF")
-    return media[0]
+    shape, m = found[0]
+    sb, mb = shape.bbox(), m.bbox
+    tol = 1e-4 * max(float(dr.max(mb.extents())), 1e-6)
+    if float(dr.max(dr.abs(sb.min - mb.min))) > tol or float(dr.max(dr.abs(sb.max - mb.max))) > tol:
+        fmt = lambda b: "[" + ", ".join(f"{float(b.min[k]):.4g}..{float(b.max[k]):.4g}" for k in range(3)) + "]"
+        raise PreintError(f"{who}: the shape holding the tfmedium spans {fmt(sb)} but the medium's box "
+                          f"spans {fmt(mb)}; give the cube a to_world that maps [-1, 1]^3 onto the box "
+                          f"(XML applies transforms in order: scale 0.5, then translate 0.5, then the box)")
+    return m
 
 
 class PreintIntegrator(mi.SamplingIntegrator):

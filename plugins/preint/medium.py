@@ -88,7 +88,7 @@ class TFMedium(mi.Medium):
         .. code-tab:: xml
 
             <shape type="cube">
-                <transform name="to_world"><translate value="0.5 0.5 0.5"/><scale value="0.5"/></transform>
+                <transform name="to_world"><scale value="0.5"/><translate value="0.5, 0.5, 0.5"/></transform>
                 <bsdf type="null"/>
                 <medium type="tfmedium" name="interior">
                     <string name="filename" value="volume.npy"/>
