@@ -103,3 +103,15 @@ def test_table_cache_and_budget():
     assert tables.get_table("full2d", ASYM, 32, 0.2) is not t1
     with pytest.raises(ValueError, match="table_size.*4096.*256 MiB.*preint_1d"):
         tables.get_table("full2d", ASYM, 4096, 0.1, max_bytes=64 * 2**20)
+
+
+def test_nosa2d_table_is_the_nosa_formula():
+    """The N^2 no-self-attenuation table equals the integral-function formula (and its
+    opacity equals the full table's, which is exact)."""
+    n, d = 64, 0.1
+    t2 = tables.nosa2d_table(ASYM, n, d)
+    full = tables.full2d_table(ASYM, n, d)
+    np.testing.assert_allclose(t2[..., 3], full[..., 3], atol=2e-6)
+    F = tables.nosa_table(ASYM, n)
+    i, j = 5, 40
+    np.testing.assert_allclose(t2[i, j, :3], d * (F[j, 1:] - F[i, 1:]) * (n - 1) / (j - i), rtol=1e-5)

@@ -4,8 +4,8 @@ A :class:`Classifier` answers two questions for the integrator:
 
 * ``fetch(p)``: what is stored per sample point ``p`` (unit-cube coordinates) --
   the scalar s, or for pre-classification the interpolated (kappa, kappa c);
-* ``segment(f, b, dt)``: (C, alpha) of the segment of length dt between the
-  front sample ``f`` and the back sample ``b`` (the formulas of
+* ``segment(f, b, dt)``: (C, alpha) of the segment of length dt (default: a whole
+  one, d) between the front sample ``f`` and the back sample ``b`` (the formulas of
   ``shared/design/preintegration.md``, section 2).
 
 Compositing does not care which mode produced (C, alpha).  Table modes are built
@@ -82,17 +82,20 @@ class Classifier:
         return T_hi <= T_lo
 
     # -- per segment ---------------------------------------------------------
-    def segment(self, s_f, s_b, dt):
+    def segment(self, s_f, s_b, dt=None):
+        """(C, alpha) of a segment of length dt, or of a whole one (length d) by default:
+        then the tables are read as they are, without rescaling."""
         mode = self.mode
+        length = self.d if dt is None else dt
         if mode == "post":
             kappa, c = self._tf(s_f)
-            alpha = 1.0 - dr.exp(-kappa * dt)
+            alpha = 1.0 - dr.exp(-kappa * length)
             return c * alpha, alpha
 
         if mode == "pre":
             kappa, kc = s_f.x, mi.Color3f(s_f.y, s_f.z, s_f.w)
-            alpha = 1.0 - dr.exp(-kappa * dt)
-            return kc * dr.select(kappa > 0.0, alpha / dr.maximum(kappa, 1e-30), dt), alpha
+            alpha = 1.0 - dr.exp(-kappa * length)
+            return kc * dr.select(kappa > 0.0, alpha / dr.maximum(kappa, 1e-30), length), alpha
 
         if mode == "preint":
             # table[i_front, i_back]: texture (x, y) = (s_b, s_f)
@@ -111,8 +114,8 @@ class Classifier:
         if mode == "preint_nosa":
             kappa_mean = dr.select(near, kappa_m, q[0])
             kc_mean = dr.select(near, kappa_m * c_m, mi.Color3f(q[1], q[2], q[3]))
-            alpha = 1.0 - dr.exp(-kappa_mean * dt)
-            return kc_mean * dt, alpha
+            alpha = 1.0 - dr.exp(-kappa_mean * length)
+            return kc_mean * length, alpha
 
         # preint_1d: arithmetic means of exp(-kappa d) and c (1 - exp(-kappa d))
         trans_m = dr.exp(-kappa_m * self.d)
@@ -122,6 +125,8 @@ class Classifier:
 
     def _rescale(self, C, alpha, dt):
         """Table entries are for length d; rescale for a segment of length dt."""
+        if dt is None:
+            return C, alpha
         r = dt / self.d
         alpha = dr.clip(alpha, 0.0, 1.0)
         alpha_r = 1.0 - dr.power(1.0 - alpha, r)

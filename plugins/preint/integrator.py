@@ -184,10 +184,12 @@ class PreintIntegrator(mi.SamplingIntegrator):
     def march(self, cls, o, w, t0, t1, active, u):
         """Front-to-back compositing of segments [lambda_i, lambda_i+1] along o + t w.
 
-        lambda_0 = t0, lambda_i = t0 + (i + u - 1) d (u = 1 without jitter): a jittered
-        ray starts with a partial segment.  With a macro grid, a front sample in an
-        empty cell jumps to the last sample position inside that cell, so every sample
-        taken lies where it would lie without skipping, and only zeros are skipped.
+        lambda_0 = t0, lambda_k = t0 + (k + u - 1) d (u = 1 without jitter).  Whole
+        segments of length d run in the loop (tables hold exactly them); a jittered
+        ray's first segment and every ray's last one are partial and rescaled.  With a
+        macro grid, a front sample in an empty cell jumps to the last sample position
+        inside that cell, so every sample taken lies where it would lie without
+        skipping, and only zeros are skipped.
         """
         d = cls.d
         ert = self.ert_threshold
@@ -198,8 +200,17 @@ class PreintIntegrator(mi.SamplingIntegrator):
         t = mi.Float(t0)              # front of the current segment
         s_f = cls.fetch(o + t * w)    # front sample
         active = mi.Bool(active)
-        while dr.hint(active, label="preint_march"):
-            t_next = dr.minimum(t0 + (mi.Float(i) + u) * d, t1)   # no drift from t += d
+        if dr.hint(self.jitter, mode="scalar"):   # first, partial segment [t0, t0 + u d]
+            t_b = dr.minimum(t0 + u * d, t1)
+            s_b = cls.fetch(o + t_b * w)
+            C_0, alpha_0 = cls.segment(s_f, s_b, t_b - t0)
+            C = dr.select(active, C_0, C)
+            T = dr.select(active, 1.0 - alpha_0, T)
+            t, s_f, i = t_b, s_b, mi.UInt32(1)
+        lam = lambda k: t0 + (mi.Float(k) + u - 1.0) * d      # no drift from t += d
+        marching = active & (lam(i + 1) <= t1) & (T >= ert)
+        while dr.hint(marching, label="preint_march"):
+            t_next = lam(i + 1)
             i_next = i + 1
             skip = mi.Bool(False)
             if dr.hint(grid is not None, mode="scalar"):
@@ -207,14 +218,20 @@ class PreintIntegrator(mi.SamplingIntegrator):
                 t_exit = grid.exit_distance(cell, o, w)
                 i_skip = mi.UInt32(dr.maximum(dr.floor((t_exit - t0) / d - u + 1.0), 0.0))
                 skip = cls.zero_extinction(s_lo, s_hi) & (i_skip > i)
-                t_next = dr.select(skip, t0 + (mi.Float(i_skip) + u - 1.0) * d, t_next)
+                t_next = dr.select(skip, lam(i_skip), t_next)
                 i_next = dr.select(skip, i_skip, i_next)
             s_b = cls.fetch(o + t_next * w)
-            C_i, alpha_i = cls.segment(s_f, s_b, t_next - t)
+            C_i, alpha_i = cls.segment(s_f, s_b)          # a whole segment of length d
             C += dr.select(skip, 0.0, T * C_i)
             T *= dr.select(skip, 1.0, 1.0 - alpha_i)
             t, s_f, i = t_next, s_b, i_next
-            active &= (t < t1) & (T >= ert)
+            marching &= (lam(i + 1) <= t1) & (T >= ert)
+        last = active & (t < t1) & (T >= ert)             # last, partial segment [t, t1]
+        if last:
+            s_b = cls.fetch(o + t1 * w)
+            C_i, alpha_i = cls.segment(s_f, s_b, t1 - t)
+            C += T * C_i
+            T *= 1.0 - alpha_i
         return C, T
 
     def aov_names(self):

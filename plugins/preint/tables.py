@@ -10,6 +10,8 @@ Kinds (channels last, float32):
 * ``tf``      (N, 4): [kappa, c_r, c_g, c_b]                      post, limits
 * ``nosa``    (N, 4): [T, K_r, K_g, K_b], T = int kappa, K = int kappa c
 * ``mean1d``  (N, 4): [E, G_r, G_g, G_b], E = int exp(-kappa d), G = int c (1 - exp(-kappa d))
+* ``nosa2d``  (N, N, 4): the no-self-attenuation formulas tabulated for one d (the
+  literature's N^2 form of ``nosa``; the integrator evaluates ``nosa`` directly).
 * ``full2d``  (N, N, 4): [C_r, C_g, C_b, alpha] of a whole segment of length d.
   **Axis order: table[i_front, i_back]**, i.e. rows are s_f and columns s_b, so
   a 2-D texture over it is evaluated at (x, y) = (s_b, s_f).
@@ -20,7 +22,7 @@ import numpy as np
 
 from .errors import PreintError
 
-KINDS = ("tf", "nosa", "mean1d", "full2d")
+KINDS = ("tf", "nosa", "mean1d", "nosa2d", "full2d")
 #: Largest full 2-D table (final float32 bytes) built unless the caller raises it.
 DEFAULT_MAX_TABLE_BYTES = 256 * 2**20
 
@@ -31,7 +33,7 @@ def coord(s, n):
 
 
 def table_bytes(kind, n):
-    return 16 * n * n if kind == "full2d" else 16 * n
+    return 16 * n * n if kind in ("full2d", "nosa2d") else 16 * n
 
 
 # -- 1-D tables ----------------------------------------------------------------
@@ -72,6 +74,25 @@ def mean1d_table(tf, n, d):
     E = _prefix_trapezoid(trans, ds)
     G = _prefix_trapezoid(color * (1.0 - trans)[:, None], ds)
     return np.concatenate([E[:, None], G], axis=1)
+
+
+def nosa2d_table(tf, n, d):
+    """C = d (K_b - K_f) / (s_b - s_f), alpha = 1 - exp(-d (T_b - T_f) / (s_b - s_f))."""
+    F = nosa_table(tf, n)
+    kappa, color = tf.sample(n)
+    s = np.linspace(0.0, 1.0, n)
+    out = np.empty((n, n, 4), dtype=np.float32)
+    for r0 in range(0, n, 256):                      # row blocks bound memory at N = 4096
+        rows = slice(r0, r0 + 256)
+        ds = s[None, :] - s[rows, None]
+        near = np.abs(ds) < 0.5 / (n - 1)             # only the diagonal: entries are a bin apart
+        inv = 1.0 / np.where(near, 1.0, ds)
+        mean = (F[None, :, :] - F[rows, None, :]) * inv[..., None]
+        i = np.arange(n)[rows]
+        mean[near] = np.concatenate([kappa[i, None], kappa[i, None] * color[i]], axis=1)
+        out[rows, :, :3] = d * mean[..., 1:]
+        out[rows, :, 3] = -np.expm1(-d * mean[..., 0])
+    return out
 
 
 # -- full 2-D table ------------------------------------------------------------
@@ -190,6 +211,8 @@ def get_table(kind, tf, n, d=None, max_bytes=DEFAULT_MAX_TABLE_BYTES):
         t = nosa_table(tf, n)
     elif kind == "mean1d":
         t = mean1d_table(tf, n, d)
+    elif kind == "nosa2d":
+        t = nosa2d_table(tf, n, d)
     else:
         t = full2d_table(tf, n, d)
     t = np.ascontiguousarray(t, dtype=np.float32)

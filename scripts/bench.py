@@ -1,0 +1,521 @@
+"""Benchmarks: throughput, VTK, equal quality, tables, volpath, ERT, ESS and scaling.
+
+    python scripts/bench.py [--quick] [--only CASE ...]
+
+Writes one JSON per case under results/bench/, plots, and the summary table
+results/bench/README.md.  Every ratio is measured in this one run on this machine:
+cases that are compared are interleaved (A B A B ...), timed with dr.sync_thread()
+around the measured call after one warm-up call, and reported as medians.  JIT
+compile time is taken from Dr.Jit's kernel history (codegen + backend) and reported
+apart from run time.
+"""
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
+OUT = os.path.join(ROOT, "results", "bench")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # baseline_marcher beside us
+
+import mitsuba as mi  # noqa: E402
+
+mi.set_variant("llvm_ad_rgb")
+import drjit as dr  # noqa: E402
+
+import preint  # noqa: E402,F401  (registers the plugins)
+from preint import metrics, references, synthetic, tables  # noqa: E402
+from preint.tf import TransferFunction  # noqa: E402
+
+T4 = mi.ScalarTransform4f
+UNIT_CUBE = T4().translate([0.5, 0.5, 0.5]) @ T4().scale(0.5)
+SMOOTH = dict(points=[0, 0.3, 0.45, 0.6, 0.8, 1.0],
+              color=[[0, 0, 0], [0.9, 0.3, 0.1], [1, 0.8, 0.2], [0.2, 0.6, 1], [1, 1, 1], [1, 1, 1]],
+              extinction=[0, 2, 8, 3, 12, 12])
+
+
+def log(msg):
+    print(msg, flush=True)
+
+
+# -- timing ---------------------------------------------------------------------------
+def timed(fn):
+    """Wall seconds of one call, with the JIT's compile and kernel time from its history."""
+    dr.kernel_history()  # clear
+    dr.sync_thread()
+    t = time.perf_counter()
+    fn()
+    dr.sync_thread()
+    wall = time.perf_counter() - t
+    hist = dr.kernel_history()
+    compile_ms = sum(h.get("codegen_time", 0) + h.get("backend_time", 0) for h in hist)
+    run_ms = sum(h.get("execution_time", 0) for h in hist)
+    return wall, compile_ms / 1e3, run_ms / 1e3
+
+
+def interleaved(cases, reps):
+    """{name: stats} for callables timed A B A B ... after one warm-up each."""
+    first = {name: timed(fn) for name, fn in cases.items()}
+    walls = {name: [] for name in cases}
+    runs = {name: [] for name in cases}
+    for _ in range(reps):
+        for name, fn in cases.items():
+            w, _, r = timed(fn)
+            walls[name].append(w)
+            runs[name].append(r)
+    return {name: {"median_s": statistics.median(walls[name]), "all_s": walls[name],
+                   "kernel_median_s": statistics.median(runs[name]),
+                   "first_call_s": first[name][0], "first_call_compile_s": first[name][1]}
+            for name in cases}
+
+
+# -- scenes ---------------------------------------------------------------------------
+def write_tf(path, points, color, extinction):
+    with open(path, "w") as f:
+        json.dump({"points": points, "color": color, "extinction": extinction}, f)
+    return path
+
+
+def make_scene(volume, tf, integrator, res, sensor="ortho", medium=None, box=None):
+    if sensor == "ortho":   # looking down -z, covering the unit square exactly
+        sensor = {"type": "orthographic",
+                  "to_world": T4().look_at(origin=[0.5, 0.5, 3], target=[0.5, 0.5, 0], up=[0, 1, 0])
+                  @ T4().scale([0.5, 0.5, 1])}
+    sensor = dict(sensor, sampler={"type": "stratified", "sample_count": 1, "jitter": False},
+                  film={"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}})
+    med = {"type": "tfmedium", "filename": volume, "transfer_function": tf}
+    med.update(medium or {})
+    cube = UNIT_CUBE if box is None else T4().scale(list(box)) @ UNIT_CUBE
+    return mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor,
+                         "env": {"type": "constant", "radiance": {"type": "rgb", "value": [0.3, 0.3, 0.3]}},
+                         "cube": {"type": "cube", "to_world": cube, "bsdf": {"type": "null"}, "interior": med}})
+
+
+def render(sc, **kw):
+    return np.array(mi.render(sc, **kw), dtype=np.float64)
+
+
+def preint_int(mode, step=1.0, **kw):
+    d = {"type": "preint", "classification": mode, "step_size": float(step)}
+    d.update(kw)
+    return d
+
+
+def medium_of(sc):
+    return next(s.interior_medium() for s in sc.shapes() if getattr(s.interior_medium(), "is_tfmedium", False))
+
+
+HEAD_BOX = (1.0, 1.0, 93 * 1.5 / (64 * 3.2))
+HEAD_CAM = {"type": "perspective", "fov": 30,
+            "to_world": T4().look_at(origin=[-1.3, -1.7, 0.1], target=[0.5, 0.5, 0.34], up=[0, 0, -1])}
+
+
+def head_scene(tf, integrator, res, **medium):
+    return make_scene(os.path.join(SHARED, "headsq.nrrd"), tf, integrator, res, sensor=HEAD_CAM,
+                      medium=dict({"bits": 12}, **medium), box=HEAD_BOX)
+
+
+# -- cases ----------------------------------------------------------------------------
+def case_throughput(ctx):
+    """Production integrator vs the minimal marcher: same volume, rays, step (post, preint)."""
+    from baseline_marcher import march
+    n_vox, res = ctx["ml_n"], ctx["res"]
+    vol, tf = ctx["ml_path"], ctx["tf_smooth"]
+    scenes = {m: make_scene(vol, tf, preint_int(m, 1.0, ert_threshold=0.0, empty_space_skipping=False), res)
+              for m in ("post", "preint")}
+    med = medium_of(scenes["post"])
+    n = 256
+    tf_tex = mi.Texture1f(mi.TensorXf(tables.get_table("tf", med.tf, n)))
+    d = med.voxel_size
+    table = mi.Texture2f(mi.TensorXf(tables.get_table("full2d", med.tf, n, d)))
+    o, w, _ = references.camera_rays(scenes["post"])
+    t0, t1 = references.box_interval(o, w)
+    O = mi.Point3f(*[o[:, k].astype(np.float32) for k in range(3)])
+    Wd = mi.Vector3f(*[w[:, k].astype(np.float32) for k in range(3)])
+    T0, T1 = mi.Float(t0.astype(np.float32)), mi.Float(t1.astype(np.float32))
+    samples = float(np.sum(np.ceil((t1 - t0) / d - 1e-4)))
+
+    def base(tab):
+        return lambda: dr.eval(*march(med.s_tex, tf_tex, O, Wd, T0, T1, d, n, tab))
+
+    cases = {"baseline_post": base(None), "preint_post": lambda: mi.render(scenes["post"]),
+             "baseline_preint": base(table), "preint_preint": lambda: mi.render(scenes["preint"])}
+    st = interleaved(cases, ctx["reps"])
+    for s in st.values():
+        s["Msamples_per_s"] = samples / s["median_s"] / 1e6
+    ratios = {m: st["baseline_" + m]["median_s"] / st["preint_" + m]["median_s"] for m in ("post", "preint")}
+    return {"volume": f"Marschner-Lobb {n_vox}^3", "pixels": f"{res}x{res}", "step_voxels": 1,
+            "samples_per_frame": samples, "timings": st, "throughput_ratio_vs_baseline": ratios,
+            "target": ">= 0.7 x the baseline", "pass": all(r >= 0.7 for r in ratios.values())}
+
+
+def case_vtk(ctx):
+    """VTK's vtkFixedPointVolumeRayCastMapper on the same volume, view and sample distance."""
+    try:
+        import vtk
+        from vtk.util import numpy_support
+    except ImportError:
+        return {"skipped": "pip vtk is not installed (pip install -e .[bench])"}
+    data = np.load(ctx["ml_path"])
+    nz, ny, nx = data.shape
+    res = ctx["res"]
+    tf = TransferFunction(**SMOOTH)
+    img = vtk.vtkImageData()
+    img.SetDimensions(nx, ny, nz)
+    img.SetSpacing(1.0, 1.0, 1.0)
+    img.GetPointData().SetScalars(numpy_support.numpy_to_vtk(data.ravel(), deep=True, array_type=vtk.VTK_FLOAT))
+    voxel = 1.0 / nx
+    ctf, otf = vtk.vtkColorTransferFunction(), vtk.vtkPiecewiseFunction()
+    for s, c, k in zip(tf.points, tf.color, tf.extinction):
+        ctf.AddRGBPoint(float(s), *map(float, c))
+        otf.AddPoint(float(s), float(1 - np.exp(-k * voxel)))   # opacity per voxel
+    prop = vtk.vtkVolumeProperty()
+    prop.SetColor(ctf)
+    prop.SetScalarOpacity(otf)
+    prop.SetScalarOpacityUnitDistance(1.0)
+    prop.SetInterpolationTypeToLinear()
+    prop.ShadeOff()
+    mapper = vtk.vtkFixedPointVolumeRayCastMapper()
+    mapper.SetInputData(img)
+    mapper.AutoAdjustSampleDistancesOff()
+    mapper.SetSampleDistance(1.0)
+    mapper.SetImageSampleDistance(1.0)
+    volume = vtk.vtkVolume()
+    volume.SetMapper(mapper)
+    volume.SetProperty(prop)
+    ren = vtk.vtkRenderer()
+    ren.AddVolume(volume)
+    win = vtk.vtkRenderWindow()
+    win.SetOffScreenRendering(1)
+    win.SetSize(res, res)
+    win.AddRenderer(ren)
+    cam = ren.GetActiveCamera()
+    c = ((nx - 1) / 2, (ny - 1) / 2, (nz - 1) / 2)
+    cam.ParallelProjectionOn()
+    cam.SetFocalPoint(*c)
+    cam.SetPosition(c[0], c[1], c[2] + 3 * nz)
+    cam.SetViewUp(0, 1, 0)
+    cam.SetParallelScale(ny / 2)
+    ren.ResetCameraClippingRange()
+    sc = make_scene(ctx["ml_path"], ctx["tf_smooth"], preint_int("preint", 1.0), res)
+
+    def vtk_frame():
+        cam.Azimuth(1e-3)      # a new view each frame: nothing cached
+        win.Render()
+
+    st = interleaved({"vtk_fixed_point": vtk_frame, "preint": lambda: mi.render(sc)}, ctx["reps"])
+    ratio = st["vtk_fixed_point"]["median_s"] / st["preint"]["median_s"]
+    return {"volume": f"Marschner-Lobb {nx}^3", "pixels": f"{res}x{res}", "sample_distance_voxels": 1,
+            "vtk_version": vtk.vtkVersion.GetVTKVersion(), "timings": st,
+            "preint_speedup_over_vtk": ratio, "target": "faster per frame than VTK", "pass": ratio > 1.0}
+
+
+def case_quality(ctx):
+    """Equal quality on a high-frequency TF over the real CT head: samples and time."""
+    res = ctx["quality_res"]
+    tf = os.path.join(ROOT, "scenes", "tf", "comb.json")
+    base = head_scene(tf, preint_int("post"), res)
+    log("  quality: fine-step reference ...")
+    ref = references.fine_step_image(base)
+    steps = [4, 2.8, 2, 1.4, 1, 0.7, 0.5, 0.35, 0.25, 0.18, 0.125, 0.09, 0.0625]
+    curves = {}
+    for mode in ("post", "pre", "preint", "preint_nosa", "preint_1d"):
+        rows = []
+        for st in steps:
+            sc = head_scene(tf, preint_int(mode, st, table_size=1024), res)
+            img = render(sc)
+            stats = interleaved({"r": lambda: mi.render(sc)}, max(2, ctx["reps"] // 2))["r"]
+            rows.append({"step": st, "rel_rmse": metrics.rel_rmse(img, ref.image), "seconds": stats["median_s"]})
+        curves[mode] = rows
+        log(f"  quality: {mode} done")
+    e_pre = next(r for r in curves["preint"] if r["step"] == 1)
+    post = curves["post"]
+    # the post step that reaches preint's error at one sample per voxel (log-log interpolation)
+    match = None
+    for a, b in zip(post, post[1:]):
+        if a["rel_rmse"] >= e_pre["rel_rmse"] >= b["rel_rmse"]:
+            f = np.log(a["rel_rmse"] / e_pre["rel_rmse"]) / np.log(a["rel_rmse"] / b["rel_rmse"])
+            step = float(np.exp(np.log(a["step"]) + f * np.log(b["step"] / a["step"])))
+            secs = float(np.exp(np.log(a["seconds"]) + f * np.log(b["seconds"] / a["seconds"])))
+            match = {"post_step": step, "post_seconds": secs}
+            break
+    out = {"scene": "CT head (headsq, 12-bit) with the comb TF (scenes/tf/comb.json), table_size 1024",
+           "pixels": f"{res}x{res}", "reference": f"fine-step quadrature, voxel/{1 / ref.h_voxels:.0f}",
+           "preint_at_1_voxel": e_pre, "curves": curves}
+    if match:
+        out.update(match, samples_ratio=1.0 / match["post_step"],
+                   time_ratio=match["post_seconds"] / e_pre["seconds"])
+        out["pass"] = out["samples_ratio"] >= 2.5 and out["time_ratio"] >= 1.8
+    else:
+        out["pass"] = False
+    out["target"] = "post needs >= 2.5x the samples and >= 1.8x the time of preint at 1 voxel"
+    return out
+
+
+def case_tables(ctx):
+    """Build time and memory of every table kind for N up to 4096."""
+    tf = TransferFunction(**SMOOTH)
+    d = 1.0 / 256
+    builders = {"full2d": lambda n: tables.full2d_table(tf, n, d),
+                "nosa2d": lambda n: tables.nosa2d_table(tf, n, d),
+                "nosa (1-D integral functions)": lambda n: tables.nosa_table(tf, n),
+                "mean1d (1-D arithmetic mean)": lambda n: tables.mean1d_table(tf, n, d)}
+    rows = []
+    for n in (256, 512, 1024, 2048, 4096):
+        for kind, build in builders.items():
+            reps = 2 if (n >= 2048 and "2d" in kind) else ctx["reps"] + 2
+            build(n)  # warm-up (Dr.Jit traces and compiles the 2-D builder once per N)
+            times = []
+            for _ in range(reps):
+                t = time.perf_counter()
+                build(n)
+                dr.sync_thread()
+                times.append(time.perf_counter() - t)
+            nbytes = tables.table_bytes("full2d" if "2d" in kind else "tf", n)
+            rows.append({"kind": kind, "N": n, "median_ms": 1e3 * statistics.median(times),
+                         "bytes": nbytes})
+    get = lambda k, n: next(r["median_ms"] for r in rows if r["kind"] == k and r["N"] == n)
+    checks = {"full2d 256^2 < 10 ms": get("full2d", 256) < 10, "full2d 1024^2 < 200 ms": get("full2d", 1024) < 200,
+              "1-D tables at 4096 < 1 ms": max(get("nosa (1-D integral functions)", 4096),
+                                               get("mean1d (1-D arithmetic mean)", 4096)) < 1}
+    return {"rows": rows, "checks": checks, "pass": all(checks.values())}
+
+
+def case_volpath(ctx):
+    """Mitsuba's volpath for the same transmittance image to 1 % relative RMSE."""
+    res = ctx["quality_res"]
+    tf = os.path.join(ROOT, "scenes", "tf", "ct_skin_bone.json")
+    sc = head_scene(tf, preint_int("preint", 1.0, emission=False), res)
+    spp0 = 64
+    t = time.perf_counter()
+    vp, se = references.volpath_image(sc, spp0, seed=7)
+    dr.sync_thread()
+    t_vp = time.perf_counter() - t
+    noise = float(np.sqrt(np.mean(se ** 2)) / np.sqrt(np.mean(vp ** 2)))
+    spp_1pc = spp0 * (noise / 0.01) ** 2
+    t_1pc = t_vp * spp_1pc / spp0
+    st = interleaved({"preint": lambda: mi.render(sc)}, ctx["reps"])["preint"]
+    return {"pixels": f"{res}x{res}", "volpath_spp_measured": spp0, "volpath_seconds_measured": t_vp,
+            "volpath_rel_noise_measured": noise, "volpath_spp_for_1pc": spp_1pc,
+            "volpath_seconds_for_1pc (extrapolated, noise ~ 1/sqrt(spp))": t_1pc,
+            "preint_seconds": st["median_s"], "preint_speedup": t_1pc / st["median_s"]}
+
+
+def case_ert(ctx):
+    """Early ray termination on an opaque TF."""
+    tmp = ctx["tmp"]
+    tf = write_tf(os.path.join(tmp, "opaque.json"), [0, 0.2, 0.3, 1], [[1, 0.8, 0.6]] * 4, [0, 0, 60, 80])
+    res = ctx["res"]
+    on = head_scene(tf, preint_int("preint", 1.0, ert_threshold=1e-3, empty_space_skipping=False), res)
+    off = head_scene(tf, preint_int("preint", 1.0, ert_threshold=0.0, empty_space_skipping=False), res)
+    st = interleaved({"ert_on": lambda: mi.render(on), "ert_off": lambda: mi.render(off)}, ctx["reps"])
+    diff = float(np.abs(render(on) - render(off)).max())
+    return {"pixels": f"{res}x{res}", "timings": st, "speedup": st["ert_off"]["median_s"] / st["ert_on"]["median_s"],
+            "max_abs_image_change": diff, "bound": "<= 1e-3 x the brightest radiance behind the cut"}
+
+
+def case_ess(ctx):
+    """Empty-space skipping on the CT head with a bone-only TF."""
+    tmp = ctx["tmp"]
+    tf = write_tf(os.path.join(tmp, "bone.json"), [0, 0.4, 0.5, 1], [[1, 0.95, 0.85]] * 4, [0, 0, 30, 40])
+    res = ctx["res"]
+    on = head_scene(tf, preint_int("preint", 1.0, empty_space_skipping=True), res)
+    off = head_scene(tf, preint_int("preint", 1.0, empty_space_skipping=False), res)
+    st = interleaved({"ess_on": lambda: mi.render(on), "ess_off": lambda: mi.render(off)}, ctx["reps"])
+    diff = float(np.abs(render(on) - render(off)).max())
+    speedup = st["ess_off"]["median_s"] / st["ess_on"]["median_s"]
+    return {"pixels": f"{res}x{res}", "macro_cell_voxels": 8, "timings": st, "speedup": speedup,
+            "max_abs_image_change": diff, "target": ">= 3x, image unchanged to 1e-4",
+            "pass": speedup >= 3 and diff <= 1e-4}
+
+
+def case_scaling(ctx):
+    """Frame time against pixels, step count and volume size (post and preint)."""
+    rows = []
+    vol128 = ctx["ml_paths"][128]
+    for mode in ("post", "preint"):
+        integ = lambda st: preint_int(mode, st, ert_threshold=0.0, empty_space_skipping=False)
+        for res in (128, 256, 512):
+            sc = make_scene(vol128, ctx["tf_smooth"], integ(1.0), res)
+            rows.append(dict(mode=mode, axis="pixels", x=res * res, **_t(sc, ctx)))
+        for st in (2.0, 1.0, 0.5, 0.25):
+            sc = make_scene(vol128, ctx["tf_smooth"], integ(st), 256)
+            rows.append(dict(mode=mode, axis="steps per ray", x=128 / st, **_t(sc, ctx)))
+        for n, path in sorted(ctx["ml_paths"].items()):
+            sc = make_scene(path, ctx["tf_smooth"], integ(1.0), 256)
+            rows.append(dict(mode=mode, axis="volume edge (voxels)", x=n, **_t(sc, ctx)))
+    return {"rows": rows}
+
+
+def _t(sc, ctx):
+    s = interleaved({"r": lambda: mi.render(sc)}, max(2, ctx["reps"] // 2))["r"]
+    return {"median_s": s["median_s"], "first_call_compile_s": s["first_call_compile_s"]}
+
+
+CASES = {"throughput": case_throughput, "vtk": case_vtk, "quality": case_quality, "tables": case_tables,
+         "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling}
+
+
+# -- report ---------------------------------------------------------------------------
+def plots(results):
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return []
+    made = []
+    if "quality" in results and "curves" in results["quality"]:
+        fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+        for mode, rows in results["quality"]["curves"].items():
+            ax[0].loglog([r["step"] for r in rows], [r["rel_rmse"] for r in rows], "o-", label=mode, ms=3)
+            ax[1].loglog([r["seconds"] for r in rows], [r["rel_rmse"] for r in rows], "o-", label=mode, ms=3)
+        ax[0].set_xlabel("step [voxels]"), ax[0].set_ylabel("relative RMSE vs fine-step reference")
+        ax[1].set_xlabel("frame time [s]"), ax[1].set_ylabel("relative RMSE")
+        ax[0].invert_xaxis()
+        ax[0].legend()
+        fig.suptitle("CT head, comb TF: error against step and against time")
+        fig.tight_layout()
+        fig.savefig(os.path.join(OUT, "quality.png"), dpi=110)
+        made.append("quality.png")
+    if "scaling" in results:
+        rows = results["scaling"]["rows"]
+        axes = ["pixels", "steps per ray", "volume edge (voxels)"]
+        fig, ax = plt.subplots(1, 3, figsize=(12, 3.6))
+        for a, name in zip(ax, axes):
+            for mode in ("post", "preint"):
+                sel = [r for r in rows if r["axis"] == name and r["mode"] == mode]
+                a.loglog([r["x"] for r in sel], [r["median_s"] for r in sel], "o-", label=mode)
+            a.set_xlabel(name), a.set_ylabel("frame time [s]"), a.legend()
+        fig.tight_layout()
+        fig.savefig(os.path.join(OUT, "scaling.png"), dpi=110)
+        made.append("scaling.png")
+    if "tables" in results:
+        rows = results["tables"]["rows"]
+        fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+        for kind in dict.fromkeys(r["kind"] for r in rows):
+            sel = [r for r in rows if r["kind"] == kind]
+            ax[0].loglog([r["N"] for r in sel], [r["median_ms"] for r in sel], "o-", label=kind)
+            ax[1].loglog([r["N"] for r in sel], [r["bytes"] / 2**20 for r in sel], "o-", label=kind)
+        ax[0].set_xlabel("N (entries per axis)"), ax[0].set_ylabel("build time [ms]"), ax[0].legend(fontsize=7)
+        ax[1].set_xlabel("N"), ax[1].set_ylabel("memory [MiB]")
+        fig.tight_layout()
+        fig.savefig(os.path.join(OUT, "tables.png"), dpi=110)
+        made.append("tables.png")
+    return made
+
+
+def summary(results, meta):
+    L = ["# Benchmarks", "",
+         f"Generated by `python scripts/bench.py` on {meta['machine']} ({meta['cores']} cores), "
+         f"{meta['date']}. Medians of interleaved runs after one warm-up; all ratios from this one run. "
+         "Do not edit by hand.", "", "| case | measured | target | holds |", "|---|---|---|---|"]
+    yes = lambda ok: "yes" if ok else "**no**"
+    if "throughput" in results:
+        r = results["throughput"]
+        t = r["timings"]
+        for m in ("post", "preint"):
+            L.append(f"| throughput, {m} ({r['volume']}, {r['pixels']}, 1 sample/voxel) | "
+                     f"{t['preint_' + m]['Msamples_per_s']:.0f} M samples/s vs baseline "
+                     f"{t['baseline_' + m]['Msamples_per_s']:.0f}: {r['throughput_ratio_vs_baseline'][m]:.2f}x | "
+                     f">= 0.7x | {yes(r['throughput_ratio_vs_baseline'][m] >= 0.7)} |")
+    if "vtk" in results:
+        r = results["vtk"]
+        if "skipped" in r:
+            L.append(f"| VTK fixed-point ray caster | skipped: {r['skipped']} | faster | - |")
+        else:
+            t = r["timings"]
+            L.append(f"| VTK {r['vtk_version']} vtkFixedPointVolumeRayCastMapper, same volume/view/sample distance | "
+                     f"VTK {t['vtk_fixed_point']['median_s'] * 1e3:.0f} ms, preint {t['preint']['median_s'] * 1e3:.0f} ms "
+                     f"per frame: {r['preint_speedup_over_vtk']:.2f}x | faster | {yes(r['pass'])} |")
+    if "quality" in results:
+        r = results["quality"]
+        if "samples_ratio" in r:
+            L.append(f"| equal quality (CT head, comb TF): post's samples / preint's at 1 voxel | "
+                     f"{r['samples_ratio']:.2f}x (post step {r['post_step']:.2f} voxels reaches "
+                     f"rel. RMSE {r['preint_at_1_voxel']['rel_rmse']:.4f}) | >= 2.5x | {yes(r['samples_ratio'] >= 2.5)} |")
+            L.append(f"| equal quality: time ratio | {r['time_ratio']:.2f}x | >= 1.8x | {yes(r['time_ratio'] >= 1.8)} |")
+        else:
+            L.append("| equal quality | post never reached preint's error over the steps tried | >= 2.5x | **no** |")
+    if "tables" in results:
+        r = results["tables"]
+        get = lambda k, n: next(x["median_ms"] for x in r["rows"] if x["kind"] == k and x["N"] == n)
+        L.append(f"| full 2-D table 256² | {get('full2d', 256):.1f} ms | < 10 ms | {yes(get('full2d', 256) < 10)} |")
+        L.append(f"| full 2-D table 1024² | {get('full2d', 1024):.0f} ms | < 200 ms | {yes(get('full2d', 1024) < 200)} |")
+        one = max(get("nosa (1-D integral functions)", 4096), get("mean1d (1-D arithmetic mean)", 4096))
+        L.append(f"| 1-D tables, N = 4096 | {one:.2f} ms | < 1 ms | {yes(one < 1)} |")
+        L.append(f"| full 2-D table 4096² (12 bit) | {get('full2d', 4096):.0f} ms, 256 MiB | fits the budget | - |")
+    if "volpath" in results:
+        r = results["volpath"]
+        L.append(f"| volpath, same transmittance image to 1 % rel. RMSE | "
+                 f"{r['volpath_seconds_for_1pc (extrapolated, noise ~ 1/sqrt(spp))']:.1f} s "
+                 f"({r['volpath_spp_for_1pc']:.0f} spp) vs preint {r['preint_seconds'] * 1e3:.0f} ms: "
+                 f"{r['preint_speedup']:.0f}x | report | - |")
+    if "ert" in results:
+        r = results["ert"]
+        L.append(f"| early ray termination, opaque TF | {r['speedup']:.2f}x, max change {r['max_abs_image_change']:.1e} "
+                 f"| measured effect | - |")
+    if "ess" in results:
+        r = results["ess"]
+        L.append(f"| empty-space skipping, CT head, bone-only TF | {r['speedup']:.2f}x, max change "
+                 f"{r['max_abs_image_change']:.1e} | >= 3x, <= 1e-4 | {yes(r['pass'])} |")
+    L += ["", "Plots: " + ", ".join(f"[{p}]({p})" for p in meta["plots"]) if meta["plots"] else "", "",
+          "Per-case JSON files beside this page hold every timing (all repetitions, first-call "
+          "compile time, kernel time)."]
+    with open(os.path.join(OUT, "README.md"), "w") as f:
+        f.write("\n".join(L) + "\n")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smaller volumes and images (a smoke run)")
+    ap.add_argument("--only", nargs="+", choices=list(CASES))
+    args = ap.parse_args(argv)
+    os.makedirs(OUT, exist_ok=True)
+    gen = os.path.join(ROOT, "scenes", "generated")
+    os.makedirs(gen, exist_ok=True)
+    sizes = (32, 64) if args.quick else (64, 128, 256)
+    ml_paths = {}
+    for n in sizes:
+        p = os.path.join(gen, f"ml{n}.npy")
+        if not os.path.isfile(p):
+            np.save(p, synthetic.marschner_lobb(n))
+        ml_paths[n] = p
+    tmp = tempfile.mkdtemp(prefix="preint-bench-")
+    ctx = {"ml_paths": ml_paths, "ml_n": sizes[-1], "ml_path": ml_paths[sizes[-1]],
+           "res": 128 if args.quick else 512, "quality_res": 48 if args.quick else 128,
+           "reps": 3 if args.quick else 5, "tmp": tmp,
+           "tf_smooth": write_tf(os.path.join(tmp, "smooth.json"), **SMOOTH)}
+    if args.quick:
+        ctx["ml_paths"][128] = ml_paths[sizes[-1]]
+    results = {}
+    for name in args.only or CASES:
+        log(f"[bench] {name} ...")
+        t = time.perf_counter()
+        results[name] = CASES[name](ctx)
+        results[name]["case_seconds"] = time.perf_counter() - t
+        with open(os.path.join(OUT, f"{name}.json"), "w") as f:
+            json.dump(results[name], f, indent=1)
+        log(f"[bench] {name}: {json.dumps({k: v for k, v in results[name].items() if k in ('pass', 'speedup', 'throughput_ratio_vs_baseline', 'preint_speedup_over_vtk', 'samples_ratio', 'time_ratio', 'checks', 'preint_speedup')})}")
+    if args.only:  # keep the other cases' last results in the summary
+        for name in CASES:
+            p = os.path.join(OUT, f"{name}.json")
+            if name not in results and os.path.isfile(p):
+                with open(p) as f:
+                    results[name] = json.load(f)
+    meta = {"machine": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+            "date": time.strftime("%Y-%m-%d"), "plots": plots(results)}
+    summary(results, meta)
+    log(f"[bench] wrote {OUT}/README.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
