@@ -30,6 +30,8 @@ import mitsuba as mi  # noqa: E402
 mi.set_variant("llvm_ad_rgb")
 import drjit as dr  # noqa: E402
 
+dr.set_flag(dr.JitFlag.KernelHistory, True)
+
 import preint  # noqa: E402,F401  (registers the plugins)
 from preint import metrics, references, synthetic, tables  # noqa: E402
 from preint.tf import TransferFunction  # noqa: E402
@@ -322,18 +324,27 @@ def case_ert(ctx):
 
 
 def case_ess(ctx):
-    """Empty-space skipping on the CT head with a bone-only TF."""
+    """Empty-space skipping on the CT head with a bone-only TF (and an all-empty TF: the
+    most skipping can give at this size), at two image sizes."""
     tmp = ctx["tmp"]
-    tf = write_tf(os.path.join(tmp, "bone.json"), [0, 0.4, 0.5, 1], [[1, 0.95, 0.85]] * 4, [0, 0, 30, 40])
-    res = ctx["res"]
-    on = head_scene(tf, preint_int("preint", 1.0, empty_space_skipping=True), res)
-    off = head_scene(tf, preint_int("preint", 1.0, empty_space_skipping=False), res)
-    st = interleaved({"ess_on": lambda: mi.render(on), "ess_off": lambda: mi.render(off)}, ctx["reps"])
-    diff = float(np.abs(render(on) - render(off)).max())
-    speedup = st["ess_off"]["median_s"] / st["ess_on"]["median_s"]
-    return {"pixels": f"{res}x{res}", "macro_cell_voxels": 8, "timings": st, "speedup": speedup,
-            "max_abs_image_change": diff, "target": ">= 3x, image unchanged to 1e-4",
-            "pass": speedup >= 3 and diff <= 1e-4}
+    bone = write_tf(os.path.join(tmp, "bone.json"), [0, 0.4, 0.5, 1], [[1, 0.95, 0.85]] * 4, [0, 0, 30, 40])
+    empty = write_tf(os.path.join(tmp, "empty.json"), [0, 1], [[1, 1, 1]] * 2, [0, 0])
+    out = {"macro_cell_voxels": 8, "target": ">= 3x, image unchanged to 1e-4", "runs": {}}
+    for label, tf in (("bone-only TF", bone), ("all-empty TF", empty)):
+        for res in (ctx["res"], 2 * ctx["res"]):
+            on = head_scene(tf, preint_int("preint", 1.0, empty_space_skipping=True), res)
+            off = head_scene(tf, preint_int("preint", 1.0, empty_space_skipping=False), res)
+            st = interleaved({"ess_on": lambda: mi.render(on), "ess_off": lambda: mi.render(off)}, ctx["reps"])
+            diff = float(np.abs(render(on) - render(off)).max())
+            out["runs"][f"{label}, {res}x{res}"] = {
+                "timings": st, "max_abs_image_change": diff,
+                "frame_speedup": st["ess_off"]["median_s"] / st["ess_on"]["median_s"],
+                "kernel_speedup": st["ess_off"]["kernel_median_s"] / max(st["ess_on"]["kernel_median_s"], 1e-9)}
+    main = out["runs"][f"bone-only TF, {ctx['res']}x{ctx['res']}"]
+    out["speedup"] = main["frame_speedup"]
+    out["max_abs_image_change"] = max(r["max_abs_image_change"] for r in out["runs"].values())
+    out["pass"] = out["speedup"] >= 3 and out["max_abs_image_change"] <= 1e-4
+    return out
 
 
 def case_scaling(ctx):
@@ -464,8 +475,12 @@ def summary(results, meta):
                  f"| measured effect | - |")
     if "ess" in results:
         r = results["ess"]
-        L.append(f"| empty-space skipping, CT head, bone-only TF | {r['speedup']:.2f}x, max change "
-                 f"{r['max_abs_image_change']:.1e} | >= 3x, <= 1e-4 | {yes(r['pass'])} |")
+        for label, run in r.get("runs", {}).items():
+            holds = yes(run["frame_speedup"] >= 3 and run["max_abs_image_change"] <= 1e-4) \
+                if label.startswith("bone") else "-"
+            L.append(f"| empty-space skipping, CT head, {label} | frame {run['frame_speedup']:.2f}x, "
+                     f"kernel {run['kernel_speedup']:.2f}x, max change {run['max_abs_image_change']:.1e} | "
+                     f"{'>= 3x, <= 1e-4' if label.startswith('bone') else 'upper bound'} | {holds} |")
     L += ["", "Plots: " + ", ".join(f"[{p}]({p})" for p in meta["plots"]) if meta["plots"] else "", "",
           "Per-case JSON files beside this page hold every timing (all repetitions, first-call "
           "compile time, kernel time)."]

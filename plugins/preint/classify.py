@@ -37,7 +37,7 @@ class Classifier:
         tf_tab = tables.get_table("tf", tf, n)
         self.tf_tex = _texture1d(tf_tab)
         # T(s) = int_0^s kappa: zero extinction over [s_lo, s_hi] iff T(s_hi) == T(s_lo)
-        self.T_tex = _texture1d(np.ascontiguousarray(tables.get_table("nosa", tf, n)[:, :1]))
+        self.T_table = tables.get_table("nosa", tf, n)[:, 0].astype(np.float64)
         if mode == "pre":
             # Classify the voxels first (through the same N-entry TF), then interpolate.
             grid = np.linspace(0.0, 1.0, self.n)
@@ -71,14 +71,16 @@ class Classifier:
         return v[0], mi.Color3f(v[1], v[2], v[3])
 
     def zero_extinction(self, s_lo, s_hi):
-        """True where kappa vanishes on all of [s_lo, s_hi] (empty-space skipping).
+        """True where kappa vanishes on all of [s_lo, s_hi] (numpy; empty-space skipping).
 
-        T is flat exactly where kappa is zero; the range is widened by one table bin so
-        that a degenerate range (s_lo = s_hi, a constant cell) still sees kappa there.
+        T is flat exactly where the N-entry kappa that every mode reads is zero; the range
+        is widened by one table bin so that a degenerate range (s_lo = s_hi, a constant
+        cell) still sees kappa there.
         """
+        grid = np.linspace(0.0, 1.0, self.n)
         bin_ = 1.0 / (self.n - 1)
-        T_lo = self.T_tex.eval(self._u(dr.maximum(s_lo - bin_, 0.0)))[0]
-        T_hi = self.T_tex.eval(self._u(dr.minimum(s_hi + bin_, 1.0)))[0]
+        T_lo = np.interp(np.maximum(s_lo - bin_, 0.0), grid, self.T_table)
+        T_hi = np.interp(np.minimum(s_hi + bin_, 1.0), grid, self.T_table)
         return T_hi <= T_lo
 
     # -- per segment ---------------------------------------------------------

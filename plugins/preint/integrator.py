@@ -15,10 +15,24 @@ def to_spectrum(C):
     return C if mi.is_rgb else mi.Spectrum(mi.luminance(C))
 
 
+def only_null_surfaces(scene):
+    """True when every shape is a non-emitting null interface (the usual volume scene):
+    then nothing but the environment lies behind the volume, and no ray is traced."""
+    return all(s.emitter() is None and s.bsdf() is not None
+               and mi.has_flag(s.bsdf().flags(), mi.BSDFFlags.Null) for s in scene.shapes())
+
+
 @dr.syntax
 def background(scene, ray, active):
     """Radiance of the first emitter seen along the ray past null surfaces (the
     volume's bounding cube): an emitting surface behind, or the environment."""
+    if dr.hint(only_null_surfaces(scene), mode="scalar"):
+        env = scene.environment()
+        if dr.hint(env is None, mode="scalar"):
+            return mi.Spectrum(0.0)
+        si = dr.zeros(mi.SurfaceInteraction3f)
+        si.wi = -ray.d
+        return dr.select(active, env.eval(si, active), 0.0)
     ray = mi.Ray3f(ray)
     si = scene.ray_intersect(ray, active)
     k = mi.UInt32(0)
@@ -160,9 +174,13 @@ class PreintIntegrator(mi.SamplingIntegrator):
         if self._classifier is None or self._classifier[0] != key:
             self._classifier = (key, Classifier(self.mode, medium, self.table_size, d,
                                                 self.max_table_bytes))
-        grid_key = (id(medium), self.macro_cell)
-        if self.skipping and (self.grid is None or self._grid_key != grid_key):
-            self.grid, self._grid_key = MacroGrid(medium.data, self.macro_cell), grid_key
+        if self.skipping:
+            grid_key = (id(medium), self.macro_cell)
+            if self.grid is None or self._grid_key != grid_key:
+                self.grid, self._grid_key, self._flags_key = MacroGrid(medium.data, self.macro_cell), grid_key, None
+            if self._flags_key != key:   # the TF or table changed: re-derive the empty cells
+                self.grid.classify(self._classifier[1].zero_extinction)
+                self._flags_key = key
         return self._classifier[1]
 
     # -- per ray -------------------------------------------------------------
@@ -214,10 +232,10 @@ class PreintIntegrator(mi.SamplingIntegrator):
             i_next = i + 1
             skip = mi.Bool(False)
             if dr.hint(grid is not None, mode="scalar"):
-                s_lo, s_hi, cell = grid.cell_range(o + t * w)
+                empty, cell = grid.cell(o + t * w)
                 t_exit = grid.exit_distance(cell, o, w)
                 i_skip = mi.UInt32(dr.maximum(dr.floor((t_exit - t0) / d - u + 1.0), 0.0))
-                skip = cls.zero_extinction(s_lo, s_hi) & (i_skip > i)
+                skip = empty & (i_skip > i)
                 t_next = dr.select(skip, lam(i_skip), t_next)
                 i_next = dr.select(skip, i_skip, i_next)
             s_b = cls.fetch(o + t_next * w)

@@ -2,9 +2,10 @@
 
 Each macro cell of ``B`` voxels per axis stores the min and max of the scalar over every
 voxel that the trilinear interpolant inside the cell can reach (the cell's voxels
-dilated by one), so s(x) anywhere in the cell lies in [min, max].  Whether a cell is
-empty is not stored: the integrator asks the TF's integral function,
-T(max) - T(min) == 0 (kappa >= 0), so the grid follows TF edits without a rebuild.
+dilated by one), so s(x) anywhere in the cell lies in [min, max].  Which cells are
+empty is derived per TF from the integral function, T(max) == T(min) (kappa >= 0):
+one lookup per cell when the classifier changes, so the grid follows TF edits without
+a rebuild, and the marcher reads one flag per step.
 """
 import drjit as dr
 import mitsuba as mi
@@ -37,14 +38,19 @@ class MacroGrid:
         # Cell extent in unit-cube coordinates: block voxels of size 1 / n
         nz, ny, nx = data.shape
         self.cell_size = [float(block / n) for n in (nx, ny, nz)]
-        self.lo, self.hi = mi.Float(lo.ravel()), mi.Float(hi.ravel())
+        self.lo, self.hi = lo.ravel(), hi.ravel()
+        self.empty = None
 
-    def cell_range(self, q):
-        """(s_min, s_max, cell index) of the macro cell holding unit-cube point q."""
+    def classify(self, zero_extinction):
+        """Flag the empty cells for a TF: ``zero_extinction(lo, hi)`` on numpy arrays."""
+        self.empty = mi.Bool(zero_extinction(self.lo, self.hi))
+
+    def cell(self, q):
+        """(empty flag, cell index) of the macro cell holding unit-cube point q."""
         size = mi.Vector3f(*self.cell_size)
         c = dr.clip(mi.Vector3i(dr.floor(q / size)), 0, mi.Vector3i(*(n - 1 for n in self.cells)))
         idx = mi.UInt32((c.z * self.cells[1] + c.y) * self.cells[0] + c.x)
-        return dr.gather(mi.Float, self.lo, idx), dr.gather(mi.Float, self.hi, idx), c
+        return dr.gather(mi.Bool, self.empty, idx), c
 
     def exit_distance(self, c, o, w):
         """Ray parameter t where o + t w leaves macro cell c (the next DDA boundary)."""

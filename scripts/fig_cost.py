@@ -1,0 +1,70 @@
+"""Figure 6: the cost of quality, per mode, at equal error.
+
+Reads the benchmark's equal-quality case (results/bench/quality.json, written by
+scripts/bench.py: the CT head with the comb TF) and tabulates, for each mode, the step,
+frame time and samples per second at which it reaches fixed errors (log-log
+interpolation of its measured error-vs-step curve).  Writes results/fig_cost/.
+"""
+import json
+import os
+import sys
+
+import numpy as np
+
+import figlib as F
+
+LEVELS = (0.05, 0.02, 0.01)
+
+
+def at_error(rows, target):
+    for a, b in zip(rows, rows[1:]):
+        if a["rel_rmse"] >= target >= b["rel_rmse"]:
+            f = np.log(a["rel_rmse"] / target) / np.log(a["rel_rmse"] / b["rel_rmse"])
+            lerp = lambda key: float(np.exp(np.log(a[key]) + f * np.log(b[key] / a[key])))
+            return lerp("step"), lerp("seconds")
+    return None, None
+
+
+def main():
+    out = F.out_dir("cost")
+    src = os.path.join(F.RESULTS, "bench", "quality.json")
+    if not os.path.isfile(src):
+        F.log("[fig_cost] run scripts/bench.py first (it writes results/bench/quality.json)")
+        return 1
+    with open(src) as f:
+        q = json.load(f)
+    res = int(q["pixels"].split("x")[0])
+    table = []
+    for mode, rows in q["curves"].items():
+        for level in LEVELS:
+            step, secs = at_error(rows, level)
+            table.append({"mode": mode, "rel_rmse": level, "step_voxels": step, "seconds": secs})
+    lines = ["| mode | " + " | ".join(f"time at {lv:.0%} [ms] (step)" for lv in LEVELS) + " |",
+             "|---|" + "---|" * len(LEVELS)]
+    for mode in q["curves"]:
+        cells = []
+        for level in LEVELS:
+            r = next(x for x in table if x["mode"] == mode and x["rel_rmse"] == level)
+            cells.append("not reached" if r["seconds"] is None else f"{1e3 * r['seconds']:.0f} ({r['step_voxels']:.2f})")
+        lines.append(f"| {mode} | " + " | ".join(cells) + " |")
+    md = "\n".join([f"Cost of quality on the {q['scene']}, {res}² pixels (from results/bench/quality.json):", ""]
+                   + lines) + "\n"
+    with open(f"{out}/table.md", "w") as f:
+        f.write(md)
+    fig, ax = F.plt.subplots(figsize=(6, 4))
+    for mode, rows in q["curves"].items():
+        ax.loglog([r["seconds"] for r in rows], [r["rel_rmse"] for r in rows], "o-", ms=3, label=mode)
+    for lv in LEVELS:
+        ax.axhline(lv, color="grey", lw=0.5)
+    ax.set_xlabel("frame time [s]"), ax.set_ylabel("relative RMSE vs fine-step reference")
+    ax.set_title("error against time, CT head, comb TF", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(f"{out}/figure.png", dpi=110)
+    F.save_json(table, f"{out}/numbers.json")
+    F.log(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,121 @@
+"""Shared pieces of the figure scripts: scenes viewed along an axis, references, errors."""
+import json
+import os
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
+RESULTS = os.path.join(ROOT, "results")
+
+import mitsuba as mi  # noqa: E402
+
+mi.set_variant("llvm_ad_rgb")
+import preint  # noqa: E402,F401  (registers the plugins)
+from preint import metrics, references, synthetic  # noqa: E402
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402,F401
+
+T4 = mi.ScalarTransform4f
+UNIT_CUBE = T4().translate([0.5, 0.5, 0.5]) @ T4().scale(0.5)
+TF_DIR = os.path.join(ROOT, "scenes", "tf")
+SMOOTH = dict(points=[0, 0.3, 0.45, 0.6, 0.8, 1.0],
+              color=[[0, 0, 0], [0.9, 0.3, 0.1], [1, 0.8, 0.2], [0.2, 0.6, 1], [1, 1, 1], [1, 1, 1]],
+              extinction=[0, 2, 8, 3, 12, 12])
+
+
+def out_dir(name):
+    d = os.path.join(RESULTS, f"fig_{name}")
+    os.makedirs(d, exist_ok=True)
+    return d
+
+
+def log(msg):
+    print(msg, flush=True)
+
+
+def write_tf(path, points, color, extinction):
+    with open(path, "w") as f:
+        json.dump({"points": points, "color": color, "extinction": extinction}, f)
+    return path
+
+
+def volume(name):
+    """Path of a volume: 'headsq' (real CT, read from ../shared/data) or generated ones."""
+    if name == "headsq":
+        return os.path.join(SHARED, "headsq.nrrd"), {"bits": 12}, (1.0, 1.0, 93 * 1.5 / (64 * 3.2))
+    gen = os.path.join(ROOT, "scenes", "generated")
+    os.makedirs(gen, exist_ok=True)
+    n = {"ml64": 64, "ml41": 41}[name]
+    path = os.path.join(gen, f"{name}.npy")
+    if not os.path.isfile(path):
+        np.save(path, synthetic.marschner_lobb(n))
+    return path, {}, (1.0, 1.0, 1.0)
+
+
+def axis_scene(vol_name, tf, integrator, res, view="y", bg=0.05):
+    """An orthographic view along one axis of the box: ray samples form planar slices.
+    'y' looks at the face of the CT head (from -y), 'z' down the z axis."""
+    path, medium, box = volume(vol_name)
+    bx, by, bz = box
+    if view == "y":
+        cam = T4().look_at(origin=[bx / 2, -2.0, bz / 2], target=[bx / 2, by / 2, bz / 2], up=[0, 0, -1]) \
+            @ T4().scale([bx / 2 * 1.02, bz / 2 * 1.02, 1])
+        depth = by
+    else:
+        cam = T4().look_at(origin=[bx / 2, by / 2, 3.0], target=[bx / 2, by / 2, 0], up=[0, 1, 0]) \
+            @ T4().scale([bx / 2 * 1.02, by / 2 * 1.02, 1])
+        depth = bz
+    w, h = (res, int(round(res * bz / bx))) if view == "y" else (res, res)
+    sensor = {"type": "orthographic", "to_world": cam,
+              "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
+              "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}}}
+    med = {"type": "tfmedium", "filename": path, "transfer_function": tf}
+    med.update(medium)
+    sc = mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor,
+                       "env": {"type": "constant", "radiance": {"type": "rgb", "value": [bg] * 3}},
+                       "cube": {"type": "cube", "to_world": T4().scale(list(box)) @ UNIT_CUBE,
+                                "bsdf": {"type": "null"}, "interior": med}})
+    return sc, depth
+
+
+def voxel_size(sc):
+    m = next(s.interior_medium() for s in sc.shapes() if getattr(s.interior_medium(), "is_tfmedium", False))
+    return m.voxel_size
+
+
+def step_for_slices(vol_name, tf, view, slices):
+    """step_size (in voxel lengths) that puts ``slices`` samples across the depth."""
+    sc, depth = axis_scene(vol_name, tf, {"type": "preint"}, 8, view)
+    return depth / slices / voxel_size(sc)
+
+
+def render(vol_name, tf, mode, step, res, view="y", **kw):
+    integ = {"type": "preint", "classification": mode, "step_size": float(step), **kw}
+    sc, _ = axis_scene(vol_name, tf, integ, res, view)
+    t = time.perf_counter()
+    img = np.array(mi.render(sc), dtype=np.float64)
+    return img, time.perf_counter() - t
+
+
+def reference(vol_name, tf, res, view="y"):
+    sc, _ = axis_scene(vol_name, tf, {"type": "preint"}, res, view)
+    return references.fine_step_image(sc)
+
+
+def errors(img, ref):
+    m = metrics.compare(img, ref)
+    return m
+
+
+def to_display(img):
+    return np.clip(metrics.srgb(img), 0, 1)
+
+
+def save_json(obj, path):
+    with open(path, "w") as f:
+        json.dump(obj, f, indent=1)
