@@ -111,7 +111,8 @@ def preint_int(mode, step=1.0, **kw):
 
 
 def medium_of(sc):
-    return next(s.interior_medium() for s in sc.shapes() if getattr(s.interior_medium(), "is_tfmedium", False))
+    from preint.integrator import find_tfmedium
+    return find_tfmedium(sc, "bench")
 
 
 HEAD_BOX = (1.0, 1.0, 93 * 1.5 / (64 * 3.2))
@@ -486,13 +487,21 @@ def summary(results, meta):
           "compile time, kernel time)."]
     with open(os.path.join(OUT, "README.md"), "w") as f:
         f.write("\n".join(L) + "\n")
+    import readme_block
+    table = [line for line in L if line.startswith("|")]
+    readme_block.update("bench", "\n".join(
+        [f"Measured by `python scripts/bench.py` ({meta['date']}, {meta['cores']} cores; details and "
+         "plots in [results/bench/](results/bench/README.md)):", ""] + table))
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller volumes and images (a smoke run)")
     ap.add_argument("--only", nargs="+", choices=list(CASES))
+    ap.add_argument("--report", action="store_true", help="only rebuild the summary from the JSON files")
     args = ap.parse_args(argv)
+    if args.report:
+        args.only = []
     os.makedirs(OUT, exist_ok=True)
     gen = os.path.join(ROOT, "scenes", "generated")
     os.makedirs(gen, exist_ok=True)
@@ -511,7 +520,7 @@ def main(argv=None):
     if args.quick:
         ctx["ml_paths"][128] = ml_paths[sizes[-1]]
     results = {}
-    for name in args.only or CASES:
+    for name in (args.only if args.only is not None else CASES):
         log(f"[bench] {name} ...")
         t = time.perf_counter()
         results[name] = CASES[name](ctx)
@@ -519,7 +528,7 @@ def main(argv=None):
         with open(os.path.join(OUT, f"{name}.json"), "w") as f:
             json.dump(results[name], f, indent=1)
         log(f"[bench] {name}: {json.dumps({k: v for k, v in results[name].items() if k in ('pass', 'speedup', 'throughput_ratio_vs_baseline', 'preint_speedup_over_vtk', 'samples_ratio', 'time_ratio', 'checks', 'preint_speedup')})}")
-    if args.only:  # keep the other cases' last results in the summary
+    if args.only is not None:  # keep the other cases' last results in the summary
         for name in CASES:
             p = os.path.join(OUT, f"{name}.json")
             if name not in results and os.path.isfile(p):

@@ -38,7 +38,8 @@ def main(res=128):
             img, _ = F.render(vol, tf, mode, F.step_for_slices(vol, tf, view, slices), res, view, table_size=1024)
             m = F.errors(img, ref)
             axes[r, c].imshow(F.to_display(img))
-            axes[r, c].set_title(f"{tf_label}\n{mode}, {slices} slices: rel. RMSE {m['rel_rmse']:.3f}", fontsize=8)
+            axes[r, c].set_title(f"{tf_label}\n{mode}, {slices} slices: PSNR {m['psnr']:.1f} dB, "
+                                 f"ꟻLIP {m['flip']:.4f}", fontsize=7)
             axes[r, c].set_axis_off()
         for mode in ("post", "preint"):
             rows = []

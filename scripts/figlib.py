@@ -84,8 +84,12 @@ def axis_scene(vol_name, tf, integrator, res, view="y", bg=0.05):
 
 
 def voxel_size(sc):
-    m = next(s.interior_medium() for s in sc.shapes() if getattr(s.interior_medium(), "is_tfmedium", False))
-    return m.voxel_size
+    return medium_of(sc).voxel_size
+
+
+def medium_of(sc):
+    from preint.integrator import find_tfmedium
+    return find_tfmedium(sc, "figure")
 
 
 def step_for_slices(vol_name, tf, view, slices):

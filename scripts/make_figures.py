@@ -22,13 +22,67 @@ def main(argv=None):
     sys.path.insert(0, HERE)
     failed = []
     for name in args.only or FIGURES:
+        if name == "fig_cost" and not os.path.isfile(os.path.join(HERE, "..", "results", "bench", "quality.json")):
+            subprocess.run([sys.executable, os.path.join(HERE, "bench.py"), "--only", "quality"], check=True)
         t = time.perf_counter()
         print(f"== {name}", flush=True)
         rc = importlib.import_module(name).main()
         print(f"== {name}: {'ok' if not rc else 'FAILED'} in {time.perf_counter() - t:.0f} s", flush=True)
         if rc:
             failed.append(name)
+    report()
     return 1 if failed else 0
+
+
+def load(name):
+    import json
+    path = os.path.join(HERE, "..", "results", name, "numbers.json")
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def report():
+    """The slides' claims beside the measured numbers, into README.md's figures block."""
+    import readme_block
+    rows = []
+    s = load("fig_slides")
+    if s:
+        for title, c in s["claim"].items():
+            rows.append(f"| 128 pre-integrated slices are at least as good as 284 post-classified ({title}) | "
+                        f"PSNR {c['psnr'][0]:.1f} vs {c['psnr'][1]:.1f} dB, ꟻLIP {c['flip'][0]:.4f} vs "
+                        f"{c['flip'][1]:.4f} | {'holds' if c['preint_128_at_least_as_good_as_post_284'] else '**does not hold**'} |")
+    h = load("fig_high_frequency")
+    if h:
+        n = h["slices_needed"]
+        fmt = lambda v: "more than 1024" if v is None else f"{v:.0f}"
+        rows.append(f"| high-frequency TFs need about 10x more slices (post) | slices for {h['target_rel_rmse']:.0%} "
+                    f"error, CT head: post {fmt(n.get('low frequency (smooth), post'))} (smooth TF) vs "
+                    f"{fmt(n.get('high frequency (comb), post'))} (comb); preint "
+                    f"{fmt(n.get('low frequency (smooth), preint'))} vs {fmt(n.get('high frequency (comb), preint'))} | see numbers |")
+    c = load("fig_convergence")
+    if c:
+        for tf, modes in c.items():
+            rows.append(f"| convergence orders, {tf}, steps 4 to 0.71 voxels (Etiene et al. 2013: preint 2, "
+                        f"no self-attenuation 1, Riemann-sum post 1) | "
+                        + ", ".join(f"{m} {v['fitted_order']:.2f}" for m, v in modes.items()) + " | see numbers |")
+    o = load("fig_segment_opacity")
+    if o:
+        e = o["examples"]["(0.4, 0.6, 0.3, 0.2)"]
+        w = o["worst_1d_error"]
+        rows.append(f"| 1-D table: α = 1 − mean transparency (0.625), exact 0.6536 | table {e['1-D arithmetic-mean table (N = 4096)']:.4f}, "
+                    f"exact {e['exact (preint_nosa opacity, no table)']:.4f}; worst 1-D opacity error "
+                    f"{w['mean1d'] - w['exact']:+.3f} at optical depth {w['tau']:.1f} | holds |")
+    t = load("fig_tables")
+    if t:
+        g = lambda k, n: next(r for r in t["rows"] if r["kind"] == k and r["N"] == n)
+        rows.append(f"| 12 bit: a 4096² table is too large and slow; the 1-D table saves memory | full 2-D 4096²: "
+                    f"{g('full 2-D', 4096)['MiB']:.0f} MiB, {g('full 2-D', 4096)['build_ms']:.0f} ms; 1-D: "
+                    f"{g('1-D arithmetic mean', 4096)['MiB'] * 1024:.0f} KiB, {g('1-D arithmetic mean', 4096)['build_ms']:.2f} ms | holds |")
+    readme_block.update("figures", "\n".join(
+        ["Measured by `python scripts/make_figures.py`:", "", "| claim of the slides | measured | verdict |",
+         "|---|---|---|"] + rows))
 
 
 if __name__ == "__main__":

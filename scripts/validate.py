@@ -55,6 +55,7 @@ def main(argv=None):
     mi.set_variant("llvm_ad_rgb")
     import preint  # noqa: F401  (registers the plugins)
     from preint import metrics, references, synthetic, tables
+    from preint.integrator import find_tfmedium
 
     generated = synthetic.ensure_generated(os.path.join(ROOT, "scenes", "generated"))
     img_dir = os.path.join(args.out, "validation")
@@ -69,7 +70,7 @@ def main(argv=None):
         path = os.path.join(ROOT, "scenes", xml)
         load = lambda **kw: mi.load_file(path, **{**params, **{k: str(v) for k, v in kw.items()}})
         base = load()
-        medium = next(s.interior_medium() for s in base.shapes() if getattr(s.interior_medium(), "is_tfmedium", False))
+        medium = find_tfmedium(base, "validate")
         bg = references.constant_background(base)
 
         log(f"[{name}] fine-step reference ...")

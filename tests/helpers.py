@@ -72,11 +72,8 @@ def render(sc, spp=None):
 
 
 def medium_of(sc):
-    for s in sc.shapes():
-        m = s.interior_medium()
-        if getattr(m, "is_tfmedium", False):
-            return m
-    raise LookupError("no tfmedium")
+    from preint.integrator import find_tfmedium
+    return find_tfmedium(sc, "test")
 
 
 def reference_image(sc, h_voxels=1 / 64, field="scalar", tf_table=None):

@@ -102,14 +102,6 @@ def camera_rays(scene):
     return as_rows(ray.o), as_rows(ray.d), (H, W)
 
 
-def _tfmedium(scene):
-    for shape in scene.shapes():
-        m = shape.interior_medium()
-        if getattr(m, "is_tfmedium", False):
-            return m
-    raise ValueError("the scene has no tfmedium")
-
-
 def constant_background(scene):
     """RGB radiance of the scene's constant environment (0 without one)."""
     import mitsuba as mi
@@ -133,7 +125,8 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-
     ``h_min``.  Returns a ``FineStep``: image, transmittance, the step used (voxels) and
     the relative change of the last halving (an estimate of the remaining error).
     """
-    m = _tfmedium(scene)
+    from .integrator import find_tfmedium
+    m = find_tfmedium(scene, "fine-step reference")
     o, d, (H, W) = camera_rays(scene)
     bg = constant_background(scene)
     to_local = np.array(m.to_local.matrix, dtype=np.float64)

@@ -1,0 +1,27 @@
+"""The validation script on a tiny configuration: its references agree, its table is whole."""
+import json
+import os
+import subprocess
+import sys
+
+from conftest import ROOT
+
+
+def test_validate_script_small(tmp_path):
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "validate.py"), "--res", "12", "--spp", "256",
+                        "--steps", "1", "0.25", "--scenes", "marschner_lobb", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "[marschner_lobb] preint" in r.stdout          # progress is shown
+    with open(tmp_path / "validation" / "validation.json") as f:
+        rep = json.load(f)["scenes"]["marschner_lobb"]
+    # the references agree within (a few times) their own noise
+    assert rep["fine_vs_dtemission"] < 3 * rep["noise_dtemission"] + 1e-3
+    assert rep["fine_T_vs_volpath"] < 3 * rep["noise_volpath"] + 1e-3
+    rows = {(x["mode"], x["step"]): x for x in rep["rows"]}
+    assert len(rows) == 10
+    # finer steps are closer to the fine-step reference, for every mode
+    for mode in ("post", "pre", "preint", "preint_nosa", "preint_1d"):
+        assert rows[(mode, 0.25)]["vs_fine"]["rel_rmse"] < rows[(mode, 1.0)]["vs_fine"]["rel_rmse"]
+    md = (tmp_path / "validation.md").read_text()
+    assert md.count("| preint |") == 2 and "references agree" in md
