@@ -42,6 +42,8 @@ def main(res=48):
             data[label][mode] = {"steps": STEPS, "rel_rmse": errs, "fitted_order": slope,
                                  "fit_steps": STEPS[FIT]}
             ax.loglog(STEPS, errs, "o-", ms=3, label=f"{mode}: order {slope:.2f}")
+        ax.set_xticks(STEPS[::2], [f"{s:g}" for s in STEPS[::2]])
+        ax.minorticks_off()
         ax.set_xlabel("step [voxels]")
         ax.set_ylabel("relative RMSE vs fine-step reference")
         ax.set_title(f"Marschner-Lobb 41³, {label}")

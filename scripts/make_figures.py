@@ -57,16 +57,23 @@ def report():
     if h:
         n = h["slices_needed"]
         fmt = lambda v: "more than 1024" if v is None else f"{v:.0f}"
-        rows.append(f"| high-frequency TFs need about 10x more slices (post) | slices for {h['target_rel_rmse']:.0%} "
-                    f"error, CT head: post {fmt(n.get('low frequency (smooth), post'))} (smooth TF) vs "
-                    f"{fmt(n.get('high frequency (comb), post'))} (comb); preint "
-                    f"{fmt(n.get('low frequency (smooth), preint'))} vs {fmt(n.get('high frequency (comb), preint'))} | see numbers |")
+        ps, pc = n.get("low frequency (smooth), post"), n.get("high frequency (comb), post")
+        qs, qc = n.get("low frequency (smooth), preint"), n.get("high frequency (comb), preint")
+        ratio = lambda a, b: f"{b / a:.1f}x" if a and b else "n/a"
+        verdict = (f"post needs {ratio(ps, pc)} more slices for the comb (slides: 10x), "
+                   f"pre-integration {ratio(qs, qc)}")
+        rows.append(f"| high-frequency TFs need about 10x more slices; pre-integration removes most of that | "
+                    f"slices for {h['target_rel_rmse']:.0%} error on the CT head: post {fmt(ps)} (smooth TF) vs "
+                    f"{fmt(pc)} (comb); preint {fmt(qs)} vs {fmt(qc)} | {verdict} |")
     c = load("fig_convergence")
     if c:
         for tf, modes in c.items():
+            pi, ns = modes["preint"]["fitted_order"], modes["preint_nosa"]["fitted_order"]
+            verdict = ("holds" if abs(pi - 2) < 0.3 and abs(ns - 1) < 0.3 else "differs") + \
+                f" (preint {pi:.2f}, no self-attenuation {ns:.2f})"
             rows.append(f"| convergence orders, {tf}, steps 4 to 0.71 voxels (Etiene et al. 2013: preint 2, "
                         f"no self-attenuation 1, Riemann-sum post 1) | "
-                        + ", ".join(f"{m} {v['fitted_order']:.2f}" for m, v in modes.items()) + " | see numbers |")
+                        + ", ".join(f"{m} {v['fitted_order']:.2f}" for m, v in modes.items()) + f" | {verdict} |")
     o = load("fig_segment_opacity")
     if o:
         e = o["examples"]["(0.4, 0.6, 0.3, 0.2)"]
@@ -80,6 +87,16 @@ def report():
         rows.append(f"| 12 bit: a 4096² table is too large and slow; the 1-D table saves memory | full 2-D 4096²: "
                     f"{g('full 2-D', 4096)['MiB']:.0f} MiB, {g('full 2-D', 4096)['build_ms']:.0f} ms; 1-D: "
                     f"{g('1-D arithmetic mean', 4096)['MiB'] * 1024:.0f} KiB, {g('1-D arithmetic mean', 4096)['build_ms']:.2f} ms | holds |")
+    import json
+    qpath = os.path.join(HERE, "..", "results", "bench", "quality.json")
+    if os.path.isfile(qpath):
+        with open(qpath) as f:
+            q = json.load(f)
+        if "samples_ratio" in q:
+            rows.append(f"| pre-integration allows a larger sampling interval: 128 pre-integrated ≈ 284 post (2.2x) | "
+                        f"CT head, comb TF: post needs {q['samples_ratio']:.2f}x the samples and {q['time_ratio']:.2f}x "
+                        f"the time of preint at one sample per voxel (scripts/bench.py) | "
+                        f"{'holds' if q['samples_ratio'] >= 2.0 else 'differs'} (the issue's target is 2.5x) |")
     readme_block.update("figures", "\n".join(
         ["Measured by `python scripts/make_figures.py`:", "", "| claim of the slides | measured | verdict |",
          "|---|---|---|"] + rows))
