@@ -83,3 +83,20 @@ def test_early_ray_termination_bounds_the_error(tmp_path):
     np.testing.assert_allclose(exact[4, 4], full, rtol=1e-4)
     diff = np.abs(ert - exact).max()
     assert 0 < diff <= 0.05 * max(COLOR.max(), BG)  # stopped early; bias below T_stop * radiance
+
+
+def test_emitting_surface_behind_the_volume(files):
+    """With an area light behind the volume instead of an environment, the background
+    is that light, seen through the null cube: c (1 - e^{-kL}) + e^{-kL} L_e."""
+    import mitsuba as mi
+    vol, tf, _ = files
+    sc = mi.load_dict({
+        "type": "scene", "integrator": preint_integrator("post", 0.5, ert_threshold=0.0),
+        "sensor": ortho_z(4),
+        "light": {"type": "rectangle", "to_world": T().translate([0.5, 0.5, -1.0]) @ T().scale(2.0),
+                  "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [2.0, 2.0, 2.0]}}},
+        "cube": {"type": "cube", "to_world": UNIT_CUBE, "bsdf": {"type": "null"},
+                 "interior": {"type": "tfmedium", "filename": str(vol), "transfer_function": str(tf)}}})
+    img = render(sc)
+    expected = COLOR * (1 - np.exp(-KAPPA)) + np.exp(-KAPPA) * 2.0
+    np.testing.assert_allclose(img, np.broadcast_to(expected, img.shape), rtol=5e-3)
