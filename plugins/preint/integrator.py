@@ -226,14 +226,15 @@ class PreintIntegrator(mi.SamplingIntegrator):
             T = dr.select(active, 1.0 - alpha_0, T)
             t, s_f, i = t_b, s_b, mi.UInt32(1)
         lam = lambda k: t0 + (mi.Float(k) + u - 1.0) * d      # no drift from t += d
+        if dr.hint(grid is not None, mode="scalar"):
+            ray_g = grid.ray(o, w)
         marching = active & (lam(i + 1) <= t1) & (T >= ert)
         while dr.hint(marching, label="preint_march"):
             t_next = lam(i + 1)
             i_next = i + 1
             skip = mi.Bool(False)
             if dr.hint(grid is not None, mode="scalar"):
-                empty, cell = grid.cell(o + t * w)
-                t_exit = grid.exit_distance(cell, o, w)
+                empty, t_exit = grid.cell(ray_g, t)
                 i_skip = mi.UInt32(dr.maximum(dr.floor((t_exit - t0) / d - u + 1.0), 0.0))
                 skip = empty & (i_skip > i)
                 t_next = dr.select(skip, lam(i_skip), t_next)

@@ -45,18 +45,20 @@ class MacroGrid:
         """Flag the empty cells for a TF: ``zero_extinction(lo, hi)`` on numpy arrays."""
         self.empty = mi.Bool(zero_extinction(self.lo, self.hi))
 
-    def cell(self, q):
-        """(empty flag, cell index) of the macro cell holding unit-cube point q."""
-        size = mi.Vector3f(*self.cell_size)
-        c = dr.clip(mi.Vector3i(dr.floor(q / size)), 0, mi.Vector3i(*(n - 1 for n in self.cells)))
-        idx = mi.UInt32((c.z * self.cells[1] + c.y) * self.cells[0] + c.x)
-        return dr.gather(mi.Bool, self.empty, idx), c
+    def ray(self, o, w):
+        """The ray o + t w in cell coordinates, with what each DDA step reuses."""
+        inv_size = mi.Vector3f(*(1.0 / s for s in self.cell_size))
+        og, wg = o * inv_size, w * inv_size
+        parallel = wg == 0.0
+        inv_wg = dr.rcp(dr.select(parallel, 1.0, wg))
+        ahead = dr.select(wg > 0.0, 1.0, 0.0)      # the boundary the ray leaves a cell by
+        return og, wg, inv_wg, ahead, parallel
 
-    def exit_distance(self, c, o, w):
-        """Ray parameter t where o + t w leaves macro cell c (the next DDA boundary)."""
-        size = mi.Vector3f(*self.cell_size)
-        lo = mi.Vector3f(c) * size
-        hi = lo + size
-        inv = dr.rcp(w)
-        t_far = dr.select(w > 0, (hi - o) * inv, dr.select(w < 0, (lo - o) * inv, dr.inf))
-        return dr.minimum(dr.minimum(t_far.x, t_far.y), t_far.z)
+    def cell(self, ray_g, t):
+        """(empty flag, t where the ray leaves it) of the macro cell holding the point at t."""
+        og, wg, inv_wg, ahead, parallel = ray_g
+        c = dr.clip(dr.floor(og + t * wg), 0.0, mi.Vector3f(*(n - 1 for n in self.cells)))
+        ci = mi.Vector3u(c)
+        idx = (ci.z * self.cells[1] + ci.y) * self.cells[0] + ci.x
+        t_far = dr.select(parallel, dr.inf, (c + ahead - og) * inv_wg)
+        return dr.gather(mi.Bool, self.empty, idx), dr.minimum(dr.minimum(t_far.x, t_far.y), t_far.z)
