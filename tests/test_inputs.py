@@ -151,3 +151,15 @@ def test_twelve_bit_tables_on_the_ct_head(tmp_path, mode):
                medium={"bits": 12}, box=(1, 1, 93 * 1.5 / 204.8))
     ref, _ = reference_image(sc, 1 / 32)
     assert rel_rmse(render(sc), ref) < 0.01
+
+
+def test_float_data_outside_unit_range_is_clipped_with_a_warning(tmp_path, capfd):
+    tf = write_tf(tmp_path / "tf.json", **TF)
+    np.save(tmp_path / "hu.npy", np.linspace(-1000, 3000, 64, dtype=np.float32).reshape(4, 4, 4))
+    _, m = render_file(tmp_path / "hu.npy", tf)
+    assert m.data.min() == 0.0 and m.data.max() == 1.0
+    captured = capfd.readouterr()
+    assert "map outside [0, 1]" in captured.out + captured.err
+    _, m2 = render_file(tmp_path / "hu.npy", tf, range="-1000 3000")
+    np.testing.assert_allclose([m2.data.min(), m2.data.max()], [0.0, 1.0], atol=1e-6)
+    assert 0.2 < float(np.median(m2.data)) < 0.8

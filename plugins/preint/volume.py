@@ -164,5 +164,11 @@ def load_volume(path, bits=None, value_range=None, raw=None):
         bad = int(np.count_nonzero(~np.isfinite(data)))
         raise PreintError(f"filename: {path} has {bad} NaN or infinite voxel(s)")
     to_s = normaliser(data.dtype, bits, value_range, source=path)
-    s = np.clip(to_s(data), 0.0, 1.0).astype(np.float32)
-    return s, spacing, to_s
+    s = to_s(data)
+    outside = np.count_nonzero((s < -1e-6) | (s > 1 + 1e-6))
+    if outside:  # clipped, not refused: but say so, it usually means a missing `range`
+        import mitsuba as mi
+        mi.Log(mi.LogLevel.Warn, f"tfmedium: {outside} voxel(s) of {path} map outside [0, 1] "
+               f"(values {float(data.min()):g} .. {float(data.max()):g}) and are clipped; "
+               f"give 'range' (\"lo hi\") or 'bits' to normalise them")
+    return np.clip(s, 0.0, 1.0).astype(np.float32), spacing, to_s
