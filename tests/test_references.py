@@ -169,3 +169,24 @@ def test_compare_cli(tmp_path):
         r = subprocess.run([sys.executable, "-m", "preint_cli", "compare", *map(str, args)],
                            capture_output=True, text=True)
         assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
+
+
+def test_rotated_scaled_box_agrees_with_all_references(tmp_path):
+    """A box rotated and stretched by to_world: the marcher, the quadrature, volpath and
+    delta tracking all see the same volume."""
+    from helpers import T, UNIT_CUBE
+    np.save(tmp_path / "ml.npy", synthetic.marschner_lobb(20))
+    tf = write_tf(tmp_path / "tf.json", [0, 0.3, 0.5, 0.7, 1],
+                  [[0, 0, 0], [1, 0.3, 0.1], [0.2, 0.6, 1], [1, 1, 0.5], [1, 1, 1]], [0, 3, 10, 4, 12])
+    box = (T().translate([0.5, 0.5, 0.5]) @ T().rotate([1, 1, 0], 35) @ T().scale([0.6, 0.5, 0.4])
+           @ T().translate([-0.5, -0.5, -0.5]) @ UNIT_CUBE)
+    sc = scene(tmp_path / "ml.npy", tf, preint_integrator("preint", 0.25, ert_threshold=0.0),
+               sensor=perspective(12), to_world=box, bg=0.4)
+    fine = references.fine_step_image(sc, 1 / 32)
+    assert rel_rmse(render(sc), fine.image) < 1e-3
+    vp, vp_se = references.volpath_image(sc, 2048, seed=8)
+    z = zscores(vp[..., 0] / 0.4, vp_se[..., 0] / 0.4, fine.T, n=2048)
+    assert np.mean(z ** 2) < 1.5 and np.abs(z).max() < 5 and fine.T.min() < 0.2
+    dt, dt_se = references.dtemission_image(sc, 2048, seed=9)
+    z = zscores(dt, dt_se, fine.image, n=2048, p=(1 - fine.T)[..., None])
+    assert np.mean(z ** 2) < 1.5 and np.abs(z).max() < 5
