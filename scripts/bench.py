@@ -221,8 +221,12 @@ def case_vtk(ctx):
 
 
 def case_quality(ctx):
-    """Equal quality on a high-frequency TF over the real CT head: samples and time."""
-    res = ctx["quality_res"]
+    """Equal quality on a high-frequency TF over the real CT head: samples and time.
+
+    The error is measured at ``quality_res`` (the fine-step reference is numpy), the frame
+    time at the benchmark's ``res`` with the same camera and steps: at small frames the
+    per-frame overhead, not the samples, would decide the time."""
+    res, res_t = ctx["quality_res"], ctx["res"]
     tf = os.path.join(ROOT, "scenes", "tf", "comb.json")
     base = head_scene(tf, preint_int("post"), res)
     log("  quality: fine-step reference ...")
@@ -234,7 +238,8 @@ def case_quality(ctx):
         for st in steps:
             sc = head_scene(tf, preint_int(mode, st, table_size=1024), res)
             img = render(sc)
-            stats = interleaved({"r": lambda: mi.render(sc)}, max(2, ctx["reps"] // 2))["r"]
+            sc_t = head_scene(tf, preint_int(mode, st, table_size=1024), res_t)
+            stats = interleaved({"r": lambda: mi.render(sc_t)}, max(2, ctx["reps"] // 2))["r"]
             rows.append({"step": st, "rel_rmse": metrics.rel_rmse(img, ref.image), "seconds": stats["median_s"]})
         curves[mode] = rows
         log(f"  quality: {mode} done")
@@ -250,7 +255,7 @@ def case_quality(ctx):
             match = {"post_step": step, "post_seconds": secs}
             break
     out = {"scene": "CT head (headsq, 12-bit) with the comb TF (scenes/tf/comb.json), table_size 1024",
-           "pixels": f"{res}x{res}", "reference": f"fine-step quadrature, voxel/{1 / ref.h_voxels:.0f}",
+           "pixels": f"{res}x{res}", "timed_pixels": f"{res_t}x{res_t}", "reference": f"fine-step quadrature, voxel/{1 / ref.h_voxels:.0f}",
            "preint_at_1_voxel": e_pre, "curves": curves}
     if match:
         out.update(match, samples_ratio=1.0 / match["post_step"],
@@ -454,7 +459,8 @@ def summary(results, meta):
             L.append(f"| equal quality (CT head, comb TF): post's samples / preint's at 1 voxel | "
                      f"{r['samples_ratio']:.2f}x (post step {r['post_step']:.2f} voxels reaches "
                      f"rel. RMSE {r['preint_at_1_voxel']['rel_rmse']:.4f}) | >= 2.5x | {yes(r['samples_ratio'] >= 2.5)} |")
-            L.append(f"| equal quality: time ratio | {r['time_ratio']:.2f}x | >= 1.8x | {yes(r['time_ratio'] >= 1.8)} |")
+            L.append(f"| equal quality: time ratio (frames of {r.get('timed_pixels', r['pixels'])}) | "
+                     f"{r['time_ratio']:.2f}x | >= 1.8x | {yes(r['time_ratio'] >= 1.8)} |")
         else:
             L.append("| equal quality | post never reached preint's error over the steps tried | >= 2.5x | **no** |")
     if "tables" in results:

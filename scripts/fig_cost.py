@@ -47,7 +47,9 @@ def main():
             r = next(x for x in table if x["mode"] == mode and x["rel_rmse"] == level)
             cells.append("not reached" if r["seconds"] is None else f"{1e3 * r['seconds']:.0f} ({r['step_voxels']:.2f})")
         lines.append(f"| {mode} | " + " | ".join(cells) + " |")
-    md = "\n".join([f"Cost of quality on the {q['scene']}, {res}² pixels (from results/bench/quality.json):", ""]
+    timed = q.get("timed_pixels", q["pixels"])
+    md = "\n".join([f"Cost of quality on the {q['scene']}: error at {res}² pixels, frame time at {timed} "
+                     f"(from results/bench/quality.json):", ""]
                    + lines) + "\n"
     with open(f"{out}/table.md", "w") as f:
         f.write(md)
