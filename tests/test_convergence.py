@@ -1,6 +1,5 @@
 """Every mode converges to the fine-step quadrature (numpy) as the step shrinks, and
 every mode's opacity agrees with Mitsuba's own volpath (delta tracking)."""
-import mitsuba as mi
 import numpy as np
 import pytest
 

@@ -1,6 +1,5 @@
 """Bad input gets a clear error naming the property or file, before any work starts."""
 import json
-import os
 import subprocess
 import sys
 
@@ -101,7 +100,7 @@ def test_import_never_sets_a_variant():
 def test_cube_must_cover_the_medium(good):
     """A cube placed elsewhere than the medium's box would make volpath and preint disagree."""
     vol, tf = good
-    from helpers import T, UNIT_CUBE
+    from helpers import T
     sc = mi.load_dict({"type": "scene", "integrator": {"type": "preint"},
                        "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 2, "height": 2}},
                        "cube": {"type": "cube", "to_world": T().scale(0.5) @ T().translate([0.5, 0.5, 0.5]),

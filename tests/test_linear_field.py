@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from helpers import MODES, ortho_z, preint_integrator, render, scene, write_tf
+from helpers import ortho_z, preint_integrator, render, scene, write_tf
 from preint.tf import TransferFunction
 
 N, BG = 32, 0.25

@@ -1,7 +1,6 @@
 """The tables against independent quadratures, and the slides' worked 1-D examples."""
 import types
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest

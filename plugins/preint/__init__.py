@@ -10,6 +10,8 @@ import mitsuba as mi
 
 from .errors import PreintError
 
+__all__ = ["PreintError", "register"]
+
 __version__ = "0.1.0"
 _PLUGIN_MODULES = ("props", "tf", "medium", "classify", "integrator", "dtemission")
 
