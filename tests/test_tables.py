@@ -55,7 +55,7 @@ def test_integral_functions_against_closed_form():
     np.testing.assert_allclose(nosa[:, 0], np.interp(grid, fine, T_ref), atol=2e-3)
     mean = tables.mean1d_table(ASYM, n, d)
     E_ref = np.concatenate([[0], np.cumsum(np.exp(-0.5 * (k_fine[1:] + k_fine[:-1]) * d) * np.diff(fine))])
-    np.testing.assert_allclose(mean[:, 0], np.interp(grid, fine, E_ref), atol=1e-4)
+    np.testing.assert_allclose(grid - mean[:, 0], np.interp(grid, fine, E_ref), atol=1e-4)  # A = s - E
 
 
 def blocks_tf(transparencies, d, eps=1e-6):

@@ -119,10 +119,11 @@ class Classifier:
             alpha = 1.0 - dr.exp(-kappa_mean * length)
             return kc_mean * length, alpha
 
-        # preint_1d: arithmetic means of exp(-kappa d) and c (1 - exp(-kappa d))
-        trans_m = dr.exp(-kappa_m * self.d)
-        alpha = 1.0 - dr.select(near, trans_m, q[0])
-        C = dr.select(near, c_m * (1.0 - trans_m), mi.Color3f(q[1], q[2], q[3]))
+        # preint_1d: arithmetic means of 1 - exp(-kappa d) (= 1 - mean transparency) and
+        # of c (1 - exp(-kappa d))
+        alpha_m = 1.0 - dr.exp(-kappa_m * self.d)
+        alpha = dr.select(near, alpha_m, q[0])
+        C = dr.select(near, c_m * alpha_m, mi.Color3f(q[1], q[2], q[3]))
         return self._rescale(C, alpha, dt)
 
     def _rescale(self, C, alpha, dt):

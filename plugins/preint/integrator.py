@@ -102,7 +102,7 @@ class PreintIntegrator(mi.SamplingIntegrator):
          (exact: only zero contributions are skipped). (Default: true)
      * - macro_cell
        - |int|
-       - Macro cell edge in voxels. (Default: 8)
+       - Macro cell edge in voxels. (Default: 4)
      * - jitter
        - |bool|
        - Offset each ray's samples by a random fraction of a step: slicing artefacts become
@@ -148,7 +148,7 @@ class PreintIntegrator(mi.SamplingIntegrator):
             raise PreintError(f"ert_threshold: must lie in [0, 1), got {self.ert_threshold:g}")
         self.emission = get_bool(props, "emission", True)
         self.skipping = get_bool(props, "empty_space_skipping", True)
-        self.macro_cell = get_int(props, "macro_cell", 8)
+        self.macro_cell = get_int(props, "macro_cell", 4)
         if self.macro_cell < 1:
             raise PreintError(f"macro_cell: must be >= 1 voxel, got {self.macro_cell}")
         self.jitter = get_bool(props, "jitter", False)
@@ -207,7 +207,9 @@ class PreintIntegrator(mi.SamplingIntegrator):
         ray's first segment and every ray's last one are partial and rescaled.  With a
         macro grid, a front sample in an empty cell jumps to the last sample position
         inside that cell, so every sample taken lies where it would lie without
-        skipping, and only zeros are skipped.
+        skipping, and only zeros are skipped.  Each jump leaves the whole block of empty
+        cells around the current one (``MacroGrid.cell``): a run of empty space costs
+        one iteration, not one per cell.
         """
         d = cls.d
         ert = self.ert_threshold

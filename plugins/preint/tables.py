@@ -9,7 +9,9 @@ Kinds (channels last, float32):
 
 * ``tf``      (N, 4): [kappa, c_r, c_g, c_b]                      post, limits
 * ``nosa``    (N, 4): [T, K_r, K_g, K_b], T = int kappa, K = int kappa c
-* ``mean1d``  (N, 4): [E, G_r, G_g, G_b], E = int exp(-kappa d), G = int c (1 - exp(-kappa d))
+* ``mean1d``  (N, 4): [A, G_r, G_g, G_b], A = int (1 - exp(-kappa d)) = s - E with the
+  design page's E = int exp(-kappa d) (stored as A: 1 - dE/ds would cancel where kappa
+  is small), G = int c (1 - exp(-kappa d))
 * ``nosa2d``  (N, N, 4): the no-self-attenuation formulas tabulated for one d (the
   literature's N^2 form of ``nosa``; the integrator evaluates ``nosa`` directly).
 * ``full2d``  (N, N, 4): [C_r, C_g, C_b, alpha] of a whole segment of length d.
@@ -67,13 +69,13 @@ def nosa_table(tf, n):
 
 
 def mean1d_table(tf, n, d):
-    """The slides' 1-D table: E(s) = int exp(-kappa d), G(s) = int c (1 - exp(-kappa d))."""
+    """The slides' 1-D table: A(s) = int (1 - exp(-kappa d)), G(s) = int c (1 - exp(-kappa d))."""
     kappa, color = tf.sample(n)
     ds = 1.0 / (n - 1)
-    trans = np.exp(-kappa * d)
-    E = _prefix_trapezoid(trans, ds)
-    G = _prefix_trapezoid(color * (1.0 - trans)[:, None], ds)
-    return np.concatenate([E[:, None], G], axis=1)
+    opacity = -np.expm1(-kappa * d)
+    A = _prefix_trapezoid(opacity, ds)
+    G = _prefix_trapezoid(color * opacity[:, None], ds)
+    return np.concatenate([A[:, None], G], axis=1)
 
 
 def nosa2d_table(tf, n, d):
