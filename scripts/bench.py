@@ -232,17 +232,17 @@ def case_quality(ctx):
     log("  quality: fine-step reference ...")
     ref = references.fine_step_image(base)
     steps = [4, 2.8, 2, 1.4, 1, 0.7, 0.5, 0.35, 0.25, 0.18, 0.125, 0.09, 0.0625]
-    curves = {}
-    for mode in ("post", "pre", "preint", "preint_nosa", "preint_1d"):
-        rows = []
-        for st in steps:
-            sc = head_scene(tf, preint_int(mode, st, table_size=1024), res)
-            img = render(sc)
-            sc_t = head_scene(tf, preint_int(mode, st, table_size=1024), res_t)
-            stats = interleaved({"r": lambda: mi.render(sc_t)}, max(2, ctx["reps"] // 2))["r"]
-            rows.append({"step": st, "rel_rmse": metrics.rel_rmse(img, ref.image), "seconds": stats["median_s"]})
-        curves[mode] = rows
-        log(f"  quality: {mode} done")
+    modes = ("post", "pre", "preint", "preint_nosa", "preint_1d")
+    curves = {m: [] for m in modes}
+    for st in steps:   # the modes interleaved at each step, so their ratios share one moment
+        timed_scenes = {m: head_scene(tf, preint_int(m, st, table_size=1024), res_t) for m in modes}
+        stats = interleaved({m: (lambda sc: (lambda: mi.render(sc)))(sc) for m, sc in timed_scenes.items()},
+                            max(2, ctx["reps"] // 2))
+        for m in modes:
+            img = render(head_scene(tf, preint_int(m, st, table_size=1024), res))
+            curves[m].append({"step": st, "rel_rmse": metrics.rel_rmse(img, ref.image),
+                              "seconds": stats[m]["median_s"]})
+        log(f"  quality: step {st} done")
     e_pre = next(r for r in curves["preint"] if r["step"] == 1)
     post = curves["post"]
     # the post step that reaches preint's error at one sample per voxel (log-log interpolation)
@@ -258,8 +258,15 @@ def case_quality(ctx):
            "pixels": f"{res}x{res}", "timed_pixels": f"{res_t}x{res_t}", "reference": f"fine-step quadrature, voxel/{1 / ref.h_voxels:.0f}",
            "preint_at_1_voxel": e_pre, "curves": curves}
     if match:
-        out.update(match, samples_ratio=1.0 / match["post_step"],
-                   time_ratio=match["post_seconds"] / e_pre["seconds"])
+        # the time ratio measured directly: post at the matching step against preint at
+        # one voxel, interleaved (not read off two curves measured at different moments)
+        pair = interleaved({
+            "post": (lambda sc: (lambda: mi.render(sc)))(
+                head_scene(tf, preint_int("post", match["post_step"], table_size=1024), res_t)),
+            "preint": (lambda sc: (lambda: mi.render(sc)))(
+                head_scene(tf, preint_int("preint", 1.0, table_size=1024), res_t))}, ctx["reps"])
+        out.update(match, samples_ratio=1.0 / match["post_step"], paired_timings=pair,
+                   time_ratio=pair["post"]["median_s"] / pair["preint"]["median_s"])
         out["pass"] = out["samples_ratio"] >= 2.5 and out["time_ratio"] >= 1.8
     else:
         out["pass"] = False
