@@ -232,14 +232,18 @@ def case_quality(ctx):
     log("  quality: fine-step reference ...")
     ref = references.fine_step_image(base)
     steps = [4, 2.8, 2, 1.4, 1, 0.7, 0.5, 0.35, 0.25, 0.18, 0.125, 0.09, 0.0625]
+    # 1-D tables at 1024 entries resolve the comb for every mode; the full 2-D table stays
+    # at 256^2 (1 MiB, cache-resident: at 1024^2 its random reads cost ~15 % more time,
+    # and its error is the same, 0.0234 against 0.0237)
+    size = lambda m: 256 if m == "preint" else 1024
     modes = ("post", "pre", "preint", "preint_nosa", "preint_1d")
     curves = {m: [] for m in modes}
     for st in steps:   # the modes interleaved at each step, so their ratios share one moment
-        timed_scenes = {m: head_scene(tf, preint_int(m, st, table_size=1024), res_t) for m in modes}
+        timed_scenes = {m: head_scene(tf, preint_int(m, st, table_size=size(m)), res_t) for m in modes}
         stats = interleaved({m: (lambda sc: (lambda: mi.render(sc)))(sc) for m, sc in timed_scenes.items()},
                             max(2, ctx["reps"] // 2))
         for m in modes:
-            img = render(head_scene(tf, preint_int(m, st, table_size=1024), res))
+            img = render(head_scene(tf, preint_int(m, st, table_size=size(m)), res))
             curves[m].append({"step": st, "rel_rmse": metrics.rel_rmse(img, ref.image),
                               "seconds": stats[m]["median_s"]})
         log(f"  quality: step {st} done")
@@ -254,7 +258,8 @@ def case_quality(ctx):
             secs = float(np.exp(np.log(a["seconds"]) + f * np.log(b["seconds"] / a["seconds"])))
             match = {"post_step": step, "post_seconds": secs}
             break
-    out = {"scene": "CT head (headsq, 12-bit) with the comb TF (scenes/tf/comb.json), table_size 1024",
+    out = {"scene": "CT head (headsq, 12-bit) with the comb TF (scenes/tf/comb.json), "
+                    "table_size 256 for the 2-D table, 1024 for the 1-D ones",
            "pixels": f"{res}x{res}", "timed_pixels": f"{res_t}x{res_t}", "reference": f"fine-step quadrature, voxel/{1 / ref.h_voxels:.0f}",
            "preint_at_1_voxel": e_pre, "curves": curves}
     if match:
@@ -264,7 +269,7 @@ def case_quality(ctx):
             "post": (lambda sc: (lambda: mi.render(sc)))(
                 head_scene(tf, preint_int("post", match["post_step"], table_size=1024), res_t)),
             "preint": (lambda sc: (lambda: mi.render(sc)))(
-                head_scene(tf, preint_int("preint", 1.0, table_size=1024), res_t))}, ctx["reps"])
+                head_scene(tf, preint_int("preint", 1.0, table_size=size("preint")), res_t))}, ctx["reps"])
         out.update(match, samples_ratio=1.0 / match["post_step"], paired_timings=pair,
                    time_ratio=pair["post"]["median_s"] / pair["preint"]["median_s"])
         out["pass"] = out["samples_ratio"] >= 2.5 and out["time_ratio"] >= 1.8
