@@ -80,9 +80,7 @@ def interleaved(cases, reps):
 
 # -- scenes ---------------------------------------------------------------------------
 def write_tf(path, points, color, extinction):
-    with open(path, "w") as f:
-        json.dump({"points": points, "color": color, "extinction": extinction}, f)
-    return path
+    return TransferFunction(points, color, extinction).save(path)
 
 
 def make_scene(volume, tf, integrator, res, sensor="ortho", medium=None, box=None):

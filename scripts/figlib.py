@@ -14,6 +14,7 @@ import mitsuba as mi  # noqa: E402
 mi.set_variant("llvm_ad_rgb")
 import preint  # noqa: E402,F401  (registers the plugins)
 from preint import metrics, references, synthetic  # noqa: E402
+from preint.tf import TransferFunction  # noqa: E402
 
 import matplotlib  # noqa: E402
 
@@ -39,9 +40,7 @@ def log(msg):
 
 
 def write_tf(path, points, color, extinction):
-    with open(path, "w") as f:
-        json.dump({"points": points, "color": color, "extinction": extinction}, f)
-    return path
+    return TransferFunction(points, color, extinction).save(path)
 
 
 def volume(name):

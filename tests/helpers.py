@@ -1,10 +1,10 @@
 """Scene builders and camera rays shared by the tests."""
-import json
 
 import mitsuba as mi
 import numpy as np
 
 from preint import references
+from preint.tf import TransferFunction
 from preint.metrics import rel_rmse  # noqa: F401  (re-exported for the tests)
 
 T = mi.ScalarTransform4f
@@ -13,10 +13,7 @@ MODES = ("post", "pre", "preint", "preint_nosa", "preint_1d")
 
 
 def write_tf(path, points, color, extinction):
-    with open(path, "w") as f:
-        json.dump({"points": list(map(float, points)), "color": np.asarray(color).tolist(),
-                   "extinction": list(map(float, extinction))}, f)
-    return str(path)
+    return TransferFunction(points, color, extinction).save(path)
 
 
 def ortho_z(res=8, half=0.4, flip=False, center=(0.5, 0.5)):

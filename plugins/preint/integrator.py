@@ -164,7 +164,8 @@ class PreintIntegrator(mi.SamplingIntegrator):
                     f"lower table_size or use classification 'preint_1d' or 'preint_nosa'")
         if not (mi.is_rgb or mi.is_monochromatic) or mi.is_polarized:
             raise PreintError(f"preint: variant '{mi.variant()}' is not supported (use an RGB or mono variant)")
-        self._classifier = None
+        self._classifier = None                          # (key, Classifier)
+        self._grid_key = self._flags_key = None          # what the macro grid was built for
 
     # -- scene set-up (Python level, once per render) ---------------------------
     def classifier(self, medium):

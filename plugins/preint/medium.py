@@ -182,15 +182,17 @@ class TFMedium(mi.Medium):
     def eval_scalar(self, p_local):
         return self.s_tex.eval(p_local)[0]
 
-    def eval_exact(self, p_world):
-        """(kappa, c) of the exact TF at s(x), x in world space; zero outside the box."""
+    def exact_kappa(self, p_world):
+        """(kappa, s) of the exact TF at s(x), x in world space; kappa is zero outside the box."""
         q = mi.Transform4f(self.to_local) @ p_world
         inside = dr.all((q >= 0.0) & (q <= 1.0))
         s = self.eval_scalar(q)
-        tf = self.tf
-        kappa = dr_interp(s, tf.points, tf.extinction)
-        c = mi.Color3f(*(dr_interp(s, tf.points, tf.color[:, i]) for i in range(3)))
-        return dr.select(inside, kappa, 0.0), c
+        return dr.select(inside, dr_interp(s, self.tf.points, self.tf.extinction), 0.0), s
+
+    def eval_exact(self, p_world):
+        """(kappa, c) of the exact TF at s(x), x in world space; kappa is zero outside the box."""
+        kappa, s = self.exact_kappa(p_world)
+        return kappa, mi.Color3f(*(dr_interp(s, self.tf.points, self.tf.color[:, i]) for i in range(3)))
 
     # -- Mitsuba's Medium interface ------------------------------------------
     def get_majorant(self, mei, active=True):
@@ -203,10 +205,8 @@ class TFMedium(mi.Medium):
 
     def get_scattering_coefficients(self, mei, active=True):
         # sigma_t = kappa(s(x)) of the exact TF; sigma_n = majorant - sigma_t; no scattering.
-        q = mi.Transform4f(self.to_local) @ mei.p
-        inside = dr.all((q >= 0.0) & (q <= 1.0))
-        kappa = dr_interp(self.eval_scalar(q), self.tf.points, self.tf.extinction)
-        sigma_t = mi.UnpolarizedSpectrum(dr.select(inside & mi.Bool(active), kappa, 0.0))
+        kappa, _ = self.exact_kappa(mei.p)
+        sigma_t = mi.UnpolarizedSpectrum(dr.select(mi.Bool(active), kappa, 0.0))
         sigma_n = mi.UnpolarizedSpectrum(self.majorant) - sigma_t
         return mi.UnpolarizedSpectrum(0.0), sigma_n, sigma_t
 

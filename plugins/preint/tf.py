@@ -114,6 +114,12 @@ class TransferFunction:
         return {"points": self.points.tolist(), "color": self.color.tolist(),
                 "extinction": self.extinction.tolist()}
 
+    def save(self, path):
+        """Write the project's JSON form; returns ``path`` as a string."""
+        with open(path, "w") as f:
+            json.dump(self.to_dict(), f)
+        return str(path)
+
 
 def dr_interp(s, xp, fp):
     """np.interp in Dr.Jit: piecewise-linear fp(xp) at s, end values held (exact TF)."""
