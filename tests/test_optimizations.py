@@ -5,22 +5,43 @@ import pytest
 from conftest import SHARED_DATA
 from helpers import MODES, perspective, preint_integrator, render, scene, write_tf
 from preint import synthetic
-from preint.traversal import minmax_grid
+from preint.traversal import cell_of, forward_cubes, minmax_grid
 
 import os
 
 
-def test_macro_cells_bound_the_interpolant():
-    """s(x) anywhere in a cell (trilinear, one voxel of support) lies in its [min, max]."""
+@pytest.mark.parametrize("block", [1, 4, (1, 2, 3)])
+def test_macro_cells_bound_the_interpolant(block):
+    """s(x) anywhere in a cell (trilinear, clamped at the edges) lies in its [min, max],
+    and the bound is tight: each cell's max is reached at one of its texel centres."""
     from preint.references import trilinear
     rng = np.random.default_rng(0)
     vol = rng.random((12, 10, 9))
-    lo, hi = minmax_grid(vol, 4)
-    q = rng.random((20000, 3))
+    lo, hi = minmax_grid(vol, block)
+    q = rng.random((40000, 3))
     s = trilinear(vol, q)
-    cell = np.minimum((q * np.array([9, 10, 12]) / 4).astype(int), np.array(lo.shape[::-1]) - 1)
+    cell = cell_of(q, vol.shape, block)
     assert np.all(s >= lo[cell[:, 2], cell[:, 1], cell[:, 0]] - 1e-12)
     assert np.all(s <= hi[cell[:, 2], cell[:, 1], cell[:, 0]] + 1e-12)
+    # the texel centres (i + 0.5) / n sample every cell's extremes
+    z, y, x = np.meshgrid(*[(np.arange(n) + 0.5) / n for n in vol.shape], indexing="ij")
+    centres = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+    c = cell_of(centres, vol.shape, block)
+    seen = np.full(hi.shape, -np.inf)
+    np.maximum.at(seen, (c[:, 2], c[:, 1], c[:, 0]), vol.ravel())
+    assert np.all(seen <= hi)
+
+
+def test_empty_cubes_are_the_largest():
+    """forward_cubes: edge r of the largest empty cube [c, c + r)^3, by brute force."""
+    rng = np.random.default_rng(1)
+    empty = rng.random((7, 6, 5)) > 0.08
+    r = forward_cubes(empty, 12)
+    for z, y, x in np.ndindex(empty.shape):
+        e = 0
+        while e < 12 and empty[z:z + e + 1, y:y + e + 1, x:x + e + 1].all():
+            e += 1          # cells past the grid count as empty
+        assert r[z, y, x] == e, (z, y, x)
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,11 @@ from . import tables
 from .classify import MODES, Classifier
 from .errors import PreintError
 from .medium import unit_box_interval
-from .traversal import MacroGrid
+from .traversal import MacroGrid, blocks_for
 from .props import get_bool, get_float, get_int, get_string
+
+
+MAX_CELLS = 1 << 21     # bound of the default macro grid (8 bytes per cell)
 
 
 def to_spectrum(C):
@@ -102,7 +105,9 @@ class PreintIntegrator(mi.SamplingIntegrator):
          (exact: only zero contributions are skipped). (Default: true)
      * - macro_cell
        - |int|
-       - Macro cell edge in voxels. (Default: 4)
+       - Macro cell edge in voxels (of the smallest voxel edge; an anisotropic volume's
+         cells hold fewer of its longer voxels). (Default: 2, doubled until the grid has
+         at most 2^21 cells)
      * - jitter
        - |bool|
        - Offset each ray's samples by a random fraction of a step: slicing artefacts become
@@ -148,8 +153,8 @@ class PreintIntegrator(mi.SamplingIntegrator):
             raise PreintError(f"ert_threshold: must lie in [0, 1), got {self.ert_threshold:g}")
         self.emission = get_bool(props, "emission", True)
         self.skipping = get_bool(props, "empty_space_skipping", True)
-        self.macro_cell = get_int(props, "macro_cell", 4)
-        if self.macro_cell < 1:
+        self.macro_cell = get_int(props, "macro_cell", 0) if "macro_cell" in props else None
+        if self.macro_cell is not None and self.macro_cell < 1:
             raise PreintError(f"macro_cell: must be >= 1 voxel, got {self.macro_cell}")
         self.jitter = get_bool(props, "jitter", False)
         self.grid = None
@@ -178,7 +183,8 @@ class PreintIntegrator(mi.SamplingIntegrator):
         if self.skipping:
             grid_key = (id(medium), self.macro_cell)
             if self.grid is None or self._grid_key != grid_key:
-                self.grid, self._grid_key, self._flags_key = MacroGrid(medium.data, self.macro_cell), grid_key, None
+                block = blocks_for(medium.voxel_edges, self.macro_cell, MAX_CELLS, medium.data.shape)
+                self.grid, self._grid_key, self._flags_key = MacroGrid(medium.data, block), grid_key, None
             if self._flags_key != key:   # the TF or table changed: re-derive the empty cells
                 self.grid.classify(self._classifier[1].zero_extinction)
                 self._flags_key = key
@@ -207,10 +213,10 @@ class PreintIntegrator(mi.SamplingIntegrator):
         segments of length d run in the loop (tables hold exactly them); a jittered
         ray's first segment and every ray's last one are partial and rescaled.  With a
         macro grid, a front sample in an empty cell jumps to the last sample position
-        inside that cell, so every sample taken lies where it would lie without
-        skipping, and only zeros are skipped.  Each jump leaves the whole block of empty
-        cells around the current one (``MacroGrid.cell``): a run of empty space costs
-        one iteration, not one per cell.
+        inside the largest empty cube of cells that starts there and grows the ray's way
+        (``MacroGrid.cell``), so every sample taken lies where it would lie without
+        skipping, only zeros are skipped, and a run of empty space costs one iteration
+        or a few, not one per cell.
         """
         d = cls.d
         ert = self.ert_threshold
@@ -243,9 +249,10 @@ class PreintIntegrator(mi.SamplingIntegrator):
                 t_next = dr.select(skip, lam(i_skip), t_next)
                 i_next = dr.select(skip, i_skip, i_next)
             s_b = cls.fetch(o + t_next * w)
-            C_i, alpha_i = cls.segment(s_f, s_b)          # a whole segment of length d
-            C += dr.select(skip, 0.0, T * C_i)
-            T *= dr.select(skip, 1.0, 1.0 - alpha_i)
+            if ~skip:     # a jump's lanes only fetch their landing sample
+                C_i, alpha_i = cls.segment(s_f, s_b)          # a whole segment of length d
+                C += T * C_i
+                T *= 1.0 - alpha_i
             t, s_f, i = t_next, s_b, i_next
             marching &= (lam(i + 1) <= t1) & (T >= ert)
         last = active & (t < t1) & (T >= ert)             # last, partial segment [t, t1]
@@ -262,7 +269,7 @@ class PreintIntegrator(mi.SamplingIntegrator):
     def to_string(self):
         return (f"PreintIntegrator[classification='{self.mode}', step_size={self.step_size:g}, "
                 f"table_size={self.table_size}, ert_threshold={self.ert_threshold:g}, "
-                f"empty_space_skipping={self.skipping}, macro_cell={self.macro_cell}, "
+                f"empty_space_skipping={self.skipping}, macro_cell={self.macro_cell or 'auto'}, "
                 f"jitter={self.jitter}]")
 
 

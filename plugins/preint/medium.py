@@ -145,8 +145,8 @@ class TFMedium(mi.Medium):
 
         # World length of the smallest voxel edge: the unit of ``step_size``.
         M = np.array(self.to_world.matrix, dtype=np.float64)[:3, :3]
-        self.voxel_size = float(min(np.linalg.norm(M[:, k]) / n
-                                    for k, n in enumerate((nx, ny, nz))))
+        self.voxel_edges = tuple(float(np.linalg.norm(M[:, k]) / n) for k, n in enumerate((nx, ny, nz)))
+        self.voxel_size = min(self.voxel_edges)
 
         # TF last: a ParaView preset is mapped onto the data's range (or tf_range, raw
         # values), its opacity per unit distance (default: one voxel) made extinction.

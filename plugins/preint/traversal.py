@@ -1,78 +1,144 @@
 """Empty-space skipping: a grid of macro cells and the distance to leave an empty one.
 
-Each macro cell of ``B`` voxels per axis stores the min and max of the scalar over every
-voxel that the trilinear interpolant inside the cell can reach (the cell's voxels
-dilated by one), so s(x) anywhere in the cell lies in [min, max].  Which cells are
-empty is derived per TF from the integral function, T(max) == T(min) (kappa >= 0):
-one lookup per cell when the classifier changes, so the grid follows TF edits without
-a rebuild.  With the flags comes each cell's distance to the nearest occupied cell, so
-the marcher reads one number per step and leaves a whole empty block in one jump.
+Macro cells are laid on the texel centres: along an axis with cells of ``B`` voxels,
+cell c spans texel coordinates [c B, (c + 1) B] (texel i's centre at i), so the
+trilinear interpolant inside it depends on texels c B .. (c + 1) B only, and s(x) there
+lies in their [min, max] (the half voxel at each volume edge, where the texture clamps,
+joins the edge cell).  ``B`` may differ per axis, so that cells of an anisotropic volume
+are about as long in every direction.
+Which cells are empty is derived per TF from the integral function, T(max) == T(min)
+(kappa >= 0): one lookup per cell when the classifier changes, so the grid follows TF
+edits without a rebuild.  With the flags comes, per cell and per ray octant, the edge r
+of the largest empty cube of cells that starts at the cell and grows the way the ray
+goes: a ray leaves that cube by one of its far faces, so one jump crosses it, however
+many cells it holds.
 """
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 
-def _dilate(a, op):
-    """op over each voxel's 3x3x3 neighbourhood (edges clamped), separably."""
-    for axis in range(3):
-        p = np.pad(a, [(1, 1) if k == axis else (0, 0) for k in range(3)], mode="edge")
-        sl = lambda lo, hi: tuple(slice(lo, p.shape[k] - hi) if k == axis else slice(None) for k in range(3))
-        a = op(op(p[sl(0, 2)], p[sl(1, 1)]), p[sl(2, 0)])
-    return a
+def _cell_reduce(a, block, axis, op):
+    """op over texels c B .. (c + 1) B of each cell along one axis (edges clamped)."""
+    n = a.shape[axis]
+    cells = max(1, -(-(n - 1) // block))
+    a = np.moveaxis(a, axis, 0)
+    a = np.concatenate([a, np.repeat(a[-1:], cells * block + 1 - n, axis=0)])
+    body = op.reduce(a[:cells * block].reshape((cells, block) + a.shape[1:]), axis=1)
+    return np.moveaxis(op(body, a[block::block][:cells]), 0, axis)
+
+
+def _blocks(block):
+    """(bx, by, bz) from one edge or three."""
+    b = (block,) * 3 if np.isscalar(block) else tuple(block)
+    return tuple(int(v) for v in b)
 
 
 def minmax_grid(data, block):
-    """(min, max) arrays of shape (cz, cy, cx) over blocks of ``block`` voxels."""
-    lo, hi = _dilate(data, np.minimum), _dilate(data, np.maximum)
-    shape = [int(np.ceil(n / block)) for n in data.shape]
-    pad = [(0, c * block - n) for c, n in zip(shape, data.shape)]
-    lo = np.pad(lo, pad, mode="edge").reshape(shape[0], block, shape[1], block, shape[2], block)
-    hi = np.pad(hi, pad, mode="edge").reshape(shape[0], block, shape[1], block, shape[2], block)
-    return lo.min(axis=(1, 3, 5)), hi.max(axis=(1, 3, 5))
+    """(min, max) arrays of shape (cz, cy, cx) over the texels each cell's interpolant
+    reads; ``block`` is the cell edge in voxels, one for all axes or (bx, by, bz)."""
+    lo, hi = data, data
+    for axis, b in zip((2, 1, 0), _blocks(block)):
+        lo, hi = _cell_reduce(lo, b, axis, np.minimum), _cell_reduce(hi, b, axis, np.maximum)
+    return lo, hi
+
+
+def cell_of(p, shape, block):
+    """Cell index (x, y, z) of unit-cube points p (numpy, (..., 3)); shape is (nz, ny, nx)."""
+    n = np.array(shape[::-1])
+    b = np.array(_blocks(block))
+    cells = np.maximum(1, -(-(n - 1) // b))
+    return np.clip(np.floor((p * n - 0.5) / b), 0, cells - 1).astype(int)
+
+
+def blocks_for(voxel_edges, edge, max_cells, shape):
+    """Cell edge in voxels per axis for cells about ``edge`` smallest-voxel edges long
+    (None: the smallest of 2, 4, 8, ... giving at most ``max_cells`` cells)."""
+    lengths = np.asarray(voxel_edges) / min(voxel_edges)       # voxel edges in smallest ones
+    n = np.array(shape[::-1])
+
+    def blocks(e):
+        return tuple(int(max(1, round(e / l))) for l in lengths)
+
+    if edge is not None:
+        return blocks(edge)
+    e = 2
+    while np.prod(np.maximum(1, -(-(n - 1) // np.array(blocks(e))))) > max_cells and e < max(n):
+        e *= 2
+    return blocks(e)
+
+
+def forward_cubes(empty, max_edge):
+    """Edge r of the largest all-empty cube [c, c + r)^3 per cell (cells past the grid
+    count as empty: no ray integrates there).  The cube of edge k + 1 at c is the union
+    of the cubes of edge k at c + {0, 1}^3, so each round is three shifted ANDs."""
+    r = empty.astype(np.uint8)
+    cube = empty.copy()
+    for edge in range(2, max_edge + 1):
+        before = cube.copy()
+        for axis in range(3):
+            ahead = np.ones_like(cube)
+            src = [slice(None)] * 3
+            dst = [slice(None)] * 3
+            src[axis], dst[axis] = slice(1, None), slice(None, -1)
+            ahead[tuple(dst)] = cube[tuple(src)]
+            cube &= ahead
+        if np.array_equal(cube, before):     # only cubes reaching past the grid are left:
+            r += cube * np.uint8(max_edge - edge + 1)   # they grow to the cap
+            break
+        r += cube
+    return r
 
 
 class MacroGrid:
-    def __init__(self, data, block=4):
-        lo, hi = minmax_grid(data, block)
-        self.cells = [int(n) for n in lo.shape[::-1]]                    # (cx, cy, cz)
-        # Cell extent in unit-cube coordinates: block voxels of size 1 / n
-        nz, ny, nx = data.shape
-        self.cell_size = [float(block / n) for n in (nx, ny, nz)]
-        self.lo, self.hi = lo, hi
-        self.radius = None
+    OCTANTS = 8
 
-    def classify(self, zero_extinction, max_radius=64):
-        """Derive, for a TF, each cell's empty radius r: the L-inf distance (in cells) to the
-        nearest occupied cell (0: occupied).  Every cell of the block of (2r - 1)^3 cells
-        centred on it is empty, so a ray can leave that whole block in one jump
-        (proximity clouds).  ``zero_extinction(lo, hi)`` works on numpy arrays."""
-        occupied = ~zero_extinction(self.lo, self.hi)
-        radius = np.where(occupied, 0, max_radius).astype(np.float32)
-        reach = occupied.astype(np.uint8)
-        for r in range(1, max_radius):
-            if reach.all():
-                break
-            reach = _dilate(reach, np.maximum)           # occupied within L-inf distance r
-            radius[(radius == max_radius) & (reach > 0)] = r
-        self.radius = mi.Float(radius.ravel())
+    MAX_EDGE = 64      # cube edge cap in cells: classification costs 24 array ops per unit
+
+    def __init__(self, data, block=4):
+        self.shape = data.shape                                      # (nz, ny, nx)
+        self.block = _blocks(block)                                  # (bx, by, bz)
+        self.lo, self.hi = minmax_grid(data, self.block)
+        self.cells = [int(n) for n in self.lo.shape[::-1]]           # (cx, cy, cz)
+        self.edges = None
+
+    def classify(self, zero_extinction):
+        """Derive, for a TF, each cell's empty-cube edge per ray octant (0: occupied).
+        ``zero_extinction(lo, hi)`` works on numpy arrays."""
+        empty = zero_extinction(self.lo, self.hi)
+        max_edge = min(self.MAX_EDGE, max(self.cells))   # longer cubes leave the grid anyway
+        edges = np.zeros(empty.shape + (self.OCTANTS,), np.uint8)
+        for octant in range(self.OCTANTS):
+            # octant bit k set: the ray runs towards -x_k; flip so that it runs forward
+            flip = tuple(2 - k for k in range(3) if octant >> k & 1)   # axes of (z, y, x)
+            e = np.flip(empty, flip) if flip else empty
+            r = forward_cubes(np.ascontiguousarray(e), max_edge)
+            edges[..., octant] = np.flip(r, flip) if flip else r
+        # four octants' uint8 edges per uint32 word
+        self.edges = mi.UInt32(np.ascontiguousarray(edges).view(np.uint32).ravel())
 
     def ray(self, o, w):
-        """The ray o + t w in cell coordinates, with what each DDA step reuses."""
-        inv_size = mi.Vector3f(*(1.0 / s for s in self.cell_size))
-        og, wg = o * inv_size, w * inv_size
+        """The ray o + t w in cell coordinates (texel centres of cell c at c B .. (c + 1) B),
+        with what each step reuses."""
+        n = mi.Vector3f(*[float(v) for v in self.shape[::-1]])
+        b = mi.Vector3f(*[float(v) for v in self.block])
+        og = (o * n - 0.5) / b
+        wg = w * n / b
         parallel = wg == 0.0
         inv_wg = dr.rcp(dr.select(parallel, 1.0, wg))
-        ahead = dr.select(wg > 0.0, 1.0, 0.0)      # the boundary the ray leaves a cell by
-        return og, wg, inv_wg, ahead, parallel
+        back = wg < 0.0
+        octant = (dr.select(back.x, 1, 0) | dr.select(back.y, 2, 0) | dr.select(back.z, 4, 0))
+        return og, wg, inv_wg, back, parallel, mi.UInt32(octant)
 
     def cell(self, ray_g, t):
-        """(empty, t where the ray leaves the empty block) at the point of parameter t."""
-        og, wg, inv_wg, ahead, parallel = ray_g
+        """(empty, t where the ray leaves the empty cube) at the point of parameter t."""
+        og, wg, inv_wg, back, parallel, octant = ray_g
         c = dr.clip(dr.floor(og + t * wg), 0.0, mi.Vector3f(*(n - 1 for n in self.cells)))
         ci = mi.Vector3u(c)
-        r = dr.gather(mi.Float, self.radius, (ci.z * self.cells[1] + ci.y) * self.cells[0] + ci.x)
-        # the block [c - (r - 1), c + r) in cell units; leave it by the face ahead
-        face = c + dr.select(ahead > 0.0, r, 1.0 - r)
+        idx = (ci.z * self.cells[1] + ci.y) * self.cells[0] + ci.x
+        word = dr.gather(mi.UInt32, self.edges, idx * 2 + (octant >> 2))
+        r = mi.Float((word >> ((octant & 3) * 8)) & 0xFF)
+        # the cube spans cells c .. c + r - 1 ahead (c - r + 1 .. c behind)
+        face = dr.select(back, c + 1.0 - r, c + r)
         t_far = dr.select(parallel, dr.inf, (face - og) * inv_wg)
         return r > 0.0, dr.minimum(dr.minimum(t_far.x, t_far.y), t_far.z)
