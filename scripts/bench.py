@@ -345,13 +345,14 @@ def case_ess(ctx):
     tmp = ctx["tmp"]
     bone = write_tf(os.path.join(tmp, "bone.json"), [0, 0.4, 0.5, 1], [[1, 0.95, 0.85]] * 4, [0, 0, 30, 40])
     empty = write_tf(os.path.join(tmp, "empty.json"), [0, 1], [[1, 1, 1]] * 2, [0, 0])
-    out = {"macro_cell_voxels": 4, "target": ">= 3x, image unchanged to 1e-4", "runs": {}}
+    out = {"target": ">= 3x, image unchanged to 1e-4", "runs": {}}
     for label, tf in (("bone-only TF", bone), ("all-empty TF", empty)):
         for res in (ctx["res"], 2 * ctx["res"]):
             on = head_scene(tf, preint_int("preint", 1.0, empty_space_skipping=True), res)
             off = head_scene(tf, preint_int("preint", 1.0, empty_space_skipping=False), res)
-            st = interleaved({"ess_on": lambda: mi.render(on), "ess_off": lambda: mi.render(off)}, ctx["reps"])
+            st = interleaved({"ess_on": lambda: mi.render(on), "ess_off": lambda: mi.render(off)}, 2 * ctx["reps"])
             diff = float(np.abs(render(on) - render(off)).max())
+            out["macro_cell_voxels_xyz"] = list(on.integrator().grid.block)   # the default (auto)
             out["runs"][f"{label}, {res}x{res}"] = {
                 "timings": st, "max_abs_image_change": diff,
                 "frame_speedup": st["ess_off"]["median_s"] / st["ess_on"]["median_s"],

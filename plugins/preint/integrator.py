@@ -237,6 +237,8 @@ class PreintIntegrator(mi.SamplingIntegrator):
         lam = lambda k: t0 + (mi.Float(k) + u - 1.0) * d      # no drift from t += d
         if dr.hint(grid is not None, mode="scalar"):
             ray_g = grid.ray(o, w)
+            inv_d = 1.0 / d
+            k_off = 1.0 - u - t0 * inv_d           # lambda_k <= t  <=>  k <= t / d + k_off
         marching = active & (lam(i + 1) <= t1) & (T >= ert)
         while dr.hint(marching, label="preint_march"):
             t_next = lam(i + 1)
@@ -244,8 +246,10 @@ class PreintIntegrator(mi.SamplingIntegrator):
             skip = mi.Bool(False)
             if dr.hint(grid is not None, mode="scalar"):
                 empty, t_exit = grid.cell(ray_g, t)
-                i_skip = mi.UInt32(dr.maximum(dr.floor((t_exit - t0) / d - u + 1.0), 0.0))
-                skip = empty & (i_skip > i)
+                # the last sample inside: the largest k with lambda_k <= t_exit
+                i_skip_f = dr.floor(dr.fma(t_exit, inv_d, k_off))
+                skip = empty & (i_skip_f > mi.Float(i))
+                i_skip = mi.UInt32(dr.maximum(i_skip_f, 0.0))
                 t_next = dr.select(skip, lam(i_skip), t_next)
                 i_next = dr.select(skip, i_skip, i_next)
             s_b = cls.fetch(o + t_next * w)

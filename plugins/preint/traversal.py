@@ -124,21 +124,21 @@ class MacroGrid:
         b = mi.Vector3f(*[float(v) for v in self.block])
         og = (o * n - 0.5) / b
         wg = w * n / b
-        parallel = wg == 0.0
-        inv_wg = dr.rcp(dr.select(parallel, 1.0, wg))
         back = wg < 0.0
-        octant = (dr.select(back.x, 1, 0) | dr.select(back.y, 2, 0) | dr.select(back.z, 4, 0))
-        return og, wg, inv_wg, back, parallel, mi.UInt32(octant)
+        parallel = wg == 0.0
+        inv_wg = dr.select(parallel, 0.0, dr.rcp(wg))
+        t_og = dr.select(parallel, dr.inf, -og * inv_wg)      # t where cell coordinates are 0
+        octant = mi.UInt32(dr.select(back.x, 1, 0) | dr.select(back.y, 2, 0) | dr.select(back.z, 4, 0))
+        # the cube of edge r at cell c is left by the faces c + c_off + sgn r
+        sgn, c_off = dr.select(back, -1.0, 1.0), dr.select(back, 1.0, 0.0)
+        return og, wg, inv_wg, t_og, sgn, c_off, mi.Float(octant >> 2), (octant & 3) * 8
 
     def cell(self, ray_g, t):
-        """(empty, t where the ray leaves the empty cube) at the point of parameter t."""
-        og, wg, inv_wg, back, parallel, octant = ray_g
-        c = dr.clip(dr.floor(og + t * wg), 0.0, mi.Vector3f(*(n - 1 for n in self.cells)))
-        ci = mi.Vector3u(c)
-        idx = (ci.z * self.cells[1] + ci.y) * self.cells[0] + ci.x
-        word = dr.gather(mi.UInt32, self.edges, idx * 2 + (octant >> 2))
-        r = mi.Float((word >> ((octant & 3) * 8)) & 0xFF)
-        # the cube spans cells c .. c + r - 1 ahead (c - r + 1 .. c behind)
-        face = dr.select(back, c + 1.0 - r, c + r)
-        t_far = dr.select(parallel, dr.inf, (face - og) * inv_wg)
-        return r > 0.0, dr.minimum(dr.minimum(t_far.x, t_far.y), t_far.z)
+        """(empty, t where the ray leaves the empty cube) at the point of parameter t.
+        Index arithmetic in floats (exact below 2^24 cells): it is the loop's critical path."""
+        og, wg, inv_wg, t_og, sgn, c_off, word, shift = ray_g
+        c = dr.clip(dr.floor(dr.fma(wg, t, og)), 0.0, mi.Vector3f(*(n - 1 for n in self.cells)))
+        idx = dr.fma(dr.fma(c.z, self.cells[1], c.y), self.cells[0], c.x)
+        r = mi.Float((dr.gather(mi.UInt32, self.edges, mi.UInt32(dr.fma(idx, 2.0, word))) >> shift) & 0xFF)
+        t_far = dr.fma(dr.fma(sgn, r, c + c_off), inv_wg, t_og)
+        return r > 0.0, dr.min(t_far)
