@@ -114,3 +114,30 @@ def test_nosa2d_table_is_the_nosa_formula():
     F = tables.nosa_table(ASYM, n)
     i, j = 5, 40
     np.testing.assert_allclose(t2[i, j, :3], d * (F[j, 1:] - F[i, 1:]) * (n - 1) / (j - i), rtol=1e-5)
+
+
+@pytest.mark.parametrize("budget", ["pairs", "texture"])
+def test_full2d_lookup_is_bilinear(budget):
+    """Both storages of the 2-D table (entry pairs, or the plain texture when the copy does
+    not fit the budget) read table[i_front, i_back] bilinearly, clamped outside [0, 1]."""
+    n, d = 64, 0.1
+    tab = tables.full2d_table(ASYM, n, d).astype(np.float64)
+    med = types.SimpleNamespace(tf=ASYM, data=np.zeros((2, 2, 2), np.float32))
+    max_bytes = 2 * n * n * 16 if budget == "pairs" else n * n * 16
+    cls = Classifier("preint", med, n, d, max_bytes)
+    assert (cls.pairs is None) == (budget == "texture")
+    rng = np.random.default_rng(3)
+    s_f = np.concatenate([rng.random(500), [0, 1, 1, -0.2, 1.3, 0.5]])
+    s_b = np.concatenate([rng.random(500), [1, 0, 1, 0.4, -1.0, 1.0]])
+    C, alpha = cls.segment(mi.Float(s_f), mi.Float(s_b))
+
+    def bilinear(sf, sb):
+        y, x = np.clip(sf, 0, 1) * (n - 1), np.clip(sb, 0, 1) * (n - 1)
+        y0, x0 = np.minimum(np.floor(y), n - 2).astype(int), np.minimum(np.floor(x), n - 2).astype(int)
+        fy, fx = (y - y0)[:, None], (x - x0)[:, None]
+        row = lambda yy: tab[yy, x0] * (1 - fx) + tab[yy, x0 + 1] * fx
+        return row(y0) * (1 - fy) + row(y0 + 1) * fy
+
+    ref = bilinear(s_f, s_b)
+    np.testing.assert_allclose(np.array(alpha), ref[:, 3], atol=2e-6)
+    np.testing.assert_allclose(np.array(C).T, ref[:, :3], atol=2e-6)

@@ -118,7 +118,9 @@ class PreintIntegrator(mi.SamplingIntegrator):
          ``tfmedium``, a pure absorber), for opacity comparisons. (Default: true)
      * - max_table_mib
        - |float|
-       - Memory budget of one classification table in MiB. (Default: 256)
+       - Memory budget of one classification table in MiB; the full 2-D table is kept
+         twice (each entry beside its neighbour, a faster lookup) when that fits.
+         (Default: 256)
 
     Renders I = int kappa c exp(-int kappa) + T L_bg through the scene's ``tfmedium``
     (one per scene), where L_bg is what the scene's emitters show behind the volume
@@ -240,6 +242,11 @@ class PreintIntegrator(mi.SamplingIntegrator):
             inv_d = 1.0 / d
             k_off = 1.0 - u - t0 * inv_d           # lambda_k <= t  <=>  k <= t / d + k_off
         marching = active & (lam(i + 1) <= t1) & (T >= ert)
+        # Software-pipelined: an iteration fetches the next sample and composites the
+        # segment fetched one iteration before, so that the table lookup does not wait
+        # for the fetch's memory reads.  Same segments, same order, same ERT cut.
+        s_p = type(s_f)(s_f)          # front of the pending segment [s_p, s_f]
+        pending = mi.Bool(False)
         while dr.hint(marching, label="preint_march"):
             t_next = lam(i + 1)
             i_next = i + 1
@@ -253,12 +260,17 @@ class PreintIntegrator(mi.SamplingIntegrator):
                 t_next = dr.select(skip, lam(i_skip), t_next)
                 i_next = dr.select(skip, i_skip, i_next)
             s_b = cls.fetch(o + t_next * w)
-            if ~skip:     # a jump's lanes only fetch their landing sample
-                C_i, alpha_i = cls.segment(s_f, s_b)          # a whole segment of length d
+            if pending:
+                C_i, alpha_i = cls.segment(s_p, s_f)      # a whole segment of length d
                 C += T * C_i
                 T *= 1.0 - alpha_i
-            t, s_f, i = t_next, s_b, i_next
+            pending = ~skip               # a jump leaves no segment behind
+            s_p, t, s_f, i = s_f, t_next, s_b, i_next
             marching &= (lam(i + 1) <= t1) & (T >= ert)
+        if active & pending & (T >= ert):
+            C_i, alpha_i = cls.segment(s_p, s_f)
+            C += T * C_i
+            T *= 1.0 - alpha_i
         last = active & (t < t1) & (T >= ert)             # last, partial segment [t, t1]
         if last:
             s_b = cls.fetch(o + t1 * w)
