@@ -22,6 +22,18 @@ from .errors import PreintError
 MODES = ("post", "pre", "preint", "preint_nosa", "preint_1d")
 
 
+def aligned(a, align=64):
+    """a flattened into a numpy buffer that starts on an ``align``-byte boundary.  Dr.Jit
+    shares numpy's memory, which may start 16 bytes past one: the 32-byte pair records
+    then cost ~15 % more frame time (measured)."""
+    a = np.ascontiguousarray(a).ravel()
+    buf = np.empty(a.size + align // a.itemsize, a.dtype)
+    start = (-buf.ctypes.data % align) // a.itemsize
+    out = buf[start:start + a.size]
+    out[...] = a
+    return out
+
+
 def _texture1d(table):
     return mi.Texture1f(mi.TensorXf(table), filter_mode=dr.FilterMode.Linear,
                         wrap_mode=dr.WrapMode.Clamp)
@@ -53,7 +65,8 @@ class Classifier:
                 # lookup is two 8-float gathers instead of four 4-float ones (frames
                 # ~15 % faster, measured; for the 1-D TF texture it was slower)
                 nxt = np.concatenate([t[:, 1:], t[:, -1:]], axis=1)
-                self.pairs, self.tex2 = mi.Float(np.concatenate([t, nxt], axis=-1).ravel()), None
+                pairs = np.concatenate([t, nxt], axis=-1)
+                self.pairs, self.tex2 = mi.Float(aligned(pairs)), None
             else:   # no room for the copy: the plain texture, the same numbers
                 self.pairs = None
                 self.tex2 = mi.Texture2f(mi.TensorXf(t), filter_mode=dr.FilterMode.Linear,
