@@ -218,33 +218,43 @@ def case_vtk(ctx):
             "preint_speedup_over_vtk": ratio, "target": "faster per frame than VTK", "pass": ratio > 1.0}
 
 
-def case_quality(ctx):
-    """Equal quality on a high-frequency TF over the real CT head: samples and time.
+WALNUT_BOX = (1.0, 96 / 128, 114 / 128)
+WALNUT_CAM = {"type": "perspective", "fov": 35,
+              "to_world": T4().look_at(origin=[2.1, -1.525, 1.345], target=[0.5, 0.375, 0.445], up=[0, 0, 1])}
 
-    The error is measured at ``quality_res`` (the fine-step reference is numpy), the frame
-    time at the benchmark's ``res`` with the same camera and steps: at small frames the
-    per-frame overhead, not the samples, would decide the time."""
+
+def walnut_scene(tf, integrator, res):
+    """The walnut CT (isotropic voxels), its 16-bit values mapped from [0, max] to [0, 1]."""
+    return make_scene(os.path.join(SHARED, "walnut.nrrd"), tf, integrator, res, sensor=WALNUT_CAM,
+                      medium={"range": "0 22526"}, box=WALNUT_BOX)
+
+
+QUALITY_SUBJECTS = {"CT head": head_scene, "walnut": walnut_scene}
+
+
+def quality_subject(ctx, subject):
+    """Equal quality on the comb TF over one real CT volume: the error-vs-step and
+    error-vs-time curves of every mode, and where post reaches preint's error at one
+    sample per voxel (in samples, and in time measured directly, paired)."""
+    build = QUALITY_SUBJECTS[subject]
     res, res_t = ctx["quality_res"], ctx["res"]
     tf = os.path.join(ROOT, "scenes", "tf", "comb.json")
-    base = head_scene(tf, preint_int("post"), res)
-    log("  quality: fine-step reference ...")
-    ref = references.fine_step_image(base)
+    log(f"  quality, {subject}: fine-step reference ...")
+    ref = references.fine_step_image(build(tf, preint_int("post"), res), tol=2e-3)
     steps = [4, 2.8, 2, 1.4, 1, 0.7, 0.5, 0.35, 0.25, 0.18, 0.125, 0.09, 0.0625]
     # 1-D tables at 1024 entries resolve the comb for every mode; the full 2-D table stays
-    # at 256^2 (1 MiB, cache-resident: at 1024^2 its random reads cost ~15 % more time,
-    # and its error is the same, 0.0234 against 0.0237)
+    # at 256^2 (its error at one voxel is the same at 1024^2, 0.0234 against 0.0237)
     size = lambda m: 256 if m == "preint" else 1024
     modes = ("post", "pre", "preint", "preint_nosa", "preint_1d")
     curves = {m: [] for m in modes}
     for st in steps:   # the modes interleaved at each step, so their ratios share one moment
-        timed_scenes = {m: head_scene(tf, preint_int(m, st, table_size=size(m)), res_t) for m in modes}
+        timed_scenes = {m: build(tf, preint_int(m, st, table_size=size(m)), res_t) for m in modes}
         stats = interleaved({m: (lambda sc: (lambda: mi.render(sc)))(sc) for m, sc in timed_scenes.items()},
                             max(2, ctx["reps"] // 2))
         for m in modes:
-            img = render(head_scene(tf, preint_int(m, st, table_size=size(m)), res))
+            img = render(build(tf, preint_int(m, st, table_size=size(m)), res))
             curves[m].append({"step": st, "rel_rmse": metrics.rel_rmse(img, ref.image),
                               "seconds": stats[m]["median_s"]})
-        log(f"  quality: step {st} done")
     e_pre = next(r for r in curves["preint"] if r["step"] == 1)
     post = curves["post"]
     # the post step that reaches preint's error at one sample per voxel (log-log interpolation)
@@ -253,28 +263,40 @@ def case_quality(ctx):
         if a["rel_rmse"] >= e_pre["rel_rmse"] >= b["rel_rmse"]:
             f = np.log(a["rel_rmse"] / e_pre["rel_rmse"]) / np.log(a["rel_rmse"] / b["rel_rmse"])
             step = float(np.exp(np.log(a["step"]) + f * np.log(b["step"] / a["step"])))
-            secs = float(np.exp(np.log(a["seconds"]) + f * np.log(b["seconds"] / a["seconds"])))
-            match = {"post_step": step, "post_seconds": secs}
+            match = {"post_step": step}
             break
-    out = {"scene": "CT head (headsq, 12-bit) with the comb TF (scenes/tf/comb.json), "
-                    "table_size 256 for the 2-D table, 1024 for the 1-D ones",
-           "pixels": f"{res}x{res}", "timed_pixels": f"{res_t}x{res_t}", "reference": f"fine-step quadrature, voxel/{1 / ref.h_voxels:.0f}",
+    out = {"scene": f"{subject} with the comb TF (scenes/tf/comb.json), table_size 256 for the "
+                    "2-D table, 1024 for the 1-D ones",
+           "pixels": f"{res}x{res}", "timed_pixels": f"{res_t}x{res_t}",
+           "reference": f"fine-step quadrature, voxel/{1 / ref.h_voxels:.0f} (last halving changed it by {ref.change:.1e})",
            "preint_at_1_voxel": e_pre, "curves": curves}
     if match:
         # the time ratio measured directly: post at the matching step against preint at
         # one voxel, interleaved (not read off two curves measured at different moments)
         pair = interleaved({
             "post": (lambda sc: (lambda: mi.render(sc)))(
-                head_scene(tf, preint_int("post", match["post_step"], table_size=1024), res_t)),
+                build(tf, preint_int("post", match["post_step"], table_size=1024), res_t)),
             "preint": (lambda sc: (lambda: mi.render(sc)))(
-                head_scene(tf, preint_int("preint", 1.0, table_size=size("preint")), res_t))}, ctx["reps"])
+                build(tf, preint_int("preint", 1.0, table_size=size("preint")), res_t))}, 2 * ctx["reps"])
         out.update(match, samples_ratio=1.0 / match["post_step"], paired_timings=pair,
                    time_ratio=pair["post"]["median_s"] / pair["preint"]["median_s"])
         out["pass"] = out["samples_ratio"] >= 2.5 and out["time_ratio"] >= 1.8
     else:
         out["pass"] = False
-    out["target"] = "post needs >= 2.5x the samples and >= 1.8x the time of preint at 1 voxel"
+    log(f"  quality, {subject}: done")
     return out
+
+
+def case_quality(ctx):
+    """Equal quality on a high-frequency TF over two real CT volumes: the CT head (voxels
+    3.2 x 3.2 x 1.5 mm; a step of one voxel is one of the shortest edge) and the walnut
+    (isotropic).  The error is measured at ``quality_res`` (the fine-step reference is
+    numpy), frame times at the benchmark's ``res`` with the same camera and steps: at
+    small frames the per-frame overhead, not the samples, would decide the time."""
+    subjects = {name: quality_subject(ctx, name) for name in QUALITY_SUBJECTS}
+    return {"subjects": subjects, "target": "post needs >= 2.5x the samples and >= 1.8x the time "
+                                            "of preint at 1 voxel",
+            "pass": all(r["pass"] for r in subjects.values())}
 
 
 def case_tables(ctx):
@@ -400,16 +422,19 @@ def plots(results):
     except ImportError:
         return []
     made = []
-    if "quality" in results and "curves" in results["quality"]:
-        fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-        for mode, rows in results["quality"]["curves"].items():
-            ax[0].loglog([r["step"] for r in rows], [r["rel_rmse"] for r in rows], "o-", label=mode, ms=3)
-            ax[1].loglog([r["seconds"] for r in rows], [r["rel_rmse"] for r in rows], "o-", label=mode, ms=3)
-        ax[0].set_xlabel("step [voxels]"), ax[0].set_ylabel("relative RMSE vs fine-step reference")
-        ax[1].set_xlabel("frame time [s]"), ax[1].set_ylabel("relative RMSE")
-        ax[0].invert_xaxis()
-        ax[0].legend()
-        fig.suptitle("CT head, comb TF: error against step and against time")
+    subjects = results.get("quality", {}).get("subjects", {})
+    if subjects:
+        fig, ax = plt.subplots(len(subjects), 2, figsize=(10, 4 * len(subjects)), squeeze=False)
+        for row, (subject, r) in zip(ax, subjects.items()):
+            for mode, rows in r["curves"].items():
+                row[0].loglog([x["step"] for x in rows], [x["rel_rmse"] for x in rows], "o-", label=mode, ms=3)
+                row[1].loglog([x["seconds"] for x in rows], [x["rel_rmse"] for x in rows], "o-", label=mode, ms=3)
+            row[0].set_xlabel("step [voxels]"), row[0].set_ylabel("relative RMSE vs fine-step reference")
+            row[1].set_xlabel(f"frame time at {r['timed_pixels']} [s]"), row[1].set_ylabel("relative RMSE")
+            row[0].invert_xaxis()
+            row[0].legend(fontsize=8)
+            row[0].set_title(f"{subject}, comb TF: error against step")
+            row[1].set_title(f"{subject}, comb TF: error against time")
         fig.tight_layout()
         fig.savefig(os.path.join(OUT, "quality.png"), dpi=110)
         made.append("quality.png")
@@ -464,16 +489,16 @@ def summary(results, meta, readme=True):
             L.append(f"| VTK {r['vtk_version']} vtkFixedPointVolumeRayCastMapper, same volume/view/sample distance | "
                      f"VTK {t['vtk_fixed_point']['median_s'] * 1e3:.0f} ms, preint {t['preint']['median_s'] * 1e3:.0f} ms "
                      f"per frame: {r['preint_speedup_over_vtk']:.2f}x | faster | {yes(r['pass'])} |")
-    if "quality" in results:
-        r = results["quality"]
+    for subject, r in results.get("quality", {}).get("subjects", {}).items():
         if "samples_ratio" in r:
-            L.append(f"| equal quality (CT head, comb TF): post's samples / preint's at 1 voxel | "
+            L.append(f"| equal quality ({subject}, comb TF): post's samples / preint's at 1 voxel | "
                      f"{r['samples_ratio']:.2f}x (post step {r['post_step']:.2f} voxels reaches "
                      f"rel. RMSE {r['preint_at_1_voxel']['rel_rmse']:.4f}) | >= 2.5x | {yes(r['samples_ratio'] >= 2.5)} |")
-            L.append(f"| equal quality: time ratio (frames of {r.get('timed_pixels', r['pixels'])}) | "
+            L.append(f"| equal quality ({subject}): time ratio, paired (frames of {r['timed_pixels']}) | "
                      f"{r['time_ratio']:.2f}x | >= 1.8x | {yes(r['time_ratio'] >= 1.8)} |")
         else:
-            L.append("| equal quality | post never reached preint's error over the steps tried | >= 2.5x | **no** |")
+            L.append(f"| equal quality ({subject}) | post never reached preint's error over the steps tried "
+                     f"| >= 2.5x | **no** |")
     if "tables" in results:
         r = results["tables"]
         get = lambda k, n: next(x["median_ms"] for x in r["rows"] if x["kind"] == k and x["N"] == n)

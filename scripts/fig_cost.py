@@ -1,7 +1,8 @@
 """Figure 6: the cost of quality, per mode, at equal error.
 
 Reads the benchmark's equal-quality case (results/bench/quality.json, written by
-scripts/bench.py: the CT head with the comb TF) and tabulates, for each mode, the step,
+scripts/bench.py: the CT head and the walnut with the comb TF) and tabulates, per volume
+and mode, the step,
 frame time and samples per second at which it reaches fixed errors (log-log
 interpolation of its measured error-vs-step curve).  Writes results/fig_cost/.
 """
@@ -32,35 +33,39 @@ def main():
         F.log("[fig_cost] run scripts/bench.py first (it writes results/bench/quality.json)")
         return 1
     with open(src) as f:
-        q = json.load(f)
-    res = int(q["pixels"].split("x")[0])
-    table = []
-    for mode, rows in q["curves"].items():
-        for level in LEVELS:
-            step, secs = at_error(rows, level)
-            table.append({"mode": mode, "rel_rmse": level, "step_voxels": step, "seconds": secs})
-    lines = ["| mode | " + " | ".join(f"time at {lv:.0%} [ms] (step)" for lv in LEVELS) + " |",
-             "|---|" + "---|" * len(LEVELS)]
-    for mode in q["curves"]:
-        cells = []
-        for level in LEVELS:
-            r = next(x for x in table if x["mode"] == mode and x["rel_rmse"] == level)
-            cells.append("not reached" if r["seconds"] is None else f"{1e3 * r['seconds']:.0f} ({r['step_voxels']:.2f})")
-        lines.append(f"| {mode} | " + " | ".join(cells) + " |")
-    timed = q.get("timed_pixels", q["pixels"])
-    md = "\n".join([f"Cost of quality on the {q['scene']}: error at {res}² pixels, frame time at {timed} "
-                     f"(from results/bench/quality.json):", ""]
-                   + lines) + "\n"
+        subjects = json.load(f)["subjects"]
+    table, md = [], []
+    fig, axes = F.plt.subplots(1, len(subjects), figsize=(6 * len(subjects), 4), squeeze=False)
+    for ax, (subject, q) in zip(axes[0], subjects.items()):
+        res = int(q["pixels"].split("x")[0])
+        rows_of = []
+        for mode, rows in q["curves"].items():
+            for level in LEVELS:
+                step, secs = at_error(rows, level)
+                rows_of.append({"volume": subject, "mode": mode, "rel_rmse": level, "step_voxels": step,
+                                "seconds": secs})
+        table += rows_of
+        lines = ["| mode | " + " | ".join(f"time at {lv:.0%} [ms] (step)" for lv in LEVELS) + " |",
+                 "|---|" + "---|" * len(LEVELS)]
+        for mode in q["curves"]:
+            cells = []
+            for level in LEVELS:
+                r = next(x for x in rows_of if x["mode"] == mode and x["rel_rmse"] == level)
+                cells.append("not reached" if r["seconds"] is None else f"{1e3 * r['seconds']:.0f} ({r['step_voxels']:.2f})")
+            lines.append(f"| {mode} | " + " | ".join(cells) + " |")
+        timed = q.get("timed_pixels", q["pixels"])
+        md += [f"Cost of quality on the {q['scene']}: error at {res}² pixels, frame time at {timed} "
+               f"(from results/bench/quality.json):", ""] + lines + [""]
+        for mode, rows in q["curves"].items():
+            ax.loglog([r["seconds"] for r in rows], [r["rel_rmse"] for r in rows], "o-", ms=3, label=mode)
+        for lv in LEVELS:
+            ax.axhline(lv, color="grey", lw=0.5)
+        ax.set_xlabel(f"frame time at {timed} [s]"), ax.set_ylabel("relative RMSE vs fine-step reference")
+        ax.set_title(f"error against time, {subject}, comb TF", fontsize=9)
+        ax.legend(fontsize=8)
+    md = "\n".join(md)
     with open(f"{out}/table.md", "w") as f:
         f.write(md)
-    fig, ax = F.plt.subplots(figsize=(6, 4))
-    for mode, rows in q["curves"].items():
-        ax.loglog([r["seconds"] for r in rows], [r["rel_rmse"] for r in rows], "o-", ms=3, label=mode)
-    for lv in LEVELS:
-        ax.axhline(lv, color="grey", lw=0.5)
-    ax.set_xlabel("frame time [s]"), ax.set_ylabel("relative RMSE vs fine-step reference")
-    ax.set_title("error against time, CT head, comb TF", fontsize=9)
-    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(f"{out}/figure.png", dpi=110)
     F.save_json(table, f"{out}/numbers.json")

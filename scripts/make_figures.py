@@ -91,12 +91,13 @@ def report():
     qpath = os.path.join(HERE, "..", "results", "bench", "quality.json")
     if os.path.isfile(qpath):
         with open(qpath) as f:
-            q = json.load(f)
-        if "samples_ratio" in q:
-            rows.append(f"| pre-integration allows a larger sampling interval: 128 pre-integrated ≈ 284 post (2.2x) | "
-                        f"CT head, comb TF: post needs {q['samples_ratio']:.2f}x the samples and {q['time_ratio']:.2f}x "
-                        f"the time of preint at one sample per voxel (scripts/bench.py) | "
-                        f"{'holds' if q['samples_ratio'] >= 2.0 else 'differs'} (the issue's target is 2.5x) |")
+            subjects = json.load(f).get("subjects", {})
+        for subject, q in subjects.items():
+            if "samples_ratio" in q:
+                rows.append(f"| pre-integration allows a larger sampling interval: 128 pre-integrated ≈ 284 post (2.2x) | "
+                            f"{subject}, comb TF: post needs {q['samples_ratio']:.2f}x the samples and "
+                            f"{q['time_ratio']:.2f}x the time of preint at one sample per voxel (scripts/bench.py) | "
+                            f"{'holds' if q['samples_ratio'] >= 2.0 else 'differs'} (the issue's target is 2.5x) |")
     readme_block.update("figures", "\n".join(
         ["Measured by `python scripts/make_figures.py`:", "", "| claim of the slides | measured | verdict |",
          "|---|---|---|"] + rows))
