@@ -254,7 +254,8 @@ def quality_subject(ctx, subject):
         for m in modes:
             img = render(build(tf, preint_int(m, st, table_size=size(m)), res))
             curves[m].append({"step": st, "rel_rmse": metrics.rel_rmse(img, ref.image),
-                              "seconds": stats[m]["median_s"]})
+                              "seconds": stats[m]["median_s"], "all_s": stats[m]["all_s"],
+                              "kernel_s": stats[m]["kernel_median_s"]})
     e_pre = next(r for r in curves["preint"] if r["step"] == 1)
     post = curves["post"]
     # the post step that reaches preint's error at one sample per voxel (log-log interpolation)
@@ -409,8 +410,9 @@ def _t(sc, ctx):
     return {"median_s": s["median_s"], "first_call_compile_s": s["first_call_compile_s"]}
 
 
-CASES = {"throughput": case_throughput, "vtk": case_vtk, "quality": case_quality, "tables": case_tables,
-         "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling}
+# VTK last: its offscreen renderer shares the process (Mesa's threads), nothing runs after it
+CASES = {"throughput": case_throughput, "quality": case_quality, "tables": case_tables,
+         "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling, "vtk": case_vtk}
 
 
 # -- report ---------------------------------------------------------------------------
