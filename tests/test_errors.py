@@ -34,6 +34,22 @@ def test_integrator_properties(good):
            preint_integrator("preint", table_size=4096, max_table_mib=64))
 
 
+def test_macro_grid_too_fine(good, monkeypatch):
+    """A macro grid over its cell limit is refused at render start, naming macro_cell."""
+    from preint.traversal import MacroGrid
+    vol, tf = good
+    monkeypatch.setattr(MacroGrid, "MAX_CELLS", 20)
+    raises(r"macro_cell", vol, tf, preint_integrator("post", macro_cell=0))   # < 1 voxel
+    sc = scene(vol, tf, preint_integrator("post", macro_cell=1))             # 3^3 cells > 20
+    with pytest.raises(Exception) as info:      # Mitsuba wraps it: look down the chain
+        mi.render(sc)
+    e = info.value
+    while e is not None and type(e).__name__ != "PreintError":
+        e = e.__cause__ or e.__context__
+    assert e is not None and "macro_cell: cells of (1, 1, 1) voxels make a grid of 3 x 3 x 3" in str(e)
+    mi.render(scene(vol, tf, preint_integrator("post", macro_cell=2)))       # 2^3 cells fit
+
+
 def test_volume_files(good, tmp_path):
     _, tf = good
     raises(r"filename: file not found", tmp_path / "missing.npy", tf)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from conftest import SHARED_DATA
-from helpers import MODES, perspective, preint_integrator, render, scene, write_tf
+from helpers import MODES, ortho_z, perspective, preint_integrator, render, scene, write_tf
 from preint import synthetic
 from preint.traversal import cell_of, forward_cubes, minmax_grid
 
@@ -64,6 +64,45 @@ def test_skipping_leaves_the_image_unchanged(bone, mode, step):
                        medium={"bits": 12}, box=box))
     assert on.std() > 0.01                    # the bone is there
     np.testing.assert_allclose(on, off, atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def blobs(tmp_path_factory):
+    """Sparse Gaussian blobs in an anisotropic grid: empty cubes of every size."""
+    d = tmp_path_factory.mktemp("blobs")
+    z, y, x = np.meshgrid(*[np.linspace(0, 1, n) for n in (29, 17, 23)], indexing="ij")
+    rng = np.random.default_rng(5)
+    vol = np.zeros_like(x)
+    for c in rng.random((7, 3)):
+        vol += np.exp(-((x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2) / 0.004)
+    np.save(d / "blobs.npy", np.clip(vol, 0, 1).astype(np.float32))
+    tf = write_tf(d / "tf.json", [0, 0.3, 0.6, 1], [[1, 0.6, 0.2], [1, 0.6, 0.2], [0.2, 0.5, 1], [1, 1, 1]],
+                  [0, 0, 25, 40])
+    ext = np.array([23 * 1.0, 17 * 1.3, 29 * 0.8])
+    return d / "blobs.npy", tf, tuple(ext / ext.max())
+
+
+VIEWS = [dict(origin=o, target=(0.5, 0.5, 0.5)) for o in
+         [(2, 2.2, 1.8), (-1, 2, 2), (2, -1.2, 2), (-1.3, -1, 1.9), (2, 2, -1), (-1, 2.1, -1.2),
+          (2.2, -1, -1), (-1.1, -1.3, -1)]]                 # one camera per ray octant
+
+
+@pytest.mark.parametrize("view", range(len(VIEWS) + 2))
+@pytest.mark.parametrize("mode", ["post", "preint"])
+def test_skipping_exact_in_every_direction(blobs, view, mode):
+    """Every octant's empty cubes (perspective views from the eight corners) and rays
+    parallel to cell faces (orthographic views along z and -z)."""
+    vol, tf, box = blobs
+    if view < len(VIEWS):
+        cam = perspective(20, fov=40, **VIEWS[view])
+    else:
+        cam = ortho_z(20, half=0.5, flip=view == len(VIEWS) + 1)
+    images = [render(scene(vol, tf, preint_integrator(mode, 0.8, empty_space_skipping=e, **kw), sensor=cam,
+                           medium={"spacing": "1 1.3 0.8"}, box=box))
+              for e, kw in ((False, {}), (True, {}), (True, {"macro_cell": 1}), (True, {"macro_cell": 3}))]
+    assert images[0].std() > 0.01
+    for img in images[1:]:
+        np.testing.assert_allclose(img, images[0], atol=1e-5)
 
 
 @pytest.mark.parametrize("mode", MODES)

@@ -17,6 +17,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .errors import PreintError
+
 
 def _cell_reduce(a, block, axis, op):
     """op over texels c B .. (c + 1) B of each cell along one axis (edges clamped)."""
@@ -92,12 +94,17 @@ def forward_cubes(empty, max_edge):
 
 class MacroGrid:
     OCTANTS = 8
-
-    MAX_EDGE = 64      # cube edge cap in cells: classification costs 24 array ops per unit
+    MAX_EDGE = 64        # cube edge cap in cells: classification costs 24 array ops per unit
+    MAX_CELLS = 1 << 23  # 2 idx + 1 stays an exact float index (and 64 MiB of edges)
 
     def __init__(self, data, block=4):
         self.shape = data.shape                                      # (nz, ny, nx)
         self.block = _blocks(block)                                  # (bx, by, bz)
+        cells = np.maximum(1, -(-(np.array(data.shape[::-1]) - 1) // np.array(self.block)))
+        if np.prod(cells) > self.MAX_CELLS:
+            raise PreintError(f"macro_cell: cells of {self.block} voxels make a grid of "
+                              f"{' x '.join(map(str, cells))} cells, over {self.MAX_CELLS}; "
+                              f"use a larger macro_cell (or leave it out: automatic)")
         self.lo, self.hi = minmax_grid(data, self.block)
         self.cells = [int(n) for n in self.lo.shape[::-1]]           # (cx, cy, cz)
         self.edges = None
@@ -114,7 +121,7 @@ class MacroGrid:
             e = np.flip(empty, flip) if flip else empty
             r = forward_cubes(np.ascontiguousarray(e), max_edge)
             edges[..., octant] = np.flip(r, flip) if flip else r
-        # four octants' uint8 edges per uint32 word
+        # four octants' uint8 edges per uint32 word (little-endian: octant k in byte k % 4)
         self.edges = mi.UInt32(np.ascontiguousarray(edges).view(np.uint32).ravel())
 
     def ray(self, o, w):
