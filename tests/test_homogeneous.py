@@ -100,3 +100,19 @@ def test_emitting_surface_behind_the_volume(files):
     img = render(sc)
     expected = COLOR * (1 - np.exp(-KAPPA)) + np.exp(-KAPPA) * 2.0
     np.testing.assert_allclose(img, np.broadcast_to(expected, img.shape), rtol=5e-3)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_early_ray_termination_cuts_after_the_first_segment_below(tmp_path, mode):
+    """A ray stops right after the first whole segment that takes T below the threshold
+    and shows T_n L_bg behind it: c (1 - T_n) + T_n L_bg, T_n = e^{-k n d}, exactly
+    (without self-attenuation a segment emits c k d, not c alpha)."""
+    vol = tmp_path / "const.npy"
+    np.save(vol, np.full((N, N, N), 0.5, np.float32))
+    k = 1.5 * N                                   # optical depth 1.5 per voxel
+    tf = write_tf(tmp_path / "dense.json", [0, 1], [COLOR, COLOR], [k, k])
+    for thr, n in ((0.3, 1), (0.05, 2), (0.01, 4)):   # e^{-1.5 n}: 0.22, 0.0498, 0.0025
+        img = render(scene(vol, tf, preint_integrator(mode, 1.0, ert_threshold=thr), bg=BG))
+        T_n = np.exp(-1.5 * n)
+        emitted = 1.5 * sum(np.exp(-1.5 * i) for i in range(n)) if mode == "preint_nosa" else 1 - T_n
+        np.testing.assert_allclose(img[4, 4], COLOR * emitted + T_n * BG, rtol=2e-3)
