@@ -10,9 +10,6 @@ from .traversal import MacroGrid, blocks_for
 from .props import get_bool, get_float, get_int, get_string
 
 
-MAX_CELLS = 1 << 21     # bound of the default macro grid (8 bytes per cell)
-
-
 def to_spectrum(C):
     """Linear RGB to the variant's spectrum (mono: luminance)."""
     return C if mi.is_rgb else mi.Spectrum(mi.luminance(C))
@@ -185,7 +182,7 @@ class PreintIntegrator(mi.SamplingIntegrator):
         if self.skipping:
             grid_key = (id(medium), self.macro_cell)
             if self.grid is None or self._grid_key != grid_key:
-                block = blocks_for(medium.voxel_edges, self.macro_cell, MAX_CELLS, medium.data.shape)
+                block = blocks_for(medium.voxel_edges, self.macro_cell, medium.data.shape)
                 self.grid, self._grid_key, self._flags_key = MacroGrid(medium.data, block), grid_key, None
             if self._flags_key != key:   # the TF or table changed: re-derive the empty cells
                 self.grid.classify(self._classifier[1].zero_extinction)

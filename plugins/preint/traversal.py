@@ -20,10 +20,18 @@ import numpy as np
 from .errors import PreintError
 
 
+AUTO_MAX_CELLS = 1 << 21     # bound of the automatic macro grid (8 bytes per cell)
+
+
+def cell_counts(n, block):
+    """Cells per axis: texel centres 0 .. n - 1 in cells of ``block`` (numpy arrays or ints)."""
+    return np.maximum(1, -(-(np.asarray(n) - 1) // np.asarray(block)))
+
+
 def _cell_reduce(a, block, axis, op):
     """op over texels c B .. (c + 1) B of each cell along one axis (edges clamped)."""
     n = a.shape[axis]
-    cells = max(1, -(-(n - 1) // block))
+    cells = int(cell_counts(n, block))
     a = np.moveaxis(a, axis, 0)
     a = np.concatenate([a, np.repeat(a[-1:], cells * block + 1 - n, axis=0)])
     body = op.reduce(a[:cells * block].reshape((cells, block) + a.shape[1:]), axis=1)
@@ -47,13 +55,11 @@ def minmax_grid(data, block):
 
 def cell_of(p, shape, block):
     """Cell index (x, y, z) of unit-cube points p (numpy, (..., 3)); shape is (nz, ny, nx)."""
-    n = np.array(shape[::-1])
-    b = np.array(_blocks(block))
-    cells = np.maximum(1, -(-(n - 1) // b))
-    return np.clip(np.floor((p * n - 0.5) / b), 0, cells - 1).astype(int)
+    n, b = np.array(shape[::-1]), np.array(_blocks(block))
+    return np.clip(np.floor((p * n - 0.5) / b), 0, cell_counts(n, b) - 1).astype(int)
 
 
-def blocks_for(voxel_edges, edge, max_cells, shape):
+def blocks_for(voxel_edges, edge, shape, max_cells=AUTO_MAX_CELLS):
     """Cell edge in voxels per axis for cells about ``edge`` smallest-voxel edges long
     (None: the smallest of 2, 4, 8, ... giving at most ``max_cells`` cells)."""
     lengths = np.asarray(voxel_edges) / min(voxel_edges)       # voxel edges in smallest ones
@@ -65,7 +71,7 @@ def blocks_for(voxel_edges, edge, max_cells, shape):
     if edge is not None:
         return blocks(edge)
     e = 2
-    while np.prod(np.maximum(1, -(-(n - 1) // np.array(blocks(e))))) > max_cells and e < max(n):
+    while np.prod(cell_counts(n, blocks(e))) > max_cells and e < max(n):
         e *= 2
     return blocks(e)
 
@@ -100,7 +106,7 @@ class MacroGrid:
     def __init__(self, data, block=4):
         self.shape = data.shape                                      # (nz, ny, nx)
         self.block = _blocks(block)                                  # (bx, by, bz)
-        cells = np.maximum(1, -(-(np.array(data.shape[::-1]) - 1) // np.array(self.block)))
+        cells = cell_counts(data.shape[::-1], self.block)
         if np.prod(cells) > self.MAX_CELLS:
             raise PreintError(f"macro_cell: cells of {self.block} voxels make a grid of "
                               f"{' x '.join(map(str, cells))} cells, over {self.MAX_CELLS}; "
