@@ -31,6 +31,6 @@ def test_medium_example_loads(tmp_path, monkeypatch):
     (xml,) = xml_examples(TFMedium)
     sc = mi.load_string(f'<scene version="3.0.0"><integrator type="preint"/>{xml}</scene>')
     m = sc.shapes()[0].interior_medium()
-    assert getattr(m, "is_tfmedium", False) and m.data.shape == (4, 4, 4)
+    assert getattr(m, "is_tfmedium", False) and m.scalar.shape == (4, 4, 4)
     bb = sc.shapes()[0].bbox()
     np.testing.assert_allclose([bb.min.x, bb.max.z], [0.0, 1.0], atol=1e-6)   # covers the unit cube

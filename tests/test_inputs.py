@@ -73,7 +73,7 @@ def test_twelve_bit_in_sixteen_bit_words(tmp_path):
     tf = write_tf(tmp_path / "tf.json", [0, 1], [[1, 1, 1]] * 2, [0, 5])
     _, m12 = render_file(tmp_path / "v.npy", tf, bits=12)
     _, m16 = render_file(tmp_path / "v.npy", tf)
-    assert m12.data.max() == pytest.approx(1.0) and m16.data.max() == pytest.approx(4095 / 65535)
+    assert m12.scalar.max() == pytest.approx(1.0) and m16.scalar.max() == pytest.approx(4095 / 65535)
 
 
 # -- ParaView presets -----------------------------------------------------------------
@@ -157,9 +157,9 @@ def test_float_data_outside_unit_range_is_clipped_with_a_warning(tmp_path, capfd
     tf = write_tf(tmp_path / "tf.json", **TF)
     np.save(tmp_path / "hu.npy", np.linspace(-1000, 3000, 64, dtype=np.float32).reshape(4, 4, 4))
     _, m = render_file(tmp_path / "hu.npy", tf)
-    assert m.data.min() == 0.0 and m.data.max() == 1.0
+    assert m.scalar.min() == 0.0 and m.scalar.max() == 1.0
     captured = capfd.readouterr()
     assert "map outside [0, 1]" in captured.out + captured.err
     _, m2 = render_file(tmp_path / "hu.npy", tf, range="-1000 3000")
-    np.testing.assert_allclose([m2.data.min(), m2.data.max()], [0.0, 1.0], atol=1e-6)
-    assert 0.2 < float(np.median(m2.data)) < 0.8
+    np.testing.assert_allclose([m2.scalar.min(), m2.scalar.max()], [0.0, 1.0], atol=1e-6)
+    assert 0.2 < float(np.median(m2.scalar)) < 0.8

@@ -53,8 +53,8 @@ class Classifier:
         if mode == "pre":
             # Classify the voxels first (through the same N-entry TF), then interpolate.
             grid = np.linspace(0.0, 1.0, self.n)
-            kappa = np.interp(medium.data, grid, tf_tab[:, 0])
-            kc = [kappa * np.interp(medium.data, grid, tf_tab[:, 1 + c]) for c in range(3)]
+            kappa = np.interp(medium.scalar, grid, tf_tab[:, 0])
+            kc = [kappa * np.interp(medium.scalar, grid, tf_tab[:, 1 + c]) for c in range(3)]
             vox = np.stack([kappa] + kc, axis=-1).astype(np.float32)
             self.vol_tex = mi.Texture3f(mi.TensorXf(vox), filter_mode=dr.FilterMode.Linear,
                                         wrap_mode=dr.WrapMode.Clamp)

@@ -1,6 +1,7 @@
 """The ``preint`` integrator: front-to-back ray marching through a ``tfmedium``."""
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from . import tables
 from .classify import MODES, Classifier
@@ -72,7 +73,18 @@ def find_tfmedium(scene, who):
     return m
 
 
-class PreintIntegrator(mi.SamplingIntegrator):
+#: Samples per wavefront: more are rendered in several passes (each of whole samples per
+#: pixel), so that memory stays bounded whatever the film size and spp.
+MAX_LANES = 1 << 24
+#: Segments along the box diagonal: the march's float32 sample index stays exact, and
+#: the loop bounded.
+MAX_SEGMENTS = 1 << 22
+#: Smallest step in voxels: below it float32 compositing of ~1e-5 opacities drifts
+#: (a constant volume came out 0.5 % brighter than light allows at 1e-4).
+MIN_STEP = 1.0 / 256
+
+
+class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
     r"""
     .. _integrator-preint:
 
@@ -119,6 +131,11 @@ class PreintIntegrator(mi.SamplingIntegrator):
          twice (each entry beside its neighbour, a faster lookup) when that fits.
          (Default: 256)
 
+    With an ``rgba`` film, alpha is 1 - T, the volume's opacity along the pixel's rays, so
+    that the image composites over others.  More than 2^24 samples (pixels x spp) are
+    rendered in passes of whole samples per pixel.  A render whose image holds a NaN or
+    infinite pixel raises instead of returning it.
+
     Renders I = int kappa c exp(-int kappa) + T L_bg through the scene's ``tfmedium``
     (one per scene), where L_bg is what the scene's emitters show behind the volume
     (``null``-BSDF surfaces are passed through; a ``constant`` emitter gives T L_bg).
@@ -136,15 +153,21 @@ class PreintIntegrator(mi.SamplingIntegrator):
     """
 
     def __init__(self, props):
-        mi.SamplingIntegrator.__init__(self, props)
+        # CppADIntegrator's, not ADIntegrator's: that one reads max_depth / rr_depth,
+        # which mean nothing here and must stay "unreferenced" when given
+        mi.CppADIntegrator.__init__(self, props)
         self.mode = get_string(props, "classification", "preint")
         if self.mode not in MODES:
             raise PreintError(f"classification: unknown mode '{self.mode}' "
                               f"(one of {', '.join(MODES)})")
-        self.step_size = get_float(props, "step_size", 1.0)
-        if not self.step_size > 0:
-            raise PreintError(f"step_size: must be > 0 (in voxel lengths), got {self.step_size:g}")
-        self.table_size = get_int(props, "table_size", 256)
+        if "step_size" in props:
+            step = get_float(props, "step_size", 1.0)
+            if not step > 0:   # the historical message, kept: tests and users grep for it
+                raise PreintError(f"step_size: must be > 0 (in voxel lengths), got {step:g}")
+        self.step_size = get_float(props, "step_size", 1.0, lo=MIN_STEP)
+        self.max_table_bytes = int(get_float(props, "max_table_mib", tables.DEFAULT_MAX_TABLE_BYTES / 2**20,
+                                             lo=0.0, hi=2**20, lo_open=True) * 2**20)
+        self.table_size = get_int(props, "table_size", 256, hi=tables.MAX_TABLE_SIZE)
         if self.table_size < 2:
             raise PreintError(f"table_size: needs at least 2 entries, got {self.table_size}")
         self.ert_threshold = get_float(props, "ert_threshold", 1e-3)
@@ -157,15 +180,13 @@ class PreintIntegrator(mi.SamplingIntegrator):
             raise PreintError(f"macro_cell: must be >= 1 voxel, got {self.macro_cell}")
         self.jitter = get_bool(props, "jitter", False)
         self.grid = None
-        self.max_table_bytes = int(get_float(props, "max_table_mib",
-                                             tables.DEFAULT_MAX_TABLE_BYTES / 2**20) * 2**20)
-        if self.mode == "preint":  # refuse a table over budget before any work starts
-            need = tables.table_bytes("full2d", self.table_size)
-            if need > self.max_table_bytes:
-                raise PreintError(
-                    f"table_size: the full 2-D table at {self.table_size}^2 needs "
-                    f"{need / 2**20:.0f} MiB, over max_table_mib = {self.max_table_bytes / 2**20:.0f}; "
-                    f"lower table_size or use classification 'preint_1d' or 'preint_nosa'")
+        kind = {"preint": "full2d"}.get(self.mode, "tf")
+        need = tables.table_bytes(kind, self.table_size)
+        if need > self.max_table_bytes:   # refuse a table over budget before any work starts
+            raise PreintError(
+                f"table_size: {'the full 2-D table at %d^2' % self.table_size if kind == 'full2d' else 'a table of %d entries' % self.table_size} "
+                f"needs {need / 2**20:.0f} MiB, over max_table_mib = {self.max_table_bytes / 2**20:.0f}; "
+                f"lower table_size{' or use classification preint_1d or preint_nosa' if kind == 'full2d' else ''}")
         if not (mi.is_rgb or mi.is_monochromatic) or mi.is_polarized:
             raise PreintError(f"preint: variant '{mi.variant()}' is not supported (use an RGB or mono variant)")
         self._classifier = None                          # (key, Classifier)
@@ -173,24 +194,98 @@ class PreintIntegrator(mi.SamplingIntegrator):
 
     # -- scene set-up (Python level, once per render) ---------------------------
     def classifier(self, medium):
-        """The classifier (tables) and macro grid for this medium, rebuilt only on change."""
+        """The classifier (tables) and macro grid for this medium, rebuilt only when the
+        content they depend on changed: the TF (and for ``pre`` the voxels) for the
+        tables, the voxels for the grid's min/max, both for its empty flags."""
         d = self.step_size * medium.voxel_size
-        key = (id(medium), medium.tf.key, self.mode, self.table_size, d)
+        key = (medium.tf.key, self.mode, self.table_size, d,
+               medium.data_key if self.mode == "pre" else None)
         if self._classifier is None or self._classifier[0] != key:
             self._classifier = (key, Classifier(self.mode, medium, self.table_size, d,
                                                 self.max_table_bytes))
         if self.skipping:
-            grid_key = (id(medium), self.macro_cell)
+            grid_key = (medium.data_key, self.macro_cell, medium.voxel_edges)
             if self.grid is None or self._grid_key != grid_key:
-                block = blocks_for(medium.voxel_edges, self.macro_cell, medium.data.shape)
-                self.grid, self._grid_key, self._flags_key = MacroGrid(medium.data, block), grid_key, None
+                block = blocks_for(medium.voxel_edges, self.macro_cell, medium.scalar.shape)
+                self.grid, self._grid_key, self._flags_key = MacroGrid(medium.scalar, block), grid_key, None
             if self._flags_key != key:   # the TF or table changed: re-derive the empty cells
                 self.grid.classify(self._classifier[1].zero_extinction)
                 self._flags_key = key
         return self._classifier[1]
 
+    def check_render(self, scene, sensor, spp):
+        """Everything a render will spend, checked before it starts: (medium, spp)."""
+        vol = find_tfmedium(scene, "preint")
+        film = sensor.film()
+        spp = spp or sensor.sampler().sample_count()
+        if spp < 1:
+            raise PreintError(f"sample_count: the sampler takes {spp} samples per pixel; needs >= 1")
+        size = film.crop_size()
+        pixels = int(size[0]) * int(size[1])
+        if pixels < 1:
+            raise PreintError(f"film: {int(size[0])} x {int(size[1])} pixels; width and height must be >= 1")
+        if pixels > MAX_LANES:
+            raise PreintError(f"film: {int(size[0])} x {int(size[1])} = {pixels} pixels, over {MAX_LANES} "
+                              f"(2^24) that one pass renders; lower width / height")
+        if spp > 1 << 20:
+            raise PreintError(f"spp: {spp} samples per pixel, over {1 << 20}")
+        # segments per ray along the box's diagonal, in steps of the smallest voxel edge
+        diag = float(dr.norm(vol.bbox.extents())) / (self.step_size * vol.voxel_size)
+        if diag > MAX_SEGMENTS:
+            raise PreintError(f"step_size: {self.step_size:g} voxels gives {diag:.3g} segments along the "
+                              f"volume's diagonal, over {MAX_SEGMENTS}; use a larger step_size")
+        return vol, spp
+
+    # -- rendering -----------------------------------------------------------
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        """ADIntegrator.render, but alpha is the volume's opacity 1 - T, work is checked
+        before it starts, large sample counts run in passes, and a non-finite image raises."""
+        if not develop:
+            raise PreintError("develop: the preint integrator returns developed images only")
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        _, spp = self.check_render(scene, sensor, spp)
+        film = sensor.film()
+        pixels = int(dr.prod(film.crop_size()))
+        per_pass = max(1, min(spp, MAX_LANES // pixels))
+        with dr.suspend_grad():
+            block = None
+            done = 0
+            while done < spp:
+                k = min(per_pass, spp - done)
+                sampler, k = self.prepare(sensor=sensor, seed=mi.sample_tea_32(seed, done)[0] if done else seed,
+                                          spp=k, aovs=self.aov_names())
+                if block is None:
+                    block = film.create_block()
+                    block.set_coalesce(block.coalesce() and k >= 4)
+                ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+                L, T = self.radiance(scene, sampler, ray, mi.Bool(True))
+                mi.ad.integrators.common.ADIntegrator._splat_to_block(
+                    block, film, pos, value=L * weight, weight=1.0, alpha=1.0 - T,
+                    aovs=[], wavelengths=ray.wavelengths)
+                done += k
+                if done < spp:
+                    dr.eval(block.tensor())
+                del sampler, ray, weight, pos, L, T
+            film.put_block(block)
+            img = film.develop()
+            bad = int(np.count_nonzero(~np.isfinite(np.asarray(img))))
+            if bad:
+                raise PreintError(f"render: {bad} image value(s) are NaN or infinite; the radiance of an "
+                                  f"emitter or surface behind the volume is the likely cause")
+            return img
+
+    def sample(self, mode, scene, sampler, ray, δL=None, state_in=None, active=True, **kwargs):
+        """ADIntegrator's interface: (L, valid, aovs, state).  Primal only, for now."""
+        if mode != dr.ADMode.Primal:
+            raise PreintError("preint: derivatives through the preint integrator are not available "
+                              "(render without gradient-enabled parameters)")
+        L, _ = self.radiance(scene, sampler, ray, active)
+        return L, mi.Bool(active), [], None
+
     # -- per ray -------------------------------------------------------------
-    def sample(self, scene, sampler, ray, medium=None, active=True):
+    def radiance(self, scene, sampler, ray, active):
+        """(L, T): radiance along the rays, and the volume's transmittance along them."""
         vol = find_tfmedium(scene, "preint")
         cls = self.classifier(vol)
         ray_l = vol.local_ray(ray)
@@ -202,7 +297,7 @@ class PreintIntegrator(mi.SamplingIntegrator):
         L = T * background(scene, ray, active)
         if self.emission:
             L += to_spectrum(C)
-        return L, mi.Bool(active), []
+        return L, T
 
     @dr.syntax
     def march(self, cls, o, w, t0, t1, active, u):

@@ -1,13 +1,29 @@
 """The ``tfmedium`` plugin: a scalar volume with a transfer function, as a Mitsuba medium."""
+import hashlib
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 from .errors import PreintError
-from .props import (get_bool, get_float, get_int, get_numbers, get_string, get_transform,
-                    resolve_path)
+from .props import (check_range, get_bool, get_float, get_int, get_numbers, get_string,
+                    get_transform, resolve_path)
 from .tf import TransferFunction, dr_interp
-from .volume import RawLayout, load_volume
+from .volume import MAX_DIMENSION, RawLayout, default_budget_gib, load_volume, normalise
+
+
+def voxel_edges(to_world, shape):
+    """World lengths (x, y, z) of a voxel's edges for a (z, y, x) grid filling the box."""
+    M = np.array(to_world.matrix, dtype=np.float64)[:3, :3]
+    return tuple(float(np.linalg.norm(M[:, k]) / n) for k, n in enumerate(shape[::-1]))
+
+
+def tensor_prop(props, name):
+    """An in-memory array property (``mi.TensorXf``) as numpy."""
+    v = props[name]
+    if isinstance(v, (str, bool, int, float)) or not hasattr(v, "shape"):
+        raise PreintError(f"{name}: expected a tensor (mi.TensorXf), got {type(v).__name__}")
+    return np.asarray(v)
 
 
 def unit_box_interval(o, w):
@@ -99,79 +115,201 @@ class TFMedium(mi.Medium):
 
     is_tfmedium = True  # duck-typed by the integrator (classes are rebuilt per variant)
 
+    #: What ``traverse`` publishes: name -> differentiable.  ``data`` is the normalised s.
+    PARAMETERS = {"data": True, "tf_points": False, "tf_color": True, "tf_extinction": True,
+                  "extinction_scale": True}
+    TF_KEYS = ("tf_points", "tf_color", "tf_extinction")
+    #: Largest optical depth of one voxel: kappa above this is opaque within a voxel
+    #: anyway (1 - e^-50 == 1 in float32), and sums over it must stay finite in float32.
+    MAX_OPTICAL_DEPTH = 1e6
+
     def __init__(self, props):
         mi.Medium.__init__(self, props)
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
 
-        filename = resolve_path(get_string(props, "filename", required=True), "filename")
-        tf_path = resolve_path(get_string(props, "transfer_function", required=True), "transfer_function")
-        bits = get_int(props, "bits", 0)
-        if bits < 0:
-            raise PreintError(f"bits: must be positive, got {bits}")
+        # -- properties, every one checked before any file is read ----------
+        bits = get_int(props, "bits", 0, lo=1, hi=32) if "bits" in props else None
         value_range = get_numbers(props, "range", 2)
         raw = None
         if "dimensions" in props:
             raw = RawLayout(get_numbers(props, "dimensions", 3, int), get_string(props, "dtype", "uint8"),
                             get_string(props, "byte_order", "little"), get_int(props, "header_bytes", 0))
         spacing_prop = get_numbers(props, "spacing", 3)
-        if spacing_prop is not None and min(spacing_prop) <= 0:
-            raise PreintError(f"spacing: must be positive, got {' '.join(map(str, spacing_prop))}")
-        self.extinction_scale = get_float(props, "extinction_scale", 1.0)
-        if not self.extinction_scale >= 0:
-            raise PreintError(f"extinction_scale: must be >= 0, got {self.extinction_scale:g}")
+        if spacing_prop is not None:
+            for v in spacing_prop:
+                check_range("spacing", v, 1e-30, 1e30, lo_open=True)
+        scale = get_float(props, "extinction_scale", 1.0, lo=0.0)
         honor_spacing = get_bool(props, "honor_spacing", True)
         to_world = get_transform(props, "to_world")
         preset = get_string(props, "tf_preset", "") or None
         tf_range = get_numbers(props, "tf_range", 2)
-        unit_distance = get_float(props, "opacity_unit_distance", 0.0) if "opacity_unit_distance" in props else None
+        unit_distance = (get_float(props, "opacity_unit_distance", 0.0, lo=0.0, lo_open=True)
+                         if "opacity_unit_distance" in props else None)
+        budget = get_float(props, "max_volume_gib", default_budget_gib(), lo=0.0, lo_open=True)
+        volume_src = self._one_of(props, "filename", "data")
+        tf_src = self._one_of(props, "transfer_function", *self.TF_KEYS)
+        tf_path = resolve_path(get_string(props, "transfer_function"), "transfer_function") \
+            if tf_src == "transfer_function" else None
 
-        self.data, spacing, to_s = load_volume(filename, bits or None, value_range, raw)
+        # -- the volume: a file, or a tensor in memory ----------------------
+        if volume_src == "filename":
+            self.filename = resolve_path(get_string(props, "filename"), "filename")
+            s, spacing, to_s = load_volume(self.filename, bits, value_range, raw, budget)
+        else:
+            if raw is not None:
+                raise PreintError("dimensions: describes a raw file, but the volume is given as 'data'")
+            self.filename = "<data>"
+            s, to_s = normalise(tensor_prop(props, "data"), bits, value_range, "'data'", "data")
+            spacing = None
         if spacing_prop is not None:
             spacing = np.asarray(spacing_prop, dtype=np.float64)
-        self.filename = filename
 
         # Box proportions: physical extent (x, y, z) normalised so the largest axis is 1.
-        nz, ny, nx = self.data.shape
+        # The box stays fixed afterwards; a new resolution through ``data`` fills it.
+        nz, ny, nx = s.shape
         extent = np.array([nx, ny, nz], dtype=np.float64)
         if honor_spacing and spacing is not None:
             extent = extent * spacing
             extent = extent / extent.max()
+            if not np.all(np.isfinite(extent)) or extent.min() < 1e-6:
+                raise PreintError(f"spacing: proportions {' '.join(f'{v:g}' for v in spacing)} make the "
+                                  f"box degenerate (extent {' '.join(f'{v:g}' for v in extent)})")
         else:
             extent = np.ones(3)
         self.extent = extent
         self.to_world = to_world @ mi.ScalarTransform4f().scale(mi.ScalarVector3f(extent))
         self.to_local = self.to_world.inverse()
-
-        # World length of the smallest voxel edge: the unit of ``step_size``.
-        M = np.array(self.to_world.matrix, dtype=np.float64)[:3, :3]
-        self.voxel_edges = tuple(float(np.linalg.norm(M[:, k]) / n) for k, n in enumerate((nx, ny, nz)))
-        self.voxel_size = min(self.voxel_edges)
-
-        # TF last: a ParaView preset is mapped onto the data's range (or tf_range, raw
-        # values), its opacity per unit distance (default: one voxel) made extinction.
-        if tf_range is not None:
-            s_range = tuple(float(v) for v in to_s(np.asarray(tf_range)))
-            if not s_range[1] > s_range[0]:
-                raise PreintError(f"tf_range: needs lo < hi, got {tf_range[0]:g} {tf_range[1]:g}")
-        else:
-            s_range = (float(self.data.min()), float(self.data.max()))
-        if unit_distance is None:
-            unit_distance = self.voxel_size
-        elif not unit_distance > 0:
-            raise PreintError(f"opacity_unit_distance: must be > 0, got {unit_distance:g}")
-        self.tf = TransferFunction.from_json(tf_path, preset, s_range, unit_distance) \
-            .scaled(self.extinction_scale)
-
         corners = [self.to_world @ mi.ScalarPoint3f(x, y, z)
                    for x in (0, 1) for y in (0, 1) for z in (0, 1)]
         self.bbox = mi.ScalarBoundingBox3f(corners[0])
         for c in corners[1:]:
             self.bbox.expand(c)
 
-        self.s_tex = mi.Texture3f(mi.TensorXf(self.data[..., None]),
-                                  filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
-        self.majorant = self.tf.max_extinction
+        # -- the TF: a file or preset, or three tensors ------------------------
+        if tf_path is not None:
+            # a ParaView preset is mapped onto the data's range (or tf_range, raw values),
+            # its opacity per unit distance (default: one voxel) made extinction
+            if tf_range is not None:
+                s_range = tuple(float(v) for v in to_s(np.asarray(tf_range)))
+                if not s_range[1] > s_range[0]:
+                    raise PreintError(f"tf_range: needs lo < hi, got {tf_range[0]:g} {tf_range[1]:g}")
+            else:
+                s_range = (float(s.min()), float(s.max()))
+            if unit_distance is None:
+                unit_distance = min(voxel_edges(self.to_world, s.shape))
+            tf = TransferFunction.from_json(tf_path, preset, s_range, unit_distance)
+        else:
+            for name in ("tf_preset", "tf_range", "opacity_unit_distance"):
+                if name in props:
+                    raise PreintError(f"{name}: applies to a ParaView preset file, but the TF is given "
+                                      f"as tf_points / tf_color / tf_extinction")
+            tf = TransferFunction.from_tensors(*(tensor_prop(props, k) for k in self.TF_KEYS))
+        self.tf_source = tf.source
+
+        # -- published parameters (Dr.Jit), then everything derived from them --
+        self.data = mi.TensorXf(s[..., None])
+        self.tf_points = mi.TensorXf(tf.points.astype(np.float32))
+        self.tf_color = mi.TensorXf(tf.color.astype(np.float32))
+        self.tf_extinction = mi.TensorXf(tf.extinction.astype(np.float32))
+        self.extinction_scale = mi.Float(scale)
+        self._committed = {}
+        self._derive(set(self.PARAMETERS))
+
+    @staticmethod
+    def _one_of(props, first, *others):
+        """Which of a file property and its in-memory form(s) is given: exactly one."""
+        given = [k for k in (first,) + others if k in props]
+        if first in given and len(given) > 1:
+            raise PreintError(f"{first}: give either '{first}' or {' / '.join(others)}, not both "
+                              f"(got {', '.join(given)})")
+        if not given:
+            raise PreintError(f"{first}: required property is missing (or give {' / '.join(others)})")
+        if first not in given and len(given) != len(others):
+            missing = [k for k in others if k not in given]
+            raise PreintError(f"{missing[0]}: required with {', '.join(given)}")
+        return given[0] if first in given else others[0]
+
+    # -- scene parameters ------------------------------------------------------
+    def traverse(self, callback):
+        for name, diff in self.PARAMETERS.items():
+            flags = mi.ParamFlags.Differentiable if diff else mi.ParamFlags.NonDifferentiable
+            callback.put(name, getattr(self, name), flags)
+
+    def parameters_changed(self, keys=None):
+        """Re-derive what depends on ``keys``; a bad value raises, naming its key, and every
+        parameter goes back to its last valid value (the next render is the previous one)."""
+        keys = set(keys or self.PARAMETERS) & set(self.PARAMETERS)
+        try:
+            self._derive(keys)
+        except PreintError:
+            for name, value in self._committed.items():
+                mi.set_property(getattr(self, name), value)
+            raise
+
+    def _derive(self, keys):
+        """Checks the published parameters named in ``keys`` and rebuilds what they feed:
+        the scalar field and its texture (data), the effective TF and majorant (TF, scale).
+        Nothing is assigned until every check has passed."""
+        if "data" in keys:
+            s = self._checked_data()
+        if keys & {"tf_points", "tf_color", "tf_extinction", "extinction_scale"}:
+            raw_tf = TransferFunction.from_tensors(self.tf_points, self.tf_color, self.tf_extinction)
+            scale = self._checked_scale()
+            shape = s.shape if "data" in keys else self.scalar.shape
+            tf = raw_tf.scaled(scale)
+            tau = tf.max_extinction * min(voxel_edges(self.to_world, shape))
+            if tau > self.MAX_OPTICAL_DEPTH:
+                raise PreintError(f"{'extinction_scale' if scale != 1 else 'tf_extinction'}: the largest "
+                                  f"extinction {tf.max_extinction:g} is an optical depth of {tau:g} per voxel, "
+                                  f"over {self.MAX_OPTICAL_DEPTH:g} (a voxel is opaque long before that)")
+        elif "data" in keys:   # the TF bound depends on the voxel size
+            tau = self.tf.max_extinction * min(voxel_edges(self.to_world, s.shape))
+            if tau > self.MAX_OPTICAL_DEPTH:
+                raise PreintError(f"data: at this resolution the TF's extinction is an optical depth of "
+                                  f"{tau:g} per voxel, over {self.MAX_OPTICAL_DEPTH:g}")
+        # every check passed: derive
+        if "data" in keys:
+            self.scalar = s                                           # numpy (z, y, x)
+            self.data_key = hashlib.blake2b(memoryview(s), digest_size=16).hexdigest() \
+                + str(s.shape)
+            self.voxel_edges = voxel_edges(self.to_world, s.shape)    # world lengths (x, y, z)
+            self.voxel_size = min(self.voxel_edges)                   # the unit of step_size
+            self.s_tex = mi.Texture3f(self.data, filter_mode=dr.FilterMode.Linear,
+                                      wrap_mode=dr.WrapMode.Clamp)
+        if keys & {"tf_points", "tf_color", "tf_extinction", "extinction_scale"}:
+            self.tf = tf                                              # extinction scaled
+            self.majorant = tf.max_extinction
+        for name in keys:                                             # snapshots to roll back to
+            value = getattr(self, name)
+            self._committed[name] = type(value)(value)
+
+    def _checked_data(self):
+        t = self.data
+        shape = tuple(t.shape)
+        if len(shape) == 3:
+            shape = shape + (1,)
+        if len(shape) != 4 or shape[-1] != 1 or min(shape) < 1:
+            raise PreintError(f"data: expected a tensor of shape (nz, ny, nx, 1), got {list(t.shape)}")
+        if max(shape) > MAX_DIMENSION:
+            raise PreintError(f"data: {max(shape)} voxels along an axis, over {MAX_DIMENSION}")
+        s = np.array(t, dtype=np.float32).reshape(shape[:3])
+        if not np.all(np.isfinite(s)):
+            raise PreintError(f"data: {int(np.count_nonzero(~np.isfinite(s)))} NaN or infinite value(s)")
+        lo, hi = float(s.min()), float(s.max())
+        if lo < 0.0 or hi > 1.0:
+            raise PreintError(f"data: the normalised scalar must lie in [0, 1], found [{lo:g}, {hi:g}] "
+                              f"(clip it, e.g. dr.clip(v, 0, 1))")
+        if len(t.shape) == 3:
+            mi.set_property(self.data, mi.TensorXf(s[..., None]))
+        return s
+
+    def _checked_scale(self):
+        if dr.width(self.extinction_scale) != 1:
+            raise PreintError(f"extinction_scale: expected one number, got {dr.width(self.extinction_scale)}")
+        v = float(self.extinction_scale[0])
+        check_range("extinction_scale", v, 0.0)
+        return v
 
     # -- scalar field -------------------------------------------------------
     def local_ray(self, ray):
@@ -210,13 +348,10 @@ class TFMedium(mi.Medium):
         sigma_n = mi.UnpolarizedSpectrum(self.majorant) - sigma_t
         return mi.UnpolarizedSpectrum(0.0), sigma_n, sigma_t
 
-    def traverse(self, callback):
-        pass
-
     def to_string(self):
-        nz, ny, nx = self.data.shape
+        nz, ny, nx = self.scalar.shape
         return (f"TFMedium[filename='{self.filename}', resolution={nx}x{ny}x{nz}, "
-                f"tf='{self.tf.source}', extinction_scale={self.extinction_scale:g}, "
+                f"tf='{self.tf_source}', extinction_scale={float(self.extinction_scale[0]):g}, "
                 f"majorant={self.majorant:g}]")
 
 

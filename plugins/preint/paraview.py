@@ -37,9 +37,13 @@ def _quads(preset, key, width, source):
     v = preset.get(key)
     if v is None:
         return None
-    a = np.asarray(v, dtype=np.float64)
+    from .tf import json_numbers
+    if not isinstance(v, list):
+        raise PreintError(f"{source}: '{key}' must be a flat list of {width}-tuples, got {type(v).__name__}")
+    a = json_numbers(v, f"{source}: '{key}'")
     if a.ndim != 1 or a.size == 0 or a.size % width:
-        raise PreintError(f"{source}: '{key}' must be a flat list of {width}-tuples")
+        raise PreintError(f"{source}: '{key}' must be a flat list of {width}-tuples "
+                          f"(got {a.size} numbers{'' if a.ndim == 1 else ', nested'})")
     a = a.reshape(-1, width)
     if not np.all(np.isfinite(a)):
         raise PreintError(f"{source}: '{key}' contains NaN or infinite values")
@@ -87,6 +91,11 @@ def preset_to_tf(preset, s_range, unit_distance, source, samples=4096):
         op = np.array([[rgb[0, 0], 1.0, 0.5, 0.0], [rgb[-1, 0], 1.0, 0.5, 0.0]])
     if np.any(op[:, 1] < 0) or np.any(op[:, 1] > 1):
         raise PreintError(f"{source}: opacities in 'Points' must lie in [0, 1]")
+    for col, name in ((2, "midpoint"), (3, "sharpness")):
+        bad = (op[:, col] < 0) | (op[:, col] > 1)
+        if np.any(bad):
+            raise PreintError(f"{source}: 'Points' {name} must lie in [0, 1] "
+                              f"(node {int(np.argmax(bad))}: {op[np.argmax(bad), col]:g})")
     if np.any(rgb[:, 1:] < 0) or np.any(rgb[:, 1:] > 1):
         raise PreintError(f"{source}: colours in 'RGBPoints' must lie in [0, 1]")
     if not unit_distance > 0:
@@ -100,7 +109,9 @@ def preset_to_tf(preset, s_range, unit_distance, source, samples=4096):
     to_x = lambda s: x_lo + (s - s_lo) / (s_hi - s_lo) * (x_hi - x_lo)
     to_s = lambda x: s_lo + (x - x_lo) / (x_hi - x_lo) * (s_hi - s_lo)
     nodes = np.concatenate([to_s(rgb[:, 0]), to_s(op[:, 0])])
-    s = np.unique(np.concatenate([np.linspace(0, 1, samples + 1), nodes[(nodes > 0) & (nodes < 1)]]))
+    # unique in float32: the medium publishes the TF as float32 tensors
+    s = np.unique(np.concatenate([np.linspace(0, 1, samples + 1),
+                                  nodes[(nodes > 0) & (nodes < 1)]]).astype(np.float32)).astype(np.float64)
     x = to_x(s)
     color = np.stack([np.interp(x, rgb[:, 0], rgb[:, 1 + c]) for c in range(3)], axis=-1)
     o = np.minimum(piecewise(x, op), OPACITY_MAX)

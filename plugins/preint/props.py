@@ -1,7 +1,9 @@
 """Reading and checking plugin properties, with messages that name the property."""
+import math
 import os
 
 import mitsuba as mi
+import numpy as np
 
 from .errors import PreintError
 
@@ -24,19 +26,35 @@ def get_string(props, name, default="", required=False):
     return v
 
 
-def get_float(props, name, default):
+def get_float(props, name, default, lo=None, hi=None, lo_open=False):
+    """A finite number, optionally in [lo, hi] (or (lo, hi] with ``lo_open``)."""
     v = _get(props, name, default, "a number")
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise PreintError(f"{name}: expected a number, got {v!r}")
-    return float(v)
+    v = float(v)
+    check_range(name, v, lo, hi, lo_open)
+    return v
 
 
-def get_int(props, name, default):
+def check_range(name, v, lo=None, hi=None, lo_open=False):
+    if not math.isfinite(v):
+        raise PreintError(f"{name}: must be a finite number, got {v:g}")
+    below = lo is not None and (v <= lo if lo_open else v < lo)
+    if below or (hi is not None and v > hi):
+        interval = (f"{'(' if lo_open else '['}{'-inf' if lo is None else f'{lo:g}'}, "
+                    f"{'inf)' if hi is None else f'{hi:g}]'}")
+        raise PreintError(f"{name}: must lie in {interval}, got {v:g}")
+
+
+def get_int(props, name, default, lo=None, hi=None):
     v = _get(props, name, default, "an integer")
     if isinstance(v, float) and v.is_integer():
         v = int(v)
     if isinstance(v, bool) or not isinstance(v, int):
         raise PreintError(f"{name}: expected an integer, got {v!r}")
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise PreintError(f"{name}: must lie in [{lo if lo is not None else '-inf'}, "
+                          f"{hi if hi is not None else 'inf'}], got {v}")
     return v
 
 
@@ -53,11 +71,18 @@ def get_numbers(props, name, count, kind=float):
         return None
     text = get_string(props, name)
     try:
-        values = tuple(kind(float(v)) if kind is int else kind(v) for v in text.replace(",", " ").split())
+        values = tuple(float(v) for v in text.replace(",", " ").split())
     except ValueError:
         values = ()
+    noun = "whole numbers" if kind is int else "numbers"
     if len(values) != count:
-        raise PreintError(f"{name}: expected {count} numbers, got '{text}'")
+        raise PreintError(f"{name}: expected {count} {noun}, got '{text[:80]}'")
+    if not all(math.isfinite(v) for v in values):
+        raise PreintError(f"{name}: expected {count} finite {noun}, got '{text[:80]}'")
+    if kind is int:
+        if not all(v.is_integer() for v in values):
+            raise PreintError(f"{name}: expected {count} whole numbers, got '{text[:80]}'")
+        return tuple(int(v) for v in values)
     return values
 
 
@@ -66,9 +91,18 @@ def get_transform(props, name):
         return mi.ScalarTransform4f()
     v = props[name]  # stored in double precision (ScalarAffineTransform4d)
     try:
-        return mi.ScalarTransform4f(mi.ScalarMatrix4f(v.matrix))
+        m = np.array(v.matrix, dtype=np.float64)
     except (AttributeError, TypeError):
         raise PreintError(f"{name}: expected a transform, got {v!r}")
+    with np.errstate(over="ignore"):
+        m32 = m.astype(np.float32)            # what the renderer computes with
+    if not np.all(np.isfinite(m32)):
+        raise PreintError(f"{name}: the transform has NaN or infinite entries (or beyond float32's range)")
+    lin = m32[:3, :3].astype(np.float64)
+    scale = float(np.abs(lin).max())
+    if scale == 0 or abs(np.linalg.det(lin / scale)) < 1e-12:
+        raise PreintError(f"{name}: the transform is singular or nearly so (a zero or vanishing scale)")
+    return mi.ScalarTransform4f(mi.ScalarMatrix4f(m32))
 
 
 def resolve_path(path, name):

@@ -130,7 +130,7 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-
     o, d, (H, W) = camera_rays(scene)
     bg = constant_background(scene)
     to_local = np.array(m.to_local.matrix, dtype=np.float64)
-    vol = m.data.astype(np.float64)
+    vol = m.scalar.astype(np.float64)
 
     def run(h):
         img, T = fine_step(vol, m.tf, to_local, o, d, bg, h * m.voxel_size, field, tf_table)

@@ -27,6 +27,8 @@ from .errors import PreintError
 KINDS = ("tf", "nosa", "mean1d", "nosa2d", "full2d")
 #: Largest full 2-D table (final float32 bytes) built unless the caller raises it.
 DEFAULT_MAX_TABLE_BYTES = 256 * 2**20
+#: Largest table_size: resolves every 16-bit value (the 1-D tables are then 1 MiB).
+MAX_TABLE_SIZE = 1 << 16
 
 
 def coord(s, n):

@@ -13,50 +13,92 @@ import numpy as np
 from .errors import PreintError
 
 
-def read_json(path):
+MAX_JSON_BYTES = 64 * 2**20     # a TF or preset file larger than this is not a TF
+
+
+def read_json(path, name="transfer_function"):
     if not os.path.isfile(path):
-        raise PreintError(f"transfer_function: file not found: {path}")
+        raise PreintError(f"{name}: file not found: {path}")
+    size = os.path.getsize(path)
+    if size > MAX_JSON_BYTES:
+        raise PreintError(f"{name}: {path} has {size} bytes, over the {MAX_JSON_BYTES >> 20} MiB "
+                          f"a transfer-function file may have")
     try:
         with open(path) as f:
             return json.load(f)
     except (OSError, UnicodeDecodeError) as e:
-        raise PreintError(f"transfer_function: cannot read {path}: {e}")
+        raise PreintError(f"{name}: cannot read {path}: {e}")
     except json.JSONDecodeError as e:
-        raise PreintError(f"transfer_function: malformed JSON in {path}: {e}")
+        raise PreintError(f"{name}: malformed JSON in {path}: {e}")
+    except RecursionError:
+        raise PreintError(f"{name}: {path} is nested too deeply to be a transfer function")
+    except ValueError as e:   # e.g. an integer literal over Python's digit limit
+        raise PreintError(f"{name}: malformed JSON in {path}: {e}")
+
+
+def json_numbers(v, what):
+    """A JSON value (nested lists) as a float64 array, refusing strings, booleans, null and
+    numbers outside float64's range: a TF file holds numbers, never text that looks like one."""
+    def check(x):
+        if isinstance(x, list):
+            for y in x:
+                check(y)
+        elif isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise PreintError(f"{what} must hold numbers, found {json.dumps(x)[:40]}")
+        elif isinstance(x, int) and abs(x) > 1.7e308:
+            raise PreintError(f"{what} holds a number beyond float range ({str(x)[:20]}...)")
+    check(v)
+    try:
+        return np.asarray(v, dtype=np.float64)
+    except ValueError as e:     # ragged lists
+        raise PreintError(f"{what} must be a flat list of numbers or of [r, g, b] ({e})")
+
+
+#: Where a TF's arrays come from: JSON keys of a file, or the medium's properties.
+FILE_KEYS = {"points": "points", "color": "color", "extinction": "extinction"}
+PROPERTY_KEYS = {"points": "tf_points", "color": "tf_color", "extinction": "tf_extinction"}
+MAX_POINTS = 1 << 20           # control points (a dense preset has ~4k)
 
 
 class TransferFunction:
-    def __init__(self, points, color, extinction, source="transfer function"):
-        self.source = source
+    def __init__(self, points, color, extinction, source="transfer function", keys=FILE_KEYS):
+        """``source`` names the file (or is None for properties); ``keys`` maps 'points',
+        'color', 'extinction' to the names a message should use."""
+        self.source = source or "properties"
+        where = (lambda k: f"{source}: '{keys[k]}'") if source else (lambda k: f"{keys[k]}:")
+        other = (lambda k: f"'{keys[k]}'") if source else (lambda k: keys[k])
         try:
             s = np.asarray(points, dtype=np.float64)
             c = np.asarray(color, dtype=np.float64)
             k = np.asarray(extinction, dtype=np.float64)
         except (TypeError, ValueError) as e:
-            raise PreintError(f"{source}: 'points', 'color' and 'extinction' must be numeric arrays ({e})")
+            raise PreintError(f"{where('points')} 'points', 'color' and 'extinction' must be numeric arrays ({e})")
         if s.ndim != 1 or s.size == 0:
-            raise PreintError(f"{source}: 'points' must be a non-empty list of numbers")
+            raise PreintError(f"{where('points')} must be a non-empty list of numbers (shape {list(s.shape)})")
+        if s.size > MAX_POINTS:
+            raise PreintError(f"{where('points')} has {s.size} control points, over {MAX_POINTS}")
         if k.shape != s.shape:
-            raise PreintError(f"{source}: 'extinction' has {k.size} entries but 'points' has {s.size}")
+            raise PreintError(f"{where('extinction')} has {k.size} entries but {other('points')} has {s.size}")
         if c.ndim == 1 and c.size == s.size:  # grey values
             c = np.repeat(c[:, None], 3, axis=1)
         if c.shape != (s.size, 3):
-            raise PreintError(f"{source}: 'color' must hold one [r, g, b] per point "
+            raise PreintError(f"{where('color')} must hold one [r, g, b] per point "
                               f"({s.size} points, got shape {list(c.shape)})")
         for name, a in (("points", s), ("color", c), ("extinction", k)):
             if not np.all(np.isfinite(a)):
-                raise PreintError(f"{source}: '{name}' contains NaN or infinite values")
+                raise PreintError(f"{where(name)} contains NaN or infinite values")
         if np.any(np.diff(s) <= 0):
             i = int(np.argmax(np.diff(s) <= 0))
-            raise PreintError(f"{source}: 'points' must be strictly increasing "
+            raise PreintError(f"{where('points')} must be strictly increasing "
                               f"(points[{i}] = {s[i]:g}, points[{i + 1}] = {s[i + 1]:g})")
         if s[0] < 0 or s[-1] > 1:
-            raise PreintError(f"{source}: 'points' must lie in [0, 1] (normalised scalar), "
+            raise PreintError(f"{where('points')} must lie in [0, 1] (normalised scalar), "
                               f"got [{s[0]:g}, {s[-1]:g}]")
         if np.any(k < 0):
-            raise PreintError(f"{source}: 'extinction' must be >= 0 (found {k.min():g})")
+            raise PreintError(f"{where('extinction')} must be >= 0 (found {k.min():g})")
         if np.any(c < 0) or np.any(c > 1):
-            raise PreintError(f"{source}: 'color' must lie in [0, 1] (linear RGB)")
+            raise PreintError(f"{where('color')} must lie in [0, 1] (linear RGB), "
+                              f"found [{c.min():g}, {c.max():g}]")
         self.points, self.color, self.extinction = s, c, k
 
     # -- construction -------------------------------------------------------
@@ -80,11 +122,19 @@ class TransferFunction:
         missing = [k for k in ("points", "color", "extinction") if k not in d]
         if missing:
             raise PreintError(f"{source}: missing key(s) {', '.join(repr(m) for m in missing)}")
-        return cls(d["points"], d["color"], d["extinction"], source=source)
+        return cls(*(json_numbers(d[k], f"{source}: '{k}'") for k in ("points", "color", "extinction")),
+                   source=source)
 
     def scaled(self, factor):
         """The same TF with extinction multiplied by ``factor``."""
         return TransferFunction(self.points, self.color, self.extinction * factor, self.source)
+
+    @classmethod
+    def from_tensors(cls, points, color, extinction):
+        """From the medium's ``tf_points``, ``tf_color``, ``tf_extinction`` (Dr.Jit or numpy);
+        messages name those properties."""
+        arrays = [np.asarray(a, dtype=np.float64) for a in (points, color, extinction)]
+        return cls(*arrays, source=None, keys=PROPERTY_KEYS)
 
     # -- evaluation ---------------------------------------------------------
     def __call__(self, s):

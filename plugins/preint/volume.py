@@ -19,6 +19,11 @@ import numpy as np
 from .errors import PreintError
 
 SUFFIXES = (".npy", ".nrrd", ".nhdr", ".vol", ".raw")
+#: Bytes a voxel costs while it is loaded and rendered besides the file's own values: the
+#: normalised float32 field, its published tensor and its texture (measured peak ~12 + the
+#: raw type's size; the macro grid and tables are small against it).
+WORK_BYTES_PER_VOXEL = 12
+MAX_DIMENSION = 1 << 15       # voxels along one axis
 RAW_DTYPES = ("uint8", "int8", "uint16", "int16", "uint32", "int32", "float32", "float64")
 
 
@@ -30,6 +35,15 @@ class RawLayout:
     byte_order: str = "little"
     header_bytes: int = 0
 
+    def __post_init__(self):
+        dims = tuple(self.dimensions)
+        if len(dims) != 3 or min(dims) < 1 or max(dims) > MAX_DIMENSION:
+            raise PreintError(f"dimensions: expected three voxel counts in [1, {MAX_DIMENSION}] "
+                              f"\"x y z\", got {' '.join(map(str, dims))}")
+        if self.header_bytes < 0:
+            raise PreintError(f"header_bytes: must be >= 0, got {self.header_bytes}")
+        self.numpy_dtype()
+
     def numpy_dtype(self):
         if self.dtype not in RAW_DTYPES:
             raise PreintError(f"dtype: unknown raw voxel type '{self.dtype}' (one of {', '.join(RAW_DTYPES)})")
@@ -38,18 +52,72 @@ class RawLayout:
         return np.dtype(self.dtype).newbyteorder("<" if self.byte_order == "little" else ">")
 
 
-def read_array(path, raw=None):
-    """Raw array (z, y, x) and voxel spacing (x, y, z), or None when the file has none."""
+def default_budget_gib():
+    """Half the machine's physical memory: the default of ``max_volume_gib``."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2 / 2**30
+    except (ValueError, OSError, AttributeError):
+        return 8.0
+
+
+def check_budget(shape, itemsize, budget_gib, path):
+    """Refuse, before anything is read, a volume whose load would pass the memory budget."""
+    shape = [int(v) for v in shape]
+    if len(shape) < 3 or any(v < 1 for v in shape):
+        raise PreintError(f"filename: {path} is not a 3-D volume (shape {shape})")
+    if max(shape) > MAX_DIMENSION:
+        raise PreintError(f"filename: {path} has {max(shape)} voxels along an axis, over {MAX_DIMENSION}")
+    voxels = float(np.prod(np.asarray(shape, dtype=np.float64)))
+    need = voxels * (itemsize + WORK_BYTES_PER_VOXEL) / 2**30
+    if need > budget_gib:
+        dims = " x ".join(map(str, shape[::-1]))
+        raise PreintError(f"filename: {path} holds {dims} voxels, which need about {need:.1f} GiB "
+                          f"to load and render, over max_volume_gib = {budget_gib:.1f}")
+
+
+def _peek(path, ext, raw):
+    """(shape, itemsize) from the header alone, or None for formats read whole anyway."""
+    if raw is not None:
+        return tuple(raw.dimensions[::-1]), raw.numpy_dtype().itemsize
+    if ext == ".npy":
+        a = np.load(path, mmap_mode="r", allow_pickle=False)    # reads the header only
+        return a.shape, a.dtype.itemsize
+    if ext in (".nrrd", ".nhdr"):
+        import nrrd
+        header = nrrd.read_header(path)
+        dt = np.dtype(nrrd.reader._determine_datatype(header))
+        return tuple(int(v) for v in header["sizes"])[::-1], dt.itemsize
+    if ext == ".vol":
+        with open(path, "rb") as f:
+            head = f.read(24)
+        if len(head) == 24 and head[:3] == b"VOL":
+            xr, yr, zr = struct.unpack("<3i", head[8:20])
+            return (zr, yr, xr), 4
+    return None
+
+
+def read_array(path, raw=None, budget_gib=None):
+    """Raw array (z, y, x) and voxel spacing (x, y, z), or None when the file has none.
+    The header is read first: a volume over ``budget_gib`` is refused before its data."""
     if not os.path.isfile(path):
         raise PreintError(f"filename: volume file not found: {path}")
     if not os.access(path, os.R_OK):
         raise PreintError(f"filename: volume file is not readable: {path}")
     ext = os.path.splitext(path)[1].lower()
+    budget_gib = default_budget_gib() if budget_gib is None else budget_gib
+    try:
+        peek = _peek(path, ext, raw)
+    except PreintError:
+        raise
+    except Exception as e:
+        raise PreintError(f"filename: cannot read volume {path}: {e}")
+    if peek is not None:
+        check_budget(*peek, budget_gib, path)
     if raw is not None:
         return _read_raw(path, raw), None
     try:
         if ext == ".npy":
-            return np.load(path, allow_pickle=False), None
+            return np.load(path, allow_pickle=False, mmap_mode="r"), None
         if ext in (".nrrd", ".nhdr"):
             import nrrd
             data, header = nrrd.read(path, index_order="C")
@@ -68,8 +136,6 @@ def read_array(path, raw=None):
 
 def _read_raw(path, raw):
     dims = tuple(int(v) for v in raw.dimensions)
-    if len(dims) != 3 or min(dims) < 1:
-        raise PreintError(f"dimensions: expected three positive voxel counts \"x y z\", got {list(dims)}")
     dt = raw.numpy_dtype()
     expected = raw.header_bytes + dt.itemsize * dims[0] * dims[1] * dims[2]
     size = os.path.getsize(path)
@@ -78,8 +144,9 @@ def _read_raw(path, raw):
             f"filename: raw file {path} has {size} bytes, but dimensions {dims[0]} x {dims[1]} x {dims[2]} "
             f"of {raw.dtype}{' after a %d-byte header' % raw.header_bytes if raw.header_bytes else ''} "
             f"need {expected}")
-    data = np.fromfile(path, dtype=dt, offset=raw.header_bytes)
-    return data.reshape(dims[2], dims[1], dims[0]).astype(dt.newbyteorder("="))
+    # memory-mapped: normalisation reads it slab by slab, no second raw copy
+    return np.memmap(path, dtype=dt, mode="r", offset=raw.header_bytes,
+                     shape=(dims[2], dims[1], dims[0]))
 
 
 def _nrrd_spacing(header):
@@ -132,8 +199,8 @@ def normaliser(dtype, bits=None, value_range=None, source="volume"):
     dtype = np.dtype(dtype)
     if value_range is not None:
         lo, hi = value_range
-        if not hi > lo:
-            raise PreintError(f"range: needs lo < hi, got {lo:g} {hi:g}")
+        if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo and np.isfinite(hi - lo)):
+            raise PreintError(f"range: needs finite lo < hi, got {lo:g} {hi:g}")
         return lambda v: (np.asarray(v, np.float64) - lo) / (hi - lo)
     if np.issubdtype(dtype, np.integer):
         if bits is not None:
@@ -150,25 +217,48 @@ def normaliser(dtype, bits=None, value_range=None, source="volume"):
     raise PreintError(f"filename: {source} has unsupported voxel type {dtype}")
 
 
-def load_volume(path, bits=None, value_range=None, raw=None):
-    """(s, spacing, to_s): normalised float32 volume (z, y, x), voxel spacing (x, y, z)
-    or None, and the raw-value -> s map."""
-    data, spacing = read_array(path, raw)
+def normalise(data, bits=None, value_range=None, source="volume", name="filename"):
+    """(s, to_s): raw values (z, y, x) as the normalised float32 field, clipped to [0, 1]
+    (with a warning saying how many were clipped), in slabs so that no float64 copy of
+    the whole volume exists; and the raw-value -> s map."""
     if data.ndim == 4 and data.shape[-1] == 1:
         data = data[..., 0]
     if data.ndim != 3:
-        raise PreintError(f"filename: {path} is not a 3-D volume (shape {list(data.shape)})")
+        raise PreintError(f"{name}: {source} is not a 3-D volume (shape {list(data.shape)})")
     if min(data.shape) < 1:
-        raise PreintError(f"filename: {path} is empty (shape {list(data.shape)})")
-    if np.issubdtype(data.dtype, np.floating) and not np.all(np.isfinite(data)):
-        bad = int(np.count_nonzero(~np.isfinite(data)))
-        raise PreintError(f"filename: {path} has {bad} NaN or infinite voxel(s)")
-    to_s = normaliser(data.dtype, bits, value_range, source=path)
-    s = to_s(data)
-    outside = np.count_nonzero((s < -1e-6) | (s > 1 + 1e-6))
+        raise PreintError(f"{name}: {source} is empty (shape {list(data.shape)})")
+    is_float = np.issubdtype(data.dtype, np.floating)
+    if bits is not None and not np.issubdtype(data.dtype, np.integer):
+        raise PreintError(f"bits: applies to integer voxels, but {source} holds {data.dtype} "
+                          f"(give 'range' \"lo hi\" for float data)")
+    to_s = normaliser(data.dtype, bits, value_range, source=source)
+    s = np.empty(data.shape, np.float32)
+    outside = bad = 0
+    lo, hi = np.inf, -np.inf
+    slab = max(1, (1 << 22) // (data.shape[1] * data.shape[2]))
+    for z in range(0, data.shape[0], slab):
+        v = np.asarray(data[z:z + slab])
+        if is_float:
+            bad += int(np.count_nonzero(~np.isfinite(v)))
+            if bad:
+                continue
+        lo, hi = min(lo, float(v.min())), max(hi, float(v.max()))
+        sv = to_s(v)
+        outside += int(np.count_nonzero((sv < -1e-6) | (sv > 1 + 1e-6)))
+        s[z:z + slab] = np.clip(sv, 0.0, 1.0)
+    if bad:
+        raise PreintError(f"{name}: {source} has {bad} NaN or infinite voxel(s)")
     if outside:  # clipped, not refused: but say so, it usually means a missing `range`
         import mitsuba as mi
-        mi.Log(mi.LogLevel.Warn, f"tfmedium: {outside} voxel(s) of {path} map outside [0, 1] "
-               f"(values {float(data.min()):g} .. {float(data.max()):g}) and are clipped; "
+        mi.Log(mi.LogLevel.Warn, f"tfmedium: {outside} voxel(s) of {source} map outside [0, 1] "
+               f"(values {lo:g} .. {hi:g}) and are clipped; "
                f"give 'range' (\"lo hi\") or 'bits' to normalise them")
-    return np.clip(s, 0.0, 1.0).astype(np.float32), spacing, to_s
+    return s, to_s
+
+
+def load_volume(path, bits=None, value_range=None, raw=None, budget_gib=None):
+    """(s, spacing, to_s): normalised float32 volume (z, y, x), voxel spacing (x, y, z)
+    or None, and the raw-value -> s map."""
+    data, spacing = read_array(path, raw, budget_gib)
+    s, to_s = normalise(data, bits, value_range, source=path)
+    return s, spacing, to_s
