@@ -126,7 +126,7 @@ def test_full2d_lookup_is_bilinear(budget):
     max_bytes = 2 * n * n * 16 if budget == "pairs" else n * n * 16
     cls = Classifier("preint", med, n, d, max_bytes)
     assert (cls.pairs is None) == (budget == "texture")
-    if cls.pairs is not None:   # Dr.Jit shares the aligned numpy buffer
+    if cls.pairs is not None:   # 32-byte records on cache lines (Dr.Jit's own buffer)
         assert np.from_dlpack(cls.pairs).ctypes.data % 64 == 0
     rng = np.random.default_rng(3)
     s_f = np.concatenate([rng.random(500), [0, 1, 1, -0.2, 1.3, 0.5]])
@@ -143,11 +143,3 @@ def test_full2d_lookup_is_bilinear(budget):
     ref = bilinear(s_f, s_b)
     np.testing.assert_allclose(np.array(alpha), ref[:, 3], atol=2e-6)
     np.testing.assert_allclose(np.array(C).T, ref[:, :3], atol=2e-6)
-
-
-def test_pair_table_is_cache_line_aligned():
-    from preint.classify import aligned
-    for n in (5, 1000, 100003):
-        a = np.arange(n, dtype=np.float32)
-        b = aligned(a)
-        assert b.ctypes.data % 64 == 0 and np.array_equal(a, b)

@@ -22,16 +22,18 @@ from .errors import PreintError
 MODES = ("post", "pre", "preint", "preint_nosa", "preint_1d")
 
 
-def aligned(a, align=64):
-    """a flattened into a numpy buffer that starts on an ``align``-byte boundary.  Dr.Jit
-    shares numpy's memory, which may start 16 bytes past one: the 32-byte pair records
-    then cost ~15 % more frame time (measured)."""
-    a = np.ascontiguousarray(a).ravel()
-    buf = np.empty(a.size + align // a.itemsize, a.dtype)
-    start = (-buf.ctypes.data % align) // a.itemsize
-    out = buf[start:start + a.size]
-    out[...] = a
-    return out
+def neighbour_pairs(t):
+    """The (N, N, 4) table as records of 8 floats, entry (i_f, i_b) then (i_f, i_b + 1)
+    (clamped), gathered in Dr.Jit: its buffers are 64-byte aligned and the copy runs on
+    every core."""
+    n = t.shape[0]
+    k = dr.arange(mi.UInt32, 8 * n * n)
+    rec, c = k >> 3, k & 7
+    i_f, i_b = rec // n, rec % n
+    src_b = dr.minimum(i_b + (c >> 2), n - 1)
+    pairs = dr.gather(mi.Float, mi.Float(np.ascontiguousarray(t).ravel()), (i_f * n + src_b) * 4 + (c & 3))
+    dr.eval(pairs)
+    return pairs
 
 
 def _texture1d(table):
@@ -47,9 +49,8 @@ class Classifier:
         self.medium = medium
         tf = medium.tf
         tf_tab = tables.get_table("tf", tf, n)
+        self.tf_table = tf_tab
         self.tf_tex = _texture1d(tf_tab)
-        # T(s) = int_0^s kappa: zero extinction over [s_lo, s_hi] iff T(s_hi) == T(s_lo)
-        self.T_table = tables.get_table("nosa", tf, n)[:, 0].astype(np.float64)
         if mode == "pre":
             # Classify the voxels first (through the same N-entry TF), then interpolate.
             grid = np.linspace(0.0, 1.0, self.n)
@@ -64,9 +65,7 @@ class Classifier:
                 # Entry (i_f, i_b) stored with its neighbour (i_f, i_b + 1): a bilinear
                 # lookup is two 8-float gathers instead of four 4-float ones (frames
                 # ~15 % faster, measured; for the 1-D TF texture it was slower)
-                nxt = np.concatenate([t[:, 1:], t[:, -1:]], axis=1)
-                pairs = np.concatenate([t, nxt], axis=-1)
-                self.pairs, self.tex2 = mi.Float(aligned(pairs)), None
+                self.pairs, self.tex2 = neighbour_pairs(t), None
             else:   # no room for the copy: the plain texture, the same numbers
                 self.pairs = None
                 self.tex2 = mi.Texture2f(mi.TensorXf(t), filter_mode=dr.FilterMode.Linear,
@@ -91,18 +90,12 @@ class Classifier:
         v = self.tf_tex.eval(self._u(s))
         return v[0], mi.Color3f(v[1], v[2], v[3])
 
-    def zero_extinction(self, s_lo, s_hi):
-        """True where kappa vanishes on all of [s_lo, s_hi] (numpy; empty-space skipping).
-
-        T is flat exactly where the N-entry kappa that every mode reads is zero; the range
-        is widened by one table bin so that a degenerate range (s_lo = s_hi, a constant
-        cell) still sees kappa there.
-        """
-        grid = np.linspace(0.0, 1.0, self.n)
-        bin_ = 1.0 / (self.n - 1)
-        T_lo = np.interp(np.maximum(s_lo - bin_, 0.0), grid, self.T_table)
-        T_hi = np.interp(np.minimum(s_hi + bin_, 1.0), grid, self.T_table)
-        return T_hi <= T_lo
+    @property
+    def positive_bins(self):
+        """Per table bin [s_j, s_j+1]: does the N-entry kappa that every mode reads exceed
+        zero anywhere on it (kappa is linear between entries)?  Empty-space skipping."""
+        kappa = self.tf_table[:, 0]
+        return (kappa[:-1] > 0) | (kappa[1:] > 0)
 
     # -- per segment ---------------------------------------------------------
     def segment(self, s_f, s_b, dt=None):

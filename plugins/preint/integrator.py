@@ -209,7 +209,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                 block = blocks_for(medium.voxel_edges, self.macro_cell, medium.scalar.shape)
                 self.grid, self._grid_key, self._flags_key = MacroGrid(medium.scalar, block), grid_key, None
             if self._flags_key != key:   # the TF or table changed: re-derive the empty cells
-                self.grid.classify(self._classifier[1].zero_extinction)
+                self.grid.classify(self._classifier[1].positive_bins)
                 self._flags_key = key
         return self._classifier[1]
 

@@ -111,8 +111,10 @@ def full2d_table(tf, n, d):
         W(a) = C_a + t_a * (W(a + 1) - C_{a+m} * exp(-h (S_{a+m} - S_{a+1})))
 
     (drop the bin that leaves the window, put the new one in front): O(N^2) work,
-    one Dr.Jit lane per (m, direction), N symbolic-loop iterations.  Bins are
-    exact in alpha and use the extinction-weighted mean colour inside a bin.
+    one Dr.Jit lane per (m, direction), N symbolic-loop iterations; alpha comes from
+    the same prefix sums in the same loop.  Bins are exact in alpha and use the
+    extinction-weighted mean colour inside a bin.  The loop writes the (N, N, 4) table
+    interleaved, so that it leaves Dr.Jit as one array.
     """
     import drjit as dr
     import mitsuba as mi
@@ -140,7 +142,7 @@ def full2d_table(tf, n, d):
     m = lane - direction * nb + 1                   # window length in bins
     h = F64(d) / F64(m)
     off_b, off_S = direction * L, direction * (L + 1)
-    out = [dr.zeros(mi.Float, n * n) for _ in range(3)]   # float32 results, float64 sums
+    out = dr.zeros(mi.Float, n * n * 4)            # float32 results, float64 sums
 
     def bin_colour(j):
         tau = h * dr.gather(F64, kb_all, off_b + j)
@@ -157,43 +159,37 @@ def full2d_table(tf, n, d):
         _, C_end = bin_colour(a + m)
         S_end = dr.gather(F64, S_all, off_S + a + m)
         S_next = dr.gather(F64, S_all, off_S + a + 1)
+        tau = h * (S_end - dr.gather(F64, S_all, off_S + a))    # the window's optical depth
+        alpha = dr.select(tau > 1e-4, 1.0 - dr.exp(-tau), tau * (1.0 - tau * (0.5 - tau / 6.0)))
         keep = dr.exp(-h * (S_end - S_next))        # transmittance of the bins a+1 .. a+m-1
         t_a = dr.exp(-tau_a)
         W = [C_a[c] + t_a * (Wc - C_end[c] * keep) for c, Wc in enumerate((W0, W1, W2))]
         valid = a + m <= nb
         front = dr.select(direction == 0, a, nb - a)
         back = dr.select(direction == 0, a + m, nb - a - m)
-        for c in range(3):
-            dr.scatter(out[c], mi.Float(W[c]), front * n + back, valid)
+        entry = (front * n + back) * 4
+        for c, v in enumerate((W[0], W[1], W[2], alpha)):
+            dr.scatter(out, mi.Float(v), entry + c, valid)
         return a - 1, W[0], W[1], W[2]
 
     zero = dr.zeros(F64, 2 * nb)
     dr.while_loop((dr.full(I32, n - 1, 2 * nb), zero, zero, zero), cond, body,
                   label="preint_table")
 
-    table = np.empty((n, n, 4), dtype=np.float32)
-    for c in range(3):
-        table[..., c] = np.asarray(out[c]).reshape(n, n)
-    # alpha from the prefix sum of kbar (same in both directions), row blocks to bound
-    # memory at N = 4096; the diagonal takes its limit.
-    S = np.concatenate([[0.0], np.cumsum(kbar)])
-    i = np.arange(n)
-    for r0 in range(0, n, 256):
-        r = i[r0:r0 + 256, None]
-        dm = np.abs(i[None, :] - r).astype(np.float64)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            mean_k = np.abs(S[None, :] - S[r]) / dm
-        rows = np.arange(len(r))
-        mean_k[rows, r[:, 0]] = kappa[r[:, 0]]
-        table[r0:r0 + 256, :, 3] = -np.expm1(-d * mean_k)
-    diag = table[i, i, 3].astype(np.float64)
-    table[i, i, :3] = color * diag[:, None]
+    # the diagonal takes its limit: alpha of kappa(s_j) over d, colour c(s_j) alpha
+    i = dr.arange(mi.UInt32, n)
+    alpha = -np.expm1(-d * kappa)
+    for c, v in enumerate((color[:, 0] * alpha, color[:, 1] * alpha, color[:, 2] * alpha, alpha)):
+        dr.scatter(out, mi.Float(v.astype(np.float32)), (i * (n + 1)) * 4 + c)
+    table = np.asarray(out).reshape(n, n, 4)       # shares Dr.Jit's buffer: read-only
+    table.flags.writeable = False
     return table
 
 
 # -- cache ---------------------------------------------------------------------
 _cache = OrderedDict()
-_CACHE_SIZE = 8
+_CACHE_SIZE = 8                 # tables, and at most this many bytes of them:
+_CACHE_BYTES = 512 * 2**20      # a TF sweep at 4096^2 must not keep a table per frame
 
 
 def get_table(kind, tf, n, d=None, max_bytes=DEFAULT_MAX_TABLE_BYTES):
@@ -221,6 +217,7 @@ def get_table(kind, tf, n, d=None, max_bytes=DEFAULT_MAX_TABLE_BYTES):
         t = full2d_table(tf, n, d)
     t = np.ascontiguousarray(t, dtype=np.float32)
     _cache[key] = t
-    while len(_cache) > _CACHE_SIZE:
+    while len(_cache) > 1 and (len(_cache) > _CACHE_SIZE
+                               or sum(v.nbytes for v in _cache.values()) > _CACHE_BYTES):
         _cache.popitem(last=False)
     return t

@@ -6,13 +6,15 @@ trilinear interpolant inside it depends on texels c B .. (c + 1) B only, and s(x
 lies in their [min, max] (the half voxel at each volume edge, where the texture clamps,
 joins the edge cell).  ``B`` may differ per axis, so that cells of an anisotropic volume
 are about as long in every direction.
-Which cells are empty is derived per TF from the integral function, T(max) == T(min)
-(kappa >= 0): one lookup per cell when the classifier changes, so the grid follows TF
-edits without a rebuild.  With the flags comes, per cell and per ray octant, the edge r
+Which cells are empty is derived per TF from the table bins its scalar range touches
+(widened by a bin): a cell is empty when kappa is zero on all of them, a prefix-count
+lookup per cell when the classifier changes, so the grid follows TF edits without a rebuild.  With the flags comes, per cell and per ray octant, the edge r
 of the largest empty cube of cells that starts at the cell and grows the way the ray
 goes: a ray leaves that cube by one of its far faces, so one jump crosses it, however
 many cells it holds.
 """
+import hashlib
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -77,23 +79,24 @@ def blocks_for(voxel_edges, edge, shape, max_cells=AUTO_MAX_CELLS):
 
 
 def forward_cubes(empty, max_edge):
-    """Edge r of the largest all-empty cube [c, c + r)^3 per cell (cells past the grid
-    count as empty: no ray integrates there).  The cube of edge k + 1 at c is the union
-    of the cubes of edge k at c + {0, 1}^3, so each round is three shifted ANDs."""
+    """Edge r of the largest all-empty cube [c, c + r)^3 per cell, over the last three axes
+    (leading axes: independent grids, e.g. one per ray octant).  Cells past the grid count
+    as empty: no ray integrates there.  The cube of edge k + 1 at c is the union of the
+    cubes of edge k at c + {0, 1}^3, so each round is three shifted in-place ANDs."""
     r = empty.astype(np.uint8)
     cube = empty.copy()
+    nd = cube.ndim
+    alive = int(np.count_nonzero(cube))
     for edge in range(2, max_edge + 1):
-        before = cube.copy()
-        for axis in range(3):
-            ahead = np.ones_like(cube)
-            src = [slice(None)] * 3
-            dst = [slice(None)] * 3
-            src[axis], dst[axis] = slice(1, None), slice(None, -1)
-            ahead[tuple(dst)] = cube[tuple(src)]
-            cube &= ahead
-        if np.array_equal(cube, before):     # only cubes reaching past the grid are left:
-            r += cube * np.uint8(max_edge - edge + 1)   # they grow to the cap
+        for axis in range(nd - 3, nd):
+            dst, src = [slice(None)] * nd, [slice(None)] * nd
+            dst[axis], src[axis] = slice(None, -1), slice(1, None)
+            cube[tuple(dst)] &= cube[tuple(src)]
+        now = int(np.count_nonzero(cube))
+        if now == alive:          # a fixed point (cubes only shrink): only cubes reaching
+            r += cube * np.uint8(max_edge - edge + 1)   # past the grid are left, up to the cap
             break
+        alive = now
         r += cube
     return r
 
@@ -114,21 +117,41 @@ class MacroGrid:
         self.lo, self.hi = minmax_grid(data, self.block)
         self.cells = [int(n) for n in self.lo.shape[::-1]]           # (cx, cy, cz)
         self.edges = None
+        self._empty_key = None                                       # which cells edges is for
+        self._bins = None                                            # (N, j_lo, j_hi) per cell
 
-    def classify(self, zero_extinction):
+    def bin_range(self, n):
+        """Per cell, the table bins [j_lo, j_hi) of an N-entry table that its scalar range
+        [lo, hi] touches, widened by one bin (so a constant cell still sees its neighbours'
+        entries, as every mode's interpolated lookup does).  Cached per N."""
+        if self._bins is None or self._bins[0] != n:
+            u_lo = np.maximum(self.lo.astype(np.float64) * (n - 1) - 1.0, 0.0)
+            u_hi = np.minimum(self.hi.astype(np.float64) * (n - 1) + 1.0, n - 1.0)
+            j_lo = np.minimum(np.floor(u_lo), n - 2).astype(np.int32)
+            j_hi = np.maximum(np.ceil(u_hi), j_lo + 1).astype(np.int32)
+            self._bins = (n, j_lo, j_hi)
+        return self._bins[1:]
+
+    def classify(self, positive_bins):
         """Derive, for a TF, each cell's empty-cube edge per ray octant (0: occupied).
-        ``zero_extinction(lo, hi)`` works on numpy arrays."""
-        empty = zero_extinction(self.lo, self.hi)
+        ``positive_bins``: per bin of the N-entry table, whether kappa > 0 on it.  The edges
+        depend on the TF only through which cells are empty: a TF edit that keeps that set
+        (a colour change, a scaled extinction) costs one lookup per cell."""
+        j_lo, j_hi = self.bin_range(len(positive_bins) + 1)
+        count = np.concatenate([[0], np.cumsum(positive_bins, dtype=np.int64)])
+        empty = count[j_hi] == count[j_lo]
+        key = hashlib.blake2b(np.packbits(empty), digest_size=16).digest()
+        if key == self._empty_key:
+            return
         max_edge = min(self.MAX_EDGE, max(self.cells))   # longer cubes leave the grid anyway
-        edges = np.zeros(empty.shape + (self.OCTANTS,), np.uint8)
-        for octant in range(self.OCTANTS):
-            # octant bit k set: the ray runs towards -x_k; flip so that it runs forward
-            flip = tuple(2 - k for k in range(3) if octant >> k & 1)   # axes of (z, y, x)
-            e = np.flip(empty, flip) if flip else empty
-            r = forward_cubes(np.ascontiguousarray(e), max_edge)
-            edges[..., octant] = np.flip(r, flip) if flip else r
+        # octant bit k set: the ray runs towards -x_k; flip so that it runs forward
+        flips = [tuple(2 - k for k in range(3) if octant >> k & 1) for octant in range(self.OCTANTS)]
+        stacked = np.stack([np.flip(empty, f) for f in flips])
+        r = forward_cubes(stacked, max_edge)
+        edges = np.stack([np.flip(r[o], f) for o, f in enumerate(flips)], axis=-1)
         # four octants' uint8 edges per uint32 word (little-endian: octant k in byte k % 4)
         self.edges = mi.UInt32(np.ascontiguousarray(edges).view(np.uint32).ravel())
+        self._empty_key = key
 
     def ray(self, o, w):
         """The ray o + t w in cell coordinates (texel centres of cell c at c B .. (c + 1) B),
