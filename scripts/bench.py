@@ -405,6 +405,82 @@ def case_scaling(ctx):
     return {"rows": rows}
 
 
+def case_tf_edit(ctx):
+    """Scene parameters: a TF edit (a comb peak moved: colour and extinction) + params.update()
+    + render, against a plain frame, every mode, tables 256 and 1024 (CT head, 512^2); the
+    4096^2 full table rebuilt; a new volume of the same shape through params."""
+    from preint.tf import TransferFunction as TF
+    res = ctx["res"]
+    tf_path = os.path.join(ROOT, "scenes", "tf", "comb.json")
+    base = TF.from_json(tf_path)
+    key = "cube.interior_medium."
+    rows = []
+    for n in (256, 1024):
+        for mode in ("post", "pre", "preint", "preint_nosa", "preint_1d"):
+            sc = head_scene(tf_path, preint_int(mode, 1.0, table_size=n), res)
+            params = mi.traverse(sc)
+            frame = [0]
+
+            def edit(kind):
+                # "peaks": every inner control point moves, as a TF editor's drag does (new
+                # tables, new empty cells); "colour": a colour change (new tables only)
+                frame[0] += 1
+                shift = 0.002 * (1 + frame[0] % 7)
+                if kind == "peaks":
+                    pts = base.points.copy()
+                    pts[1:-1] = np.clip(pts[1:-1] + shift, 1e-6, 1 - 1e-6)
+                    params[key + "tf_points"] = mi.TensorXf(pts.astype(np.float32))
+                else:
+                    params[key + "tf_color"] = mi.TensorXf((base.color * (1 - shift)).astype(np.float32))
+                params.update()
+                mi.render(sc)
+            st = interleaved({"frame": lambda: mi.render(sc), "peaks": lambda: edit("peaks"),
+                              "colour": lambda: edit("colour")}, ctx["reps"])
+            for kind in ("peaks", "colour"):
+                rows.append({"mode": mode, "table_size": n, "edit": kind, "frame_s": st["frame"]["median_s"],
+                             "edit_s": st[kind]["median_s"], "ratio": st[kind]["median_s"] / st["frame"]["median_s"]})
+    # the largest full table: rebuilt after a TF change
+    times = []
+    for k in range(3):
+        tf = base.scaled(1.0 + 0.1 * k)
+        t = time.perf_counter()
+        tables.full2d_table(tf, 4096, 1.0 / 256)
+        dr.sync_thread()
+        times.append(time.perf_counter() - t)
+    t4096 = statistics.median(times)
+    # a new volume of the same shape through params: grid build + frame
+    sc = head_scene(tf_path, preint_int("preint", 1.0), res)
+    params = mi.traverse(sc)
+    s0 = np.array(params[key + "data"])
+    versions = [mi.TensorXf(np.clip(s0 * (1.0 + 0.01 * k), 0, 1).astype(np.float32)) for k in range(1, 4)]
+    from preint.traversal import MacroGrid, blocks_for
+    med = medium_of(sc)
+    block = blocks_for(med.voxel_edges, None, med.scalar.shape)
+    counter = [0]
+
+    def new_volume():
+        counter[0] += 1
+        params[key + "data"] = versions[counter[0] % len(versions)]
+        params.update()
+        mi.render(sc)
+    mi.render(sc)
+    positive = sc.integrator()._classifier[1].positive_bins
+
+    def grid_build():      # min/max per cell, then its empty cubes for the TF
+        MacroGrid(med.scalar, block).classify(positive)
+    st = interleaved({"frame": lambda: mi.render(sc), "new_volume": new_volume,
+                      "grid_build": grid_build}, ctx["reps"])
+    vol_ratio = st["new_volume"]["median_s"] / (2 * st["frame"]["median_s"] + st["grid_build"]["median_s"])
+    get = lambda n: max(r["ratio"] for r in rows if r["table_size"] == n)
+    checks = {"TF edit <= 1.3x a frame at table 256 (every mode, both edits)": get(256) <= 1.3,
+              "TF edit <= 2x a frame at table 1024 (every mode, both edits)": get(1024) <= 2.0,
+              "4096^2 full table rebuilt <= 0.6 s": t4096 <= 0.6,
+              "new volume <= 2x a frame + the grid build": vol_ratio <= 1.0}
+    return {"pixels": f"{res}x{res}", "rows": rows, "full2d_4096_rebuild_s": t4096,
+            "new_volume": {"timings": st, "ratio_to_2_frames_plus_grid": vol_ratio},
+            "checks": checks, "pass": all(checks.values())}
+
+
 def _t(sc, ctx):
     s = interleaved({"r": lambda: mi.render(sc)}, max(2, ctx["reps"] // 2))["r"]
     return {"median_s": s["median_s"], "first_call_compile_s": s["first_call_compile_s"]}
@@ -412,7 +488,8 @@ def _t(sc, ctx):
 
 # VTK last: its offscreen renderer shares the process (Mesa's threads), nothing runs after it
 CASES = {"throughput": case_throughput, "quality": case_quality, "tables": case_tables,
-         "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling, "vtk": case_vtk}
+         "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
+         "tf_edit": case_tf_edit, "vtk": case_vtk}
 
 
 # -- report ---------------------------------------------------------------------------
@@ -527,6 +604,23 @@ def summary(results, meta, readme=True):
             L.append(f"| empty-space skipping, CT head, {label} | frame {run['frame_speedup']:.2f}x, "
                      f"kernel {run['kernel_speedup']:.2f}x, max change {run['max_abs_image_change']:.1e} | "
                      f"{'>= 3x, <= 1e-4' if label.startswith('bone') else 'upper bound'} | {holds} |")
+    if "tf_edit" in results:
+        r = results["tf_edit"]
+        for n, limit in ((256, 1.3), (1024, 2.0)):
+            for kind, what in (("peaks", "peaks moved"), ("colour", "colour changed")):
+                rs = [x for x in r["rows"] if x["table_size"] == n and x.get("edit", "peaks") == kind]
+                worst = max(rs, key=lambda x: x["ratio"])
+                L.append(f"| TF edit ({what}) + params.update() + frame over a frame, CT head {r['pixels']}, "
+                         f"table {n} | " + ", ".join(f"{x['mode']} {x['ratio']:.2f}x" for x in rs)
+                         + f" (frames {min(x['frame_s'] for x in rs) * 1e3:.0f}-{max(x['frame_s'] for x in rs) * 1e3:.0f} ms) "
+                         f"| <= {limit}x | {yes(worst['ratio'] <= limit)} |")
+        L.append(f"| full 2-D table 4096² rebuilt after a TF change | {r['full2d_4096_rebuild_s']:.2f} s | <= 0.6 s | "
+                 f"{yes(r['full2d_4096_rebuild_s'] <= 0.6)} |")
+        nv = r["new_volume"]
+        t = nv["timings"]
+        L.append(f"| new volume (same shape) through params + frame | {t['new_volume']['median_s'] * 1e3:.0f} ms vs "
+                 f"2 frames + grid build (min/max, empty cubes) {(2 * t['frame']['median_s'] + t['grid_build']['median_s']) * 1e3:.0f} ms: "
+                 f"{nv['ratio_to_2_frames_plus_grid']:.2f} | <= 1 | {yes(nv['ratio_to_2_frames_plus_grid'] <= 1.0)} |")
     L += ["", "Plots: " + ", ".join(f"[{p}]({p})" for p in meta["plots"]) if meta["plots"] else "", "",
           "Per-case JSON files beside this page hold every timing (all repetitions, first-call "
           "compile time, kernel time)."]
