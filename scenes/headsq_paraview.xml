@@ -43,6 +43,16 @@
         <rgb name="radiance" value="0.05, 0.05, 0.08"/>
     </emitter>
 
+    <!-- declared here with an id: mi.traverse publishes it as volume.data, volume.tf_color, ... -->
+    <medium type="tfmedium" id="volume">
+        <string name="filename" value="$volume"/>
+        <string name="transfer_function" value="$tf"/>
+        <integer name="bits" value="12"/>
+        <string name="tf_preset" value="$preset"/>
+        <string name="tf_range" value="0 4095"/>
+        <float name="opacity_unit_distance" value="0.02"/>
+    </medium>
+
     <shape type="cube">
         <transform name="to_world">
             <!-- applied in this order: [-1, 1]^3 -> [0, 1]^3 -> the 1 x 1 x 0.681 box -->
@@ -51,13 +61,6 @@
             <scale value="1, 1, 0.68115"/>
         </transform>
         <bsdf type="null"/>
-        <medium type="tfmedium" name="interior">
-            <string name="filename" value="$volume"/>
-            <string name="transfer_function" value="$tf"/>
-            <integer name="bits" value="12"/>
-            <string name="tf_preset" value="$preset"/>
-            <string name="tf_range" value="0 4095"/>
-            <float name="opacity_unit_distance" value="0.02"/>
-        </medium>
+        <ref name="interior" id="volume"/>
     </shape>
 </scene>

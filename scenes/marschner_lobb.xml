@@ -38,6 +38,13 @@
         <rgb name="radiance" value="0.05, 0.05, 0.08"/>
     </emitter>
 
+    <!-- declared here with an id: mi.traverse publishes it as volume.data, volume.tf_color, ... -->
+    <medium type="tfmedium" id="volume">
+        <string name="filename" value="$volume"/>
+        <string name="transfer_function" value="$tf"/>
+        
+    </medium>
+
     <shape type="cube">
         <transform name="to_world">
             <!-- applied in this order: [-1, 1]^3 -> [0, 1]^3, the tfmedium's box -->
@@ -45,10 +52,6 @@
             <translate value="0.5, 0.5, 0.5"/>
         </transform>
         <bsdf type="null"/>
-        <medium type="tfmedium" name="interior">
-            <string name="filename" value="$volume"/>
-            <string name="transfer_function" value="$tf"/>
-            
-        </medium>
+        <ref name="interior" id="volume"/>
     </shape>
 </scene>

@@ -62,3 +62,12 @@ def test_scene_transmittance_matches_volpath(generated, path):
     p = np.clip(fine.T, 1 / 2048, 1 - 1 / 2048)
     z = (T_vp - fine.T) / np.sqrt(p * (1 - p) / 2048)
     assert np.abs(z).max() < 5 and np.mean(z ** 2) < 2
+
+
+@pytest.mark.parametrize("path", SCENES, ids=os.path.basename)
+def test_scene_publishes_the_medium_as_volume(generated, path):
+    """The shipped scenes declare the medium with id "volume": the README's keys."""
+    sc = load(path, generated, res="8")
+    keys = {k for k in mi.traverse(sc).keys() if k.startswith("volume.")}
+    assert keys == {"volume.data", "volume.tf_points", "volume.tf_color", "volume.tf_extinction",
+                    "volume.extinction_scale"}
