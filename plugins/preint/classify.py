@@ -22,6 +22,22 @@ from .errors import PreintError
 MODES = ("post", "pre", "preint", "preint_nosa", "preint_1d")
 
 
+_warned = set()
+
+
+def _warn_under_resolution(tf, n):
+    """Say so (once per TF and size) when N entries lose more than 5 % of the TF's
+    extinction integral: a narrow peak between entries renders as nothing."""
+    if (tf.key, n) in _warned:
+        return
+    _warned.add((tf.key, n))
+    err, suggest = tables.under_resolution(tf, n)
+    if err > 0.05:
+        mi.Log(mi.LogLevel.Warn, f"table_size: {n} entries under-resolve the TF ({tf.source}): the "
+               f"tabulated extinction integral is off by {100 * err:.0f} %; table_size {suggest} resolves "
+               f"its narrowest feature")
+
+
 def neighbour_pairs(t):
     """The (N, N, 4) table as records of 8 floats, entry (i_f, i_b) then (i_f, i_b + 1)
     (clamped), gathered in Dr.Jit: its buffers are 64-byte aligned and the copy runs on
@@ -50,6 +66,7 @@ class Classifier:
         tf = medium.tf
         tf_tab = tables.get_table("tf", tf, n)
         self.tf_table = tf_tab
+        _warn_under_resolution(tf, self.n)
         self.tf_tex = _texture1d(tf_tab)
         if mode == "pre":
             # Classify the voxels first (through the same N-entry TF), then interpolate;

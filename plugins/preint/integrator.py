@@ -9,6 +9,7 @@ from .errors import PreintError
 from .medium import unit_box_interval
 from .traversal import MacroGrid, blocks_for
 from .props import get_bool, get_float, get_int, get_string
+from .volume import MAX_DIMENSION
 
 
 def to_spectrum(C):
@@ -63,6 +64,14 @@ def find_tfmedium(scene, who):
         raise PreintError(f"{who}: the scene needs exactly one tfmedium (found {len(found)}); "
                           f"make it the interior medium of a cube with a null BSDF")
     shape, m = found[0]
+    kind = shape.class_name() if hasattr(shape, "class_name") else type(shape).__name__
+    if kind != "Cube":
+        raise PreintError(f"{who}: the tfmedium is held by a {kind.lower()}; it must be the interior "
+                          f"medium of a cube (the ray marcher reads the cube's box)")
+    bsdf = shape.bsdf()
+    if bsdf is None or not mi.has_flag(bsdf.flags(), mi.BSDFFlags.Null):
+        raise PreintError(f"{who}: the cube holding the tfmedium needs a null BSDF (<bsdf type=\"null\"/>), "
+                          f"got {bsdf.class_name() if bsdf is not None and hasattr(bsdf, 'class_name') else bsdf}")
     sb, mb = shape.bbox(), m.bbox
     tol = 1e-4 * max(float(dr.max(mb.extents())), 1e-6)
     if float(dr.max(dr.abs(sb.min - mb.min))) > tol or float(dr.max(dr.abs(sb.max - mb.max))) > tol:
@@ -178,6 +187,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         self.macro_cell = get_int(props, "macro_cell", 0) if "macro_cell" in props else None
         if self.macro_cell is not None and self.macro_cell < 1:
             raise PreintError(f"macro_cell: must be >= 1 voxel, got {self.macro_cell}")
+        if self.macro_cell is not None and self.macro_cell > MAX_DIMENSION:
+            raise PreintError(f"macro_cell: must be <= {MAX_DIMENSION} voxels, got {self.macro_cell}")
         self.jitter = get_bool(props, "jitter", False)
         self.grid = None
         kind = {"preint": "full2d"}.get(self.mode, "tf")

@@ -206,6 +206,13 @@ class TFMedium(mi.Medium):
                                       f"as tf_points / tf_color / tf_extinction")
             tf = TransferFunction.from_tensors(*(tensor_prop(props, k) for k in self.TF_KEYS))
         self.tf_source = tf.source
+        tau = tf.max_extinction * scale * min(voxel_edges(self.to_world, s.shape))
+        if tau > self.MAX_OPTICAL_DEPTH:
+            culprit = "extinction_scale" if tf.max_extinction * min(voxel_edges(self.to_world, s.shape)) \
+                <= self.MAX_OPTICAL_DEPTH else (tf_path and f"transfer_function {tf_path}" or "tf_extinction")
+            raise PreintError(f"{culprit}: the largest extinction {tf.max_extinction * scale:g} is an optical "
+                              f"depth of {tau:g} per voxel, over {self.MAX_OPTICAL_DEPTH:g} (a voxel is opaque "
+                              f"long before that)")
 
         # -- published parameters (Dr.Jit), then everything derived from them --
         self.data = mi.TensorXf(s[..., None])

@@ -40,6 +40,18 @@ def table_bytes(kind, n):
     return 16 * n * n if kind in ("full2d", "nosa2d") else 16 * n
 
 
+def under_resolution(tf, n):
+    """(relative error of int kappa ds, a table size that resolves the TF) of the N-entry
+    TF every mode reads against the TF itself (both piecewise linear: trapezoids are exact)."""
+    exact = float(np.trapezoid(tf.extinction, tf.points)) + tf.extinction[0] * tf.points[0] \
+        + tf.extinction[-1] * (1.0 - tf.points[-1])
+    kappa, _ = tf.sample(n)
+    sampled = float(np.trapezoid(kappa, dx=1.0 / (n - 1)))
+    err = abs(sampled - exact) / exact if exact > 0 else 0.0
+    spacing = float(np.diff(tf.points).min()) if len(tf.points) > 1 else 1.0
+    return err, int(min(MAX_TABLE_SIZE, 2 ** np.ceil(np.log2(4.0 / max(spacing, 1e-9) + 1))))
+
+
 # -- 1-D tables ----------------------------------------------------------------
 def _prefix_trapezoid(f, ds):
     """F_j = int_0^{s_j} f for f linear between entries (exact), along axis 0."""

@@ -67,8 +67,8 @@ def blocks_for(voxel_edges, edge, shape, max_cells=AUTO_MAX_CELLS):
     lengths = np.asarray(voxel_edges) / min(voxel_edges)       # voxel edges in smallest ones
     n = np.array(shape[::-1])
 
-    def blocks(e):
-        return tuple(int(max(1, round(e / l))) for l in lengths)
+    def blocks(e):    # never longer than the volume: one cell then holds it all
+        return tuple(int(min(max(1, round(e / l)), max(int(k) - 1, 1))) for l, k in zip(lengths, n))
 
     if edge is not None:
         return blocks(edge)

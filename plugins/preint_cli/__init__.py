@@ -8,8 +8,11 @@ set, and the CLI is what sets it (``--variant``).
 """
 import argparse
 import os
+import re
+import signal
 import sys
 import tempfile
+import threading
 
 import numpy as np
 
@@ -29,18 +32,48 @@ def plugin_message(exc):
     return text[i + len(MARK):].splitlines()[0].strip()
 
 
+def _mitsuba_text(text):
+    """One line from a Mitsuba message: no ``[parser.cpp:N]`` tag, the list lines that name
+    the culprit (``Found 1 unreferenced property ...:\n  - float "shade": 1``) kept, and
+    for a wrapped Python traceback its final ``Type: message`` line."""
+    lines = [ln.rstrip() for ln in text.strip().splitlines() if ln.strip()]
+    if not lines:
+        return ""
+    strip = lambda ln: re.sub(r"^\[[\w.]+:\d+\]\s*", "", ln.strip())
+    head = strip(lines[0])
+    if "Traceback (most recent call last)" in text:
+        head = head.split("Traceback (most recent call last)")[0].rstrip(": ")
+        tail = next((ln.strip() for ln in reversed(lines) if not ln.startswith(" ")
+                     and not ln.startswith("Traceback")), "")
+        return f"{head}: {tail}" if head and tail else (tail or head)
+    items = [ln.strip()[2:] for ln in lines[1:] if ln.strip().startswith("- ")]
+    if head.endswith(":") and items:
+        head = f"{head} {'; '.join(items[:5])}{' ...' if len(items) > 5 else ''}"
+    return head
+
+
 def error_message(exc):
     """Our own sentence: from the exception, its causes (mi.render chains them) or
-    the text of Mitsuba's XML-loader wrapper; else the first line of the outermost."""
-    e = exc
-    while e is not None:
+    the text of Mitsuba's XML-loader wrapper; else Mitsuba's own message, one line,
+    with the part that names the culprit."""
+    e, seen = exc, set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
         if isinstance(e, UsageError) or type(e).__name__ == "PreintError":
-            return str(e)
+            return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         if plugin_message(e):
             return plugin_message(e)
         e = e.__cause__ or e.__context__
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
+    # no message of ours: the innermost exception that says something else than "see above"
+    e, chain = exc, []
+    while e is not None and len(chain) < 16:
+        chain.append(e)
+        e = e.__cause__ or e.__context__
+    for e in reversed(chain):
+        text = _mitsuba_text(str(e))
+        if text and "(see above)" not in text:
+            return text if isinstance(e, RuntimeError) or ":" in text else f"{type(e).__name__}: {text}"
+    return type(exc).__name__
 
 
 def write_image(img, path):
@@ -93,11 +126,43 @@ def cmd_render(args):
     print(f"preint: wrote {args.output}")
 
 
+_temp_files = set()        # temporary outputs in flight: a signal handler removes them
+TEMP_PREFIX = ".preint-"
+
+
+def sweep_stale_temp(folder):
+    """Remove temporary outputs that a killed run (SIGKILL, a crash) left in ``folder``:
+    they carry the pid of their process, which no longer exists."""
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return
+    for name in names:
+        m = re.match(re.escape(TEMP_PREFIX) + r"(\d+)-", name)
+        if not m:
+            continue
+        pid = int(m.group(1))
+        try:
+            os.kill(pid, 0)
+            continue                 # still running: not ours to touch
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        try:
+            os.remove(os.path.join(folder, name))
+        except OSError:
+            pass
+
+
 def write_atomic(path, write):
     """Call write(tmp) on a temporary file beside ``path``, then rename it into place."""
     ext = os.path.splitext(path)[1]
-    fd, tmp = tempfile.mkstemp(prefix=".preint-", suffix=ext, dir=os.path.dirname(os.path.abspath(path)))
+    folder = os.path.dirname(os.path.abspath(path))
+    sweep_stale_temp(folder)
+    fd, tmp = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-", suffix=ext, dir=folder)
     os.close(fd)
+    _temp_files.add(tmp)
     try:
         write(tmp)
         umask = os.umask(0)
@@ -107,6 +172,7 @@ def write_atomic(path, write):
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+        _temp_files.discard(tmp)
 
 
 def cmd_compare(args):
@@ -120,16 +186,36 @@ def cmd_compare(args):
     from preint import metrics
     test = metrics.read_image(args.test, "test image")
     ref = metrics.read_image(args.reference, "reference image")
+    if test.shape != ref.shape:
+        raise UsageError(f"compare: image sizes differ: {test.shape[1]}x{test.shape[0]} "
+                         f"vs {ref.shape[1]}x{ref.shape[0]}")
+    bad = {}
+    for name, img, path in (("test", test, args.test), ("reference", ref, args.reference)):
+        nonfinite = ~np.all(np.isfinite(img), axis=-1)
+        if nonfinite.any():
+            y, x = np.argwhere(nonfinite)[0]
+            bad[name] = {"non_finite_pixels": int(nonfinite.sum()), "first": [int(x), int(y)], "file": path}
+    if bad:
+        # no metric means anything over NaN pixels: report them, valid JSON, exit 2
+        msg = "; ".join(f"{k} image {v['file']} has {v['non_finite_pixels']} non-finite pixel(s), "
+                        f"the first at x={v['first'][0]}, y={v['first'][1]}" for k, v in bad.items())
+        if args.json:
+            doc = {"error": "non-finite pixels", **bad,
+                   "test": os.path.abspath(args.test), "reference": os.path.abspath(args.reference)}
+            write_atomic(args.json, lambda tmp: open(tmp, "w").write(json.dumps(doc, indent=2, allow_nan=False) + "\n"))
+        raise UsageError(f"compare: {msg}")
     result = metrics.compare(test, ref, with_flip=False)
     result["flip"], flip_map = metrics.flip(test, ref)
-    rows = [("RMSE", f"{result['rmse']:.6g}"), ("relative RMSE", f"{result['rel_rmse']:.6g}"),
-            ("PSNR [dB]", f"{result['psnr']:.2f}"), ("FLIP (LDR, mean)", f"{result['flip']:.6g}")]
+    result = {k: (v if np.isfinite(v) else None) if isinstance(v, float) else v for k, v in result.items()}
+    fmt = lambda v, f: "inf" if v is None else format(v, f)    # PSNR of identical images
+    rows = [("RMSE", fmt(result['rmse'], ".6g")), ("relative RMSE", fmt(result['rel_rmse'], ".6g")),
+            ("PSNR [dB]", fmt(result['psnr'], ".2f")), ("FLIP (LDR, mean)", fmt(result['flip'], ".6g"))]
     print(f"{'metric':<18} value")
     for name, value in rows:
         print(f"{name:<18} {value}")
     if args.json:
         doc = dict(result, test=os.path.abspath(args.test), reference=os.path.abspath(args.reference))
-        write_atomic(args.json, lambda tmp: open(tmp, "w").write(json.dumps(doc, indent=2) + "\n"))
+        write_atomic(args.json, lambda tmp: open(tmp, "w").write(json.dumps(doc, indent=2, allow_nan=False) + "\n"))
     if args.heatmap:
         heat = mi.Bitmap(np.ascontiguousarray(flip_map, dtype=np.float32))
         write_atomic(args.heatmap, lambda tmp: heat.convert(
@@ -155,12 +241,58 @@ def main(argv=None):
     c.add_argument("--variant", default="llvm_ad_rgb")
     c.set_defaults(func=cmd_compare)
     args = ap.parse_args(argv)
+    return run_interruptible(lambda: args.func(args))
+
+
+EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+def run_interruptible(work):
+    """Run ``work`` in a worker thread; errors become one line and exit 2.  SIGINT and
+    SIGTERM are handled here, in the main thread, at once (a Dr.Jit kernel does not return
+    to Python until it is done): the temporary outputs are removed, one line is printed and
+    the process exits with 128 + the signal, with no traceback and no partial file."""
+    outcome = {}
+
+    def target():
+        try:
+            work()
+            outcome["rc"] = 0
+        except BaseException as e:   # noqa: BLE001  (reported as one line below)
+            outcome["error"] = e
+
+    def on_signal(signum, frame):
+        for tmp in list(_temp_files):
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
+        name = signal.Signals(signum).name
+        sys.stderr.write(f"preint: interrupted by {name}, nothing written\n")
+        sys.stderr.flush()
+        os._exit(EXIT_CODES.get(signum, 128 + signum))
+
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = {}
+    if in_main:
+        for sig in EXIT_CODES:
+            previous[sig] = signal.signal(sig, on_signal)
     try:
-        args.func(args)
-    except Exception as e:  # Mitsuba wraps plugin errors raised during XML loading
+        worker = threading.Thread(target=target, name="preint-render", daemon=True)
+        worker.start()
+        while worker.is_alive():
+            worker.join(0.1)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    e = outcome.get("error")
+    if e is None:
+        return outcome.get("rc", 0)
+    if isinstance(e, MemoryError):
+        print("preint: error: out of memory", file=sys.stderr)
+    else:
         print(f"preint: error: {error_message(e)}", file=sys.stderr)
-        return 2
-    return 0
+    return 2
 
 
 if __name__ == "__main__":
