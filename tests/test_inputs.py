@@ -6,7 +6,7 @@ import nrrd
 import numpy as np
 import pytest
 
-from conftest import SHARED_DATA
+from conftest import shared_file
 from helpers import medium_of, perspective, preint_integrator, reference_image, rel_rmse, render, scene, write_tf
 from preint import paraview, synthetic
 from preint.volume import write_vol
@@ -130,7 +130,7 @@ def test_preset_becomes_extinction(tmp_path):
 ])
 def test_real_volumes_load_with_their_proportions(tmp_path, name, bits, extent):
     tf = write_tf(tmp_path / "tf.json", [0, 0.2, 0.5, 1], [[1, 1, 1]] * 4, [0, 0, 8, 8])
-    path = os.path.join(SHARED_DATA, name)
+    path = shared_file(name)
     extra = {"bits": bits} if bits else {}
     img, m = render_file(path, tf, box=extent, **extra)
     np.testing.assert_allclose(m.extent, extent, rtol=1e-6)
@@ -142,7 +142,7 @@ def test_real_volumes_load_with_their_proportions(tmp_path, name, bits, extent):
 @pytest.mark.parametrize("mode", ["preint_1d", "preint_nosa"])
 def test_twelve_bit_tables_on_the_ct_head(tmp_path, mode):
     """table_size 4096 resolves every 12-bit value; the result matches the quadrature."""
-    path = os.path.join(SHARED_DATA, "headsq.nrrd")
+    path = shared_file("headsq.nrrd")
     tf = write_tf(tmp_path / "tf.json", [0, 0.2, 0.235, 0.27, 0.3, 0.36, 0.45, 1],
                   [[0.9, 0.55, 0.4]] * 4 + [[1, 0.95, 0.85]] * 4, [0, 0, 3, 0, 0, 12, 30, 40])
     step = 0.0625 if mode == "preint_1d" else 0.015625

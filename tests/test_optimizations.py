@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from conftest import SHARED_DATA
+from conftest import shared_file
 from helpers import MODES, ortho_z, perspective, preint_integrator, render, scene, write_tf
 from preint import synthetic
 from preint.traversal import cell_of, forward_cubes, minmax_grid
@@ -49,7 +49,7 @@ def bone(tmp_path_factory):
     """The CT head with a bone-only TF: most macro cells are empty."""
     d = tmp_path_factory.mktemp("ess")
     tf = write_tf(d / "bone.json", [0, 0.4, 0.5, 1], [[1, 0.9, 0.8]] * 4, [0, 0, 30, 40])
-    return os.path.join(SHARED_DATA, "headsq.nrrd"), tf
+    return shared_file("headsq.nrrd"), tf
 
 
 @pytest.mark.parametrize("mode", MODES)

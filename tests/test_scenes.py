@@ -7,7 +7,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from conftest import ROOT, SHARED_DATA
+from conftest import ROOT, shared_file
 from helpers import MODES, medium_of, reference_image, rel_rmse, render
 from preint import tables
 
@@ -21,7 +21,7 @@ def load(path, generated, **params):
     elif name == "marschner_lobb.xml":
         params.setdefault("volume", generated["marschner_lobb.npy"])
     elif name.startswith("headsq"):
-        params.setdefault("volume", os.path.join(SHARED_DATA, "headsq.nrrd"))
+        params.setdefault("volume", shared_file("headsq.nrrd"))
     params.setdefault("res", "12")
     return mi.load_file(path, **params)
 
