@@ -73,6 +73,8 @@ def find_tfmedium(scene, who):
         raise PreintError(f"{who}: the cube holding the tfmedium needs a null BSDF (<bsdf type=\"null\"/>), "
                           f"got {bsdf.class_name() if bsdf is not None and hasattr(bsdf, 'class_name') else bsdf}")
     sb, mb = shape.bbox(), m.bbox
+    if not all(np.isfinite(float(v[k])) for v in (sb.min, sb.max) for k in range(3)):
+        raise PreintError(f"{who}: the cube holding the tfmedium has a NaN or infinite to_world")
     tol = 1e-4 * max(float(dr.max(mb.extents())), 1e-6)
     if float(dr.max(dr.abs(sb.min - mb.min))) > tol or float(dr.max(dr.abs(sb.max - mb.max))) > tol:
         fmt = lambda b: "[" + ", ".join(f"{float(b.min[k]):.4g}..{float(b.max[k]):.4g}" for k in range(3)) + "]"

@@ -53,8 +53,9 @@ def get_int(props, name, default, lo=None, hi=None):
     if isinstance(v, bool) or not isinstance(v, int):
         raise PreintError(f"{name}: expected an integer, got {v!r}")
     if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise PreintError(f"{name}: must lie in [{lo if lo is not None else '-inf'}, "
-                          f"{hi if hi is not None else 'inf'}], got {v}")
+        bound = (f"must lie in [{lo}, {hi}]" if lo is not None and hi is not None
+                 else f"must be >= {lo}" if lo is not None else f"must be <= {hi}")
+        raise PreintError(f"{name}: {bound}, got {v}")
     return v
 
 

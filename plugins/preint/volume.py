@@ -71,8 +71,8 @@ def check_budget(shape, itemsize, budget_gib, path):
     need = voxels * (itemsize + WORK_BYTES_PER_VOXEL) / 2**30
     if need > budget_gib:
         dims = " x ".join(map(str, shape[::-1]))
-        raise PreintError(f"filename: {path} holds {dims} voxels, which need about {need:.1f} GiB "
-                          f"to load and render, over max_volume_gib = {budget_gib:.1f}")
+        raise PreintError(f"filename: {path} holds {dims} voxels, which need about {need:.3g} GiB "
+                          f"to load and render, over max_volume_gib = {budget_gib:.3g}")
 
 
 def _peek(path, ext, raw):
@@ -80,8 +80,14 @@ def _peek(path, ext, raw):
     if raw is not None:
         return tuple(raw.dimensions[::-1]), raw.numpy_dtype().itemsize
     if ext == ".npy":
-        a = np.load(path, mmap_mode="r", allow_pickle=False)    # reads the header only
-        return a.shape, a.dtype.itemsize
+        fmt = np.lib.format
+        with open(path, "rb") as f:                          # the header only
+            version = fmt.read_magic(f)
+            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+            shape, _, dtype = read(f)
+        if dtype.hasobject:
+            raise PreintError(f"filename: {path} holds Python objects, not voxels")
+        return shape, dtype.itemsize
     if ext in (".nrrd", ".nhdr"):
         import nrrd
         header = nrrd.read_header(path)

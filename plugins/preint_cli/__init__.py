@@ -200,7 +200,7 @@ def cmd_compare(args):
         msg = "; ".join(f"{k} image {v['file']} has {v['non_finite_pixels']} non-finite pixel(s), "
                         f"the first at x={v['first'][0]}, y={v['first'][1]}" for k, v in bad.items())
         if args.json:
-            doc = {"error": "non-finite pixels", **bad,
+            doc = {"error": "non-finite pixels", "non_finite": bad,
                    "test": os.path.abspath(args.test), "reference": os.path.abspath(args.reference)}
             write_atomic(args.json, lambda tmp: open(tmp, "w").write(json.dumps(doc, indent=2, allow_nan=False) + "\n"))
         raise UsageError(f"compare: {msg}")
