@@ -3,7 +3,7 @@
 PY      := .venv/bin/python
 STAMP   := .venv/.installed
 
-.PHONY: demo test setup clean
+.PHONY: demo test fuzz setup clean
 
 setup: $(STAMP)
 	@bash scripts/check_llvm.sh $(PY)
@@ -19,6 +19,10 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -q tests
+
+# the property-based fuzz suite with many examples per input kind (make test runs a few)
+fuzz: setup
+	PREINT_FUZZ_EXAMPLES=$${PREINT_FUZZ_EXAMPLES:-300} $(PY) -m pytest -q tests/test_fuzz.py
 
 clean:
 	rm -rf .venv build *.egg-info plugins/*.egg-info

@@ -131,3 +131,22 @@ def test_compare_reports_non_finite_pixels(tmp_path):
     assert r.returncode == 0, r.stderr
     same = json.loads((tmp_path / "same.json").read_text())
     assert same["rmse"] == 0 and same["psnr"] is None            # inf PSNR is null, not Infinity
+
+
+def test_smallest_step_stays_accurate(tmp_path):
+    """At the smallest step allowed (1/256 voxel) float32 compositing has not drifted: a
+    homogeneous slab matches its closed form to 1e-4 in every mode but preint_nosa (first
+    order in kappa d by design); below it, step_size is refused (the cases above)."""
+    import numpy as np
+
+    from helpers import MODES, ortho_z, preint_integrator, render, scene, write_tf
+    from preint.integrator import MIN_STEP
+    np.save(tmp_path / "c.npy", np.full((16, 16, 16), 0.5, np.float32))
+    tf = write_tf(tmp_path / "tf.json", [0, 1], [[1, 0.5, 0.2]] * 2, [3, 3])
+    exact = 1 - np.exp(-3.0)
+    for mode in MODES:
+        if mode == "preint_nosa":
+            continue
+        img = render(scene(tmp_path / "c.npy", tf, preint_integrator(mode, MIN_STEP, ert_threshold=0.0),
+                           sensor=ortho_z(4), bg=0.0))
+        assert abs(img[2, 2, 0] / exact - 1) < 1e-4, (mode, img[2, 2, 0])
