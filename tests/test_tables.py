@@ -141,5 +141,30 @@ def test_full2d_lookup_is_bilinear(budget):
         return row(y0) * (1 - fy) + row(y0 + 1) * fy
 
     ref = bilinear(s_f, s_b)
-    np.testing.assert_allclose(np.array(alpha), ref[:, 3], atol=2e-6)
-    np.testing.assert_allclose(np.array(C).T, ref[:, :3], atol=2e-6)
+    np.testing.assert_allclose(np.array(alpha), ref[:, 3], atol=2e-6)      # n = 64: the table
+    np.testing.assert_allclose(np.array(C).T, ref[:, :3], atol=2e-6)       # everywhere
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 16])
+def test_full2d_near_its_diagonal(n):
+    """Segments less than a bin long in s: alpha exact on the N-entry TF at any N >= 2 (the
+    bilinear table was 17-43 % off at N <= 4); the colour composites two pieces front to back,
+    so it errs by less than alpha times the colour's variation over the segment (the
+    bilinear table's colour was off by 0.37-0.51 at N <= 4)."""
+    d = 0.7
+    linear = TransferFunction([0, 1], [[1, 0.2, 0.1], [0.1, 0.5, 1]], [2, 30])
+    rng = np.random.default_rng(5)
+    for tf in (linear, ASYM):
+        med = types.SimpleNamespace(tf=tf, scalar=np.zeros((2, 2, 2), np.float32))
+        cls = Classifier("preint", med, n, d)
+        s_f = rng.random(200)
+        s_b = np.clip(s_f + (rng.random(200) - 0.5) * 1.8 / (n - 1), 0, 1)
+        C, alpha = cls.segment(mi.Float(s_f), mi.Float(s_b))
+        C, alpha = np.array(C).T, np.array(alpha)
+        for i in range(0, 200, 7):
+            C_q, a_q = segment_quadrature(tf, n, d, s_f[i], s_b[i])
+            assert alpha[i] == pytest.approx(a_q, abs=2e-6), (n, i)
+            grid = np.linspace(min(s_f[i], s_b[i]), max(s_f[i], s_b[i]), 201)
+            c = tf.sample(n)[1]
+            c_range = np.ptp([np.interp(grid, np.linspace(0, 1, n), c[:, k]) for k in range(3)], axis=1)
+            assert np.all(np.abs(C[i] - C_q) <= a_q * c_range + 1e-5), (n, i, C[i], C_q, c_range)

@@ -20,6 +20,8 @@ from . import tables
 from .errors import PreintError
 
 MODES = ("post", "pre", "preint", "preint_nosa", "preint_1d")
+#: Largest full 2-D table whose near-diagonal segments are integrated exactly (see segment)
+EXACT_DIAGONAL_MAX_N = 16
 
 
 _warned = set()
@@ -96,10 +98,10 @@ class Classifier:
                 self.pairs = None
                 self.tex2 = mi.Texture2f(mi.TensorXf(t), filter_mode=dr.FilterMode.Linear,
                                          wrap_mode=dr.WrapMode.Clamp)
-        elif mode == "preint_nosa":
-            self.int_tex = _texture1d(tables.get_table("nosa", tf, n))
-        elif mode == "preint_1d":
-            self.int_tex = _texture1d(tables.get_table("mean1d", tf, n, d))
+        # 1-D integral functions: T, K (nosa) or A, G (1d)
+        if mode in ("preint_nosa", "preint_1d"):
+            self.int_tex = _texture1d(tables.get_table("mean1d", tf, n, d) if mode == "preint_1d"
+                                      else tables.get_table("nosa", tf, n))
 
     # -- per sample ----------------------------------------------------------
     def fetch(self, p):
@@ -141,7 +143,18 @@ class Classifier:
 
         if mode == "preint":
             v = self._table2d(s_f, s_b)
-            return self._rescale(mi.Color3f(v[0], v[1], v[2]), v[3], dt)
+            C, alpha = mi.Color3f(v[0], v[1], v[2]), v[3]
+            # Within one bin of the diagonal the bilinear lookup mixes the diagonal's
+            # homogeneous entries with whole-ramp ones (alpha 17-43 % off at N <= 4 on TFs
+            # that N entries hold exactly): small tables integrate such segments from the
+            # 1-D TF directly.  From N = 64 on that error is second order and invisible (CT
+            # head, comb TF, steps 0.25-2: the same image error at N = 256 and 1024 with
+            # and without), while the extra lookups cost 30-40 % of a frame.
+            if self.n <= EXACT_DIAGONAL_MAX_N:
+                near = dr.abs(s_b - s_f) < 1.0 / (self.n - 1)
+                C_n, alpha_n = self._near_diagonal(s_f, s_b)
+                C, alpha = dr.select(near, C_n, C), dr.select(near, alpha_n, alpha)
+            return self._rescale(C, alpha, dt)
 
         # Integral-function modes: (F(s_b) - F(s_f)) / (s_b - s_f), or its limit at
         # s_mean when the two are less than one table bin apart.
@@ -164,6 +177,24 @@ class Classifier:
         alpha = dr.select(near, alpha_m, q[0])
         C = dr.select(near, c_m * alpha_m, mi.Color3f(q[1], q[2], q[3]))
         return self._rescale(C, alpha, dt)
+
+    def _near_diagonal(self, s_f, s_b):
+        """(C, alpha) of a whole segment less than one bin long in s.  The N-entry
+        kappa is linear on each side of the one entry s_j that can lie between s_f and s_b,
+        so the segment splits there (or at its middle) into two pieces, each exact in alpha
+        by its midpoint value; their colours composite front to back."""
+        h = 1.0 / (self.n - 1)
+        ds = s_b - s_f
+        lo, hi = dr.minimum(s_f, s_b), dr.maximum(s_f, s_b)
+        node = dr.ceil(lo * (self.n - 1)) * h
+        m = dr.select((node > lo) & (node < hi), node, 0.5 * (lo + hi))
+        w_f = dr.select(dr.abs(ds) > 0.0, dr.abs(m - s_f) / dr.maximum(dr.abs(ds), 1e-30), 0.5)
+        k_f, c_f = self._tf(0.5 * (s_f + m))
+        k_b, c_b = self._tf(0.5 * (m + s_b))
+        alpha_f = 1.0 - dr.exp(-k_f * self.d * w_f)
+        alpha_b = 1.0 - dr.exp(-k_b * self.d * (1.0 - w_f))
+        C = c_f * alpha_f + (1.0 - alpha_f) * (c_b * alpha_b)
+        return C, 1.0 - (1.0 - alpha_f) * (1.0 - alpha_b)
 
     def _table2d(self, s_f, s_b):
         """Bilinear lookup of table[i_front, i_back] (entries at j / (N - 1), clamped)."""
