@@ -28,9 +28,9 @@ def ortho_z(res=8, half=0.4, flip=False, center=(0.5, 0.5)):
                      "pixel_format": "rgb"}}
 
 
-def perspective(res=16, origin=(1.6, -1.2, 2.0), target=(0.5, 0.5, 0.5), fov=35):
+def perspective(res=16, origin=(1.6, -1.2, 2.0), target=(0.5, 0.5, 0.5), fov=35, up=(0, 0, 1)):
     return {"type": "perspective", "fov": fov,
-            "to_world": T().look_at(origin=list(origin), target=list(target), up=[0, 0, 1]),
+            "to_world": T().look_at(origin=list(origin), target=list(target), up=list(up)),
             "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
             "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
                      "pixel_format": "rgb"}}

@@ -111,12 +111,13 @@ def test_jitter_keeps_the_closed_form(tmp_path, mode):
     np.save(tmp_path / "c.npy", np.full((8, 8, 8), 0.5, np.float32))
     c, k = np.array([0.8, 0.4, 0.2]), 3.0
     tf = write_tf(tmp_path / "tf.json", [0, 1], [c, c], [k, k])
-    sensor = perspective(6, origin=(0.5, 0.5, 3.0), target=(0.5, 0.5, 0.0), fov=12)
+    sensor = perspective(6, origin=(0.5, 0.5, 3.0), target=(0.5, 0.5, 0.0), fov=12, up=(0, 1, 0))
     sensor["sampler"] = {"type": "independent", "sample_count": 4}
     img = render(scene(tmp_path / "c.npy", tf, preint_integrator(mode, 1.7, jitter=True, ert_threshold=0.0),
                        sensor=sensor, bg=0.5))
     ref = render(scene(tmp_path / "c.npy", tf, preint_integrator("post", 0.01, ert_threshold=0.0),
                        sensor=sensor, bg=0.5))
+    assert np.abs(ref - 0.5).max(axis=-1).min() > 0.05     # every pixel sees the volume
     if mode != "preint_nosa":
         np.testing.assert_allclose(img, ref, rtol=5e-3)
 

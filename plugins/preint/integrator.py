@@ -206,7 +206,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         self._grid_key = self._flags_key = None          # what the macro grid was built for
 
     # -- scene set-up (Python level, once per render) ---------------------------
-    def classifier(self, medium):
+    def classifier(self, medium, octants=range(8)):
         """The classifier (tables) and macro grid for this medium, rebuilt only when the
         content they depend on changed: the TF (and for ``pre`` the voxels) for the
         tables, the voxels for the grid's min/max, both for its empty flags."""
@@ -221,10 +221,29 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             if self.grid is None or self._grid_key != grid_key:
                 block = blocks_for(medium.voxel_edges, self.macro_cell, medium.scalar.shape)
                 self.grid, self._grid_key, self._flags_key = MacroGrid(medium.scalar, block), grid_key, None
-            if self._flags_key != key:   # the TF or table changed: re-derive the empty cells
-                self.grid.classify(self._classifier[1].positive_bins)
-                self._flags_key = key
+            if self._flags_key != (key, tuple(octants)):   # re-derive the empty cells (the
+                self.grid.classify(self._classifier[1].positive_bins, octants)   # grid keeps what holds)
+                self._flags_key = (key, tuple(octants))
         return self._classifier[1]
+
+    @staticmethod
+    def corner_directions(sensor, vol):
+        """Local directions (3, 5) of the rays through the film's corners and centre."""
+        corners = mi.Point2f([0.0, 1.0, 0.0, 1.0, 0.5], [0.0, 0.0, 1.0, 1.0, 0.5])
+        ray, _ = sensor.sample_ray(0.0, 0.5, corners, mi.Point2f(0.5))
+        ray_l = vol.local_ray(ray)
+        return np.array(ray_l.d), np.array(ray_l.o)
+
+    @staticmethod
+    def ray_octants(sensor, vol):
+        """The ray octants (in the volume's cell axes) of a perspective or orthographic camera:
+        each direction component is affine over the film before normalisation, so the film's
+        corners bound its signs.  Other sensors: all eight."""
+        if sensor.class_name() not in ("PerspectiveCamera", "OrthographicCamera"):
+            return tuple(range(8))
+        w, _ = PreintIntegrator.corner_directions(sensor, vol)
+        signs = [sorted({int(v < 0) for v in w[k]}) for k in range(3)]
+        return tuple(sorted(x | y << 1 | z << 2 for x in signs[0] for y in signs[1] for z in signs[2]))
 
     def check_render(self, scene, sensor, spp):
         """Everything a render will spend, checked before it starts: (medium, spp)."""
@@ -242,6 +261,10 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                               f"(2^24) that one pass renders; lower width / height")
         if spp > 1 << 20:
             raise PreintError(f"spp: {spp} samples per pixel, over {1 << 20}")
+        d, o = self.corner_directions(sensor, vol)
+        if not (np.all(np.isfinite(d)) and np.all(np.isfinite(o))):
+            raise PreintError("sensor: the camera's rays are NaN or infinite (a degenerate to_world, e.g. "
+                              "a look_at whose up is parallel to the view direction)")
         # segments per ray along the box's diagonal, in steps of the smallest voxel edge
         diag = float(dr.norm(vol.bbox.extents())) / (self.step_size * vol.voxel_size)
         if diag > MAX_SEGMENTS:
@@ -257,7 +280,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise PreintError("develop: the preint integrator returns developed images only")
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
-        _, spp = self.check_render(scene, sensor, spp)
+        vol, spp = self.check_render(scene, sensor, spp)
+        octants = self.ray_octants(sensor, vol)
         film = sensor.film()
         pixels = int(dr.prod(film.crop_size()))
         per_pass = max(1, min(spp, MAX_LANES // pixels))
@@ -272,7 +296,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                     block = film.create_block()
                     block.set_coalesce(block.coalesce() and k >= 4)
                 ray, weight, pos = self.sample_rays(scene, sensor, sampler)
-                L, T = self.radiance(scene, sampler, ray, mi.Bool(True))
+                L, T = self.radiance(scene, sampler, ray, mi.Bool(True), octants)
                 mi.ad.integrators.common.ADIntegrator._splat_to_block(
                     block, film, pos, value=L * weight, weight=1.0, alpha=1.0 - T,
                     aovs=[], wavelengths=ray.wavelengths)
@@ -297,14 +321,24 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         return L, mi.Bool(active), [], None
 
     # -- per ray -------------------------------------------------------------
-    def radiance(self, scene, sampler, ray, active):
-        """(L, T): radiance along the rays, and the volume's transmittance along them."""
+    def radiance(self, scene, sampler, ray, active, octants=range(8)):
+        """(L, T): radiance along the rays, and the volume's transmittance along them;
+        ``octants``: the ray octants that can occur (empty-space skipping derives those)."""
         vol = find_tfmedium(scene, "preint")
-        cls = self.classifier(vol)
+        cls = self.classifier(vol, octants)
         ray_l = vol.local_ray(ray)
+        # a non-finite ray (from a sensor other than the checked camera) is a miss: its
+        # NaN would otherwise index the grid and the tables (a wild read)
+        finite = dr.all(dr.isfinite(ray_l.o) & dr.isfinite(ray_l.d))
+        ray_l = mi.Ray3f(dr.select(finite, ray_l.o, 0.0), dr.select(finite, ray_l.d, mi.Vector3f(0, 0, 1)))
+        active = mi.Bool(active) & finite
         t0, t1 = unit_box_interval(ray_l.o, ray_l.d)
         t0 = dr.maximum(t0, 0.0)
         inside = mi.Bool(active) & (t1 > t0)
+        # rays that miss the box get [0, 0]: their t1 may be -inf, and a position o + t w
+        # with 0 * inf = NaN would index the grid and the tables through NaN (Dr.Jit's
+        # min/max propagate NaN, so a clip does not catch it): a wild read
+        t0, t1 = dr.select(inside, t0, 0.0), dr.select(inside, t1, 0.0)
         u = sampler.next_1d(active) if self.jitter else mi.Float(1.0)
         C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside, u)
         L = T * background(scene, ray, active)
@@ -358,8 +392,10 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             skip = mi.Bool(False)
             if dr.hint(grid is not None, mode="scalar"):
                 empty, t_exit = grid.cell(ray_g, t)
-                # the last sample inside: the largest k with lambda_k <= t_exit
-                i_skip_f = dr.floor(dr.fma(t_exit, inv_d, k_off))
+                # the last sample inside: the largest k with lambda_k <= t_exit (not past the
+                # ray's end: a nearly parallel ray's t_exit can be ~1e30, whose k would
+                # overflow the UInt32 index into a wild read)
+                i_skip_f = dr.floor(dr.fma(dr.minimum(t_exit, t1), inv_d, k_off))
                 skip = empty & (i_skip_f > mi.Float(i))
                 i_skip = mi.UInt32(dr.maximum(i_skip_f, 0.0))
                 t_next = dr.select(skip, lam(i_skip), t_next)

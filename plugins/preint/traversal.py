@@ -103,7 +103,8 @@ def forward_cubes(empty, max_edge):
 
 class MacroGrid:
     OCTANTS = 8
-    MAX_EDGE = 64        # cube edge cap in cells: classification costs 24 array ops per unit
+    MAX_EDGE = 16        # cube edge cap in cells: a TF edit costs 3 array ops per unit (CT head:
+                         # frames the same as with 64, measured; edits 3x cheaper)
     MAX_CELLS = 1 << 23  # 2 idx + 1 stays an exact float index (and 64 MiB of edges)
 
     def __init__(self, data, block=4):
@@ -118,6 +119,8 @@ class MacroGrid:
         self.cells = [int(n) for n in self.lo.shape[::-1]]           # (cx, cy, cz)
         self.edges = None
         self._empty_key = None                                       # which cells edges is for
+        self._derived = set()                                        # octants derived for it
+        self._edges = None
         self._bins = None                                            # (N, j_lo, j_hi) per cell
 
     def bin_range(self, n):
@@ -132,26 +135,32 @@ class MacroGrid:
             self._bins = (n, j_lo, j_hi)
         return self._bins[1:]
 
-    def classify(self, positive_bins):
-        """Derive, for a TF, each cell's empty-cube edge per ray octant (0: occupied).
+    def classify(self, positive_bins, octants=range(8)):
+        """Derive, for a TF, each cell's empty-cube edge for the ray octants ``octants``
+        (0: occupied; an octant not derived reads 0 everywhere: no skipping, still exact).
         ``positive_bins``: per bin of the N-entry table, whether kappa > 0 on it.  The edges
         depend on the TF only through which cells are empty: a TF edit that keeps that set
-        (a colour change, a scaled extinction) costs one lookup per cell."""
+        (a colour change, a scaled extinction) costs one lookup per cell, and octants the
+        camera's rays do not use are derived only when a ray needs them."""
         j_lo, j_hi = self.bin_range(len(positive_bins) + 1)
         count = np.concatenate([[0], np.cumsum(positive_bins, dtype=np.int64)])
         empty = count[j_hi] == count[j_lo]
         key = hashlib.blake2b(np.packbits(empty), digest_size=16).digest()
-        if key == self._empty_key:
+        if key != self._empty_key:
+            self._empty_key, self._derived = key, set()
+            self._edges = np.zeros(empty.shape + (self.OCTANTS,), np.uint8)
+        todo = sorted(set(octants) - self._derived)
+        if not todo:
             return
         max_edge = min(self.MAX_EDGE, max(self.cells))   # longer cubes leave the grid anyway
         # octant bit k set: the ray runs towards -x_k; flip so that it runs forward
-        flips = [tuple(2 - k for k in range(3) if octant >> k & 1) for octant in range(self.OCTANTS)]
-        stacked = np.stack([np.flip(empty, f) for f in flips])
-        r = forward_cubes(stacked, max_edge)
-        edges = np.stack([np.flip(r[o], f) for o, f in enumerate(flips)], axis=-1)
+        flips = {o: tuple(2 - k for k in range(3) if o >> k & 1) for o in todo}
+        r = forward_cubes(np.stack([np.flip(empty, flips[o]) for o in todo]), max_edge)
+        for i, o in enumerate(todo):
+            self._edges[..., o] = np.flip(r[i], flips[o])
+        self._derived |= set(todo)
         # four octants' uint8 edges per uint32 word (little-endian: octant k in byte k % 4)
-        self.edges = mi.UInt32(np.ascontiguousarray(edges).view(np.uint32).ravel())
-        self._empty_key = key
+        self.edges = mi.UInt32(np.ascontiguousarray(self._edges).view(np.uint32).ravel())
 
     def ray(self, o, w):
         """The ray o + t w in cell coordinates (texel centres of cell c at c B .. (c + 1) B),
