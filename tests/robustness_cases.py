@@ -196,9 +196,9 @@ CASES = [
     ("table-2-comb", "black image, no word", medium_scene("tc.xml", tf="comb.json", integrator='<integer name="table_size" value="4"/>'),
      [], 0, r"table_size: 4 entries under-resolve the TF .*table_size 512 resolves"),
     ("inf-environment", "(an image with inf pixels)", "inf_env.xml", [], 2, r"render: \d+ image value\(s\) are NaN or infinite"),
-    ("camera-degenerate", "(NaN rays read the grid out of bounds: a crash)",
+    ("camera-degenerate", "(from Python: NaN rays read the grid out of bounds, a crash)",
      ("cam.xml", scene_xml().replace('up="0, 1, 0"', 'up="0, 0, 1"')), [], 2,
-     r"sensor: the camera's rays are NaN or infinite"),
+     r"cam.xml \(line \d+, col \d+\): invalid lookat transformation"),
 ]
 CASES[[c[0] for c in CASES].index("table-16M-1d")] = (
     "table-16M-1d", "3.1 GB peak", medium_scene("t16.xml", integrator='<integer name="table_size" value="16777216"/>'),

@@ -150,3 +150,22 @@ def test_smallest_step_stays_accurate(tmp_path):
         img = render(scene(tmp_path / "c.npy", tf, preint_integrator(mode, MIN_STEP, ert_threshold=0.0),
                            sensor=ortho_z(4), bg=0.0))
         assert abs(img[2, 2, 0] / exact - 1) < 1e-4, (mode, img[2, 2, 0])
+
+
+def test_degenerate_camera_from_python(tmp_path):
+    """look_at with up parallel to the view gives NaN rays silently in Python (XML refuses
+    it): the render refuses them, naming the sensor, instead of reading out of bounds."""
+    import mitsuba as mi
+    import numpy as np
+
+    from helpers import perspective, preint_integrator, scene, write_tf
+    np.save(tmp_path / "v.npy", np.full((4, 4, 4), 0.5, np.float32))
+    tf = write_tf(tmp_path / "tf.json", [0, 1], [[1, 1, 1]] * 2, [1, 1])
+    cam = perspective(4, origin=(0.5, 0.5, 3.0), target=(0.5, 0.5, 0.0), up=(0, 0, 1))
+    sc = scene(tmp_path / "v.npy", tf, preint_integrator("preint", jitter=True), sensor=cam)
+    with pytest.raises(Exception) as info:
+        mi.render(sc)
+    e = info.value
+    while e is not None and type(e).__name__ != "PreintError":
+        e = e.__cause__ or e.__context__
+    assert e is not None and "sensor: the camera's rays are NaN or infinite" in str(e)
