@@ -227,26 +227,29 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         return self._classifier[1]
 
     @staticmethod
-    def corner_directions(sensor, vol):
-        """Local directions (3, 5) of the rays through the film's corners and centre."""
+    def corner_rays(sensor, vol):
+        """Local (directions, origins), each (3, 5), of the rays through the film's corners
+        and centre."""
         corners = mi.Point2f([0.0, 1.0, 0.0, 1.0, 0.5], [0.0, 0.0, 1.0, 1.0, 0.5])
         ray, _ = sensor.sample_ray(0.0, 0.5, corners, mi.Point2f(0.5))
         ray_l = vol.local_ray(ray)
+        dr.eval(ray_l.d, ray_l.o)                      # one kernel, one wait
         return np.array(ray_l.d), np.array(ray_l.o)
 
     @staticmethod
-    def ray_octants(sensor, vol):
-        """The ray octants (in the volume's cell axes) of a perspective or orthographic camera:
-        each direction component is affine over the film before normalisation, so the film's
-        corners bound its signs.  Other sensors: all eight."""
+    def ray_octants(sensor, w):
+        """The ray octants (in the volume's cell axes) of a perspective or orthographic camera
+        whose corner rays have local directions ``w`` (3, 5): each direction component is
+        affine over the film before normalisation, so the film's corners bound its signs.
+        Other sensors: all eight."""
         if sensor.class_name() not in ("PerspectiveCamera", "OrthographicCamera"):
             return tuple(range(8))
-        w, _ = PreintIntegrator.corner_directions(sensor, vol)
         signs = [sorted({int(v < 0) for v in w[k]}) for k in range(3)]
         return tuple(sorted(x | y << 1 | z << 2 for x in signs[0] for y in signs[1] for z in signs[2]))
 
     def check_render(self, scene, sensor, spp):
-        """Everything a render will spend, checked before it starts: (medium, spp)."""
+        """Everything a render will spend, checked before it starts: (medium, spp, the
+        ray octants that occur)."""
         vol = find_tfmedium(scene, "preint")
         film = sensor.film()
         spp = spp or sensor.sampler().sample_count()
@@ -261,7 +264,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                               f"(2^24) that one pass renders; lower width / height")
         if spp > 1 << 20:
             raise PreintError(f"spp: {spp} samples per pixel, over {1 << 20}")
-        d, o = self.corner_directions(sensor, vol)
+        d, o = self.corner_rays(sensor, vol)
         if not (np.all(np.isfinite(d)) and np.all(np.isfinite(o))):
             raise PreintError("sensor: the camera's rays are NaN or infinite (a degenerate to_world, e.g. "
                               "a look_at whose up is parallel to the view direction)")
@@ -270,7 +273,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if diag > MAX_SEGMENTS:
             raise PreintError(f"step_size: {self.step_size:g} voxels gives {diag:.3g} segments along the "
                               f"volume's diagonal, over {MAX_SEGMENTS}; use a larger step_size")
-        return vol, spp
+        return vol, spp, self.ray_octants(sensor, d)
 
     # -- rendering -----------------------------------------------------------
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
@@ -280,8 +283,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise PreintError("develop: the preint integrator returns developed images only")
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
-        vol, spp = self.check_render(scene, sensor, spp)
-        octants = self.ray_octants(sensor, vol)
+        vol, spp, octants = self.check_render(scene, sensor, spp)
         film = sensor.film()
         pixels = int(dr.prod(film.crop_size()))
         per_pass = max(1, min(spp, MAX_LANES // pixels))
