@@ -481,6 +481,45 @@ def case_tf_edit(ctx):
             "checks": checks, "pass": all(checks.values())}
 
 
+def case_colormaps(ctx):
+    """ParaView colour spaces against vtkColorTransferFunction itself (the bench extra's VTK):
+    the largest colour difference over 4001 points per space and map (display values)."""
+    try:
+        import vtk
+    except ImportError as e:
+        return {"skipped": f"vtk not installed ({e}); pip install -e '.[bench]'", "pass": False}
+    from preint import paraview
+    rng = np.random.default_rng(11)
+    maps = {"Cool to Warm (Moreland's endpoints)": [0, 0.2298, 0.2987, 0.7537, 1, 0.7057, 0.0156, 0.1502]}
+    for k in range(3):
+        xs = np.sort(np.concatenate([[0, 1], rng.random(3)]))
+        maps[f"random palette {k}"] = [v for x in xs for v in (x, *rng.random(3))]
+    setters = {"RGB": "SetColorSpaceToRGB", "HSV": "SetColorSpaceToHSV", "Lab": "SetColorSpaceToLab",
+               "Diverging": "SetColorSpaceToDiverging", "Step": "SetColorSpaceToStep"}
+    x = np.linspace(-0.05, 1.05, 4001)
+    rows = []
+    for log in (False, True):
+        for space, setter in setters.items():
+            for name, pts in maps.items():
+                nodes = np.asarray(pts).reshape(-1, 4)
+                pos = nodes[:, 0] + (1.0 if log else 0.0)     # log scale needs positive x
+                ctf = vtk.vtkColorTransferFunction()
+                getattr(ctf, setter)()
+                if log:
+                    ctf.SetScaleToLog10()
+                for (r, g, b), xx in zip(nodes[:, 1:], pos):
+                    ctf.AddRGBPoint(float(xx), float(r), float(g), float(b))
+                xq = x + (1.0 if log else 0.0)
+                ref = np.array([ctf.GetColor(float(v)) for v in xq])
+                p, p_nodes = (np.log10(np.clip(xq, pos[0], pos[-1])), np.log10(pos)) if log else (xq, pos)
+                ours = paraview.interpolate_colors(p, p_nodes, nodes[:, 1:], space)
+                rows.append({"space": space, "map": name, "log_scale": log,
+                             "max_abs_diff": float(np.abs(ours - ref).max())})
+    worst = max(r["max_abs_diff"] for r in rows)
+    return {"vtk_version": vtk.vtkVersion.GetVTKVersion(), "rows": rows, "max_abs_diff": worst,
+            "target": "<= 1e-3", "pass": worst <= 1e-3}
+
+
 def _t(sc, ctx):
     s = interleaved({"r": lambda: mi.render(sc)}, max(2, ctx["reps"] // 2))["r"]
     return {"median_s": s["median_s"], "first_call_compile_s": s["first_call_compile_s"]}
@@ -489,7 +528,7 @@ def _t(sc, ctx):
 # VTK last: its offscreen renderer shares the process (Mesa's threads), nothing runs after it
 CASES = {"throughput": case_throughput, "quality": case_quality, "tables": case_tables,
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
-         "tf_edit": case_tf_edit, "vtk": case_vtk}
+         "tf_edit": case_tf_edit, "colormaps": case_colormaps, "vtk": case_vtk}
 
 
 # -- report ---------------------------------------------------------------------------
@@ -604,6 +643,17 @@ def summary(results, meta, readme=True):
             L.append(f"| empty-space skipping, CT head, {label} | frame {run['frame_speedup']:.2f}x, "
                      f"kernel {run['kernel_speedup']:.2f}x, max change {run['max_abs_image_change']:.1e} | "
                      f"{'>= 3x, <= 1e-4' if label.startswith('bone') else 'upper bound'} | {holds} |")
+    if "colormaps" in results:
+        r = results["colormaps"]
+        if "skipped" in r:
+            L.append(f"| ParaView colour spaces vs vtkColorTransferFunction | skipped: {r['skipped']} | <= 1e-3 | - |")
+        else:
+            by = {}
+            for x in r["rows"]:
+                by[x["space"]] = max(by.get(x["space"], 0.0), x["max_abs_diff"])
+            L.append(f"| ParaView colour spaces vs VTK {r['vtk_version']} vtkColorTransferFunction (4 maps, linear and "
+                     f"log scale) | max colour difference " + ", ".join(f"{k} {v:.1e}" for k, v in by.items())
+                     + f" | <= 1e-3 | {yes(r['pass'])} |")
     if "tf_edit" in results:
         r = results["tf_edit"]
         for n, limit in ((256, 1.3), (1024, 2.0)):

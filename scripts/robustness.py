@@ -7,7 +7,6 @@ The cases and their expected messages are the ones tests/test_robustness.py asse
 script shows what a user sees.  Signals and `preint compare` are tested there too.
 """
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -16,12 +15,9 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 import robustness_cases as rc  # noqa: E402
+from robustness_cases import MEMORY_LIMIT, limited  # noqa: E402
 
-MEMORY_LIMIT = 4 << 30
 
-
-def limited():
-    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT, MEMORY_LIMIT))
 
 
 def main():

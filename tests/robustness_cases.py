@@ -1,12 +1,20 @@
 """Bad and extreme inputs to `preint render`, each with the exit status and the one line it
 must give.  Shared by tests/test_robustness.py (every case a test) and
 scripts/robustness.py (which writes results/robustness.md with the messages)."""
-import gzip
 import json
 import os
+import resource
 import zlib
 
 import numpy as np
+
+#: Address space of each run (RLIMIT_AS): a case that allocates without bound fails.
+MEMORY_LIMIT = 4 << 30
+
+
+def limited():
+    """preexec_fn of every case's process: the memory limit."""
+    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT, MEMORY_LIMIT))
 
 TF_OK = {"points": [0, 1], "color": [[1, 0.5, 0.2]] * 2, "extinction": [2, 2]}
 

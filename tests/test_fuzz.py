@@ -12,7 +12,6 @@ we did not bound ("out of memory"), or an output file from a failed run.
 import json
 import os
 import re
-import resource
 import subprocess
 import sys
 import tempfile
@@ -23,17 +22,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from robustness_cases import scene_xml
+from robustness_cases import limited, scene_xml
 
 EXAMPLES = int(os.environ.get("PREINT_FUZZ_EXAMPLES", "6"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=EXAMPLES <= 20,
                 suppress_health_check=list(HealthCheck))
-MEMORY_LIMIT = 4 << 30
 TIME_LIMIT = 120
 
-
-def limited():
-    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT, MEMORY_LIMIT))
 
 
 def render_files(files, xml, args=()):

@@ -1,5 +1,4 @@
 """Real data in: every volume format, ParaView presets, 12-bit tables, real CT proportions."""
-import os
 
 import mitsuba as mi
 import nrrd
@@ -114,8 +113,10 @@ def test_preset_becomes_extinction(tmp_path):
     kappa, color = m.tf(np.array([0.3, 0.6]))
     assert kappa[0] == pytest.approx(-np.log(1 - 0.25) / 0.1, rel=1e-3)
     assert kappa[1] == pytest.approx(-np.log(1 - 0.5) / 0.1, rel=1e-6)
-    np.testing.assert_allclose(color[1], [1, 0.5, 0], atol=1e-9)
-    np.testing.assert_allclose(color[0], [0.25, 0.125, 0], atol=1e-3)
+    # display colours interpolated as ParaView does (RGB), then made linear for rendering
+    lin = paraview.srgb_to_linear
+    np.testing.assert_allclose(color[1], lin([1, 0.5, 0]), atol=1e-7)
+    np.testing.assert_allclose(color[0], lin([0.25, 0.125, 0]), atol=1e-3)
     _, mb = render_file(tmp_path / "v.npy", tmp_path / "p.json", tf_preset="B", opacity_unit_distance=0.5)
     assert mb.tf(np.array([0.5]))[0][0] == pytest.approx(-np.log(0.8) / 0.5)
     with pytest.raises(Exception, match="tf_preset: no preset named 'C'"):

@@ -7,7 +7,6 @@ from helpers import MODES, ortho_z, perspective, preint_integrator, render, scen
 from preint import synthetic
 from preint.traversal import cell_of, forward_cubes, minmax_grid
 
-import os
 
 
 @pytest.mark.parametrize("block", [1, 4, (1, 2, 3)])

@@ -1,6 +1,5 @@
 """Scene parameters: mi.traverse names, params.update() equal to a fresh load, rollback of
 bad values, volumes and TFs from memory, alpha = 1 - T."""
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest

@@ -1,7 +1,6 @@
 """Every bad or extreme input of tests/robustness_cases.py through `preint render`: the exit
 status and the one line naming the culprit, no traceback, no output, bounded time and memory."""
 import os
-import resource
 import signal
 import subprocess
 import sys
@@ -11,8 +10,8 @@ import time
 import pytest
 
 import robustness_cases as rc
+from robustness_cases import limited
 
-MEMORY_LIMIT = 4 << 30        # address space of each run: a case that allocates without bound fails
 TIME_LIMIT = 120
 
 
@@ -22,9 +21,6 @@ def folder(tmp_path_factory):
     rc.setup(str(d))
     return d
 
-
-def limited():
-    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT, MEMORY_LIMIT))
 
 
 def run_cli(*args, cwd=None):

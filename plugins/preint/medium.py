@@ -70,6 +70,11 @@ class TFMedium(mi.Medium):
      * - tf_preset
        - |string|
        - Name of the preset to use from a ParaView file holding several. (Default: the first)
+     * - tf_color_space
+       - |string|
+       - How the TF file's colours are encoded: ``srgb`` (display values, converted to linear
+         RGB) or ``linear``. (Default: ``srgb`` for ParaView presets, ``linear`` for the
+         project's JSON)
      * - tf_range
        - |string|
        - ``"lo hi"`` raw data values the preset's x range maps onto. (Default: the data's range,
@@ -147,6 +152,9 @@ class TFMedium(mi.Medium):
         unit_distance = (get_float(props, "opacity_unit_distance", 0.0, lo=0.0, lo_open=True)
                          if "opacity_unit_distance" in props else None)
         budget = get_float(props, "max_volume_gib", default_budget_gib(), lo=0.0, lo_open=True)
+        tf_color_space = get_string(props, "tf_color_space", "") or None
+        if tf_color_space not in (None, "srgb", "linear"):
+            raise PreintError(f"tf_color_space: expected 'srgb' or 'linear', got '{tf_color_space}'")
         volume_src = self._one_of(props, "filename", "data")
         tf_src = self._one_of(props, "transfer_function", *self.TF_KEYS)
         tf_path = resolve_path(get_string(props, "transfer_function"), "transfer_function") \
@@ -198,9 +206,12 @@ class TFMedium(mi.Medium):
                 s_range = (float(s.min()), float(s.max()))
             if unit_distance is None:
                 unit_distance = min(voxel_edges(self.to_world, s.shape))
-            tf = TransferFunction.from_json(tf_path, preset, s_range, unit_distance)
+            s0, s1 = (float(v) for v in to_s(np.array([0.0, 1.0])))
+            tf = TransferFunction.from_json(tf_path, preset, s_range, unit_distance,
+                                            raw_of_s=lambda v: (np.asarray(v) - s0) / (s1 - s0),
+                                            color_space=tf_color_space)
         else:
-            for name in ("tf_preset", "tf_range", "opacity_unit_distance"):
+            for name in ("tf_preset", "tf_range", "opacity_unit_distance", "tf_color_space"):
                 if name in props:
                     raise PreintError(f"{name}: applies to a ParaView preset file, but the TF is given "
                                       f"as tf_points / tf_color / tf_extinction")

@@ -4,9 +4,19 @@ A preset is a JSON object (or an array of them, picked by ``Name``) with
 ``RGBPoints`` = [x, r, g, b, ...] and ``Points`` = [x, opacity, midpoint,
 sharpness, ...].  Opacity between nodes follows VTK's vtkPiecewiseFunction:
 the midpoint shifts where the curve reaches (y1 + y2) / 2, sharpness 0 is linear,
-1 a step, in between a Hermite curve compressed towards the step.  Colours are
-interpolated linearly in RGB.  Opacity per unit distance u becomes extinction
-kappa = -ln(1 - o) / u.
+1 a step, in between a Hermite curve compressed towards the step.  A preset without
+``Points`` gets ParaView's default opacity, a ramp from 0 to 1 over its range.
+
+Colours are interpolated as vtkColorTransferFunction does in the preset's
+``ColorSpace``: ``RGB``; ``HSV`` (the shorter way round the hue circle); ``Lab`` /
+``CIELAB`` (CIE L*a*b*, D65, from sRGB-encoded values); ``Diverging`` (Moreland 2009,
+"Diverging Color Maps for Scientific Visualization": in Msh, through an unsaturated
+white between two saturated colours of distant hue); ``Step`` (each node's colour from
+just past the previous node up to it, as VTK does).  Colours outside the display gamut
+are scaled by their largest channel, as vtkMath does.  ``UseLogScale`` interpolates in log10 of the data values.  The colours
+are display (sRGB-encoded) values; the renderer gets them converted to linear RGB
+(``tf_color_space`` = ``srgb``, the default for presets) or as they are (``linear``).
+Opacity per unit distance u becomes extinction kappa = -ln(1 - o) / u.
 """
 import numpy as np
 
@@ -52,6 +62,127 @@ def _quads(preset, key, width, source):
     return a
 
 
+COLOR_SPACES = ("RGB", "HSV", "Lab", "CIELAB", "Diverging", "Step")
+_M_RGB_XYZ = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
+_M_XYZ_RGB = np.array([[3.2406, -1.5372, -0.4986], [-0.9689, 1.8758, 0.0415], [0.0557, -0.2040, 1.0570]])
+_WHITE = np.array([0.9505, 1.000, 1.089])          # D65, as vtkMath uses
+
+
+def srgb_to_linear(c):
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c > 0.04045, ((c + 0.055) / 1.055) ** 2.4, c / 12.92)
+
+
+def linear_to_srgb(c):
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c > 0.0031308, 1.055 * np.maximum(c, 0.0031308) ** (1 / 2.4) - 0.055, 12.92 * c)
+
+
+def rgb_to_lab(rgb):
+    """sRGB-encoded colours (..., 3) to CIE L*a*b* (D65)."""
+    xyz = srgb_to_linear(rgb) @ _M_RGB_XYZ.T / _WHITE
+    f = np.where(xyz > 0.008856, np.cbrt(xyz), 7.787 * xyz + 16 / 116)
+    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], -1)
+
+
+def lab_to_rgb(lab):
+    fy = (lab[..., 0] + 16) / 116
+    f = np.stack([lab[..., 1] / 500 + fy, fy, fy - lab[..., 2] / 200], -1)
+    xyz = np.where(f ** 3 > 0.008856, f ** 3, (f - 16 / 116) / 7.787) * _WHITE
+    rgb = linear_to_srgb(xyz @ _M_XYZ_RGB.T)
+    # out of gamut: scale by the largest channel (keeps the hue), then clip below, as vtkMath
+    peak = rgb.max(-1, keepdims=True)
+    return np.maximum(np.where(peak > 1.0, rgb / np.maximum(peak, 1e-30), rgb), 0.0)
+
+
+def rgb_to_hsv(rgb):
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    v, mn = rgb.max(-1), rgb.min(-1)
+    delta = v - mn
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sat = np.where(v > 0, delta / v, 0.0)
+        h = np.where(delta == 0, 0.0,
+                     np.where(v == r, (g - b) / delta, np.where(v == g, 2 + (b - r) / delta, 4 + (r - g) / delta)))
+    return np.stack([(h / 6) % 1.0, sat, v], -1)
+
+
+def hsv_to_rgb(hsv):
+    h, sat, v = hsv[..., 0] % 1.0, hsv[..., 1], hsv[..., 2]
+    i = np.floor(h * 6).astype(int) % 6
+    f = h * 6 - np.floor(h * 6)
+    p, q, t = v * (1 - sat), v * (1 - f * sat), v * (1 - (1 - f) * sat)
+    table = [(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)]
+    return np.stack([np.choose(i, [row[k] for row in table]) for k in range(3)], -1)
+
+
+def _lab_to_msh(lab):
+    m = np.linalg.norm(lab, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sat = np.where(m > 0, np.arccos(np.clip(lab[..., 0] / np.maximum(m, 1e-30), -1, 1)), 0.0)
+    return np.stack([m, sat, np.arctan2(lab[..., 2], lab[..., 1])], -1)
+
+
+def _msh_to_lab(msh):
+    m, sat, h = msh[..., 0], msh[..., 1], msh[..., 2]
+    return np.stack([m * np.cos(sat), m * np.sin(sat) * np.cos(h), m * np.sin(sat) * np.sin(h)], -1)
+
+
+def _adjust_hue(msh, m_unsat):
+    """Moreland's hue spin for interpolating a saturated colour to an unsaturated one."""
+    m, sat, h = msh[..., 0], msh[..., 1], msh[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        spin = sat * np.sqrt(np.maximum(m_unsat ** 2 - m ** 2, 0.0)) / (m * np.sin(sat))
+    spin = np.nan_to_num(spin)
+    return np.where(m >= m_unsat - 0.1, h, np.where(h > -0.3 * np.pi, h + spin, h - spin))
+
+
+def _diverging(c1, c2, w):
+    """Moreland's diverging interpolation between sRGB colours c1, c2 (..., 3) at w (...)."""
+    msh1, msh2 = _lab_to_msh(rgb_to_lab(c1)), _lab_to_msh(rgb_to_lab(c2))
+    dh = np.abs(((msh1[..., 2] - msh2[..., 2]) + np.pi) % (2 * np.pi) - np.pi)
+    split = (msh1[..., 1] > 0.05) & (msh2[..., 1] > 0.05) & (dh > 0.33 * np.pi)
+    m_mid = np.maximum(np.maximum(msh1[..., 0], msh2[..., 0]), 88.0)
+    white = np.stack([m_mid, np.zeros_like(m_mid), np.zeros_like(m_mid)], -1)
+    first = split & (w < 0.5)
+    msh2 = np.where(first[..., None], white, msh2)
+    msh1 = np.where((split & ~first)[..., None], white, msh1)
+    w = np.where(first, 2 * w, np.where(split, 2 * w - 1, w))
+    unsat1, unsat2 = (msh1[..., 1] < 0.05) & (msh2[..., 1] > 0.05), (msh2[..., 1] < 0.05) & (msh1[..., 1] > 0.05)
+    msh1[..., 2] = np.where(unsat1, _adjust_hue(msh2, msh1[..., 0]), msh1[..., 2])
+    msh2[..., 2] = np.where(unsat2, _adjust_hue(msh1, msh2[..., 0]), msh2[..., 2])
+    return lab_to_rgb(_msh_to_lab((1 - w)[..., None] * msh1 + w[..., None] * msh2))
+
+
+def interpolate_colors(p, pos, rgb, space, source="preset"):
+    """Colours (M, 3) at positions ``p`` between nodes at ``pos`` (sorted) with sRGB-encoded
+    colours ``rgb`` (N, 3), in the colour space ``space``, end colours held outside."""
+    if space not in COLOR_SPACES:
+        raise PreintError(f"{source}: unknown 'ColorSpace' '{space}' (one of {', '.join(COLOR_SPACES)})")
+    p = np.asarray(p, dtype=np.float64)
+    if len(pos) == 1:
+        return np.repeat(rgb[:1], len(p), axis=0)
+    i = np.clip(np.searchsorted(pos, p, side="right") - 1, 0, len(pos) - 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.clip(np.where(pos[i + 1] > pos[i], (p - pos[i]) / (pos[i + 1] - pos[i]), 1.0), 0.0, 1.0)
+    c1, c2 = rgb[i], rgb[i + 1]
+    if space == "RGB":
+        out = (1 - w)[:, None] * c1 + w[:, None] * c2
+    elif space == "Step":     # a node's colour from just past the previous node up to it
+        out = np.where((w > 0)[:, None], c2, c1)
+    elif space == "HSV":
+        h1, h2 = rgb_to_hsv(c1), rgb_to_hsv(c2)
+        wrap = np.abs(h2[:, 0] - h1[:, 0]) > 0.5           # go the shorter way round
+        h1[:, 0] = np.where(wrap & (h1[:, 0] > h2[:, 0]), h1[:, 0] - 1, h1[:, 0])
+        h2[:, 0] = np.where(wrap & (h2[:, 0] >= h1[:, 0] + 0.5), h2[:, 0] - 1, h2[:, 0])
+        out = hsv_to_rgb((1 - w)[:, None] * h1 + w[:, None] * h2)
+    elif space in ("Lab", "CIELAB"):
+        out = lab_to_rgb((1 - w)[:, None] * rgb_to_lab(c1) + w[:, None] * rgb_to_lab(c2))
+    else:
+        out = _diverging(c1, c2, w)
+    out = np.where((p <= pos[0])[:, None], rgb[0], np.where((p >= pos[-1])[:, None], rgb[-1], out))
+    return np.clip(out, 0.0, 1.0)
+
+
 def piecewise(x, nodes):
     """vtkPiecewiseFunction's value at x for nodes (x, y, midpoint, sharpness), clamped."""
     x = np.asarray(x, dtype=np.float64)
@@ -80,15 +211,25 @@ def piecewise(x, nodes):
     return y
 
 
-def preset_to_tf(preset, s_range, unit_distance, source, samples=4096):
-    """(points, color, extinction) over s in [0, 1]: the preset's x range mapped onto s_range."""
+def preset_to_tf(preset, s_range, unit_distance, source, samples=4096, raw_of_s=None, color_space="srgb"):
+    """The TF over s in [0, 1] of a preset whose x range is mapped onto s_range (raw data values
+    from ``raw_of_s`` for a log scale), sampled densely enough for its colour space."""
     from .tf import TransferFunction
+    if not isinstance(preset, dict):
+        raise PreintError(f"{source}: a ParaView preset must be a JSON object")
     rgb = _quads(preset, "RGBPoints", 4, source)
-    if rgb is None:
-        raise PreintError(f"{source}: a ParaView preset needs 'RGBPoints'")
     op = _quads(preset, "Points", 4, source)
-    if op is None:
-        op = np.array([[rgb[0, 0], 1.0, 0.5, 0.0], [rgb[-1, 0], 1.0, 0.5, 0.0]])
+    if rgb is None:
+        raise PreintError(f"{source}: a ParaView preset needs 'RGBPoints'"
+                          + (" (it has only 'Points')" if op is not None else " (it has neither colours nor opacities)"))
+    space = preset.get("ColorSpace", "RGB")
+    if not isinstance(space, str) or space not in COLOR_SPACES:
+        raise PreintError(f"{source}: unknown 'ColorSpace' {json_repr(space)} (one of {', '.join(COLOR_SPACES)})")
+    log = preset.get("UseLogScale", False)
+    if log not in (True, False, 0, 1) or isinstance(log, float):
+        raise PreintError(f"{source}: 'UseLogScale' must be true or false, got {json_repr(log)}")
+    if op is None:   # ParaView's default opacity: a ramp from 0 to 1 over the colour range
+        op = np.array([[rgb[0, 0], 0.0, 0.5, 0.0], [rgb[-1, 0], 1.0, 0.5, 0.0]])
     if np.any(op[:, 1] < 0) or np.any(op[:, 1] > 1):
         raise PreintError(f"{source}: opacities in 'Points' must lie in [0, 1]")
     for col, name in ((2, "midpoint"), (3, "sharpness")):
@@ -109,11 +250,42 @@ def preset_to_tf(preset, s_range, unit_distance, source, samples=4096):
     to_x = lambda s: x_lo + (s - s_lo) / (s_hi - s_lo) * (x_hi - x_lo)
     to_s = lambda x: s_lo + (x - x_lo) / (x_hi - x_lo) * (s_hi - s_lo)
     nodes = np.concatenate([to_s(rgb[:, 0]), to_s(op[:, 0])])
+    # samples over the preset's own range (where it varies), finer for the curved colour
+    # spaces, and the midpoints of Diverging segments (where the curve may kink at white)
+    dense = samples if space in ("RGB", "Step") else 4 * samples
+    lo, hi = max(to_s(x_lo), 0.0), min(to_s(x_hi), 1.0)
+    grid = [np.linspace(0, 1, samples + 1), np.linspace(lo, hi, dense + 1) if hi > lo else [],
+            nodes[(nodes > 0) & (nodes < 1)]]
+    if space == "Diverging":
+        mids = to_s(0.5 * (rgb[1:, 0] + rgb[:-1, 0]))
+        grid.append(mids[(mids > 0) & (mids < 1)])
+    if space == "Step":   # a jump just past each colour node: sample there too
+        inner = to_s(rgb[:-1, 0])
+        grid.append(inner[(inner > 0) & (inner < 1 - 1e-5)] + 1e-5)
     # unique in float32: the medium publishes the TF as float32 tensors
-    s = np.unique(np.concatenate([np.linspace(0, 1, samples + 1),
-                                  nodes[(nodes > 0) & (nodes < 1)]]).astype(np.float32)).astype(np.float64)
-    x = to_x(s)
-    color = np.stack([np.interp(x, rgb[:, 0], rgb[:, 1 + c]) for c in range(3)], axis=-1)
-    o = np.minimum(piecewise(x, op), OPACITY_MAX)
+    s = np.unique(np.concatenate(grid).astype(np.float32)).astype(np.float64)
+    if log:
+        # positions in log10 of the data values the preset is mapped onto
+        raw_of_s = raw_of_s or (lambda v: v)
+        v_lo, v_hi = raw_of_s(s_lo), raw_of_s(s_hi)
+        if not v_lo > 0:
+            raise PreintError(f"{source}: 'UseLogScale' needs data values above 0, but the range is "
+                              f"[{v_lo:g}, {v_hi:g}]; give tf_range \"lo hi\" with lo > 0")
+        position = lambda s_: np.log10(np.clip(raw_of_s(s_), v_lo, v_hi))
+        p, p_rgb, p_op = position(s), position(to_s(rgb[:, 0])), position(to_s(op[:, 0]))
+    else:
+        p, p_rgb, p_op = to_x(s), rgb[:, 0], op[:, 0]
+    color = interpolate_colors(p, p_rgb, rgb[:, 1:], space, source)
+    if color_space == "srgb":       # display values, as ParaView shows them -> linear RGB
+        color = srgb_to_linear(color)
+    o = np.minimum(piecewise(p, np.column_stack([p_op, op[:, 1:]])), OPACITY_MAX)
     kappa = -np.log1p(-o) / unit_distance
-    return TransferFunction(s, color, kappa, source=source)
+    return TransferFunction(s, np.clip(color, 0.0, 1.0), kappa, source=source)
+
+
+def json_repr(v):
+    import json
+    try:
+        return json.dumps(v)[:40]
+    except (TypeError, ValueError):
+        return repr(v)[:40]

@@ -103,17 +103,25 @@ class TransferFunction:
 
     # -- construction -------------------------------------------------------
     @classmethod
-    def from_json(cls, path, preset=None, s_range=(0.0, 1.0), unit_distance=1.0):
+    def from_json(cls, path, preset=None, s_range=(0.0, 1.0), unit_distance=1.0, raw_of_s=None,
+                  color_space=None):
         """The project's JSON, or a ParaView preset (its x range mapped onto ``s_range``,
-        opacity per ``unit_distance`` of world length)."""
+        opacity per ``unit_distance`` of world length; ``raw_of_s`` gives data values for a
+        log scale).  ``color_space``: how the file's colours are encoded, ``srgb`` or
+        ``linear``; None takes each format's own (presets: sRGB, as ParaView shows them;
+        the project's JSON: linear)."""
         from . import paraview
         d = read_json(path)
         source = f"transfer_function {path}"
         if paraview.is_preset(d):
-            return paraview.preset_to_tf(paraview.pick(d, preset, source), s_range, unit_distance, source)
+            return paraview.preset_to_tf(paraview.pick(d, preset, source), s_range, unit_distance, source,
+                                         raw_of_s=raw_of_s, color_space=color_space or "srgb")
         if preset:
             raise PreintError(f"tf_preset: '{preset}' given, but {path} is not a ParaView preset file")
-        return cls.from_dict(d, source=source)
+        tf = cls.from_dict(d, source=source)
+        if color_space == "srgb":
+            tf = cls(tf.points, paraview.srgb_to_linear(tf.color), tf.extinction, source)
+        return tf
 
     @classmethod
     def from_dict(cls, d, source="transfer function"):
