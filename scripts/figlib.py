@@ -56,9 +56,10 @@ def volume(name):
     return path, {}, (1.0, 1.0, 1.0)
 
 
-def axis_scene(vol_name, tf, integrator, res, view="y", bg=0.05):
+def axis_scene(vol_name, tf, integrator, res, view="y", bg=0.05, extra=None):
     """An orthographic view along one axis of the box: ray samples form planar slices.
-    'y' looks at the face of the CT head (from -y), 'z' down the z axis."""
+    'y' looks at the face of the CT head (from -y), 'z' down the z axis.  ``extra``: more
+    medium properties."""
     path, medium, box = volume(vol_name)
     bx, by, bz = box
     if view == "y":
@@ -73,8 +74,11 @@ def axis_scene(vol_name, tf, integrator, res, view="y", bg=0.05):
     sensor = {"type": "orthographic", "to_world": cam,
               "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
               "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}}}
-    med = {"type": "tfmedium", "filename": path, "transfer_function": tf}
+    med = {"type": "tfmedium", "filename": path}
+    if tf is not None:         # None: the medium names a library preset (extra tf_preset)
+        med["transfer_function"] = tf
     med.update(medium)
+    med.update(extra or {})
     sc = mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor,
                        "env": {"type": "constant", "radiance": {"type": "rgb", "value": [bg] * 3}},
                        "cube": {"type": "cube", "to_world": T4().scale(list(box)) @ UNIT_CUBE,

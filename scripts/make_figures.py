@@ -9,7 +9,8 @@ import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-FIGURES = ["fig_slides", "fig_high_frequency", "fig_convergence", "fig_segment_opacity", "fig_tables", "fig_cost"]
+FIGURES = ["fig_slides", "fig_high_frequency", "fig_convergence", "fig_segment_opacity", "fig_tables", "fig_cost",
+           "fig_presets"]
 
 
 def main(argv=None):

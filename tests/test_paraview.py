@@ -143,3 +143,31 @@ def test_sampled_tf_follows_the_colour_space(space):
     exact = paraview.interpolate_colors(x, nodes[:, 0], nodes[:, 1:], space)
     far = np.min(np.abs(x[:, None] - nodes[None, :, 0]), axis=1) > 3e-5     # off Step's jump widths
     np.testing.assert_allclose(tf(s)[1][far], exact[far], atol=1e-3)
+
+
+def test_library_presets_by_name(tmp_path):
+    """tf_preset without a file finds the package's library; an unknown name lists them;
+    `preint presets` shows them.  The library's Jet is MATLAB's formula at any x."""
+    import subprocess
+    import sys
+    lib = paraview.library()
+    assert {"Cool to Warm", "Viridis", "Plasma", "Inferno", "Magma", "Grayscale", "Jet", "X Ray"} <= set(lib)
+    np.save(tmp_path / "v.npy", np.linspace(0, 1, 64, dtype=np.float32).reshape(4, 4, 4))
+    from helpers import medium_of
+    sc = mi_scene(tmp_path, {"tf_preset": "Jet", "tf_color_space": "linear"})
+    tf = medium_of(sc).tf
+    x = np.linspace(0, 1, 101)
+    jet = np.clip(1.5 - np.abs(4 * x[:, None] - np.array([3, 2, 1])), 0, 1)
+    np.testing.assert_allclose(tf(x)[1], jet, atol=1e-4)
+    with pytest.raises(Exception, match=r"tf_preset: no preset named 'Nope' in the library \(have 'Cool to Warm'"):
+        mi_scene(tmp_path, {"tf_preset": "Nope"})
+    r = subprocess.run([sys.executable, "-m", "preint_cli", "presets"], capture_output=True, text=True)
+    assert r.returncode == 0 and "Viridis" in r.stdout and "Diverging" in r.stdout
+
+
+def mi_scene(tmp_path, medium):
+    import mitsuba as mi
+    from helpers import UNIT_CUBE, ortho_z
+    med = {"type": "tfmedium", "filename": str(tmp_path / "v.npy"), **medium}
+    return mi.load_dict({"type": "scene", "integrator": preint_integrator("post"), "sensor": ortho_z(),
+                         "cube": {"type": "cube", "to_world": UNIT_CUBE, "bsdf": {"type": "null"}, "interior": med}})

@@ -69,7 +69,9 @@ class TFMedium(mi.Medium):
          or a ParaView preset file (``RGBPoints``, ``Points`` with midpoint and sharpness).
      * - tf_preset
        - |string|
-       - Name of the preset to use from a ParaView file holding several. (Default: the first)
+       - Name of the preset to use from a ParaView file holding several (default: the first);
+         without ``transfer_function``, a preset of the library shipped with the package
+         (``preint presets`` lists them).
      * - tf_color_space
        - |string|
        - How the TF file's colours are encoded: ``srgb`` (display values, converted to linear
@@ -156,9 +158,13 @@ class TFMedium(mi.Medium):
         if tf_color_space not in (None, "srgb", "linear"):
             raise PreintError(f"tf_color_space: expected 'srgb' or 'linear', got '{tf_color_space}'")
         volume_src = self._one_of(props, "filename", "data")
-        tf_src = self._one_of(props, "transfer_function", *self.TF_KEYS)
-        tf_path = resolve_path(get_string(props, "transfer_function"), "transfer_function") \
-            if tf_src == "transfer_function" else None
+        if "transfer_function" not in props and not any(k in props for k in self.TF_KEYS) and preset:
+            from .paraview import find_preset      # a library preset by name, no file
+            tf_path = find_preset(preset)
+        else:
+            tf_src = self._one_of(props, "transfer_function", *self.TF_KEYS)
+            tf_path = resolve_path(get_string(props, "transfer_function"), "transfer_function") \
+                if tf_src == "transfer_function" else None
 
         # -- the volume: a file, or a tensor in memory ----------------------
         if volume_src == "filename":

@@ -18,11 +18,38 @@ are display (sRGB-encoded) values; the renderer gets them converted to linear RG
 (``tf_color_space`` = ``srgb``, the default for presets) or as they are (``linear``).
 Opacity per unit distance u becomes extinction kappa = -ln(1 - o) / u.
 """
+import os
+
 import numpy as np
 
 from .errors import PreintError
 
 OPACITY_MAX = 1.0 - 1e-6  # o = 1 would be infinite extinction
+
+
+LIBRARY = os.path.join(os.path.dirname(os.path.abspath(__file__)), "presets")
+
+
+def library():
+    """{name: preset} of the presets shipped with the package (plugins/preint/presets/*.json,
+    written by scripts/make_presets.py)."""
+    import json
+    out = {}
+    for name in sorted(os.listdir(LIBRARY)) if os.path.isdir(LIBRARY) else []:
+        if name.endswith(".json"):
+            with open(os.path.join(LIBRARY, name)) as f:
+                for p in json.load(f):
+                    out[p["Name"]] = dict(p, File=os.path.join(LIBRARY, name))
+    return out
+
+
+def find_preset(name):
+    """Path of the library file holding the preset ``name``."""
+    lib = library()
+    if name not in lib:
+        raise PreintError(f"tf_preset: no preset named '{name}' in the library "
+                          f"(have {', '.join(repr(n) for n in lib)}); or give transfer_function")
+    return lib[name]["File"]
 
 
 def is_preset(d):

@@ -2,6 +2,7 @@
 
     preint render SCENE.xml -o OUT.exr|OUT.png [--spp N] [-D name=value ...] [--variant V]
     preint compare TEST REFERENCE [--json OUT.json] [--heatmap OUT.png]
+    preint presets
 
 A package of its own because ``import preint`` needs a Mitsuba variant already
 set, and the CLI is what sets it (``--variant``).
@@ -222,6 +223,16 @@ def cmd_compare(args):
             mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=False).write(tmp))
 
 
+def cmd_presets(args):
+    """The presets shipped with the package, usable as tf_preset without a file."""
+    load_variant(args.variant)
+    from preint import paraview
+    lib = paraview.library()
+    print(f"{'name':<16} {'colour space':<13} {'colours':>7}  source")
+    for name, p in lib.items():
+        print(f"{name:<16} {p.get('ColorSpace', 'RGB'):<13} {len(p['RGBPoints']) // 4:>7}  {p.get('Source', '')}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="preint", description="Pre-integrated volume rendering with Mitsuba 3")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -240,6 +251,9 @@ def main(argv=None):
     c.add_argument("--heatmap", help="write the FLIP error map as PNG")
     c.add_argument("--variant", default="llvm_ad_rgb")
     c.set_defaults(func=cmd_compare)
+    p = sub.add_parser("presets", help="list the ParaView presets shipped with the package (tf_preset names)")
+    p.add_argument("--variant", default="llvm_ad_rgb")
+    p.set_defaults(func=cmd_presets)
     args = ap.parse_args(argv)
     return run_interruptible(lambda: args.func(args))
 
