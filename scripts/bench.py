@@ -435,7 +435,7 @@ def case_tf_edit(ctx):
                 params.update()
                 mi.render(sc)
             st = interleaved({"frame": lambda: mi.render(sc), "peaks": lambda: edit("peaks"),
-                              "colour": lambda: edit("colour")}, ctx["reps"])
+                              "colour": lambda: edit("colour")}, 2 * ctx["reps"])
             for kind in ("peaks", "colour"):
                 rows.append({"mode": mode, "table_size": n, "edit": kind, "frame_s": st["frame"]["median_s"],
                              "edit_s": st[kind]["median_s"], "ratio": st[kind]["median_s"] / st["frame"]["median_s"]})
