@@ -55,6 +55,14 @@ class TFMedium(mi.Medium):
        - |string|
        - Scalar volume: ``.npy`` (indexed (z, y, x)), ``.nrrd`` / ``.nhdr``, Mitsuba ``.vol``,
          or a headerless raw file when ``dimensions`` is given.
+     * - data
+       - |tensor|
+       - The volume in memory instead of a file: ``mi.TensorXf`` (nz, ny, nx[, 1]), treated
+         as float data (``range`` maps it). Published by ``traverse`` as the normalised s.
+     * - max_volume_gib
+       - |float|
+       - Memory a volume may take to load and render, checked from the file's header before
+         any data is read. (Default: half the machine's memory)
      * - dimensions, dtype, byte_order, header_bytes
        - |string|, |string|, |string|, |int|
        - Raw files: ``"x y z"`` voxels, one of uint8, int8, uint16, int16, uint32, int32, float32,
@@ -66,7 +74,11 @@ class TFMedium(mi.Medium):
        - |string|
        - JSON file ``{"points": [...], "color": [[r, g, b], ...], "extinction": [...]}``:
          points strictly increasing in [0, 1], linear RGB, extinction per unit world length;
-         or a ParaView preset file (``RGBPoints``, ``Points`` with midpoint and sharpness).
+         or a ParaView preset file (``RGBPoints``, ``Points`` with midpoint and sharpness,
+         ``ColorSpace``, ``UseLogScale``).
+     * - tf_points, tf_color, tf_extinction
+       - |tensor|
+       - The TF in memory instead of a file: ``mi.TensorXf`` (N,), (N, 3), (N,).
      * - tf_preset
        - |string|
        - Name of the preset to use from a ParaView file holding several (default: the first);
@@ -101,6 +113,10 @@ class TFMedium(mi.Medium):
      * - to_world
        - |transform|
        - Maps the unit cube [0, 1]^3 to the world, as in ``gridvolume``. (Default: identity)
+
+    ``mi.traverse`` publishes ``data``, ``tf_points``, ``tf_color``, ``tf_extinction`` and
+    ``extinction_scale`` (all but ``tf_points`` differentiable); ``params.update()`` re-derives
+    what they feed, and a bad value raises, naming the key, with the scene left as it was.
 
     The interior medium of a ``cube`` (``null`` BSDF) that covers the same box.  For Mitsuba's
     own integrators it is a pure absorber, sigma_t = kappa(s(x)), sigma_s = 0, so ``volpath``
