@@ -387,6 +387,32 @@ def case_ess(ctx):
     return out
 
 
+def case_ess_auto(ctx):
+    """Automatic empty-space skipping (the default): on a volume with nothing empty for the TF
+    it must cost <= 3 % over skipping off; on the bone-only CT head it must keep skipping's
+    gain (>= 3x over off)."""
+    rng = np.random.default_rng(0)
+    path = os.path.join(ctx["tmp"], "blocks128.npy")     # CT-like blocks, every value in the TF
+    v = np.kron(rng.random((32, 32, 32)), np.ones((4, 4, 4)))
+    np.save(path, (0.3 + 0.4 * v).astype(np.float32))
+    bone = write_tf(os.path.join(ctx["tmp"], "bone.json"), [0, 0.4, 0.5, 1], [[1, 0.95, 0.85]] * 4, [0, 0, 30, 40])
+    runs = {}
+    for label, mk, res in (
+            ("dense (128^3 blocks, smooth TF)", lambda **kw: make_scene(path, ctx["tf_smooth"], preint_int("preint", 1.0, **kw), 384), 384),
+            ("bone-only CT head", lambda **kw: head_scene(bone, preint_int("preint", 1.0, **kw), ctx["res"]), ctx["res"])):
+        scs = {"default": mk(), "off": mk(empty_space_skipping=False), "on": mk(empty_space_skipping=True)}
+        st = interleaved({k: (lambda s=s: mi.render(s)) for k, s in scs.items()}, 2 * ctx["reps"])
+        runs[label] = {"pixels": f"{res}x{res}", "timings": st,
+                       "default_uses_skipping": bool(scs["default"].integrator().use_grid),
+                       "empty_fraction": scs["default"].integrator().grid.empty_fraction,
+                       "default_over_off": st["default"]["median_s"] / st["off"]["median_s"],
+                       "off_over_default": st["off"]["median_s"] / st["default"]["median_s"]}
+    dense, head = runs["dense (128^3 blocks, smooth TF)"], runs["bone-only CT head"]
+    checks = {"dense: default <= 1.03x skipping off": dense["default_over_off"] <= 1.03,
+              "bone-only head: default >= 3x skipping off": head["off_over_default"] >= 3.0}
+    return {"runs": runs, "checks": checks, "pass": all(checks.values())}
+
+
 def case_scaling(ctx):
     """Frame time against pixels, step count and volume size (post and preint)."""
     rows = []
@@ -528,7 +554,7 @@ def _t(sc, ctx):
 # VTK last: its offscreen renderer shares the process (Mesa's threads), nothing runs after it
 CASES = {"throughput": case_throughput, "quality": case_quality, "tables": case_tables,
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
-         "tf_edit": case_tf_edit, "colormaps": case_colormaps, "vtk": case_vtk}
+         "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto, "vtk": case_vtk}
 
 
 # -- report ---------------------------------------------------------------------------
@@ -643,6 +669,14 @@ def summary(results, meta, readme=True):
             L.append(f"| empty-space skipping, CT head, {label} | frame {run['frame_speedup']:.2f}x, "
                      f"kernel {run['kernel_speedup']:.2f}x, max change {run['max_abs_image_change']:.1e} | "
                      f"{'>= 3x, <= 1e-4' if label.startswith('bone') else 'upper bound'} | {holds} |")
+    if "ess_auto" in results:
+        r = results["ess_auto"]
+        for label, run in r["runs"].items():
+            dense = label.startswith("dense")
+            L.append(f"| automatic skipping (the default), {label}, {run['pixels']} | "
+                     f"{run['empty_fraction']:.0%} of cells empty, skipping {'on' if run['default_uses_skipping'] else 'off'}: "
+                     + (f"{run['default_over_off']:.3f}x the frame with skipping off | <= 1.03x | {yes(run['default_over_off'] <= 1.03)} |"
+                        if dense else f"{run['off_over_default']:.2f}x faster than off | >= 3x | {yes(run['off_over_default'] >= 3.0)} |"))
     if "colormaps" in results:
         r = results["colormaps"]
         if "skipped" in r:

@@ -130,3 +130,20 @@ def test_jitter_trades_slicing_for_noise(tmp_path):
     b2 = render(scene(tmp_path / "ml.npy", tf, preint_integrator("post", 2.0, jitter=False), sensor=cam))
     assert np.array_equal(b, b2)              # off by default: deterministic
     assert np.abs(a - b).max() > 1e-3         # on: sample positions move per ray
+
+
+def test_automatic_skipping_decides_per_volume_and_tf(tmp_path):
+    """Default skipping: off where (almost) nothing is empty for the TF, on where a quarter
+    of the cells or more are; the image is the same either way."""
+    v = np.linspace(0.3, 0.7, 16 ** 3, dtype=np.float32).reshape(16, 16, 16)
+    np.save(tmp_path / "v.npy", v)
+    dense = write_tf(tmp_path / "dense.json", [0, 1], [[1, 0.5, 0.2]] * 2, [2, 2])
+    sparse = write_tf(tmp_path / "sparse.json", [0, 0.6, 0.65, 1], [[1, 0.5, 0.2]] * 4, [0, 0, 5, 5])
+    for tf, expect in ((dense, False), (sparse, True)):
+        auto = scene(tmp_path / "v.npy", tf, preint_integrator("preint"), sensor=perspective(12))
+        off = scene(tmp_path / "v.npy", tf, preint_integrator("preint", empty_space_skipping=False),
+                    sensor=perspective(12))
+        img = render(auto)
+        assert auto.integrator().use_grid is expect
+        assert (auto.integrator().grid.empty_fraction >= 0.25) is expect
+        np.testing.assert_allclose(img, render(off), atol=1e-6)

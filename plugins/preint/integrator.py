@@ -93,6 +93,10 @@ MAX_SEGMENTS = 1 << 22
 #: Smallest step in voxels: below it float32 compositing of ~1e-5 opacities drifts
 #: (a constant volume came out 0.5 % brighter than light allows at 1e-4).
 MIN_STEP = 1.0 / 256
+#: Automatic empty-space skipping: on when at least this fraction of the macro cells is
+#: empty for the TF.  Measured (bench ``ess_auto``): nothing empty, skipping costs 13-15 %
+#: of a frame; 72 % empty (CT head, comb TF) it gains 1.7x, 89 % (bone only) 2.6x.
+AUTO_EMPTY_FRACTION = 0.25
 
 
 class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
@@ -122,7 +126,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
      * - empty_space_skipping
        - |bool|
        - Skip macro cells of ``macro_cell`` voxels whose scalar range has zero extinction
-         (exact: only zero contributions are skipped). (Default: true)
+         (exact: only zero contributions are skipped). (Default: automatic, on when at least
+         a quarter of the cells is empty for the TF: with nothing to skip it costs ~15 %)
      * - macro_cell
        - |int|
        - Macro cell edge in voxels (of the smallest voxel edge; an anisotropic volume's
@@ -185,7 +190,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if not 0 <= self.ert_threshold < 1:
             raise PreintError(f"ert_threshold: must lie in [0, 1), got {self.ert_threshold:g}")
         self.emission = get_bool(props, "emission", True)
-        self.skipping = get_bool(props, "empty_space_skipping", True)
+        # None: decide per volume and TF (skipping costs ~15 % where nothing is empty)
+        self.skipping = get_bool(props, "empty_space_skipping", True) if "empty_space_skipping" in props else None
         self.macro_cell = get_int(props, "macro_cell", 0) if "macro_cell" in props else None
         if self.macro_cell is not None and self.macro_cell < 1:
             raise PreintError(f"macro_cell: must be >= 1 voxel, got {self.macro_cell}")
@@ -193,6 +199,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise PreintError(f"macro_cell: must be <= {MAX_DIMENSION} voxels, got {self.macro_cell}")
         self.jitter = get_bool(props, "jitter", False)
         self.grid = None
+        self.use_grid = False                            # skipping in this render (auto: decided)
         kind = {"preint": "full2d"}.get(self.mode, "tf")
         need = tables.table_bytes(kind, self.table_size)
         if need > self.max_table_bytes:   # refuse a table over budget before any work starts
@@ -216,7 +223,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if self._classifier is None or self._classifier[0] != key:
             self._classifier = (key, Classifier(self.mode, medium, self.table_size, d,
                                                 self.max_table_bytes))
-        if self.skipping:
+        self.use_grid = False
+        if self.skipping is not False:
             grid_key = (medium.data_key, self.macro_cell, medium.voxel_edges)
             if self.grid is None or self._grid_key != grid_key:
                 block = blocks_for(medium.voxel_edges, self.macro_cell, medium.scalar.shape)
@@ -224,6 +232,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             if self._flags_key != (key, tuple(octants)):   # re-derive the empty cells (the
                 self.grid.classify(self._classifier[1].positive_bins, octants)   # grid keeps what holds)
                 self._flags_key = (key, tuple(octants))
+            self.use_grid = self.skipping or self.grid.empty_fraction >= AUTO_EMPTY_FRACTION
         return self._classifier[1]
 
     @staticmethod
@@ -363,7 +372,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         """
         d = cls.d
         ert = self.ert_threshold
-        grid = self.grid
+        grid = self.grid if self.use_grid else None
         C = mi.Color3f(0.0)           # accumulated radiance
         T = mi.Float(1.0)             # accumulated transmittance
         i = mi.UInt32(0)              # index of the segment whose front is t
@@ -428,7 +437,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
     def to_string(self):
         return (f"PreintIntegrator[classification='{self.mode}', step_size={self.step_size:g}, "
                 f"table_size={self.table_size}, ert_threshold={self.ert_threshold:g}, "
-                f"empty_space_skipping={self.skipping}, macro_cell={self.macro_cell or 'auto'}, "
+                f"empty_space_skipping={'auto' if self.skipping is None else self.skipping}, macro_cell={self.macro_cell or 'auto'}, "
                 f"jitter={self.jitter}]")
 
 

@@ -119,6 +119,7 @@ class MacroGrid:
         self.cells = [int(n) for n in self.lo.shape[::-1]]           # (cx, cy, cz)
         self.edges = None
         self._empty_key = None                                       # which cells edges is for
+        self.empty_fraction = 0.0                                    # of the cells, for the TF
         self._derived = set()                                        # octants derived for it
         self._edges = None
         self._bins = None                                            # (N, j_lo, j_hi) per cell
@@ -145,6 +146,7 @@ class MacroGrid:
         j_lo, j_hi = self.bin_range(len(positive_bins) + 1)
         count = np.concatenate([[0], np.cumsum(positive_bins, dtype=np.int64)])
         empty = count[j_hi] == count[j_lo]
+        self.empty_fraction = float(np.count_nonzero(empty)) / empty.size
         key = hashlib.blake2b(np.packbits(empty), digest_size=16).digest()
         if key != self._empty_key:
             self._empty_key, self._derived = key, set()
