@@ -2,6 +2,8 @@
 
     preint render SCENE.xml -o OUT.exr|OUT.png [--spp N] [-D name=value ...] [--variant V]
     preint compare TEST REFERENCE [--json OUT.json] [--heatmap OUT.png]
+    preint animate SCENE.xml (--turntable N | --camera-path PATH.json) -o frames/frame_%04d.png
+                   [--video OUT.mp4] [--fps F] [--spp N] [-D name=value ...]
     preint presets
 
 A package of its own because ``import preint`` needs a Mitsuba variant already
@@ -223,6 +225,134 @@ def cmd_compare(args):
             mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=False).write(tmp))
 
 
+MAX_FRAMES = 100000
+
+
+def camera_path(path):
+    """Camera poses from JSON: a list of {"origin": [x, y, z], "target": [...], "up": [...]}."""
+    import json
+    try:
+        with open(path) as f:
+            poses = json.load(f)
+    except (OSError, ValueError) as e:
+        raise UsageError(f"--camera-path: cannot read {path}: {e}")
+    if not isinstance(poses, list) or not 1 <= len(poses) <= MAX_FRAMES:
+        raise UsageError(f"--camera-path: {path} must hold a list of 1 to {MAX_FRAMES} poses")
+    out = []
+    for k, p in enumerate(poses):
+        try:
+            v = [np.asarray(p[key], dtype=np.float64) for key in ("origin", "target", "up")]
+        except (TypeError, KeyError, ValueError):
+            raise UsageError(f"--camera-path: pose {k} needs 'origin', 'target' and 'up', each three numbers")
+        if any(a.shape != (3,) or not np.all(np.isfinite(a)) for a in v) or \
+                np.linalg.norm(np.cross(v[1] - v[0], v[2])) < 1e-9 * max(np.linalg.norm(v[1] - v[0]), 1e-30):
+            raise UsageError(f"--camera-path: pose {k} is not a camera (three finite numbers each, "
+                             f"up not parallel to the view)")
+        out.append(v)
+    return out
+
+
+def frame_path(pattern, k):
+    try:
+        return pattern % k
+    except (TypeError, ValueError):
+        raise UsageError(f"-o: '{pattern}' needs one integer field such as %04d for the frame number")
+
+
+def cmd_animate(args):
+    """Many frames from one loaded scene: the camera moves through mi.traverse + update."""
+    if not os.path.isfile(args.scene):
+        raise UsageError(f"scene: file not found: {args.scene}")
+    first = frame_path(args.output, 0)
+    if frame_path(args.output, 1) == first:
+        raise UsageError(f"-o: '{args.output}' needs one integer field such as %04d for the frame number")
+    if os.path.splitext(first)[1].lower() not in (".exr", ".png"):
+        raise UsageError(f"-o: frames must end in .exr or .png, got '{first}'")
+    if not os.path.isdir(os.path.dirname(os.path.abspath(first))):
+        raise UsageError(f"-o: folder does not exist: {os.path.dirname(os.path.abspath(first))}")
+    if (args.turntable is None) == (args.camera_path is None):
+        raise UsageError("animate: give one of --turntable N or --camera-path PATH.json")
+    if args.turntable is not None and not 1 <= args.turntable <= MAX_FRAMES:
+        raise UsageError(f"--turntable: frames must lie in [1, {MAX_FRAMES}], got {args.turntable}")
+    if args.spp is not None and args.spp < 1:
+        raise UsageError(f"--spp: must be >= 1, got {args.spp}")
+    if not 0 < args.fps <= 240:
+        raise UsageError(f"--fps: must lie in (0, 240], got {args.fps:g}")
+    if args.video:
+        if os.path.splitext(args.video)[1].lower() not in (".mp4", ".mkv", ".mov"):
+            raise UsageError(f"--video: must end in .mp4, .mkv or .mov, got '{args.video}'")
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError:
+            raise UsageError("--video: needs imageio-ffmpeg (pip install -e '.[video]')")
+    poses = camera_path(args.camera_path) if args.camera_path else None
+    mi = load_variant(args.variant)
+    from tqdm import tqdm
+    scene = mi.load_file(args.scene, **parse_defines(args.define))
+    sensor = scene.sensors()[0]
+    params = mi.traverse(sensor)
+    if "to_world" not in params:
+        raise UsageError("animate: the scene's sensor has no to_world to move")
+    M0 = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+    T0 = mi.ScalarTransform4f(mi.ScalarMatrix4f(M0))
+    from preint.integrator import find_tfmedium
+    centre = find_tfmedium(scene, "animate").bbox.center()
+    up = M0[:3, 1] / np.linalg.norm(M0[:3, 1])                       # the camera's up axis
+    n = args.turntable if poses is None else len(poses)
+
+    def pose(k):
+        if poses is not None:
+            o, t, u = poses[k]
+            return mi.ScalarTransform4f().look_at(origin=o.tolist(), target=t.tolist(), up=u.tolist())
+        R = mi.ScalarTransform4f().translate(centre) @ mi.ScalarTransform4f().rotate(up.tolist(), 360.0 * k / n) \
+            @ mi.ScalarTransform4f().translate(-centre)
+        return R @ T0
+
+    failed, frames = [], []
+    bar = tqdm(range(n), desc="animate", unit="frame", file=sys.stderr, disable=None)
+    for k in bar:
+        path = frame_path(args.output, k)
+        if os.path.exists(path):             # resume: frames already written are kept
+            frames.append(path)
+            continue
+        try:
+            params["to_world"] = pose(k)
+            params.update()
+            img = mi.render(scene, spp=args.spp or 0, seed=k)
+            write_image(img, path)
+            frames.append(path)
+        except Exception as e:              # one failing frame is reported, the rest go on
+            failed.append(f"frame {k}: {error_message(e)}")
+            bar.write(f"preint: error: {failed[-1]}", file=sys.stderr)
+    if args.video and frames:
+        write_video(frames, args.video, args.fps)
+    print(f"preint: wrote {len(frames)} of {n} frames ({args.output})"
+          + (f" and {args.video}" if args.video and frames else ""))
+    if failed:
+        raise UsageError(f"animate: {len(failed)} of {n} frames failed; the first: {failed[0]}")
+
+
+def write_video(frames, path, fps):
+    """The frames (PNG or EXR files) as a video through imageio-ffmpeg, atomically."""
+    import imageio_ffmpeg
+    import mitsuba as mi
+
+    def load(p):
+        bmp = mi.Bitmap(p)
+        return np.array(bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True))
+
+    def write(tmp):
+        first = load(frames[0])
+        h, w = first.shape[:2]
+        writer = imageio_ffmpeg.write_frames(tmp, (w, h), fps=fps, macro_block_size=1, quality=8,
+                                             output_params=["-f", "mp4"] if tmp.endswith(".mp4") else None)
+        writer.send(None)
+        for p in frames:
+            writer.send(np.ascontiguousarray(load(p)))
+        writer.close()
+    write_atomic(path, write)
+
+
 def cmd_presets(args):
     """The presets shipped with the package, usable as tf_preset without a file."""
     load_variant(args.variant)
@@ -251,6 +381,17 @@ def main(argv=None):
     c.add_argument("--heatmap", help="write the FLIP error map as PNG")
     c.add_argument("--variant", default="llvm_ad_rgb")
     c.set_defaults(func=cmd_compare)
+    a = sub.add_parser("animate", help="render many frames from one loaded scene (turntable, camera path)")
+    a.add_argument("scene")
+    a.add_argument("-o", "--output", required=True, help="frame pattern, e.g. frames/frame_%%04d.png")
+    a.add_argument("--turntable", type=int, help="N frames around the volume's centre, about the camera's up")
+    a.add_argument("--camera-path", help="JSON list of {origin, target, up} poses")
+    a.add_argument("--video", help="also write the frames as a video (.mp4; needs imageio-ffmpeg)")
+    a.add_argument("--fps", type=float, default=24.0)
+    a.add_argument("--spp", type=int, default=None)
+    a.add_argument("-D", dest="define", action="append", metavar="name=value")
+    a.add_argument("--variant", default="llvm_ad_rgb")
+    a.set_defaults(func=cmd_animate)
     p = sub.add_parser("presets", help="list the ParaView presets shipped with the package (tf_preset names)")
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.set_defaults(func=cmd_presets)

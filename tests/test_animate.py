@@ -1,0 +1,123 @@
+"""`preint animate`: frames from one loaded scene equal single renders; resume; a failing
+frame is reported and the rest go on; the video holds the frames."""
+import json
+import os
+import subprocess
+import sys
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from robustness_cases import scene_xml
+
+
+@pytest.fixture
+def scene(tmp_path):
+    np.save(tmp_path / "v.npy", np.random.default_rng(0).random((16, 16, 16)).astype(np.float32))
+    (tmp_path / "tf.json").write_text(json.dumps({"points": [0, 1], "color": [[1, 0.5, 0.2], [0.2, 0.5, 1]],
+                                                  "extinction": [0, 8]}))
+    xml = scene_xml().replace('type="independent"', 'type="stratified"').replace(
+        '<integer name="sample_count" value="$spp"/>', '<integer name="sample_count" value="$spp"/><boolean name="jitter" value="false"/>')
+    (tmp_path / "scene.xml").write_text(xml.replace('origin="0.5, 0.5, 3"', 'origin="0.5, -1.5, 2"').replace(
+        'up="0, 1, 0"', 'up="0, 0, 1"'))
+    return tmp_path / "scene.xml"
+
+
+def cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "preint_cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=300, cwd=cwd)
+
+
+def exr(path):
+    return np.array(mi.Bitmap(str(path)), dtype=np.float64)
+
+
+def rotated_render(xml, angle, out):
+    """The scene rendered with its camera turned by ``angle`` degrees about its up axis
+    through the volume's centre, by Rodrigues' formula in numpy (not the CLI's code)."""
+    import preint  # noqa: F401
+    sc = mi.load_file(str(xml), res="32")
+    params = mi.traverse(sc.sensors()[0])
+    M = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+    k = M[:3, 1] / np.linalg.norm(M[:3, 1])
+    a = np.radians(angle)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    R = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+    c = np.array([0.5, 0.5, 0.5])
+    A = np.eye(4)
+    A[:3, :3], A[:3, 3] = R, c - R @ c
+    params["to_world"] = mi.ScalarTransform4f(mi.ScalarMatrix4f(A @ M))
+    params.update()
+    mi.Bitmap(mi.render(sc)).write(str(out))
+    return exr(out)
+
+
+def test_turntable_frames_equal_single_renders(scene, tmp_path):
+    r = cli("animate", scene, "--turntable", 4, "-o", tmp_path / "f_%02d.exr", "--video", tmp_path / "t.mp4")
+    assert r.returncode == 0, r.stderr[-2000:]
+    single = tmp_path / "single.exr"
+    assert cli("render", scene, "-o", single).returncode == 0
+    np.testing.assert_array_equal(exr(tmp_path / "f_00.exr"), exr(single))     # frame 0: the scene
+    np.testing.assert_allclose(exr(tmp_path / "f_01.exr"), rotated_render(scene, 90, tmp_path / "r.exr"), atol=1e-5)
+    assert np.abs(exr(tmp_path / "f_02.exr") - exr(single)).max() > 1e-2
+    import imageio_ffmpeg
+    reader = imageio_ffmpeg.read_frames(str(tmp_path / "t.mp4"))
+    meta = next(reader)
+    assert tuple(meta["size"]) == (32, 32) and sum(1 for _ in reader) == 4
+
+
+def test_resume_renders_only_missing_frames(scene, tmp_path):
+    pattern = tmp_path / "f_%02d.png"
+    assert cli("animate", scene, "--turntable", 3, "-o", pattern).returncode == 0
+    kept = os.path.getmtime(tmp_path / "f_00.png")
+    os.remove(tmp_path / "f_01.png")
+    r = cli("animate", scene, "--turntable", 3, "-o", pattern)
+    assert r.returncode == 0 and (tmp_path / "f_01.png").exists()
+    assert os.path.getmtime(tmp_path / "f_00.png") == kept
+
+
+def test_a_failing_frame_is_reported_and_the_rest_go_on(scene, tmp_path, monkeypatch):
+    import preint_cli
+    real = preint_cli.write_image
+
+    def flaky(img, path):
+        if path.endswith("f_01.png"):
+            raise RuntimeError("disk full (injected)")
+        real(img, path)
+    monkeypatch.setattr(preint_cli, "write_image", flaky)
+    rc = preint_cli.main(["animate", str(scene), "--turntable", "3", "-o", str(tmp_path / "f_%02d.png")])
+    assert rc == 2
+    assert (tmp_path / "f_00.png").exists() and (tmp_path / "f_02.png").exists()
+    assert not (tmp_path / "f_01.png").exists()
+
+
+def test_camera_path(scene, tmp_path):
+    poses = [{"origin": [0.5, -1.5, 2], "target": [0.5, 0.5, 0.5], "up": [0, 0, 1]},
+             {"origin": [2.5, 0.5, 0.5], "target": [0.5, 0.5, 0.5], "up": [0, 0, 1]}]
+    (tmp_path / "path.json").write_text(json.dumps(poses))
+    r = cli("animate", scene, "--camera-path", tmp_path / "path.json", "-o", tmp_path / "c_%d.exr")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert np.abs(exr(tmp_path / "c_0.exr") - exr(tmp_path / "c_1.exr")).max() > 1e-2
+
+
+@pytest.mark.parametrize("args,match", [
+    (["--turntable", "0"], r"--turntable: frames must lie in \[1, 100000\], got 0"),
+    ([], r"animate: give one of --turntable N or --camera-path PATH.json"),
+    (["--turntable", "3", "--video", "x.gif"], r"--video: must end in .mp4, .mkv or .mov"),
+    (["--turntable", "3", "--fps", "0"], r"--fps: must lie in \(0, 240\]"),
+])
+def test_bad_animate_input(scene, tmp_path, args, match):
+    import re
+    r = cli("animate", scene, "-o", tmp_path / "f_%02d.png", *args)
+    assert r.returncode == 2 and re.search(match, r.stderr), r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not list(tmp_path.glob("f_*"))
+
+
+def test_pattern_needs_a_frame_field(scene, tmp_path):
+    r = cli("animate", scene, "--turntable", 2, "-o", tmp_path / "same.png")
+    assert r.returncode == 2 and "needs one integer field such as %04d" in r.stderr
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps([{"origin": [0, 0, 1], "target": [0, 0, 0], "up": [0, 0, 1]}]))
+    r = cli("animate", scene, "--camera-path", bad, "-o", tmp_path / "f_%02d.png")
+    assert r.returncode == 2 and "pose 0 is not a camera" in r.stderr
