@@ -17,8 +17,11 @@ def scene(tmp_path):
     np.save(tmp_path / "v.npy", np.random.default_rng(0).random((16, 16, 16)).astype(np.float32))
     (tmp_path / "tf.json").write_text(json.dumps({"points": [0, 1], "color": [[1, 0.5, 0.2], [0.2, 0.5, 1]],
                                                   "extinction": [0, 8]}))
+    # a box filter: with the film's default Gaussian, pixels sum several samples by parallel
+    # atomics, whose order (and so the last bit) differs between any two runs
     xml = scene_xml().replace('type="independent"', 'type="stratified"').replace(
-        '<integer name="sample_count" value="$spp"/>', '<integer name="sample_count" value="$spp"/><boolean name="jitter" value="false"/>')
+        '<integer name="sample_count" value="$spp"/>', '<integer name="sample_count" value="$spp"/><boolean name="jitter" value="false"/>'
+    ).replace('<integer name="height" value="$res"/>', '<integer name="height" value="$res"/><rfilter type="box"/>')
     (tmp_path / "scene.xml").write_text(xml.replace('origin="0.5, 0.5, 3"', 'origin="0.5, -1.5, 2"').replace(
         'up="0, 1, 0"', 'up="0, 0, 1"'))
     return tmp_path / "scene.xml"
@@ -121,3 +124,30 @@ def test_pattern_needs_a_frame_field(scene, tmp_path):
     bad.write_text(json.dumps([{"origin": [0, 0, 1], "target": [0, 0, 0], "up": [0, 0, 1]}]))
     r = cli("animate", scene, "--camera-path", bad, "-o", tmp_path / "f_%02d.png")
     assert r.returncode == 2 and "pose 0 is not a camera" in r.stderr
+
+
+def test_frames_on_two_dask_workers_equal_one_process(scene, tmp_path):
+    """A LocalCluster of two worker processes, each loading the scene once: the frames are
+    bit for bit those of the single-process run."""
+    pytest.importorskip("dask.distributed")
+    one, two = tmp_path / "one", tmp_path / "two"
+    one.mkdir()
+    two.mkdir()
+    assert cli("animate", scene, "--turntable", 5, "-o", one / "f_%02d.exr").returncode == 0
+    r = cli("animate", scene, "--turntable", 5, "-o", two / "f_%02d.exr", "--workers", 2)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for k in range(5):
+        np.testing.assert_array_equal(exr(two / f"f_{k:02d}.exr"), exr(one / f"f_{k:02d}.exr"))
+
+
+@pytest.mark.parametrize("args,match", [
+    (["--workers", "0"], r"--workers: must lie in \[1, 256\], got 0"),
+    (["--scheduler", "tcp://127.0.0.1:9"], r"--scheduler: cannot reach tcp://127.0.0.1:9"),
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:9"], r"--workers and --scheduler: give one"),
+])
+def test_bad_cluster_input(scene, tmp_path, args, match):
+    import re
+    pytest.importorskip("dask.distributed")
+    r = cli("animate", scene, "--turntable", 2, "-o", tmp_path / "f_%02d.png", *args)
+    assert r.returncode == 2 and re.search(match, r.stderr), r.stderr[-2000:]
+    assert len(r.stderr.strip().splitlines()) == 1 and not list(tmp_path.glob("f_*"))

@@ -4,6 +4,7 @@
     preint compare TEST REFERENCE [--json OUT.json] [--heatmap OUT.png]
     preint animate SCENE.xml (--turntable N | --camera-path PATH.json) -o frames/frame_%04d.png
                    [--video OUT.mp4] [--fps F] [--spp N] [-D name=value ...]
+                   [--workers K | --scheduler ADDRESS]
     preint presets
 
 A package of its own because ``import preint`` needs a Mitsuba variant already
@@ -285,6 +286,10 @@ def cmd_animate(args):
             import imageio_ffmpeg  # noqa: F401
         except ImportError:
             raise UsageError("--video: needs imageio-ffmpeg (pip install -e '.[video]')")
+    if args.workers is not None and not 1 <= args.workers <= 256:
+        raise UsageError(f"--workers: must lie in [1, 256], got {args.workers}")
+    if args.workers is not None and args.scheduler:
+        raise UsageError("--workers and --scheduler: give one (a local cluster, or a running one)")
     poses = camera_path(args.camera_path) if args.camera_path else None
     mi = load_variant(args.variant)
     from tqdm import tqdm
@@ -301,35 +306,103 @@ def cmd_animate(args):
     n = args.turntable if poses is None else len(poses)
 
     def pose(k):
+        """Frame k's camera to_world as a 4x4 list; the sensor is given the matrix alone (its
+        inverse recomputed), so a frame is the same bits in this process and on a worker."""
         if poses is not None:
             o, t, u = poses[k]
-            return mi.ScalarTransform4f().look_at(origin=o.tolist(), target=t.tolist(), up=u.tolist())
-        R = mi.ScalarTransform4f().translate(centre) @ mi.ScalarTransform4f().rotate(up.tolist(), 360.0 * k / n) \
-            @ mi.ScalarTransform4f().translate(-centre)
-        return R @ T0
+            T = mi.ScalarTransform4f().look_at(origin=o.tolist(), target=t.tolist(), up=u.tolist())
+        elif k == 0:
+            T = T0                                # the scene as written, exactly
+        else:
+            T = mi.ScalarTransform4f().translate(centre) @ mi.ScalarTransform4f().rotate(up.tolist(), 360.0 * k / n) \
+                @ mi.ScalarTransform4f().translate(-centre) @ T0
+        return np.array(T.matrix, dtype=np.float64).tolist()
 
-    failed, frames = [], []
-    bar = tqdm(range(n), desc="animate", unit="frame", file=sys.stderr, disable=None)
-    for k in bar:
-        path = frame_path(args.output, k)
-        if os.path.exists(path):             # resume: frames already written are kept
-            frames.append(path)
-            continue
-        try:
-            params["to_world"] = pose(k)
-            params.update()
-            img = mi.render(scene, spp=args.spp or 0, seed=k)
-            write_image(img, path)
-            frames.append(path)
-        except Exception as e:              # one failing frame is reported, the rest go on
-            failed.append(f"frame {k}: {error_message(e)}")
-            bar.write(f"preint: error: {failed[-1]}", file=sys.stderr)
+    todo = [k for k in range(n) if not os.path.exists(frame_path(args.output, k))]   # resume
+    failed = []
+    bar = tqdm(total=n, initial=n - len(todo), desc="animate", unit="frame", file=sys.stderr, disable=None)
+    if args.workers or args.scheduler:
+        matrices = {k: pose(k) for k in todo}
+        for k, message in render_on_dask(args, todo, matrices):
+            if message:
+                failed.append(f"frame {k}: {message}")
+                bar.write(f"preint: error: {failed[-1]}", file=sys.stderr)
+            bar.update(1)
+    else:
+        for k in todo:
+            try:
+                params["to_world"] = as_transform(pose(k))
+                params.update()
+                write_image(mi.render(scene, spp=args.spp or 0, seed=k), frame_path(args.output, k))
+            except Exception as e:              # one failing frame is reported, the rest go on
+                failed.append(f"frame {k}: {error_message(e)}")
+                bar.write(f"preint: error: {failed[-1]}", file=sys.stderr)
+            bar.update(1)
+    bar.close()
+    frames = [frame_path(args.output, k) for k in range(n) if os.path.exists(frame_path(args.output, k))]
     if args.video and frames:
         write_video(frames, args.video, args.fps)
     print(f"preint: wrote {len(frames)} of {n} frames ({args.output})"
           + (f" and {args.video}" if args.video and frames else ""))
     if failed:
         raise UsageError(f"animate: {len(failed)} of {n} frames failed; the first: {failed[0]}")
+
+
+def as_transform(matrix):
+    import mitsuba as mi
+    return mi.ScalarTransform4f(mi.ScalarMatrix4f(np.array(matrix, dtype=np.float32)))
+
+
+_worker_scenes = {}        # per Dask worker process: the scene it loaded, by what defines it
+
+
+def render_frame(scene_path, defines, variant, spp, k, matrix, out):
+    """A Dask task: frame k with the camera at ``matrix``, written to ``out``; the worker
+    loads the scene once and keeps it.  Returns (k, None) or (k, the one-line message)."""
+    try:
+        key = (scene_path, tuple(sorted(defines.items())), variant)
+        if key not in _worker_scenes:
+            mi = load_variant(variant)
+            scene = mi.load_file(scene_path, **defines)
+            _worker_scenes[key] = (scene, mi.traverse(scene.sensors()[0]))
+        import mitsuba as mi
+        scene, params = _worker_scenes[key]
+        params["to_world"] = as_transform(matrix)
+        params.update()
+        write_image(mi.render(scene, spp=spp or 0, seed=k), out)
+        return k, None
+    except Exception as e:
+        return k, error_message(e)
+
+
+def render_on_dask(args, todo, matrices):
+    """(k, message) per frame as they finish, on a local cluster of --workers processes or the
+    cluster at --scheduler; a lost worker's frames are rerun by Dask (tasks are idempotent)."""
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise UsageError("--workers / --scheduler: needs dask.distributed (pip install -e '.[distributed]')")
+    cluster = None
+    try:
+        if args.scheduler:
+            try:
+                client = Client(args.scheduler, timeout=5)
+            except (OSError, TimeoutError, ValueError) as e:
+                raise UsageError(f"--scheduler: cannot reach {args.scheduler} ({type(e).__name__})")
+        else:
+            cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1", dashboard_address=None, silence_logs=50)
+            client = Client(cluster)
+        scene_path, defines = os.path.abspath(args.scene), parse_defines(args.define)
+        futures = [client.submit(render_frame, scene_path, defines, args.variant, args.spp, k, matrices[k],
+                                 os.path.abspath(frame_path(args.output, k)), pure=False, retries=2)
+                   for k in todo]
+        for future in as_completed(futures):
+            yield future.result()
+        client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
 
 
 def write_video(frames, path, fps):
@@ -390,6 +463,8 @@ def main(argv=None):
     a.add_argument("--fps", type=float, default=24.0)
     a.add_argument("--spp", type=int, default=None)
     a.add_argument("-D", dest="define", action="append", metavar="name=value")
+    a.add_argument("--workers", type=int, help="spread the frames over a local Dask cluster of K processes")
+    a.add_argument("--scheduler", help="address of a running Dask scheduler to use instead")
     a.add_argument("--variant", default="llvm_ad_rgb")
     a.set_defaults(func=cmd_animate)
     p = sub.add_parser("presets", help="list the ParaView presets shipped with the package (tf_preset names)")
