@@ -413,6 +413,34 @@ def case_ess_auto(ctx):
     return {"runs": runs, "checks": checks, "pass": all(checks.values())}
 
 
+def case_big_volumes(ctx):
+    """Memory and time of 128^3 .. 1024^3 volumes (Marschner-Lobb as uint8 and uint16 .npy),
+    each in a process of its own (peak RSS is per process): load, first and warm 256^2 frame."""
+    import subprocess
+    folder = os.path.join(ROOT, "scenes", "generated")
+    sizes = (64, 128) if ctx["res"] < 512 else (128, 256, 512, 1024)
+    rows = []
+    for n in sizes:
+        for dtype in ("uint8", "uint16"):
+            r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "bigvol.py"), str(n), dtype, folder],
+                               capture_output=True, text=True, timeout=1800)
+            if r.returncode:
+                rows.append({"n": n, "dtype": dtype, "error": r.stderr.strip().splitlines()[-1:]})
+                continue
+            rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
+            log(f"  big volumes: {rows[-1]}")
+    get = lambda n, dt: next((x for x in rows if x["n"] == n and x["dtype"] == dt and "error" not in x), None)
+    checks = {}
+    if get(512, "uint16"):
+        r = get(512, "uint16")
+        checks["512^3 uint16 loaded in <= 3 s"] = r["load_s"] <= 3.0
+        checks["512^3 uint16 peak RSS <= 2.5 GiB"] = r["peak_rss_gib"] <= 2.5
+        checks["512^3 uint16 first frame <= warm + 2 s"] = r["first_frame_s"] <= r["warm_frame_s"] + 2.0
+    if get(1024, "uint8"):
+        checks["1024^3 uint8 renders with peak RSS <= 8 GiB"] = get(1024, "uint8")["peak_rss_gib"] <= 8.0
+    return {"rows": rows, "checks": checks, "pass": bool(checks) and all(checks.values())}
+
+
 def case_scaling(ctx):
     """Frame time against pixels, step count and volume size (post and preint)."""
     rows = []
@@ -554,7 +582,8 @@ def _t(sc, ctx):
 # VTK last: its offscreen renderer shares the process (Mesa's threads), nothing runs after it
 CASES = {"throughput": case_throughput, "quality": case_quality, "tables": case_tables,
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
-         "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto, "vtk": case_vtk}
+         "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto,
+         "big_volumes": case_big_volumes, "vtk": case_vtk}
 
 
 # -- report ---------------------------------------------------------------------------
@@ -669,6 +698,21 @@ def summary(results, meta, readme=True):
             L.append(f"| empty-space skipping, CT head, {label} | frame {run['frame_speedup']:.2f}x, "
                      f"kernel {run['kernel_speedup']:.2f}x, max change {run['max_abs_image_change']:.1e} | "
                      f"{'>= 3x, <= 1e-4' if label.startswith('bone') else 'upper bound'} | {holds} |")
+    if "big_volumes" in results:
+        r = results["big_volumes"]
+        for x in r["rows"]:
+            if "error" in x:
+                L.append(f"| big volume {x['n']}^3 {x['dtype']} | failed: {x['error']} | - | **no** |")
+                continue
+            target, holds = "report", "-"
+            if (x["n"], x["dtype"]) == (512, "uint16"):
+                ok = x["load_s"] <= 3 and x["peak_rss_gib"] <= 2.5 and x["first_frame_s"] <= x["warm_frame_s"] + 2
+                target, holds = "load <= 3 s, peak <= 2.5 GiB, first <= warm + 2 s", yes(ok)
+            elif (x["n"], x["dtype"]) == (1024, "uint8"):
+                target, holds = "peak <= 8 GiB", yes(x["peak_rss_gib"] <= 8)
+            L.append(f"| big volume {x['n']}^3 {x['dtype']} ({x['file_gib']:.2f} GiB file), 256² frames | load "
+                     f"{x['load_s']:.2f} s, first frame {x['first_frame_s']:.2f} s, warm {x['warm_frame_s']:.2f} s, "
+                     f"peak RSS {x['peak_rss_gib']:.2f} GiB | {target} | {holds} |")
     if "ess_auto" in results:
         r = results["ess_auto"]
         for label, run in r["runs"].items():

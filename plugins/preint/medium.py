@@ -254,7 +254,7 @@ class TFMedium(mi.Medium):
         self.tf_extinction = mi.TensorXf(tf.extinction.astype(np.float32))
         self.extinction_scale = mi.Float(scale)
         self._committed = {}
-        self._derive(set(self.PARAMETERS))
+        self._derive(set(self.PARAMETERS), checked_data=True)   # normalise() checked s
 
     @staticmethod
     def _one_of(props, first, *others):
@@ -287,12 +287,12 @@ class TFMedium(mi.Medium):
                 mi.set_property(getattr(self, name), value)
             raise
 
-    def _derive(self, keys):
+    def _derive(self, keys, checked_data=False):
         """Checks the published parameters named in ``keys`` and rebuilds what they feed:
         the scalar field and its texture (data), the effective TF and majorant (TF, scale).
         Nothing is assigned until every check has passed."""
         if "data" in keys:
-            s = self._checked_data()
+            s = self._data_view() if checked_data else self._checked_data()
         if keys & {"tf_points", "tf_color", "tf_extinction", "extinction_scale"}:
             raw_tf = TransferFunction.from_tensors(self.tf_points, self.tf_color, self.tf_extinction)
             scale = self._checked_scale()
@@ -311,8 +311,7 @@ class TFMedium(mi.Medium):
         # every check passed: derive
         if "data" in keys:
             self.scalar = s                                           # numpy (z, y, x)
-            self.data_key = hashlib.blake2b(memoryview(s), digest_size=16).hexdigest() \
-                + str(s.shape)
+            self.data_key = hashlib.sha1(memoryview(s)).hexdigest() + str(s.shape)   # ~1.5 GB/s
             self.voxel_edges = voxel_edges(self.to_world, s.shape)    # world lengths (x, y, z)
             self.voxel_size = min(self.voxel_edges)                   # the unit of step_size
             self.s_tex = mi.Texture3f(self.data, filter_mode=dr.FilterMode.Linear,
@@ -333,7 +332,7 @@ class TFMedium(mi.Medium):
             raise PreintError(f"data: expected a tensor of shape (nz, ny, nx, 1), got {list(t.shape)}")
         if max(shape) > MAX_DIMENSION:
             raise PreintError(f"data: {max(shape)} voxels along an axis, over {MAX_DIMENSION}")
-        s = np.array(t, dtype=np.float32).reshape(shape[:3])
+        s = self._data_view(t, shape)
         if not np.all(np.isfinite(s)):
             raise PreintError(f"data: {int(np.count_nonzero(~np.isfinite(s)))} NaN or infinite value(s)")
         lo, hi = float(s.min()), float(s.max())
@@ -343,6 +342,13 @@ class TFMedium(mi.Medium):
         if len(t.shape) == 3:
             mi.set_property(self.data, mi.TensorXf(s[..., None]))
         return s
+
+    def _data_view(self, t=None, shape=None):
+        """The published tensor's voxels as a numpy (z, y, x) view of its memory (no copy:
+        the macro grid, pre-classification and the references read it)."""
+        t = self.data if t is None else t
+        shape = tuple(t.shape) if shape is None else shape
+        return np.asarray(t, dtype=np.float32).reshape(shape[:3])
 
     def _checked_scale(self):
         if dr.width(self.extinction_scale) != 1:

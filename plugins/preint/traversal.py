@@ -30,14 +30,24 @@ def cell_counts(n, block):
     return np.maximum(1, -(-(np.asarray(n) - 1) // np.asarray(block)))
 
 
+def _reduce_axis0(a, B, op):
+    """op over texels c B .. (c + 1) B of each cell along axis 0 (the edge clamped): the whole
+    cells by a reshape (a view, no copy of the volume), the clamped last ones apart."""
+    n = a.shape[0]
+    cells = int(cell_counts(n, B))
+    full = min(cells, (n - 1) // B)                  # cells whose B + 1 texels all exist
+    out = np.empty((cells,) + a.shape[1:], a.dtype)
+    if full:
+        body = op.reduce(a[:full * B].reshape((full, B) + a.shape[1:]), axis=1)
+        out[:full] = op(body, a[B:full * B + 1:B])
+    for c in range(full, cells):
+        out[c] = op.reduce(a[c * B:min((c + 1) * B + 1, n)], axis=0)
+    return out
+
+
 def _cell_reduce(a, block, axis, op):
     """op over texels c B .. (c + 1) B of each cell along one axis (edges clamped)."""
-    n = a.shape[axis]
-    cells = int(cell_counts(n, block))
-    a = np.moveaxis(a, axis, 0)
-    a = np.concatenate([a, np.repeat(a[-1:], cells * block + 1 - n, axis=0)])
-    body = op.reduce(a[:cells * block].reshape((cells, block) + a.shape[1:]), axis=1)
-    return np.moveaxis(op(body, a[block::block][:cells]), 0, axis)
+    return np.moveaxis(_reduce_axis0(np.moveaxis(a, axis, 0), block, op), 0, axis)
 
 
 def _blocks(block):
@@ -49,10 +59,11 @@ def _blocks(block):
 def minmax_grid(data, block):
     """(min, max) arrays of shape (cz, cy, cx) over the texels each cell's interpolant
     reads; ``block`` is the cell edge in voxels, one for all axes or (bx, by, bz)."""
+    bx, by, bz = _blocks(block)
     lo, hi = data, data
-    for axis, b in zip((2, 1, 0), _blocks(block)):
+    for axis, b in ((0, bz), (1, by), (2, bx)):      # z first: it shrinks the volume at no copy
         lo, hi = _cell_reduce(lo, b, axis, np.minimum), _cell_reduce(hi, b, axis, np.maximum)
-    return lo, hi
+    return np.ascontiguousarray(lo), np.ascontiguousarray(hi)
 
 
 def cell_of(p, shape, block):

@@ -20,9 +20,10 @@ from .errors import PreintError
 
 SUFFIXES = (".npy", ".nrrd", ".nhdr", ".vol", ".raw")
 #: Bytes a voxel costs while it is loaded and rendered besides the file's own values: the
-#: normalised float32 field, its published tensor and its texture (measured peak ~12 + the
-#: raw type's size; the macro grid and tables are small against it).
-WORK_BYTES_PER_VOXEL = 12
+#: normalised float32 field (the published tensor and the texture share its memory), with a
+#: margin for the slabs in flight and the macro grid (measured at 512^3: 1.14 GiB peak for a
+#: 256 MiB uint16 file, i.e. ~2 + 4 + 2.5 bytes a voxel).
+WORK_BYTES_PER_VOXEL = 6
 MAX_DIMENSION = 1 << 15       # voxels along one axis
 RAW_DTYPES = ("uint8", "int8", "uint16", "int16", "uint32", "int32", "float32", "float64")
 
@@ -200,27 +201,33 @@ def write_vol(path, data, bbox=((0, 0, 0), (1, 1, 1))):
 
 
 # -- normalisation -----------------------------------------------------------------
-def normaliser(dtype, bits=None, value_range=None, source="volume"):
-    """The map raw value -> s (unclipped) for voxels of this type; used for TF ranges too."""
+def affine_normaliser(dtype, bits=None, value_range=None, source="volume"):
+    """(a, b) with s = (v - a) / b for voxels of this type: `range` lo, hi - lo; integers
+    0 and 2^bits - 1 (unsigned: the type's maximum; signed: the positive range of the same
+    width, CT stored as int16); floats 0 and 1."""
     dtype = np.dtype(dtype)
     if value_range is not None:
         lo, hi = value_range
         if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo and np.isfinite(hi - lo)):
             raise PreintError(f"range: needs finite lo < hi, got {lo:g} {hi:g}")
-        return lambda v: (np.asarray(v, np.float64) - lo) / (hi - lo)
+        return float(lo), float(hi - lo)
     if np.issubdtype(dtype, np.integer):
         if bits is not None:
             if not 1 <= bits <= 8 * dtype.itemsize:
                 raise PreintError(f"bits: {bits} does not fit the {dtype} voxels of {source}")
-            scale = float(2 ** bits - 1)
-        elif dtype.kind == "u":
-            scale = float(np.iinfo(dtype).max)
-        else:  # signed: the positive range of the same width (CT stored as int16)
-            scale = float(2 ** (8 * dtype.itemsize - 1) - 1)
-        return lambda v: np.asarray(v, np.float64) / scale
+            return 0.0, float(2 ** bits - 1)
+        if dtype.kind == "u":
+            return 0.0, float(np.iinfo(dtype).max)
+        return 0.0, float(2 ** (8 * dtype.itemsize - 1) - 1)
     if np.issubdtype(dtype, np.floating):
-        return lambda v: np.asarray(v, np.float64)
+        return 0.0, 1.0
     raise PreintError(f"filename: {source} has unsupported voxel type {dtype}")
+
+
+def normaliser(dtype, bits=None, value_range=None, source="volume"):
+    """The map raw value -> s (unclipped, float64) for voxels of this type; for TF ranges."""
+    a, b = affine_normaliser(dtype, bits, value_range, source)
+    return lambda v: (np.asarray(v, np.float64) - a) / b
 
 
 def normalise(data, bits=None, value_range=None, source="volume", name="filename"):
@@ -238,6 +245,10 @@ def normalise(data, bits=None, value_range=None, source="volume", name="filename
         raise PreintError(f"bits: applies to integer voxels, but {source} holds {data.dtype} "
                           f"(give 'range' \"lo hi\" for float data)")
     to_s = normaliser(data.dtype, bits, value_range, source=source)
+    a, b = affine_normaliser(data.dtype, bits, value_range, source=source)
+    # float32 arithmetic where it is exact enough (values of 16 bits or fewer, float32 data):
+    # a correctly rounded division of exactly represented values
+    work = np.float32 if data.dtype.itemsize <= 2 or data.dtype == np.float32 else np.float64
     s = np.empty(data.shape, np.float32)
     outside = bad = 0
     lo, hi = np.inf, -np.inf
@@ -248,9 +259,15 @@ def normalise(data, bits=None, value_range=None, source="volume", name="filename
             bad += int(np.count_nonzero(~np.isfinite(v)))
             if bad:
                 continue
-        lo, hi = min(lo, float(v.min())), max(hi, float(v.max()))
-        sv = to_s(v)
-        outside += int(np.count_nonzero((sv < -1e-6) | (sv > 1 + 1e-6)))
+        v_lo, v_hi = float(v.min()), float(v.max())
+        lo, hi = min(lo, v_lo), max(hi, v_hi)
+        sv = v.astype(work)
+        if a:
+            np.subtract(sv, work(a), out=sv)
+        if b != 1.0:
+            np.divide(sv, work(b), out=sv)
+        if (v_lo - a) / b < -1e-6 or (v_hi - a) / b > 1 + 1e-6:    # rare: clip, and count
+            outside += int(np.count_nonzero((sv < -1e-6) | (sv > 1 + 1e-6)))
         s[z:z + slab] = np.clip(sv, 0.0, 1.0)
     if bad:
         raise PreintError(f"{name}: {source} has {bad} NaN or infinite voxel(s)")
