@@ -441,6 +441,34 @@ def case_big_volumes(ctx):
     return {"rows": rows, "checks": checks, "pass": bool(checks) and all(checks.values())}
 
 
+def case_turntable(ctx):
+    """A 36-frame CT-head turntable at 512^2 through `preint animate`: one process against
+    two Dask workers on this (2-core) machine; wall time of the whole command, start-up and
+    scene loading included, and frames bit for bit the same."""
+    import subprocess
+    import shutil
+    n, res = (6, 128) if ctx["res"] < 512 else (36, ctx["res"])
+    scene = os.path.join(ROOT, "scenes", "headsq.xml")
+    out = {}
+    for label, extra in (("one process", []), ("two Dask workers", ["--workers", "2"])):
+        folder = os.path.join(ctx["tmp"], label.replace(" ", "_"))
+        shutil.rmtree(folder, ignore_errors=True)
+        os.makedirs(folder)
+        t = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "preint_cli", "animate", scene, "--turntable", str(n),
+                            "-o", os.path.join(folder, "f_%03d.exr"), "-D", f"res={res}",
+                            "-D", f"volume={os.path.join(SHARED, 'headsq.nrrd')}", *extra],
+                           capture_output=True, text=True, timeout=1800)
+        wall = time.perf_counter() - t
+        out[label] = {"seconds": wall, "frames_per_second": n / wall, "rc": r.returncode,
+                      "stderr_tail": r.stderr.strip().splitlines()[-1:] if r.returncode else []}
+    a, b = (os.path.join(ctx["tmp"], k.replace(" ", "_")) for k in out)
+    same = all(np.array_equal(np.array(mi.Bitmap(os.path.join(a, f"f_{k:03d}.exr"))),
+                              np.array(mi.Bitmap(os.path.join(b, f"f_{k:03d}.exr")))) for k in range(n))
+    return {"frames": n, "pixels": f"{res}x{res}", "runs": out, "frames_identical": same,
+            "speedup_two_workers": out["one process"]["seconds"] / out["two Dask workers"]["seconds"]}
+
+
 def case_scaling(ctx):
     """Frame time against pixels, step count and volume size (post and preint)."""
     rows = []
@@ -583,7 +611,7 @@ def _t(sc, ctx):
 CASES = {"throughput": case_throughput, "quality": case_quality, "tables": case_tables,
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
          "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto,
-         "big_volumes": case_big_volumes, "vtk": case_vtk}
+         "big_volumes": case_big_volumes, "turntable": case_turntable, "vtk": case_vtk}
 
 
 # -- report ---------------------------------------------------------------------------
@@ -713,6 +741,13 @@ def summary(results, meta, readme=True):
             L.append(f"| big volume {x['n']}^3 {x['dtype']} ({x['file_gib']:.2f} GiB file), 256² frames | load "
                      f"{x['load_s']:.2f} s, first frame {x['first_frame_s']:.2f} s, warm {x['warm_frame_s']:.2f} s, "
                      f"peak RSS {x['peak_rss_gib']:.2f} GiB | {target} | {holds} |")
+    if "turntable" in results:
+        r = results["turntable"]
+        one, two = r["runs"]["one process"], r["runs"]["two Dask workers"]
+        L.append(f"| {r['frames']}-frame CT-head turntable, {r['pixels']}, `preint animate` | one process "
+                 f"{one['frames_per_second']:.1f} frames/s, two Dask workers {two['frames_per_second']:.1f} frames/s "
+                 f"({r['speedup_two_workers']:.2f}x; 2 cores, each worker loads the scene), frames identical: "
+                 f"{'yes' if r['frames_identical'] else 'no'} | report | - |")
     if "ess_auto" in results:
         r = results["ess_auto"]
         for label, run in r["runs"].items():

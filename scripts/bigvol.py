@@ -21,7 +21,7 @@ def main():
     if not os.path.exists(path):
         x = (np.arange(n) + 0.5) / n * 2 - 1
         out = np.lib.format.open_memmap(path + ".part", mode="w+", dtype=dtype, shape=(n, n, n))
-        top = 255 if dtype == "uint8" else 4095
+        top = np.iinfo(dtype).max
         for z in range(n):               # Marschner-Lobb, slab by slab (f_M = 6, alpha = 0.25)
             X, Y = np.meshgrid(x, x, indexing="xy")
             r = np.sqrt(X ** 2 + Y ** 2)
