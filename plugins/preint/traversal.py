@@ -30,24 +30,24 @@ def cell_counts(n, block):
     return np.maximum(1, -(-(np.asarray(n) - 1) // np.asarray(block)))
 
 
-def _reduce_axis0(a, B, op):
-    """op over texels c B .. (c + 1) B of each cell along axis 0 (the edge clamped): the whole
-    cells by a reshape (a view, no copy of the volume), the clamped last ones apart."""
-    n = a.shape[0]
+def _cell_reduce(a, B, axis, op):
+    """op over texels c B .. (c + 1) B of each cell along one axis (the edge clamped): the
+    whole cells by splitting that axis in a reshape (a view: no copy of the volume, in
+    whatever axis order), the clamped last ones apart."""
+    n = a.shape[axis]
     cells = int(cell_counts(n, B))
     full = min(cells, (n - 1) // B)                  # cells whose B + 1 texels all exist
-    out = np.empty((cells,) + a.shape[1:], a.dtype)
+    at = lambda sl: tuple(sl if k == axis else slice(None) for k in range(a.ndim))
+    out = np.empty(a.shape[:axis] + (cells,) + a.shape[axis + 1:], a.dtype)
     if full:
-        body = op.reduce(a[:full * B].reshape((full, B) + a.shape[1:]), axis=1)
-        out[:full] = op(body, a[B:full * B + 1:B])
+        split = a[at(slice(0, full * B))].reshape(a.shape[:axis] + (full, B) + a.shape[axis + 1:])
+        dst = out[at(slice(0, full))]
+        op.reduce(split, axis=axis + 1, out=dst)
+        op(dst, a[at(slice(B, full * B + 1, B))], out=dst)
     for c in range(full, cells):
-        out[c] = op.reduce(a[c * B:min((c + 1) * B + 1, n)], axis=0)
+        out[at(slice(c, c + 1))] = op.reduce(a[at(slice(c * B, min((c + 1) * B + 1, n)))], axis=axis,
+                                             keepdims=True)
     return out
-
-
-def _cell_reduce(a, block, axis, op):
-    """op over texels c B .. (c + 1) B of each cell along one axis (edges clamped)."""
-    return np.moveaxis(_reduce_axis0(np.moveaxis(a, axis, 0), block, op), 0, axis)
 
 
 def _blocks(block):
