@@ -74,16 +74,11 @@ class Classifier:
             # Classify the voxels first (through the same N-entry TF), then interpolate;
             # in Dr.Jit (every core): a TF edit reclassifies the whole volume
             s = medium.data.array
-            u = dr.clip(s, 0.0, 1.0) * (self.n - 1)
-            j = mi.UInt32(dr.minimum(dr.floor(u), self.n - 2))
-            w = u - mi.Float(j)
-            tab = mi.Float(np.ascontiguousarray(tf_tab).ravel())
-            entry = lambda c: dr.lerp(dr.gather(mi.Float, tab, j * 4 + c), dr.gather(mi.Float, tab, j * 4 + 4 + c), w)
-            kappa = entry(0)
+            kappa, c = self._tf(s)                        # the N-entry TF every mode reads
             vox = dr.zeros(mi.Float, 4 * dr.width(s))
             k = dr.arange(mi.UInt32, dr.width(s)) * 4
-            for c, v in enumerate((kappa, kappa * entry(1), kappa * entry(2), kappa * entry(3))):
-                dr.scatter(vox, v, k + c)
+            for ch, v in enumerate((kappa, kappa * c.x, kappa * c.y, kappa * c.z)):
+                dr.scatter(vox, v, k + ch)
             nz, ny, nx = medium.scalar.shape
             self.vol_tex = mi.Texture3f(mi.TensorXf(vox, shape=(nz, ny, nx, 4)), filter_mode=dr.FilterMode.Linear,
                                         wrap_mode=dr.WrapMode.Clamp)

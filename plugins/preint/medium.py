@@ -239,13 +239,10 @@ class TFMedium(mi.Medium):
                                       f"as tf_points / tf_color / tf_extinction")
             tf = TransferFunction.from_tensors(*(tensor_prop(props, k) for k in self.TF_KEYS))
         self.tf_source = tf.source
-        tau = tf.max_extinction * scale * min(voxel_edges(self.to_world, s.shape))
-        if tau > self.MAX_OPTICAL_DEPTH:
-            culprit = "extinction_scale" if tf.max_extinction * min(voxel_edges(self.to_world, s.shape)) \
-                <= self.MAX_OPTICAL_DEPTH else (tf_path and f"transfer_function {tf_path}" or "tf_extinction")
-            raise PreintError(f"{culprit}: the largest extinction {tf.max_extinction * scale:g} is an optical "
-                              f"depth of {tau:g} per voxel, over {self.MAX_OPTICAL_DEPTH:g} (a voxel is opaque "
-                              f"long before that)")
+        # checked here too, before _derive, to name the file rather than the tensor
+        scale_ok = self._optical_depth(tf.max_extinction, s.shape) <= self.MAX_OPTICAL_DEPTH
+        self._check_optical_depth(tf.max_extinction * scale, s.shape, "extinction_scale" if scale_ok else
+                                  (tf_path and f"transfer_function {tf_path}" or "tf_extinction"))
 
         # -- published parameters (Dr.Jit), then everything derived from them --
         self.data = mi.TensorXf(s[..., None])
@@ -298,16 +295,10 @@ class TFMedium(mi.Medium):
             scale = self._checked_scale()
             shape = s.shape if "data" in keys else self.scalar.shape
             tf = raw_tf.scaled(scale)
-            tau = tf.max_extinction * min(voxel_edges(self.to_world, shape))
-            if tau > self.MAX_OPTICAL_DEPTH:
-                raise PreintError(f"{'extinction_scale' if scale != 1 else 'tf_extinction'}: the largest "
-                                  f"extinction {tf.max_extinction:g} is an optical depth of {tau:g} per voxel, "
-                                  f"over {self.MAX_OPTICAL_DEPTH:g} (a voxel is opaque long before that)")
-        elif "data" in keys:   # the TF bound depends on the voxel size
-            tau = self.tf.max_extinction * min(voxel_edges(self.to_world, s.shape))
-            if tau > self.MAX_OPTICAL_DEPTH:
-                raise PreintError(f"data: at this resolution the TF's extinction is an optical depth of "
-                                  f"{tau:g} per voxel, over {self.MAX_OPTICAL_DEPTH:g}")
+            self._check_optical_depth(tf.max_extinction, shape,
+                                      "extinction_scale" if scale != 1 else "tf_extinction")
+        elif "data" in keys:   # the bound depends on the voxel size: a new resolution
+            self._check_optical_depth(self.tf.max_extinction, s.shape, "data")
         # every check passed: derive
         if "data" in keys:
             self.scalar = s                                           # numpy (z, y, x)
@@ -322,6 +313,17 @@ class TFMedium(mi.Medium):
         for name in keys:                                             # snapshots to roll back to
             value = getattr(self, name)
             self._committed[name] = type(value)(value)
+
+    def _optical_depth(self, max_extinction, shape):
+        """Optical depth of the smallest voxel edge at extinction ``max_extinction``."""
+        return max_extinction * min(voxel_edges(self.to_world, shape))
+
+    def _check_optical_depth(self, max_extinction, shape, culprit):
+        tau = self._optical_depth(max_extinction, shape)
+        if tau > self.MAX_OPTICAL_DEPTH:
+            raise PreintError(f"{culprit}: the largest extinction {max_extinction:g} is an optical depth of "
+                              f"{tau:g} per voxel, over {self.MAX_OPTICAL_DEPTH:g} (a voxel is opaque long "
+                              f"before that)")
 
     def _checked_data(self):
         t = self.data

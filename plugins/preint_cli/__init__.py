@@ -111,15 +111,21 @@ def load_variant(variant):
     return mi
 
 
+def check_output(opt, path, exts, noun=""):
+    """A file to write: one of the suffixes ``exts``, into a folder that exists."""
+    if os.path.splitext(path)[1].lower() not in exts:
+        listed = exts[0] if len(exts) == 1 else ", ".join(exts[:-1]) + " or " + exts[-1]
+        raise UsageError(f"{opt}: {noun + ' ' if noun else ''}must end in {listed}, got '{path}'")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise UsageError(f"{opt}: folder does not exist: {folder}")
+
+
 def cmd_render(args):
     # Every check that needs no rendering comes first: a failed run writes nothing.
     if not os.path.isfile(args.scene):
         raise UsageError(f"scene: file not found: {args.scene}")
-    if os.path.splitext(args.output)[1].lower() not in (".exr", ".png"):
-        raise UsageError(f"-o: output must end in .exr or .png, got '{args.output}'")
-    out_dir = os.path.dirname(os.path.abspath(args.output))
-    if not os.path.isdir(out_dir):
-        raise UsageError(f"-o: folder does not exist: {out_dir}")
+    check_output("-o", args.output, (".exr", ".png"), "output")
     if args.spp is not None and args.spp < 1:
         raise UsageError(f"--spp: must be >= 1, got {args.spp}")
     params = parse_defines(args.define)
@@ -182,10 +188,8 @@ def write_atomic(path, write):
 def cmd_compare(args):
     import json
     for opt, path, ext in (("--json", args.json, (".json",)), ("--heatmap", args.heatmap, (".png",))):
-        if path and os.path.splitext(path)[1].lower() not in ext:
-            raise UsageError(f"{opt}: must end in {ext[0]}, got '{path}'")
-        if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
-            raise UsageError(f"{opt}: folder does not exist: {os.path.dirname(os.path.abspath(path))}")
+        if path:
+            check_output(opt, path, ext)
     mi = load_variant(args.variant)
     from preint import metrics
     test = metrics.read_image(args.test, "test image")
@@ -267,10 +271,7 @@ def cmd_animate(args):
     first = frame_path(args.output, 0)
     if frame_path(args.output, 1) == first:
         raise UsageError(f"-o: '{args.output}' needs one integer field such as %04d for the frame number")
-    if os.path.splitext(first)[1].lower() not in (".exr", ".png"):
-        raise UsageError(f"-o: frames must end in .exr or .png, got '{first}'")
-    if not os.path.isdir(os.path.dirname(os.path.abspath(first))):
-        raise UsageError(f"-o: folder does not exist: {os.path.dirname(os.path.abspath(first))}")
+    check_output("-o", first, (".exr", ".png"), "frames")
     if (args.turntable is None) == (args.camera_path is None):
         raise UsageError("animate: give one of --turntable N or --camera-path PATH.json")
     if args.turntable is not None and not 1 <= args.turntable <= MAX_FRAMES:
@@ -280,8 +281,7 @@ def cmd_animate(args):
     if not 0 < args.fps <= 240:
         raise UsageError(f"--fps: must lie in (0, 240], got {args.fps:g}")
     if args.video:
-        if os.path.splitext(args.video)[1].lower() not in (".mp4", ".mkv", ".mov"):
-            raise UsageError(f"--video: must end in .mp4, .mkv or .mov, got '{args.video}'")
+        check_output("--video", args.video, (".mp4", ".mkv", ".mov"))
         try:
             import imageio_ffmpeg  # noqa: F401
         except ImportError:
