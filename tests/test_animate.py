@@ -104,15 +104,54 @@ def test_camera_path(scene, tmp_path):
     assert np.abs(exr(tmp_path / "c_0.exr") - exr(tmp_path / "c_1.exr")).max() > 1e-2
 
 
+def test_tf_sweep_frames_equal_renders_of_the_blended_tfs(scene, tmp_path):
+    """--tf-sweep A B --frames 3: frame 0 is A, frame 2 is B, frame 1 the TF halfway,
+    written out by hand on the union of the two TFs' control points."""
+    a = {"points": [0, 1], "color": [[1, 0.5, 0.2], [0.2, 0.5, 1]], "extinction": [0, 8]}
+    b = {"points": [0, 0.5, 1], "color": [[0, 0, 0], [1, 1, 1], [0, 1, 0]], "extinction": [2, 6, 1]}
+    mid = {"points": [0, 0.5, 1], "color": [[0.5, 0.25, 0.1], [0.8, 0.75, 0.8], [0.1, 0.75, 0.5]],
+           "extinction": [1, 5, 4.5]}
+    for name, tf in (("a", a), ("b", b), ("mid", mid)):
+        (tmp_path / f"{name}.json").write_text(json.dumps(tf))
+        (tmp_path / f"scene_{name}.xml").write_text(scene.read_text().replace('"tf.json"', f'"{name}.json"'))
+    r = cli("animate", scene, "--tf-sweep", tmp_path / "a.json", tmp_path / "b.json", "--frames", 3,
+            "-o", tmp_path / "f_%02d.exr")
+    assert r.returncode == 0, r.stderr[-2000:]
+    for k, name in enumerate(("a", "mid", "b")):
+        assert cli("render", tmp_path / f"scene_{name}.xml", "-o", tmp_path / f"{name}.exr").returncode == 0
+        np.testing.assert_allclose(exr(tmp_path / f"f_{k:02d}.exr"), exr(tmp_path / f"{name}.exr"), atol=1e-6)
+    assert np.abs(exr(tmp_path / "f_00.exr") - exr(tmp_path / "f_02.exr")).max() > 1e-2
+
+
+def test_tf_blend_is_exact_between_control_points():
+    from preint.tf import TransferFunction
+    rng = np.random.default_rng(3)
+    a = TransferFunction(np.sort(rng.random(5)), rng.random((5, 3)), rng.random(5) * 9)
+    b = TransferFunction(np.sort(rng.random(7)), rng.random((7, 3)), rng.random(7) * 9)
+    m = a.blend(b, 0.3)
+    s = np.linspace(0, 1, 1001)
+    for c in range(3):
+        np.testing.assert_allclose(np.interp(s, m.points, m.color[:, c]),
+                                   0.7 * np.interp(s, a.points, a.color[:, c]) + 0.3 * np.interp(s, b.points, b.color[:, c]),
+                                   atol=1e-12)
+    np.testing.assert_allclose(np.interp(s, m.points, m.extinction),
+                               0.7 * np.interp(s, a.points, a.extinction) + 0.3 * np.interp(s, b.points, b.extinction),
+                               atol=1e-12)
+
+
 @pytest.mark.parametrize("args,match", [
     (["--turntable", "0"], r"--turntable: frames must lie in \[1, 100000\], got 0"),
-    ([], r"animate: give one of --turntable N or --camera-path PATH.json"),
+    ([], r"animate: give one of --turntable N, --camera-path PATH.json or --tf-sweep"),
+    (["--tf-sweep", "tf.json"], r"--tf-sweep: needs at least two TF files \(keyframes\), got 1"),
+    (["--tf-sweep", "tf.json", "nope.json"], r"--tf-sweep: file not found: nope.json"),
+    (["--tf-sweep", "tf.json", "tf.json", "--frames", "1"], r"--frames: must lie in \[2, 100000\], got 1"),
+    (["--turntable", "3", "--frames", "4"], r"--frames: only with --tf-sweep"),
     (["--turntable", "3", "--video", "x.gif"], r"--video: must end in .mp4, .mkv or .mov"),
     (["--turntable", "3", "--fps", "0"], r"--fps: must lie in \(0, 240\]"),
 ])
 def test_bad_animate_input(scene, tmp_path, args, match):
     import re
-    r = cli("animate", scene, "-o", tmp_path / "f_%02d.png", *args)
+    r = cli("animate", scene, "-o", tmp_path / "f_%02d.png", *args, cwd=tmp_path)
     assert r.returncode == 2 and re.search(match, r.stderr), r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not list(tmp_path.glob("f_*"))
 
@@ -151,3 +190,25 @@ def test_bad_cluster_input(scene, tmp_path, args, match):
     r = cli("animate", scene, "--turntable", 2, "-o", tmp_path / "f_%02d.png", *args)
     assert r.returncode == 2 and re.search(match, r.stderr), r.stderr[-2000:]
     assert len(r.stderr.strip().splitlines()) == 1 and not list(tmp_path.glob("f_*"))
+
+
+@pytest.mark.parametrize("rfilter", ["box", "gaussian"])
+def test_progress_in_chunks_leaves_the_image_unchanged(tmp_path, rfilter):
+    """A long render with a progress callback is marched in lane chunks: the fractions rise
+    to 1 and the image is the same bits as one wavefront's (jitter on, 4 spp)."""
+    import preint  # noqa: F401
+    np.save(tmp_path / "v.npy", np.random.default_rng(0).random((24, 24, 24)).astype(np.float32))
+    (tmp_path / "tf.json").write_text(json.dumps({"points": [0, 1], "color": [[1, 0.5, 0.2], [0.2, 0.5, 1]],
+                                                  "extinction": [0, 8]}))
+    xml = scene_xml(integrator='<boolean name="jitter" value="true"/>').replace(
+        '<integer name="height" value="$res"/>', f'<integer name="height" value="$res"/><rfilter type="{rfilter}"/>')
+    (tmp_path / "s.xml").write_text(xml)
+    sc = mi.load_file(str(tmp_path / "s.xml"), res="64", spp="4", step="0.5")
+    one = np.array(mi.render(sc, seed=3))
+    fractions = []
+    integrator = sc.integrator()
+    integrator.progress = fractions.append
+    integrator.PROGRESS_WORK, integrator.PROGRESS_CHUNK = 1 << 12, 1 << 18
+    chunked = np.array(mi.render(sc, seed=3))
+    assert len(fractions) >= 4 and fractions == sorted(fractions) and fractions[-1] == pytest.approx(1.0)
+    np.testing.assert_array_equal(chunked, one)

@@ -198,6 +198,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if self.macro_cell is not None and self.macro_cell > MAX_DIMENSION:
             raise PreintError(f"macro_cell: must be <= {MAX_DIMENSION} voxels, got {self.macro_cell}")
         self.jitter = get_bool(props, "jitter", False)
+        self.progress = None          # callable(fraction done), set by the CLI for long renders
         self.grid = None
         self.use_grid = False                            # skipping in this render (auto: decided)
         kind = {"preint": "full2d"}.get(self.mode, "tf")
@@ -307,14 +308,15 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                     block = film.create_block()
                     block.set_coalesce(block.coalesce() and k >= 4)
                 ray, weight, pos = self.sample_rays(scene, sensor, sampler)
-                L, T = self.radiance(scene, sampler, ray, mi.Bool(True), octants)
+                u = sampler.next_1d() if self.jitter else None
+                L, T = self.radiance_in_chunks(scene, sampler, ray, u, octants, vol, done / spp, k / spp)
                 mi.ad.integrators.common.ADIntegrator._splat_to_block(
                     block, film, pos, value=L * weight, weight=1.0, alpha=1.0 - T,
                     aovs=[], wavelengths=ray.wavelengths)
                 done += k
                 if done < spp:
                     dr.eval(block.tensor())
-                del sampler, ray, weight, pos, L, T
+                del sampler, ray, weight, pos, L, T, u
             film.put_block(block)
             img = film.develop()
             bad = int(np.count_nonzero(~np.isfinite(np.asarray(img))))
@@ -322,6 +324,35 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                 raise PreintError(f"render: {bad} image value(s) are NaN or infinite; the radiance of an "
                                   f"emitter or surface behind the volume is the likely cause")
             return img
+
+    #: A render of more ray steps than this reports progress (when ``progress`` is set) in
+    #: chunks of about PROGRESS_CHUNK steps: ~1e9 steps take a second here.
+    PROGRESS_WORK = 1 << 32
+    PROGRESS_CHUNK = 1 << 30
+
+    def radiance_in_chunks(self, scene, sampler, ray, u, octants, vol, start, share):
+        """radiance() of every lane; with a ``progress`` callback (set by the CLI) and much
+        work, lane ranges are marched one after another and progress reported as the
+        fraction of the render done.  The rays and jitter are drawn once, before, so every
+        lane's samples and its arithmetic are those of one wavefront: the image is the same
+        bits."""
+        n = dr.width(ray.o)
+        steps = float(dr.norm(vol.bbox.extents())) / (self.step_size * vol.voxel_size)
+        chunks = min(64, int(np.ceil(n * steps / self.PROGRESS_CHUNK)))
+        if self.progress is None or n * steps <= self.PROGRESS_WORK or chunks < 2:
+            return self.radiance(scene, sampler, ray, mi.Bool(True), octants, u)
+        dr.eval(ray, u)
+        L, T = dr.zeros(mi.Spectrum, n), dr.zeros(mi.Float, n)
+        bounds = np.linspace(0, n, chunks + 1).astype(np.int64)
+        for j in range(chunks):
+            idx = dr.arange(mi.UInt32, int(bounds[j]), int(bounds[j + 1]))
+            L_j, T_j = self.radiance(scene, sampler, dr.gather(type(ray), ray, idx), mi.Bool(True), octants,
+                                     None if u is None else dr.gather(mi.Float, u, idx))
+            dr.scatter(L, L_j, idx)
+            dr.scatter(T, T_j, idx)
+            dr.eval(L, T)
+            self.progress(start + share * (j + 1) / chunks)
+        return L, T
 
     def sample(self, mode, scene, sampler, ray, δL=None, state_in=None, active=True, **kwargs):
         """ADIntegrator's interface: (L, valid, aovs, state).  Primal only, for now."""
@@ -332,9 +363,10 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         return L, mi.Bool(active), [], None
 
     # -- per ray -------------------------------------------------------------
-    def radiance(self, scene, sampler, ray, active, octants=range(8)):
+    def radiance(self, scene, sampler, ray, active, octants=range(8), u=None):
         """(L, T): radiance along the rays, and the volume's transmittance along them;
-        ``octants``: the ray octants that can occur (empty-space skipping derives those)."""
+        ``octants``: the ray octants that can occur (empty-space skipping derives those);
+        ``u``: the jitter offsets, drawn from the sampler when not given."""
         vol = find_tfmedium(scene, "preint")
         cls = self.classifier(vol, octants)
         ray_l = vol.local_ray(ray)
@@ -350,7 +382,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         # with 0 * inf = NaN would index the grid and the tables through NaN (Dr.Jit's
         # min/max propagate NaN, so a clip does not catch it): a wild read
         t0, t1 = dr.select(inside, t0, 0.0), dr.select(inside, t1, 0.0)
-        u = sampler.next_1d(active) if self.jitter else mi.Float(1.0)
+        if u is None:
+            u = sampler.next_1d(active) if self.jitter else mi.Float(1.0)
         C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside, u)
         L = T * background(scene, ray, active)
         if self.emission:

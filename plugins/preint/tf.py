@@ -168,6 +168,16 @@ class TransferFunction:
             h.update(np.ascontiguousarray(a).tobytes())
         return h.hexdigest()
 
+    def blend(self, other, w):
+        """(1 - w) self + w other, exactly: both are piecewise linear, so their blend is
+        piecewise linear on the union of their control points (ends held as each holds them)."""
+        s = np.union1d(self.points, other.points)
+        mix = lambda a, b: (1.0 - w) * a + w * b
+        color = np.stack([mix(np.interp(s, self.points, self.color[:, c]),
+                              np.interp(s, other.points, other.color[:, c])) for c in range(3)], axis=1)
+        kappa = mix(np.interp(s, self.points, self.extinction), np.interp(s, other.points, other.extinction))
+        return TransferFunction(s, np.clip(color, 0.0, 1.0), np.maximum(kappa, 0.0), "blended TF")
+
     def to_dict(self):
         return {"points": self.points.tolist(), "color": self.color.tolist(),
                 "extinction": self.extinction.tolist()}

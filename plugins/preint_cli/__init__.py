@@ -131,9 +131,32 @@ def cmd_render(args):
     params = parse_defines(args.define)
     mi = load_variant(args.variant)
     scene = mi.load_file(args.scene, **params)
+    bar = ProgressBar(scene.integrator())
     img = mi.render(scene, spp=args.spp or 0)
+    bar.close()
     write_image(img, args.output)
     print(f"preint: wrote {args.output}")
+
+
+class ProgressBar:
+    """A tqdm bar on stderr for a long preint render: the integrator reports the fraction
+    done (in lane chunks, only when the frame has much work); short renders show nothing."""
+
+    def __init__(self, integrator):
+        self.bar = None
+        if hasattr(integrator, "progress"):
+            integrator.progress = self.update
+
+    def update(self, fraction):
+        if self.bar is None:
+            from tqdm import tqdm
+            self.bar = tqdm(total=1000, desc="render", unit="‰", file=sys.stderr, disable=None,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]")
+        self.bar.update(int(round(fraction * 1000)) - self.bar.n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
 
 
 _temp_files = set()        # temporary outputs in flight: a signal handler removes them
@@ -264,18 +287,46 @@ def frame_path(pattern, k):
         raise UsageError(f"-o: '{pattern}' needs one integer field such as %04d for the frame number")
 
 
+def tf_sweep(paths, frames):
+    """Frame k's TF along the keyframe TFs in ``paths`` (evenly, piecewise linear between
+    consecutive keyframes, each blend exact on the union of their control points), as
+    (points, color, extinction) lists: what the medium's tf_* parameters take."""
+    from preint.tf import TransferFunction
+    keys = [TransferFunction.from_json(p) for p in paths]
+
+    def tf(k):
+        u = k / max(frames - 1, 1) * (len(keys) - 1)
+        j = min(int(u), len(keys) - 2)
+        t = keys[j].blend(keys[j + 1], u - j)
+        return [t.points.tolist(), t.color.tolist(), t.extinction.tolist()]
+    return tf
+
+
 def cmd_animate(args):
-    """Many frames from one loaded scene: the camera moves through mi.traverse + update."""
+    """Many frames from one loaded scene: the camera (or the TF) changes through
+    mi.traverse + params.update()."""
     if not os.path.isfile(args.scene):
         raise UsageError(f"scene: file not found: {args.scene}")
     first = frame_path(args.output, 0)
     if frame_path(args.output, 1) == first:
         raise UsageError(f"-o: '{args.output}' needs one integer field such as %04d for the frame number")
     check_output("-o", first, (".exr", ".png"), "frames")
-    if (args.turntable is None) == (args.camera_path is None):
-        raise UsageError("animate: give one of --turntable N or --camera-path PATH.json")
+    if sum(x is not None for x in (args.turntable, args.camera_path, args.tf_sweep)) != 1:
+        raise UsageError("animate: give one of --turntable N, --camera-path PATH.json or --tf-sweep A.json B.json ...")
     if args.turntable is not None and not 1 <= args.turntable <= MAX_FRAMES:
         raise UsageError(f"--turntable: frames must lie in [1, {MAX_FRAMES}], got {args.turntable}")
+    if args.frames is not None and args.tf_sweep is None:
+        raise UsageError("--frames: only with --tf-sweep (a turntable takes its count, a camera path its poses)")
+    if args.tf_sweep is not None:
+        if len(args.tf_sweep) < 2:
+            raise UsageError(f"--tf-sweep: needs at least two TF files (keyframes), got {len(args.tf_sweep)}")
+        for p in args.tf_sweep:
+            if not os.path.isfile(p):
+                raise UsageError(f"--tf-sweep: file not found: {p}")
+        if args.frames is None:
+            args.frames = 24
+        if not 2 <= args.frames <= MAX_FRAMES:
+            raise UsageError(f"--frames: must lie in [2, {MAX_FRAMES}], got {args.frames}")
     if args.spp is not None and args.spp < 1:
         raise UsageError(f"--spp: must be >= 1, got {args.spp}")
     if not 0 < args.fps <= 240:
@@ -293,6 +344,7 @@ def cmd_animate(args):
     poses = camera_path(args.camera_path) if args.camera_path else None
     mi = load_variant(args.variant)
     from tqdm import tqdm
+    tf_of = tf_sweep(args.tf_sweep, args.frames) if args.tf_sweep else None   # files read before loading
     scene = mi.load_file(args.scene, **parse_defines(args.define))
     sensor = scene.sensors()[0]
     params = mi.traverse(sensor)
@@ -303,7 +355,7 @@ def cmd_animate(args):
     from preint.integrator import find_tfmedium
     centre = find_tfmedium(scene, "animate").bbox.center()
     up = M0[:3, 1] / np.linalg.norm(M0[:3, 1])                       # the camera's up axis
-    n = args.turntable if poses is None else len(poses)
+    n = args.frames if tf_of else args.turntable if poses is None else len(poses)
 
     def pose(k):
         """Frame k's camera to_world as a 4x4 list; the sensor is given the matrix alone (its
@@ -318,21 +370,22 @@ def cmd_animate(args):
                 @ mi.ScalarTransform4f().translate(-centre) @ T0
         return np.array(T.matrix, dtype=np.float64).tolist()
 
+    change = (lambda k: {"tf": tf_of(k)}) if tf_of else (lambda k: {"to_world": pose(k)})
     todo = [k for k in range(n) if not os.path.exists(frame_path(args.output, k))]   # resume
     failed = []
     bar = tqdm(total=n, initial=n - len(todo), desc="animate", unit="frame", file=sys.stderr, disable=None)
     if args.workers or args.scheduler:
-        matrices = {k: pose(k) for k in todo}
-        for k, message in render_on_dask(args, todo, matrices):
+        changes = {k: change(k) for k in todo}
+        for k, message in render_on_dask(args, todo, changes):
             if message:
                 failed.append(f"frame {k}: {message}")
                 bar.write(f"preint: error: {failed[-1]}", file=sys.stderr)
             bar.update(1)
     else:
+        frame_params = FrameParams(scene)
         for k in todo:
             try:
-                params["to_world"] = as_transform(pose(k))
-                params.update()
+                frame_params.apply(change(k))
                 write_image(mi.render(scene, spp=args.spp or 0, seed=k), frame_path(args.output, k))
             except Exception as e:              # one failing frame is reported, the rest go on
                 failed.append(f"frame {k}: {error_message(e)}")
@@ -348,6 +401,27 @@ def cmd_animate(args):
         raise UsageError(f"animate: {len(failed)} of {n} frames failed; the first: {failed[0]}")
 
 
+class FrameParams:
+    """What changes between frames, through mi.traverse: the first sensor's to_world, or the
+    tfmedium's tf_points / tf_color / tf_extinction."""
+
+    def __init__(self, scene):
+        import mitsuba as mi
+        self.sensor = mi.traverse(scene.sensors()[0])
+        self.scene = mi.traverse(scene)
+        self.tf_prefix = next((k[:-len("tf_points")] for k in self.scene.keys() if k.endswith("tf_points")), None)
+
+    def apply(self, change):
+        import mitsuba as mi
+        if "to_world" in change:
+            self.sensor["to_world"] = as_transform(change["to_world"])
+            self.sensor.update()
+        if "tf" in change:
+            for name, v in zip(("tf_points", "tf_color", "tf_extinction"), change["tf"]):
+                self.scene[self.tf_prefix + name] = mi.TensorXf(np.asarray(v, dtype=np.float32))
+            self.scene.update()
+
+
 def as_transform(matrix):
     import mitsuba as mi
     return mi.ScalarTransform4f(mi.ScalarMatrix4f(np.array(matrix, dtype=np.float32)))
@@ -356,26 +430,25 @@ def as_transform(matrix):
 _worker_scenes = {}        # per Dask worker process: the scene it loaded, by what defines it
 
 
-def render_frame(scene_path, defines, variant, spp, k, matrix, out):
-    """A Dask task: frame k with the camera at ``matrix``, written to ``out``; the worker
-    loads the scene once and keeps it.  Returns (k, None) or (k, the one-line message)."""
+def render_frame(scene_path, defines, variant, spp, k, change, out):
+    """A Dask task: frame k with ``change`` applied (FrameParams.apply), written to ``out``;
+    the worker loads the scene once and keeps it.  Returns (k, None) or (k, the one-line message)."""
     try:
         key = (scene_path, tuple(sorted(defines.items())), variant)
         if key not in _worker_scenes:
             mi = load_variant(variant)
             scene = mi.load_file(scene_path, **defines)
-            _worker_scenes[key] = (scene, mi.traverse(scene.sensors()[0]))
+            _worker_scenes[key] = (scene, FrameParams(scene))
         import mitsuba as mi
-        scene, params = _worker_scenes[key]
-        params["to_world"] = as_transform(matrix)
-        params.update()
+        scene, frame_params = _worker_scenes[key]
+        frame_params.apply(change)
         write_image(mi.render(scene, spp=spp or 0, seed=k), out)
         return k, None
     except Exception as e:
         return k, error_message(e)
 
 
-def render_on_dask(args, todo, matrices):
+def render_on_dask(args, todo, changes):
     """(k, message) per frame as they finish, on a local cluster of --workers processes or the
     cluster at --scheduler; a lost worker's frames are rerun by Dask (tasks are idempotent)."""
     try:
@@ -394,7 +467,7 @@ def render_on_dask(args, todo, matrices):
                                    host="127.0.0.1", dashboard_address=None, silence_logs=50)
             client = Client(cluster)
         scene_path, defines = os.path.abspath(args.scene), parse_defines(args.define)
-        futures = [client.submit(render_frame, scene_path, defines, args.variant, args.spp, k, matrices[k],
+        futures = [client.submit(render_frame, scene_path, defines, args.variant, args.spp, k, changes[k],
                                  os.path.abspath(frame_path(args.output, k)), pure=False, retries=2)
                    for k in todo]
         for future in as_completed(futures):
@@ -454,11 +527,14 @@ def main(argv=None):
     c.add_argument("--heatmap", help="write the FLIP error map as PNG")
     c.add_argument("--variant", default="llvm_ad_rgb")
     c.set_defaults(func=cmd_compare)
-    a = sub.add_parser("animate", help="render many frames from one loaded scene (turntable, camera path)")
+    a = sub.add_parser("animate", help="render many frames from one loaded scene (turntable, camera path, TF sweep)")
     a.add_argument("scene")
     a.add_argument("-o", "--output", required=True, help="frame pattern, e.g. frames/frame_%%04d.png")
     a.add_argument("--turntable", type=int, help="N frames around the volume's centre, about the camera's up")
     a.add_argument("--camera-path", help="JSON list of {origin, target, up} poses")
+    a.add_argument("--tf-sweep", nargs="+", metavar="TF.json",
+                   help="keyframe TFs (two or more): --frames frames blend through them in order")
+    a.add_argument("--frames", type=int, help="frames of a --tf-sweep (default 24)")
     a.add_argument("--video", help="also write the frames as a video (.mp4; needs imageio-ffmpeg)")
     a.add_argument("--fps", type=float, default=24.0)
     a.add_argument("--spp", type=int, default=None)
