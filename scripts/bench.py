@@ -420,16 +420,17 @@ def case_big_volumes(ctx):
     folder = os.path.join(ROOT, "scenes", "generated")
     sizes = (64, 128) if ctx["res"] < 512 else (128, 256, 512, 1024)
     rows = []
-    for n in sizes:
-        for dtype in ("uint8", "uint16"):
-            r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "bigvol.py"), str(n), dtype, folder],
-                               capture_output=True, text=True, timeout=1800)
-            if r.returncode:
-                rows.append({"n": n, "dtype": dtype, "error": r.stderr.strip().splitlines()[-1:]})
-                continue
-            rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
-            log(f"  big volumes: {rows[-1]}")
-    get = lambda n, dt: next((x for x in rows if x["n"] == n and x["dtype"] == dt and "error" not in x), None)
+    runs = [(n, dtype, "preint") for n in sizes for dtype in ("uint8", "uint16")] + [(sizes[-2], "uint16", "pre")]
+    for n, dtype, mode in runs:
+        r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "bigvol.py"), str(n), dtype, folder, mode],
+                           capture_output=True, text=True, timeout=1800)
+        if r.returncode:
+            rows.append({"n": n, "dtype": dtype, "classification": mode, "error": r.stderr.strip().splitlines()[-1:]})
+            continue
+        rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
+        log(f"  big volumes: {rows[-1]}")
+    get = lambda n, dt, mode="preint": next((x for x in rows if x["n"] == n and x["dtype"] == dt and "error" not in x
+                                             and x.get("classification", "preint") == mode), None)
     checks = {}
     if get(512, "uint16"):
         r = get(512, "uint16")
@@ -438,6 +439,9 @@ def case_big_volumes(ctx):
         checks["512^3 uint16 first frame <= warm + 2 s"] = r["first_frame_s"] <= r["warm_frame_s"] + 2.0
     if get(1024, "uint8"):
         checks["1024^3 uint8 renders with peak RSS <= 8 GiB"] = get(1024, "uint8")["peak_rss_gib"] <= 8.0
+    if get(512, "uint16", "pre"):
+        r = get(512, "uint16", "pre")
+        checks["512^3 pre set-up (first frame - warm) <= 5 s"] = r["first_frame_s"] - r["warm_frame_s"] <= 5.0
     return {"rows": rows, "checks": checks, "pass": bool(checks) and all(checks.values())}
 
 
@@ -663,6 +667,23 @@ def plots(results):
         fig.tight_layout()
         fig.savefig(os.path.join(OUT, "tables.png"), dpi=110)
         made.append("tables.png")
+    rows = [r for r in results.get("big_volumes", {}).get("rows", []) if "error" not in r]
+    if rows:
+        fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+        for dtype in ("uint8", "uint16"):
+            sel = sorted((r for r in rows if r["dtype"] == dtype and r.get("classification", "preint") == "preint"),
+                         key=lambda r: r["n"])
+            vox = [r["n"] ** 3 for r in sel]
+            for key, style in (("load_s", "o-"), ("first_frame_s", "s--"), ("warm_frame_s", "^:")):
+                ax[0].loglog(vox, [r[key] for r in sel], style, label=f"{dtype}: {key[:-2].replace('_', ' ')}")
+            ax[1].loglog(vox, [r["peak_rss_gib"] for r in sel], "o-", label=f"{dtype}: peak RSS")
+            ax[1].loglog(vox, [r["file_gib"] for r in sel], "x:", label=f"{dtype}: file")
+        ax[0].set_xlabel("voxels"), ax[0].set_ylabel("seconds (256² frames)"), ax[0].legend(fontsize=7)
+        ax[1].set_xlabel("voxels"), ax[1].set_ylabel("GiB"), ax[1].legend(fontsize=7)
+        ax[0].set_title("big volumes: time"), ax[1].set_title("big volumes: memory (one process each)")
+        fig.tight_layout()
+        fig.savefig(os.path.join(OUT, "big_volumes.png"), dpi=110)
+        made.append("big_volumes.png")
     return made
 
 
@@ -733,12 +754,16 @@ def summary(results, meta, readme=True):
                 L.append(f"| big volume {x['n']}^3 {x['dtype']} | failed: {x['error']} | - | **no** |")
                 continue
             target, holds = "report", "-"
-            if (x["n"], x["dtype"]) == (512, "uint16"):
+            mode = x.get("classification", "preint")
+            if mode == "pre":
+                setup = x["first_frame_s"] - x["warm_frame_s"]
+                target, holds = f"pre set-up (first - warm: {setup:.2f} s) <= 5 s at 512^3", yes(setup <= 5) if x["n"] == 512 else "-"
+            elif (x["n"], x["dtype"]) == (512, "uint16"):
                 ok = x["load_s"] <= 3 and x["peak_rss_gib"] <= 2.5 and x["first_frame_s"] <= x["warm_frame_s"] + 2
                 target, holds = "load <= 3 s, peak <= 2.5 GiB, first <= warm + 2 s", yes(ok)
             elif (x["n"], x["dtype"]) == (1024, "uint8"):
                 target, holds = "peak <= 8 GiB", yes(x["peak_rss_gib"] <= 8)
-            L.append(f"| big volume {x['n']}^3 {x['dtype']} ({x['file_gib']:.2f} GiB file), 256² frames | load "
+            L.append(f"| big volume {x['n']}^3 {x['dtype']} ({x['file_gib']:.2f} GiB file), {mode}, 256² frames | load "
                      f"{x['load_s']:.2f} s, first frame {x['first_frame_s']:.2f} s, warm {x['warm_frame_s']:.2f} s, "
                      f"peak RSS {x['peak_rss_gib']:.2f} GiB | {target} | {holds} |")
     if "turntable" in results:

@@ -1,10 +1,11 @@
 """One big-volume measurement in a process of its own (scripts/bench.py case big_volumes).
 
-    python scripts/bigvol.py N DTYPE FOLDER
+    python scripts/bigvol.py N DTYPE FOLDER [CLASSIFICATION]
 
 Writes (once) a Marschner-Lobb volume of N^3 voxels as DTYPE (uint8 or uint16) .npy in
 FOLDER, then loads it into a scene, renders a first and a warm 256^2 frame, and prints one
-JSON line: load seconds, first/warm frame seconds, peak RSS (GiB) after loading and at the end.
+JSON line: load seconds (CLASSIFICATION, default preint; ``pre``'s first frame holds its
+set-up, the pre-classified volume), first/warm frame seconds, peak RSS (GiB) after loading and at the end.
 """
 import json
 import os
@@ -17,6 +18,7 @@ import numpy as np
 
 def main():
     n, dtype, folder = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+    mode = sys.argv[4] if len(sys.argv) > 4 else "preint"
     path = os.path.join(folder, f"ml{n}_{dtype}.npy")
     if not os.path.exists(path):
         x = (np.arange(n) + 0.5) / n * 2 - 1
@@ -41,7 +43,7 @@ def main():
     T = mi.ScalarTransform4f
     t = time.perf_counter()
     sc = mi.load_dict({
-        "type": "scene", "integrator": {"type": "preint"},
+        "type": "scene", "integrator": {"type": "preint", "classification": mode},
         "sensor": {"type": "perspective", "fov": 35,
                    "to_world": T().look_at(origin=[1.8, -1.2, 1.6], target=[0.5, 0.5, 0.5], up=[0, 0, 1]),
                    "film": {"type": "hdrfilm", "width": 256, "height": 256, "rfilter": {"type": "box"}}},
@@ -55,7 +57,7 @@ def main():
     t = time.perf_counter()
     np.asarray(mi.render(sc))
     warm = time.perf_counter() - t
-    print(json.dumps({"n": n, "dtype": dtype, "file_gib": os.path.getsize(path) / 2 ** 30, "load_s": load,
+    print(json.dumps({"n": n, "dtype": dtype, "classification": mode, "file_gib": os.path.getsize(path) / 2 ** 30, "load_s": load,
                       "first_frame_s": first, "warm_frame_s": warm, "peak_rss_after_load_gib": after_load,
                       "peak_rss_gib": peak(), "rss_before_load_gib": base}))
     return 0
