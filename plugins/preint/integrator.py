@@ -99,6 +99,15 @@ MIN_STEP = 1.0 / 256
 AUTO_EMPTY_FRACTION = 0.25
 
 
+#: Where segments end: ``even`` every step_size along the ray; ``cells`` at the ray's
+#: crossings of the dual grid's faces (the planes through the voxel centres, where the
+#: trilinear field kinks), cells longer than a step split evenly.
+SEGMENTS = ("even", "cells")
+#: Within this much of a face (texel-centre units) a point counts as on it: the next face
+#: is then the one after, so a step always advances by nearly a whole cell or a piece.
+FACE_EPS = 1e-4
+
+
 class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
     r"""
     .. _integrator-preint:
@@ -133,6 +142,12 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
        - Macro cell edge in voxels (of the smallest voxel edge; an anisotropic volume's
          cells hold fewer of its longer voxels). (Default: 2, doubled until the grid has
          at most 2^21 cells)
+     * - segments
+       - |string|
+       - ``even``: segments of ``step_size`` from the ray's entry; ``cells``: segments end
+         where the ray crosses a face of the dual grid (the planes through voxel centres,
+         where the trilinear scalar kinks), so that s is smooth within each segment; a
+         cell piece longer than ``step_size`` splits into equal pieces. (Default: even)
      * - jitter
        - |bool|
        - Offset each ray's samples by a random fraction of a step: slicing artefacts become
@@ -198,6 +213,14 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if self.macro_cell is not None and self.macro_cell > MAX_DIMENSION:
             raise PreintError(f"macro_cell: must be <= {MAX_DIMENSION} voxels, got {self.macro_cell}")
         self.jitter = get_bool(props, "jitter", False)
+        self.segments = get_string(props, "segments", "even")
+        if self.segments not in SEGMENTS:
+            raise PreintError(f"segments: unknown value '{self.segments}' (one of {', '.join(SEGMENTS)})")
+        if self.segments == "cells" and self.jitter:
+            raise PreintError("jitter: only with segments = 'even' (cell-aligned segments end at the "
+                              "dual grid's faces, not at offsets a jitter could move)")
+        self.count_fetches = False    # diagnostics (bench): volume fetches per ray in last_fetches
+        self.last_fetches = None
         self.progress = None          # callable(fraction done), set by the CLI for long renders
         self.grid = None
         self.use_grid = False                            # skipping in this render (auto: decided)
@@ -384,7 +407,10 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         t0, t1 = dr.select(inside, t0, 0.0), dr.select(inside, t1, 0.0)
         if u is None:
             u = sampler.next_1d(active) if self.jitter else mi.Float(1.0)
-        C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside, u)
+        if self.segments == "cells":
+            C, T = self.march_cells(cls, vol, ray_l.o, ray_l.d, t0, t1, inside)
+        else:
+            C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside, u)
         L = T * background(scene, ray, active)
         if self.emission:
             L += to_spectrum(C)
@@ -411,6 +437,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         i = mi.UInt32(0)              # index of the segment whose front is t
         t = mi.Float(t0)              # front of the current segment
         s_f = cls.fetch(o + t * w)    # front sample
+        fetches = mi.UInt32(1)
         active = mi.Bool(active)
         if dr.hint(self.jitter, mode="scalar"):   # first, partial segment [t0, t0 + u d]
             t_b = dr.minimum(t0 + u * d, t1)
@@ -445,6 +472,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                 t_next = dr.select(skip, lam(i_skip), t_next)
                 i_next = dr.select(skip, i_skip, i_next)
             s_b = cls.fetch(o + t_next * w)
+            if dr.hint(self.count_fetches, mode="scalar"):
+                fetches += 1
             if pending:
                 C_i, alpha_i = cls.segment(s_p, s_f)      # a whole segment of length d
                 C += T * C_i
@@ -459,9 +488,78 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         last = active & (t < t1) & (T >= ert)             # last, partial segment [t, t1]
         if last:
             s_b = cls.fetch(o + t1 * w)
+            fetches += 1
             C_i, alpha_i = cls.segment(s_f, s_b, t1 - t)
             C += T * C_i
             T *= 1.0 - alpha_i
+        if dr.hint(self.count_fetches, mode="scalar"):
+            self.last_fetches = dr.select(active, fetches + (1 if self.jitter else 0), 0)
+        return C, T
+
+    @dr.syntax
+    def march_cells(self, cls, vol, o, w, t0, t1, active):
+        """Front-to-back compositing of cell-aligned segments along o + t w.
+
+        In texel-centre coordinates x = p n - 1/2 (voxel centres at integers) the
+        trilinear scalar is a cubic in t inside each cell of the dual grid and kinks at
+        its faces (integer x): segments end at those crossings (a 3-D DDA, each face
+        found afresh from the position, so nothing drifts) and a cell piece longer than
+        d splits into equal pieces, so no segment exceeds d and none straddles a kink.
+        Segments are shorter than d: the tables are rescaled to their length (exact for
+        the integral-function modes).  With a macro grid, a piece whose midpoint lies in
+        an empty cell jumps to the far side of the largest empty cube there (macro cells
+        are bounded by dual faces, so the piece and the jump lie inside it).
+        """
+        d = cls.d
+        ert = self.ert_threshold
+        grid = self.grid if self.use_grid else None
+        nz, ny, nx = vol.scalar.shape
+        x0 = dr.fma(o, mi.Vector3f(nx, ny, nz), -0.5)        # texel-centre coordinates at t = 0
+        wn = w * mi.Vector3f(nx, ny, nz)
+        forward, backward = wn > 0.0, wn < 0.0
+        inv_wn = dr.select(forward | backward, dr.rcp(wn), 0.0)
+        C = mi.Color3f(0.0)
+        T = mi.Float(1.0)
+        t = mi.Float(t0)
+        s_f = cls.fetch(o + t * w)
+        fetches = mi.UInt32(1)
+        if dr.hint(grid is not None, mode="scalar"):
+            ray_g = grid.ray(o, w)
+        active = mi.Bool(active)
+        marching = active & (t < t1) & (T >= ert)
+        # software-pipelined as march(): an iteration fetches the next sample and
+        # composites the segment [t_p, t] fetched one iteration before
+        s_p, t_p = type(s_f)(s_f), mi.Float(t)
+        pending = mi.Bool(False)
+        while dr.hint(marching, label="preint_march_cells"):
+            x = dr.fma(wn, t, x0)
+            face = dr.select(forward, dr.floor(x + FACE_EPS) + 1.0, dr.ceil(x - FACE_EPS) - 1.0)
+            t_face = dr.select(forward | backward, (face - x0) * inv_wn, dr.inf)
+            t_exit = dr.minimum(dr.min(t_face), t1)                    # this cell's far face
+            pieces = dr.maximum(dr.ceil((t_exit - t) / d - 1e-4), 1.0)
+            t_next = dr.select(pieces > 1.0, t + (t_exit - t) / pieces, t_exit)
+            t_next = dr.maximum(t_next, dr.fma(dr.abs(t), 1e-6, t))    # float safety: always advance
+            skip = mi.Bool(False)
+            if dr.hint(grid is not None, mode="scalar"):
+                empty, t_far = grid.cell(ray_g, 0.5 * (t + t_exit))
+                skip = empty & (t_far > t)
+                t_next = dr.select(skip, dr.minimum(dr.maximum(t_far, t_next), t1), t_next)
+            s_b = cls.fetch(o + t_next * w)
+            if dr.hint(self.count_fetches, mode="scalar"):
+                fetches += 1
+            if pending:
+                C_i, alpha_i = cls.segment(s_p, s_f, t - t_p)
+                C += T * C_i
+                T *= 1.0 - alpha_i
+            pending = ~skip               # a jump leaves no segment behind
+            s_p, t_p, s_f, t = s_f, t, s_b, t_next
+            marching &= (t < t1) & (T >= ert)
+        if active & pending & (T >= ert):
+            C_i, alpha_i = cls.segment(s_p, s_f, t - t_p)
+            C += T * C_i
+            T *= 1.0 - alpha_i
+        if dr.hint(self.count_fetches, mode="scalar"):
+            self.last_fetches = dr.select(active, fetches, 0)
         return C, T
 
     def aov_names(self):
@@ -471,7 +569,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         return (f"PreintIntegrator[classification='{self.mode}', step_size={self.step_size:g}, "
                 f"table_size={self.table_size}, ert_threshold={self.ert_threshold:g}, "
                 f"empty_space_skipping={'auto' if self.skipping is None else self.skipping}, macro_cell={self.macro_cell or 'auto'}, "
-                f"jitter={self.jitter}]")
+                f"segments='{self.segments}', jitter={self.jitter}]")
 
 
 mi.register_integrator("preint", lambda props: PreintIntegrator(props))

@@ -1,0 +1,115 @@
+"""Cell-aligned segments (``segments="cells"``): segment ends at the dual grid's faces.
+
+A volume whose s varies along z only, with random values at the voxel centres: along a
+ray parallel to z, s is linear between voxel centres and kinks at each.  Segments that end
+at the centres see s exactly linear, so the full 2-D table (one entry per segment, the TF's
+control points on table entries) gives the exact integral -- a 1-D quadrature of the model,
+not the renderer's code -- where even spacing from the box face straddles every kink."""
+import numpy as np
+import pytest
+
+from helpers import (MODES, ortho_z, perspective, preint_integrator, reference_image, rel_rmse, render,
+                     scene, write_tf)
+from preint import synthetic
+from preint.errors import PreintError
+from preint.tf import TransferFunction
+
+N, BG, TABLE = 16, 0.25, 256
+# control points on table entries j / 255, so the 256-entry TF is the TF itself
+PTS = [0.0, 51 / 255, 102 / 255, 153 / 255, 204 / 255, 1.0]
+COL = [[0, 0, 0], [1, 0.2, 0.1], [0.2, 0.4, 1], [1, 0.9, 0.2], [0.3, 1, 0.4], [1, 1, 1]]
+KAP = [0, 18, 2, 25, 6, 12]
+
+
+def profile():
+    # voxel values on table entries too: the lookups land on entries, not between them
+    return np.random.default_rng(7).integers(0, 256, N) / 255.0
+
+
+def quadrature(tf, values, m=400000):
+    """I along a ray down -z through a volume whose s is linear between voxel centres."""
+    lam = (np.arange(m) + 0.5) / m
+    s = np.interp(1.0 - lam, (np.arange(N) + 0.5) / N, values)        # clamped at the border
+    kappa, c = tf(s)
+    tau = np.cumsum(kappa) / m
+    T_before = np.exp(-(tau - kappa / m))
+    return (T_before[:, None] * c * (1 - np.exp(-kappa / m))[:, None]).sum(0) + np.exp(-tau[-1]) * BG
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cells")
+    values = profile()
+    np.save(d / "z.npy", np.broadcast_to(values.astype(np.float32)[:, None, None], (N, N, N)).copy())
+    tf = write_tf(d / "tf.json", PTS, COL, KAP)
+    return d / "z.npy", tf, quadrature(TransferFunction(PTS, COL, KAP), values)
+
+
+def pixel(setup, segments, step=1.0, mode="preint"):
+    vol, tf, _ = setup
+    sc = scene(vol, tf, preint_integrator(mode, step, table_size=TABLE, segments=segments, ert_threshold=0.0,
+                                          empty_space_skipping=False), sensor=ortho_z(4), bg=BG)
+    img = render(sc)
+    assert np.ptp(img, axis=(0, 1)).max() < 1e-5          # every ray sees the same profile
+    return img[0, 0]
+
+
+def test_cell_aligned_full_table_is_exact_on_a_piecewise_linear_profile(setup):
+    exact = setup[2]
+    cells = pixel(setup, "cells")
+    even = pixel(setup, "even")
+    assert np.abs(exact - BG).max() > 0.05                   # the volume shows
+    assert np.abs(cells - exact).max() < 2e-5, (cells, exact)
+    assert np.abs(even - exact).max() > 50 * np.abs(cells - exact).max(), (even, cells, exact)
+
+
+def test_cells_split_long_cells_into_equal_pieces(setup):
+    """step 0.25: four pieces a cell, each still on the linear stretch: exact as well."""
+    exact = setup[2]
+    assert np.abs(pixel(setup, "cells", step=0.25) - exact).max() < 5e-5
+
+
+@pytest.fixture(scope="module")
+def ml(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ml_cells")
+    np.save(d / "ml.npy", synthetic.marschner_lobb(24))
+    tf = write_tf(d / "tf.json", [0, 0.3, 0.45, 0.6, 0.8, 1.0],
+                  [[0, 0, 0], [0.9, 0.3, 0.1], [1, 0.8, 0.2], [0.2, 0.6, 1], [1, 1, 1], [1, 1, 1]],
+                  [0, 2, 8, 3, 12, 12])
+    sparse = write_tf(d / "sparse.json", [0, 0.55, 0.6, 0.8, 1.0], [[0, 0, 0], [0, 0, 0], [1, 0.8, 0.2], [0.2, 0.6, 1], [1, 1, 1]],
+                      [0, 0, 8, 3, 12])
+    return d / "ml.npy", tf, sparse
+
+
+def ml_scene(ml, mode, step, segments, tf=1, **kw):
+    return scene(ml[0], ml[tf], preint_integrator(mode, step, segments=segments, ert_threshold=0.0, **kw),
+                 sensor=perspective(12), bg=0.3)
+
+
+@pytest.fixture(scope="module")
+def ml_reference(ml):
+    return reference_image(ml_scene(ml, "post", 1.0, "even"), 1 / 64)[0]
+
+
+@pytest.mark.parametrize("mode", [m for m in MODES if m != "pre"])
+def test_cells_converge_to_the_fine_step_reference(ml, ml_reference, mode):
+    steps = (0.5, 0.125, 0.03125) if mode == "preint_nosa" else (2.0, 0.5, 0.125)
+    err = [rel_rmse(render(ml_scene(ml, mode, st, "cells")), ml_reference) for st in steps]
+    assert err[2] < 0.01 and err[2] < err[0], err
+
+
+def test_cells_with_skipping_give_the_same_image(ml):
+    """Skipping is exact with cell-aligned segments too (the jump lies in an empty cube)."""
+    sc = ml_scene(ml, "preint", 1.0, "cells", tf=2, empty_space_skipping=True)
+    a = render(sc)
+    b = render(ml_scene(ml, "preint", 1.0, "cells", tf=2, empty_space_skipping=False))
+    assert sc.integrator().grid.empty_fraction > 0.2            # there is something to skip
+    assert np.abs(a - b).max() < 1e-5 and a.max() > 0.35
+
+
+def test_cells_refuse_jitter(ml):
+    with pytest.raises(Exception, match="jitter: only with segments = 'even'"):
+        ml_scene(ml, "preint", 1.0, "cells", jitter=True)
+    with pytest.raises(Exception, match="segments: unknown value 'faces'"):
+        ml_scene(ml, "preint", 1.0, "faces")
+    assert PreintError
