@@ -118,8 +118,8 @@ HEAD_CAM = {"type": "perspective", "fov": 30,
             "to_world": T4().look_at(origin=[-1.3, -1.7, 0.1], target=[0.5, 0.5, 0.34], up=[0, 0, -1])}
 
 
-def head_scene(tf, integrator, res, **medium):
-    return make_scene(os.path.join(SHARED, "headsq.nrrd"), tf, integrator, res, sensor=HEAD_CAM,
+def head_scene(tf, integrator, res, sensor=HEAD_CAM, **medium):
+    return make_scene(os.path.join(SHARED, "headsq.nrrd"), tf, integrator, res, sensor=sensor,
                       medium=dict({"bits": 12}, **medium), box=HEAD_BOX)
 
 
@@ -223,80 +223,117 @@ WALNUT_CAM = {"type": "perspective", "fov": 35,
               "to_world": T4().look_at(origin=[2.1, -1.525, 1.345], target=[0.5, 0.375, 0.445], up=[0, 0, 1])}
 
 
-def walnut_scene(tf, integrator, res):
+def walnut_scene(tf, integrator, res, sensor=WALNUT_CAM):
     """The walnut CT (isotropic voxels), its 16-bit values mapped from [0, max] to [0, 1]."""
-    return make_scene(os.path.join(SHARED, "walnut.nrrd"), tf, integrator, res, sensor=WALNUT_CAM,
+    return make_scene(os.path.join(SHARED, "walnut.nrrd"), tf, integrator, res, sensor=sensor,
                       medium={"range": "0 22526"}, box=WALNUT_BOX)
 
 
 QUALITY_SUBJECTS = {"CT head": head_scene, "walnut": walnut_scene}
+QUALITY_VIEWS = {"CT head": {"perspective": HEAD_CAM, "orthographic": "ortho"},
+                 "walnut": {"perspective": WALNUT_CAM, "orthographic": "ortho"}}
 
 
-def quality_subject(ctx, subject):
-    """Equal quality on the comb TF over one real CT volume: the error-vs-step and
-    error-vs-time curves of every mode, and where post reaches preint's error at one
-    sample per voxel (in samples, and in time measured directly, paired)."""
-    build = QUALITY_SUBJECTS[subject]
+#: The curves of the quality case: (classification, segments); "preint, cells" is the full
+#: 2-D table with cell-aligned segments.
+QUALITY_CURVES = {"post": ("post", "even"), "pre": ("pre", "even"), "preint": ("preint", "even"),
+                  "preint_nosa": ("preint_nosa", "even"), "preint_1d": ("preint_1d", "even"),
+                  "preint, cells": ("preint", "cells")}
+#: Candidates for "the best pre-integrated mode at its default step" (one voxel)
+QUALITY_CANDIDATES = ("preint", "preint, cells")
+
+
+def fetches_per_ray(sc):
+    """Mean volume fetches per ray that meets the volume (the integrator counts them)."""
+    integrator = sc.integrator()
+    integrator.count_fetches = True
+    mi.render(sc)
+    f = np.array(integrator.last_fetches)
+    integrator.count_fetches = False
+    return float(f[f > 0].mean())
+
+
+def loglog_at(rows, x_key, y_key, y):
+    """x where the curve (x, y) reaches y, by log-log interpolation between its points
+    (rows ordered by falling error); None when it never does."""
+    for a, b in zip(rows, rows[1:]):
+        if a[y_key] >= y >= b[y_key]:
+            f = np.log(a[y_key] / y) / np.log(a[y_key] / b[y_key])
+            return float(np.exp(np.log(a[x_key]) + f * np.log(b[x_key] / a[x_key])))
+    return None
+
+
+def quality_subject(ctx, subject, view):
+    """Equal quality on the comb TF over one real CT volume in one view: error-vs-step and
+    error-vs-time curves of every mode (fetches per ray counted), and what post needs to
+    reach the error of each pre-integrated candidate at one voxel: fetches per ray (read
+    off post's curve) and time (paired, measured at the matching step)."""
+    build = lambda tf, integrator, res: QUALITY_SUBJECTS[subject](tf, integrator, res, sensor=QUALITY_VIEWS[subject][view])
     res, res_t = ctx["quality_res"], ctx["res"]
     tf = os.path.join(ROOT, "scenes", "tf", "comb.json")
-    log(f"  quality, {subject}: fine-step reference ...")
+    log(f"  quality, {subject}, {view}: fine-step reference ...")
     ref = references.fine_step_image(build(tf, preint_int("post"), res), tol=2e-3)
     steps = [4, 2.8, 2, 1.4, 1, 0.7, 0.5, 0.35, 0.25, 0.18, 0.125, 0.09, 0.0625]
     # 1-D tables at 1024 entries resolve the comb for every mode; the full 2-D table stays
-    # at 256^2 (its error at one voxel is the same at 1024^2, 0.0234 against 0.0237)
+    # at 256^2 (its error at one voxel is the same at 1024^2 and 4096^2: 0.0115, 0.0119,
+    # 0.0119 with cells on the CT head)
     size = lambda m: 256 if m == "preint" else 1024
-    modes = ("post", "pre", "preint", "preint_nosa", "preint_1d")
-    curves = {m: [] for m in modes}
+    integ = lambda name, st: preint_int(QUALITY_CURVES[name][0], st, table_size=size(QUALITY_CURVES[name][0]),
+                                        segments=QUALITY_CURVES[name][1])
+    curves = {m: [] for m in QUALITY_CURVES}
     for st in steps:   # the modes interleaved at each step, so their ratios share one moment
-        timed_scenes = {m: build(tf, preint_int(m, st, table_size=size(m)), res_t) for m in modes}
+        timed_scenes = {m: build(tf, integ(m, st), res_t) for m in QUALITY_CURVES}
         stats = interleaved({m: (lambda sc: (lambda: mi.render(sc)))(sc) for m, sc in timed_scenes.items()},
                             max(2, ctx["reps"] // 2))
-        for m in modes:
-            img = render(build(tf, preint_int(m, st, table_size=size(m)), res))
+        for m in QUALITY_CURVES:
+            sc = build(tf, integ(m, st), res)
+            img = render(sc)
             curves[m].append({"step": st, "rel_rmse": metrics.rel_rmse(img, ref.image),
+                              "fetches_per_ray": fetches_per_ray(sc),
                               "seconds": stats[m]["median_s"], "all_s": stats[m]["all_s"],
                               "kernel_s": stats[m]["kernel_median_s"]})
-    e_pre = next(r for r in curves["preint"] if r["step"] == 1)
     post = curves["post"]
-    # the post step that reaches preint's error at one sample per voxel (log-log interpolation)
-    match = None
-    for a, b in zip(post, post[1:]):
-        if a["rel_rmse"] >= e_pre["rel_rmse"] >= b["rel_rmse"]:
-            f = np.log(a["rel_rmse"] / e_pre["rel_rmse"]) / np.log(a["rel_rmse"] / b["rel_rmse"])
-            step = float(np.exp(np.log(a["step"]) + f * np.log(b["step"] / a["step"])))
-            match = {"post_step": step}
-            break
-    out = {"scene": f"{subject} with the comb TF (scenes/tf/comb.json), table_size 256 for the "
+    out = {"scene": f"{subject} ({view}) with the comb TF (scenes/tf/comb.json), table_size 256 for the "
                     "2-D table, 1024 for the 1-D ones",
            "pixels": f"{res}x{res}", "timed_pixels": f"{res_t}x{res_t}",
            "reference": f"fine-step quadrature, voxel/{1 / ref.h_voxels:.0f} (last halving changed it by {ref.change:.1e})",
-           "preint_at_1_voxel": e_pre, "curves": curves}
-    if match:
-        # the time ratio measured directly: post at the matching step against preint at
-        # one voxel, interleaved (not read off two curves measured at different moments)
-        pair = interleaved({
-            "post": (lambda sc: (lambda: mi.render(sc)))(
-                build(tf, preint_int("post", match["post_step"], table_size=1024), res_t)),
-            "preint": (lambda sc: (lambda: mi.render(sc)))(
-                build(tf, preint_int("preint", 1.0, table_size=size("preint")), res_t))}, 2 * ctx["reps"])
-        out.update(match, samples_ratio=1.0 / match["post_step"], paired_timings=pair,
-                   time_ratio=pair["post"]["median_s"] / pair["preint"]["median_s"])
-        out["pass"] = out["samples_ratio"] >= 2.5 and out["time_ratio"] >= 1.8
+           "curves": curves, "candidates": {}}
+    for name in QUALITY_CANDIDATES:
+        e = next(r for r in curves[name] if r["step"] == 1)
+        c = {"at_1_voxel": e, "post_step": loglog_at(post, "step", "rel_rmse", e["rel_rmse"]),
+             "post_fetches": loglog_at(post, "fetches_per_ray", "rel_rmse", e["rel_rmse"])}
+        if c["post_step"] is not None:
+            # the time ratio measured directly: post at the matching step against the
+            # candidate at one voxel, interleaved (not read off two curves)
+            pair = interleaved({
+                "post": (lambda sc: (lambda: mi.render(sc)))(build(tf, integ("post", c["post_step"]), res_t)),
+                name: (lambda sc: (lambda: mi.render(sc)))(build(tf, integ(name, 1.0), res_t))}, 2 * ctx["reps"])
+            c.update(fetch_ratio=c["post_fetches"] / e["fetches_per_ray"], paired_timings=pair,
+                     time_ratio=pair["post"]["median_s"] / pair[name]["median_s"])
+        out["candidates"][name] = c
+    done = {k: v for k, v in out["candidates"].items() if "fetch_ratio" in v}
+    if done:
+        best = max(done, key=lambda k: done[k]["fetch_ratio"])
+        out.update(best=best, fetch_ratio=done[best]["fetch_ratio"], time_ratio=done[best]["time_ratio"])
+        out["pass"] = out["fetch_ratio"] >= 4.0 and out["time_ratio"] >= 2.5
     else:
         out["pass"] = False
-    log(f"  quality, {subject}: done")
+    log(f"  quality, {subject}, {view}: done")
     return out
 
 
 def case_quality(ctx):
-    """Equal quality on a high-frequency TF over two real CT volumes: the CT head (voxels
-    3.2 x 3.2 x 1.5 mm; a step of one voxel is one of the shortest edge) and the walnut
-    (isotropic).  The error is measured at ``quality_res`` (the fine-step reference is
-    numpy), frame times at the benchmark's ``res`` with the same camera and steps: at
-    small frames the per-frame overhead, not the samples, would decide the time."""
-    subjects = {name: quality_subject(ctx, name) for name in QUALITY_SUBJECTS}
-    return {"subjects": subjects, "target": "post needs >= 2.5x the samples and >= 1.8x the time "
-                                            "of preint at 1 voxel",
+    """Equal quality on a high-frequency TF over two real CT volumes, each in a perspective
+    and an orthographic (axis-aligned, down -z) view: the CT head (voxels 3.2 x 3.2 x 1.5 mm;
+    one step unit is the shortest edge, and fetches are counted, so the count does not depend
+    on that choice) and the walnut (isotropic).  The error is measured at ``quality_res`` (the
+    fine-step reference is numpy), frame times at the benchmark's ``res`` with the same
+    camera and steps: at small frames the per-frame overhead, not the samples, would decide
+    the time."""
+    subjects = {f"{name}, {view}": quality_subject(ctx, name, view)
+                for name in QUALITY_SUBJECTS for view in QUALITY_VIEWS[name]}
+    return {"subjects": subjects, "target": "post needs >= 4x the volume fetches per ray and >= 2.5x the "
+                                            "time (paired) of the best pre-integrated mode at 1 voxel",
             "pass": all(r["pass"] for r in subjects.values())}
 
 
@@ -712,15 +749,17 @@ def summary(results, meta, readme=True):
                      f"VTK {t['vtk_fixed_point']['median_s'] * 1e3:.0f} ms, preint {t['preint']['median_s'] * 1e3:.0f} ms "
                      f"per frame: {r['preint_speedup_over_vtk']:.2f}x | faster | {yes(r['pass'])} |")
     for subject, r in results.get("quality", {}).get("subjects", {}).items():
-        if "samples_ratio" in r:
-            L.append(f"| equal quality ({subject}, comb TF): post's samples / preint's at 1 voxel | "
-                     f"{r['samples_ratio']:.2f}x (post step {r['post_step']:.2f} voxels reaches "
-                     f"rel. RMSE {r['preint_at_1_voxel']['rel_rmse']:.4f}) | >= 2.5x | {yes(r['samples_ratio'] >= 2.5)} |")
-            L.append(f"| equal quality ({subject}): time ratio, paired (frames of {r['timed_pixels']}) | "
-                     f"{r['time_ratio']:.2f}x | >= 1.8x | {yes(r['time_ratio'] >= 1.8)} |")
-        else:
-            L.append(f"| equal quality ({subject}) | post never reached preint's error over the steps tried "
-                     f"| >= 2.5x | **no** |")
+        for name, c in r.get("candidates", {}).items():
+            e = c["at_1_voxel"]
+            if "fetch_ratio" in c:
+                L.append(f"| equal quality ({subject}, comb TF): post against {name} at 1 voxel "
+                         f"(rel. RMSE {e['rel_rmse']:.4f}, {e['fetches_per_ray']:.0f} fetches a ray) | post step "
+                         f"{c['post_step']:.2f}: {c['fetch_ratio']:.2f}x the fetches, {c['time_ratio']:.2f}x the time "
+                         f"(paired, {r['timed_pixels']}) | >= 4x, >= 2.5x (best mode) | "
+                         f"{yes(c['fetch_ratio'] >= 4 and c['time_ratio'] >= 2.5) if name == r.get('best') else '-'} |")
+            else:
+                L.append(f"| equal quality ({subject}): post against {name} | post never reached its error "
+                         f"(rel. RMSE {e['rel_rmse']:.4f}) over the steps tried | >= 4x | - |")
     if "tables" in results:
         r = results["tables"]
         get = lambda k, n: next(x["median_ms"] for x in r["rows"] if x["kind"] == k and x["N"] == n)
@@ -861,7 +900,7 @@ def main(argv=None):
         results[name]["case_seconds"] = time.perf_counter() - t
         with open(os.path.join(OUT, f"{name}.json"), "w") as f:
             json.dump(results[name], f, indent=1)
-        log(f"[bench] {name}: {json.dumps({k: v for k, v in results[name].items() if k in ('pass', 'speedup', 'throughput_ratio_vs_baseline', 'preint_speedup_over_vtk', 'samples_ratio', 'time_ratio', 'checks', 'preint_speedup')})}")
+        log(f"[bench] {name}: {json.dumps({k: v for k, v in results[name].items() if k in ('pass', 'speedup', 'throughput_ratio_vs_baseline', 'preint_speedup_over_vtk', 'fetch_ratio', 'time_ratio', 'checks', 'preint_speedup')})}")
     if args.only is not None:  # keep the other cases' last results in the summary
         for name in CASES:
             p = os.path.join(OUT, f"{name}.json")

@@ -94,11 +94,11 @@ def report():
         with open(qpath) as f:
             subjects = json.load(f).get("subjects", {})
         for subject, q in subjects.items():
-            if "samples_ratio" in q:
+            if "fetch_ratio" in q:
                 rows.append(f"| pre-integration allows a larger sampling interval: 128 pre-integrated ≈ 284 post (2.2x) | "
-                            f"{subject}, comb TF: post needs {q['samples_ratio']:.2f}x the samples and "
-                            f"{q['time_ratio']:.2f}x the time of preint at one sample per voxel (scripts/bench.py) | "
-                            f"{'holds' if q['samples_ratio'] >= 2.0 else 'differs'} (the issue's target is 2.5x) |")
+                            f"{subject}, comb TF: post needs {q['fetch_ratio']:.2f}x the volume fetches and "
+                            f"{q['time_ratio']:.2f}x the time of {q['best']} at one voxel (scripts/bench.py) | "
+                            f"{'holds' if q['fetch_ratio'] >= 2.2 else 'differs'} (the issue's target is 4x) |")
     readme_block.update("figures", "\n".join(
         ["Measured by `python scripts/make_figures.py`:", "", "| claim of the slides | measured | verdict |",
          "|---|---|---|"] + rows))
