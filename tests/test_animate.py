@@ -195,7 +195,9 @@ def test_bad_cluster_input(scene, tmp_path, args, match):
 @pytest.mark.parametrize("rfilter", ["box", "gaussian"])
 def test_progress_in_chunks_leaves_the_image_unchanged(tmp_path, rfilter):
     """A long render with a progress callback is marched in lane chunks: the fractions rise
-    to 1 and the image is the same bits as one wavefront's (jitter on, 4 spp)."""
+    to 1 and the image is the same bits as one wavefront's (jitter on, 4 spp) with a box
+    filter; the Gaussian sums a pixel's samples by parallel atomics, whose order differs
+    between any two runs (the last bit)."""
     import preint  # noqa: F401
     np.save(tmp_path / "v.npy", np.random.default_rng(0).random((24, 24, 24)).astype(np.float32))
     (tmp_path / "tf.json").write_text(json.dumps({"points": [0, 1], "color": [[1, 0.5, 0.2], [0.2, 0.5, 1]],
@@ -211,4 +213,7 @@ def test_progress_in_chunks_leaves_the_image_unchanged(tmp_path, rfilter):
     integrator.PROGRESS_WORK, integrator.PROGRESS_CHUNK = 1 << 12, 1 << 18
     chunked = np.array(mi.render(sc, seed=3))
     assert len(fractions) >= 4 and fractions == sorted(fractions) and fractions[-1] == pytest.approx(1.0)
-    np.testing.assert_array_equal(chunked, one)
+    if rfilter == "box":
+        np.testing.assert_array_equal(chunked, one)
+    else:
+        np.testing.assert_allclose(chunked, one, rtol=2e-6, atol=1e-7)

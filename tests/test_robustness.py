@@ -42,6 +42,8 @@ def test_case(folder, case):
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("preint: error: "), r.stderr
         assert not out.exists()
+    else:
+        assert "Warning" not in r.stderr, r.stderr          # nothing leaks (numpy warnings)
     assert not [p for p in os.listdir(folder) if p.startswith(".preint-")]
 
 

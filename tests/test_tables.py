@@ -168,3 +168,29 @@ def test_full2d_near_its_diagonal(n):
             c = tf.sample(n)[1]
             c_range = np.ptp([np.interp(grid, np.linspace(0, 1, n), c[:, k]) for k in range(3)], axis=1)
             assert np.all(np.abs(C[i] - C_q) <= a_q * c_range + 1e-5), (n, i, C[i], C_q, c_range)
+
+
+def test_default_table_size_resolves_a_narrow_peak(tmp_path):
+    """table_size by default: doubled from 256 until the N-entry TF keeps the extinction
+    integral to 1 % (a peak 0.006 wide is lost between 256 entries), within the budget;
+    on a ramp (s linear along the view, where pre-integration has no other error) the image
+    is then much closer to the fine-step reference than at 256."""
+    from helpers import ortho_z, preint_integrator, reference_image, rel_rmse, render, scene, write_tf
+    pts = [0, 0.5, 0.503, 0.506, 1]
+    col = [[0, 0, 0], [1, 0.6, 0.2], [1, 0.6, 0.2], [1, 0.6, 0.2], [0, 0, 0]]
+    kap = [0, 0, 60, 0, 0]
+    tf = TransferFunction(pts, col, kap)
+    n = tables.auto_size(tf, "full2d")
+    assert tables.under_resolution(tf, 256)[0] > 0.05 and tables.under_resolution(tf, n)[0] <= 0.01
+    assert n <= 4096 and tables.table_bytes("full2d", n) <= tables.DEFAULT_MAX_TABLE_BYTES
+    assert tables.auto_size(tf, "full2d", max_bytes=16 * 512 * 512) == 512           # the budget caps it
+    assert tables.auto_size(TransferFunction([0, 1], [[1, 1, 1]] * 2, [0, 5]), "full2d") == 256
+    ramp = np.broadcast_to(np.linspace(0, 1, 32, dtype=np.float32)[:, None, None], (32, 32, 32)).copy()
+    np.save(tmp_path / "ramp.npy", ramp)
+    path = write_tf(tmp_path / "peak.json", pts, col, kap)
+    make = lambda **kw: scene(tmp_path / "ramp.npy", path, preint_integrator("preint", 2.0, ert_threshold=0.0, **kw),
+                              sensor=ortho_z(4), bg=0.2)
+    ref, _ = reference_image(make(), 1 / 64)
+    default, coarse = render(make()), render(make(table_size=256))
+    assert rel_rmse(default, ref) < 0.2 * rel_rmse(coarse, ref), (rel_rmse(default, ref), rel_rmse(coarse, ref))
+    assert rel_rmse(default, ref) < 0.01

@@ -127,7 +127,9 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
        - Segment length in voxel lengths (of the smallest voxel edge). (Default: 1)
      * - table_size
        - |int|
-       - Entries per TF axis of every table. (Default: 256)
+       - Entries per TF axis of every table. (Default: automatic per TF: the smallest power
+         of two from 256 whose entries keep the TF's extinction integral to 1 %, within
+         ``max_table_mib`` -- a TF with narrow peaks gets a finer table)
      * - ert_threshold
        - |float|
        - Transmittance below which a ray stops; 0 disables early ray termination.
@@ -198,8 +200,9 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         self.step_size = get_float(props, "step_size", 1.0, lo=MIN_STEP)
         self.max_table_bytes = int(get_float(props, "max_table_mib", tables.DEFAULT_MAX_TABLE_BYTES / 2**20,
                                              lo=0.0, hi=2**20, lo_open=True) * 2**20)
-        self.table_size = get_int(props, "table_size", 256, hi=tables.MAX_TABLE_SIZE)
-        if self.table_size < 2:
+        # None: automatic, per TF (tables.auto_size)
+        self.table_size = get_int(props, "table_size", 256, hi=tables.MAX_TABLE_SIZE) if "table_size" in props else None
+        if self.table_size is not None and self.table_size < 2:
             raise PreintError(f"table_size: needs at least 2 entries, got {self.table_size}")
         self.ert_threshold = get_float(props, "ert_threshold", 1e-3)
         if not 0 <= self.ert_threshold < 1:
@@ -225,7 +228,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         self.grid = None
         self.use_grid = False                            # skipping in this render (auto: decided)
         kind = {"preint": "full2d"}.get(self.mode, "tf")
-        need = tables.table_bytes(kind, self.table_size)
+        need = tables.table_bytes(kind, self.table_size or 2)
         if need > self.max_table_bytes:   # refuse a table over budget before any work starts
             raise PreintError(
                 f"table_size: {'the full 2-D table at %d^2' % self.table_size if kind == 'full2d' else 'a table of %d entries' % self.table_size} "
@@ -242,10 +245,12 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         content they depend on changed: the TF (and for ``pre`` the voxels) for the
         tables, the voxels for the grid's min/max, both for its empty flags."""
         d = self.step_size * medium.voxel_size
-        key = (medium.tf.key, self.mode, self.table_size, d,
+        n = self.table_size or tables.auto_size(medium.tf, "full2d" if self.mode == "preint" else "tf",
+                                                self.max_table_bytes)
+        key = (medium.tf.key, self.mode, n, d,
                medium.data_key if self.mode == "pre" else None)
         if self._classifier is None or self._classifier[0] != key:
-            self._classifier = (key, Classifier(self.mode, medium, self.table_size, d,
+            self._classifier = (key, Classifier(self.mode, medium, n, d,
                                                 self.max_table_bytes))
         self.use_grid = False
         if self.skipping is not False:
@@ -567,7 +572,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     def to_string(self):
         return (f"PreintIntegrator[classification='{self.mode}', step_size={self.step_size:g}, "
-                f"table_size={self.table_size}, ert_threshold={self.ert_threshold:g}, "
+                f"table_size={self.table_size or 'auto'}, ert_threshold={self.ert_threshold:g}, "
                 f"empty_space_skipping={'auto' if self.skipping is None else self.skipping}, macro_cell={self.macro_cell or 'auto'}, "
                 f"segments='{self.segments}', jitter={self.jitter}]")
 

@@ -52,6 +52,24 @@ def under_resolution(tf, n):
     return err, int(min(MAX_TABLE_SIZE, 2 ** np.ceil(np.log2(4.0 / max(spacing, 1e-9) + 1))))
 
 
+#: The automatic table size starts here and doubles while the N-entry TF loses more than
+#: AUTO_TOLERANCE of the TF's extinction integral (a narrow peak between entries).
+AUTO_MIN_SIZE = 256
+AUTO_TOLERANCE = 0.01
+
+
+def auto_size(tf, kind, max_bytes=DEFAULT_MAX_TABLE_BYTES):
+    """The default table_size for ``tf``: the smallest power of two from 256 whose N-entry
+    TF keeps the extinction integral to 1 %, within the memory budget of one table."""
+    cap = MAX_TABLE_SIZE
+    while cap > 2 and table_bytes(kind, cap) > max_bytes:
+        cap //= 2
+    n = min(AUTO_MIN_SIZE, cap)
+    while n < cap and under_resolution(tf, n)[0] > AUTO_TOLERANCE:
+        n *= 2
+    return n
+
+
 # -- 1-D tables ----------------------------------------------------------------
 def _prefix_trapezoid(f, ds):
     """F_j = int_0^{s_j} f for f linear between entries (exact), along axis 0."""

@@ -248,7 +248,10 @@ def normalise(data, bits=None, value_range=None, source="volume", name="filename
     a, b = affine_normaliser(data.dtype, bits, value_range, source=source)
     # float32 arithmetic where it is exact enough (values of 16 bits or fewer, float32 data):
     # a correctly rounded division of exactly represented values
-    work = np.float32 if data.dtype.itemsize <= 2 or data.dtype == np.float32 else np.float64
+    # float32 arithmetic where it is exact enough (values of 16 bits or fewer, float32 data)
+    # and a, b are far inside float32's range (a range such as "0 3.4e38" overflows it)
+    small = data.dtype.itemsize <= 2 or data.dtype == np.float32
+    work = np.float32 if small and abs(a) < 1e30 and 1e-30 < b < 1e30 else np.float64
     s = np.empty(data.shape, np.float32)
     outside = bad = 0
     lo, hi = np.inf, -np.inf
@@ -262,10 +265,11 @@ def normalise(data, bits=None, value_range=None, source="volume", name="filename
         v_lo, v_hi = float(v.min()), float(v.max())
         lo, hi = min(lo, v_lo), max(hi, v_hi)
         sv = v.astype(work)
-        if a:
-            np.subtract(sv, work(a), out=sv)
-        if b != 1.0:
-            np.divide(sv, work(b), out=sv)
+        with np.errstate(over="ignore"):   # float32 data beyond +-1e38 in float32: inf, clipped
+            if a:
+                np.subtract(sv, work(a), out=sv)
+            if b != 1.0:
+                np.divide(sv, work(b), out=sv)
         if (v_lo - a) / b < -1e-6 or (v_hi - a) / b > 1 + 1e-6:    # rare: clip, and count
             outside += int(np.count_nonzero((sv < -1e-6) | (sv > 1 + 1e-6)))
         s[z:z + slab] = np.clip(sv, 0.0, 1.0)
