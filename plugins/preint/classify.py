@@ -60,11 +60,13 @@ def _texture1d(table):
 
 
 class Classifier:
-    def __init__(self, mode, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES):
+    def __init__(self, mode, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False):
         if mode not in MODES:
             raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
         self.mode, self.n, self.d = mode, int(n), float(d)
         self.medium = medium
+        self.lit = lit
+        self.shader = None            # a shading.Shader while a lit wavefront is marched
         tf = medium.tf
         tf_tab = tables.get_table("tf", tf, n)
         self.tf_table = tf_tab
@@ -84,7 +86,13 @@ class Classifier:
             self.vol_tex = mi.Texture3f(mi.TensorXf(vox, shape=(nz, ny, nx, 4)), filter_mode=dr.FilterMode.Linear,
                                         wrap_mode=dr.WrapMode.Clamp)
         elif mode == "preint":
-            t = tables.get_table("full2d", tf, n, d, max_table_bytes)
+            if lit:   # [C, alpha] and the back-weighted [C_b, A_b] of one build (lighting)
+                t8 = tables.get_table("full2d_back", tf, n, d, 2 * max_table_bytes)
+                t = np.ascontiguousarray(t8[..., :4])
+                self.back_tex = mi.Texture2f(mi.TensorXf(np.ascontiguousarray(t8[..., 4:])),
+                                             filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+            else:
+                t = tables.get_table("full2d", tf, n, d, max_table_bytes)
             if 2 * t.nbytes <= max_table_bytes:
                 # Entry (i_f, i_b) stored with its neighbour (i_f, i_b + 1): a bilinear
                 # lookup is two 8-float gathers instead of four 4-float ones (frames
@@ -98,9 +106,22 @@ class Classifier:
         if mode in ("preint_nosa", "preint_1d"):
             self.int_tex = _texture1d(tables.get_table("mean1d", tf, n, d) if mode == "preint_1d"
                                       else tables.get_table("nosa", tf, n))
+        # lighting: the back-weighted moments of the integral functions (shading.py)
+        if lit and mode in ("preint_nosa", "preint_1d"):
+            self.moment_tex = _texture1d(tables.get_table("mean1d_moment", tf, n, d) if mode == "preint_1d"
+                                         else tables.get_table("nosa_moment", tf, n))
 
     # -- per sample ----------------------------------------------------------
-    def fetch(self, p):
+    def fetch(self, p, t=None):
+        """What a sample stores at unit-cube point p (ray parameter t): s, or (kappa, kappa c)
+        for ``pre``; lit, also the lighting factors (L_c, L_w) there."""
+        if self.shader is not None:
+            s, g = self.shader.fetch(p)
+            L_c, L_w = self.shader.light(t, g)
+            return (self._stored(p) if self.mode == "pre" else s), L_c, L_w
+        return self._stored(p)
+
+    def _stored(self, p):
         if self.mode == "pre":
             v = self.vol_tex.eval(p)
             return mi.Vector4f(v[0], v[1], v[2], v[3])
@@ -124,7 +145,76 @@ class Classifier:
     # -- per segment ---------------------------------------------------------
     def segment(self, s_f, s_b, dt=None):
         """(C, alpha) of a segment of length dt, or of a whole one (length d) by default:
-        then the tables are read as they are, without rescaling."""
+        then the tables are read as they are, without rescaling.  Lit samples (tuples from
+        ``fetch``) shade it: C = L_c,f C_f + L_c,b C_b + L_w,f A_f + L_w,b A_b, the segment's
+        emission split into its front- and back-weighted parts (weights 1 - u and u along
+        it) of the TF's colour (C) and of white (A): interpolated pre-integrated lighting."""
+        if isinstance(s_f, tuple):
+            (v_f, Lc_f, Lw_f), (v_b, Lc_b, Lw_b) = s_f, s_b
+            C_f, C_b, A_f, A_b, alpha = self.parts(v_f, v_b, dt)
+            return Lc_f * C_f + Lc_b * C_b + Lw_f * A_f + Lw_b * A_b, alpha
+        return self._segment(s_f, s_b, dt)
+
+    def parts(self, s_f, s_b, dt=None):
+        """(C_f, C_b, A_f, A_b, alpha): the segment's emission weighted towards its front and
+        its back, of the TF's colour and of white (C_f + C_b = C, A_f + A_b = the white
+        emission).  post and pre shade at the front sample (per-sample shading)."""
+        mode = self.mode
+        length = self.d if dt is None else dt
+        zero = mi.Color3f(0.0)
+        if mode == "post":
+            kappa, c = self._tf(s_f)
+            alpha = 1.0 - dr.exp(-kappa * length)
+            return c * alpha, zero, mi.Color3f(alpha), zero, alpha
+        if mode == "pre":
+            C, alpha = self._segment(s_f, s_b, dt)
+            return C, zero, mi.Color3f(alpha), zero, alpha
+        if mode == "preint":
+            v = self._table2d(s_f, s_b)
+            C, alpha = mi.Color3f(v[0], v[1], v[2]), v[3]
+            w = self.back_tex.eval(mi.Point2f(tables.coord(s_b, self.n), tables.coord(s_f, self.n)))
+            C_b, A_b = mi.Color3f(w[0], w[1], w[2]), mi.Color3f(w[3])
+            if self.n <= EXACT_DIAGONAL_MAX_N:     # as in segment(); split evenly (thin limit)
+                near = dr.abs(s_b - s_f) < 1.0 / (self.n - 1)
+                C_n, alpha_n = self._near_diagonal(s_f, s_b)
+                C, alpha = dr.select(near, C_n, C), dr.select(near, alpha_n, alpha)
+                C_b, A_b = dr.select(near, 0.5 * C, C_b), dr.select(near, mi.Color3f(0.5 * alpha), A_b)
+            A = mi.Color3f(alpha)
+        else:
+            ds = s_b - s_f
+            near = dr.abs(ds) < 1.0 / (self.n - 1)
+            inv_ds = dr.rcp(dr.select(near, 1.0, ds))
+            u_f, u_b = self._u(s_f), self._u(s_b)
+            F_f, F_b = self.int_tex.eval(u_f), self.int_tex.eval(u_b)
+            M_f, M_b = self.moment_tex.eval(u_f), self.moment_tex.eval(u_b)
+            mean = [(b - f) * inv_ds for f, b in zip(F_f, F_b)]
+            # the mean of u f over the segment, u = (s - s_f) / (s_b - s_f): half the mean
+            # where the two are less than a bin apart (the limit), clipped to [0, mean]
+            back = [dr.clip(((mb - mf) - s_f * (b - f)) * inv_ds * inv_ds, dr.minimum(q, 0.0), dr.maximum(q, 0.0))
+                    for f, b, mf, mb, q in zip(F_f, F_b, M_f, M_b, mean)]
+            kappa_m, c_m = self._tf(0.5 * (s_f + s_b))
+            if mode == "preint_nosa":
+                lim = [kappa_m] + [kappa_m * c_m[k] for k in range(3)]
+                q = [dr.select(near, lim[k], mean[k]) * length for k in range(4)]
+                qb = [dr.select(near, 0.5 * lim[k], back[k]) * length for k in range(4)]
+                alpha = 1.0 - dr.exp(-q[0])
+                C, C_b = mi.Color3f(q[1], q[2], q[3]), mi.Color3f(qb[1], qb[2], qb[3])
+                A, A_b = mi.Color3f(q[0]), mi.Color3f(qb[0])
+                return C - C_b, C_b, A - A_b, A_b, alpha
+            alpha_m = 1.0 - dr.exp(-kappa_m * self.d)
+            lim = [alpha_m] + [c_m[k] * alpha_m for k in range(3)]
+            q = [dr.select(near, lim[k], mean[k]) for k in range(4)]
+            qb = [dr.select(near, 0.5 * lim[k], back[k]) for k in range(4)]
+            alpha, C, C_b, A_b = q[0], mi.Color3f(q[1], q[2], q[3]), mi.Color3f(qb[1], qb[2], qb[3]), mi.Color3f(qb[0])
+            A = mi.Color3f(alpha)
+        if dt is not None:                        # the tables' rescaling, applied to every part
+            _, alpha_r = self._rescale(C, alpha, dt)
+            a = dr.clip(alpha, 0.0, 1.0)
+            f = dr.select(a > 1e-6, alpha_r / dr.maximum(a, 1e-6), dt / self.d)
+            C, C_b, A, A_b, alpha = C * f, C_b * f, A * f, A_b * f, alpha_r
+        return C - C_b, C_b, A - A_b, A_b, alpha
+
+    def _segment(self, s_f, s_b, dt=None):
         mode = self.mode
         length = self.d if dt is None else dt
         if mode == "post":

@@ -9,6 +9,7 @@ from .errors import PreintError
 from .medium import unit_box_interval
 from .traversal import MacroGrid, blocks_for
 from .props import get_bool, get_float, get_int, get_string
+from . import shading
 from .volume import MAX_DIMENSION
 
 
@@ -154,6 +155,16 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
        - |bool|
        - Offset each ray's samples by a random fraction of a step: slicing artefacts become
          noise. (Default: false)
+     * - shading
+       - |string|
+       - ``none`` or ``phong``: Blinn-Phong local illumination by the scene's delta emitters
+         (``directional``, ``point``, ``spot``) with the normalised gradient of the trilinear
+         scalar, VTK's ``vtkVolumeProperty`` model (see ``shading.py``); pre-integrated modes
+         interpolate the lighting along a segment (front- and back-weighted tables), ``post``
+         and ``pre`` shade each sample. No shadows. (Default: none)
+     * - ambient, diffuse, specular, specular_power
+       - |float|
+       - The Phong coefficients. (Default: VTK's, 0.1, 0.7, 0.2, 10)
      * - emission
        - |bool|
        - false renders only the transmittance T L_bg (what ``volpath`` renders for a
@@ -222,6 +233,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if self.segments == "cells" and self.jitter:
             raise PreintError("jitter: only with segments = 'even' (cell-aligned segments end at the "
                               "dual grid's faces, not at offsets a jitter could move)")
+        self.shading = shading.check(get_string(props, "shading", "none"))
+        self.phong = shading.read_properties(props) if self.shading == "phong" else None
         self.count_fetches = False    # diagnostics (bench): volume fetches per ray in last_fetches
         self.last_fetches = None
         self.progress = None          # callable(fraction done), set by the CLI for long renders
@@ -237,6 +250,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if not (mi.is_rgb or mi.is_monochromatic) or mi.is_polarized:
             raise PreintError(f"preint: variant '{mi.variant()}' is not supported (use an RGB or mono variant)")
         self._classifier = None                          # (key, Classifier)
+        self.lit = False                                 # this render shades with the gradient
         self._grid_key = self._flags_key = None          # what the macro grid was built for
 
     # -- scene set-up (Python level, once per render) ---------------------------
@@ -247,11 +261,11 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         d = self.step_size * medium.voxel_size
         n = self.table_size or tables.auto_size(medium.tf, "full2d" if self.mode == "preint" else "tf",
                                                 self.max_table_bytes)
-        key = (medium.tf.key, self.mode, n, d,
+        key = (medium.tf.key, self.mode, n, d, self.lit,
                medium.data_key if self.mode == "pre" else None)
         if self._classifier is None or self._classifier[0] != key:
             self._classifier = (key, Classifier(self.mode, medium, n, d,
-                                                self.max_table_bytes))
+                                                self.max_table_bytes, lit=self.lit))
         self.use_grid = False
         if self.skipping is not False:
             grid_key = (medium.data_key, self.macro_cell, medium.voxel_edges)
@@ -396,7 +410,16 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         ``octants``: the ray octants that can occur (empty-space skipping derives those);
         ``u``: the jitter offsets, drawn from the sampler when not given."""
         vol = find_tfmedium(scene, "preint")
+        # lighting needs the gradient only with diffuse or specular light from a delta
+        # emitter; otherwise shading is the ambient factor alone (the same image, scaled)
+        ambient = 1.0
+        self.lit = False
+        if self.phong is not None:
+            ka, kd, ks, _ = self.phong
+            self.lit = (kd > 0 or ks > 0) and bool(shading.delta_emitters(scene))
+            ambient = 1.0 if self.lit else ka
         cls = self.classifier(vol, octants)
+        cls.shader = shading.Shader(scene, vol, self.phong, ray) if self.lit else None
         ray_l = vol.local_ray(ray)
         # a non-finite ray (from a sensor other than the checked camera) is a miss: its
         # NaN would otherwise index the grid and the tables (a wild read)
@@ -416,9 +439,10 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             C, T = self.march_cells(cls, vol, ray_l.o, ray_l.d, t0, t1, inside)
         else:
             C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside, u)
+        cls.shader = None
         L = T * background(scene, ray, active)
         if self.emission:
-            L += to_spectrum(C)
+            L += to_spectrum(C * ambient if ambient != 1.0 else C)
         return L, T
 
     @dr.syntax
@@ -441,12 +465,12 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         T = mi.Float(1.0)             # accumulated transmittance
         i = mi.UInt32(0)              # index of the segment whose front is t
         t = mi.Float(t0)              # front of the current segment
-        s_f = cls.fetch(o + t * w)    # front sample
+        s_f = cls.fetch(o + t * w, t)    # front sample
         fetches = mi.UInt32(1)
         active = mi.Bool(active)
         if dr.hint(self.jitter, mode="scalar"):   # first, partial segment [t0, t0 + u d]
             t_b = dr.minimum(t0 + u * d, t1)
-            s_b = cls.fetch(o + t_b * w)
+            s_b = cls.fetch(o + t_b * w, t_b)
             C_0, alpha_0 = cls.segment(s_f, s_b, t_b - t0)
             C = dr.select(active, C_0, C)
             T = dr.select(active, 1.0 - alpha_0, T)
@@ -476,7 +500,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                 i_skip = mi.UInt32(dr.maximum(i_skip_f, 0.0))
                 t_next = dr.select(skip, lam(i_skip), t_next)
                 i_next = dr.select(skip, i_skip, i_next)
-            s_b = cls.fetch(o + t_next * w)
+            s_b = cls.fetch(o + t_next * w, t_next)
             if dr.hint(self.count_fetches, mode="scalar"):
                 fetches += 1
             if pending:
@@ -492,7 +516,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             T *= 1.0 - alpha_i
         last = active & (t < t1) & (T >= ert)             # last, partial segment [t, t1]
         if last:
-            s_b = cls.fetch(o + t1 * w)
+            s_b = cls.fetch(o + t1 * w, t1)
             fetches += 1
             C_i, alpha_i = cls.segment(s_f, s_b, t1 - t)
             C += T * C_i
@@ -526,7 +550,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         C = mi.Color3f(0.0)
         T = mi.Float(1.0)
         t = mi.Float(t0)
-        s_f = cls.fetch(o + t * w)
+        s_f = cls.fetch(o + t * w, t)
         fetches = mi.UInt32(1)
         if dr.hint(grid is not None, mode="scalar"):
             ray_g = grid.ray(o, w)
@@ -549,7 +573,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                 empty, t_far = grid.cell(ray_g, 0.5 * (t + t_exit))
                 skip = empty & (t_far > t)
                 t_next = dr.select(skip, dr.minimum(dr.maximum(t_far, t_next), t1), t_next)
-            s_b = cls.fetch(o + t_next * w)
+            s_b = cls.fetch(o + t_next * w, t_next)
             if dr.hint(self.count_fetches, mode="scalar"):
                 fetches += 1
             if pending:
@@ -574,7 +598,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         return (f"PreintIntegrator[classification='{self.mode}', step_size={self.step_size:g}, "
                 f"table_size={self.table_size or 'auto'}, ert_threshold={self.ert_threshold:g}, "
                 f"empty_space_skipping={'auto' if self.skipping is None else self.skipping}, macro_cell={self.macro_cell or 'auto'}, "
-                f"segments='{self.segments}', jitter={self.jitter}]")
+                f"segments='{self.segments}', jitter={self.jitter}, shading='{self.shading}']")
 
 
 mi.register_integrator("preint", lambda props: PreintIntegrator(props))

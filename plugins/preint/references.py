@@ -29,6 +29,44 @@ def trilinear(vol, q):
     return v
 
 
+def voxel_gradient(vol):
+    """Central differences at the voxels, one-sided at the faces: (gx, gy, gz) per voxel, in
+    texel units (np.gradient's rule); the shading normal interpolates them trilinearly."""
+    axes = [k for k in (2, 1, 0)]                       # x, y, z of a (z, y, x) array
+    return [np.gradient(vol, axis=k) if vol.shape[k] > 1 else np.zeros_like(vol) for k in axes]
+
+
+def phong(grad, q, p_world, view, to_local, coefficients, lights):
+    """(L_c, L_w) of the Blinn-Phong model at unit-cube points q (world points p_world,
+    view directions ``view`` towards the eye), for ``lights``: dicts {"type": "directional",
+    "direction", "irradiance"} or {"type": "point", "position", "intensity"} (RGB)."""
+    ka, kd, ks, power = coefficients
+    nz, ny, nx = grad[0].shape
+    A = np.asarray(to_local, dtype=np.float64)[:3, :3]
+    g = np.stack([trilinear(gv, q) for gv in grad], axis=-1) @ (A.T @ np.diag([nx, ny, nz])).T
+    norm = np.linalg.norm(g, axis=-1, keepdims=True)
+    lit = norm > 1e-12
+    n = np.where(lit, g / np.where(lit, norm, 1.0), 0.0)
+    n = np.where((n * view).sum(-1, keepdims=True) < 0, -n, n)
+    D = np.zeros(q.shape[:-1] + (3,))
+    S = np.zeros_like(D)
+    for light in lights:
+        if light["type"] == "directional":
+            l = -np.asarray(light["direction"], np.float64)
+            l = np.broadcast_to(l / np.linalg.norm(l), q.shape)
+            E = np.broadcast_to(np.asarray(light["irradiance"], np.float64), D.shape)
+        else:
+            to = np.asarray(light["position"], np.float64) - p_world
+            r2 = (to ** 2).sum(-1, keepdims=True)
+            l = to / np.sqrt(r2)
+            E = np.asarray(light["intensity"], np.float64) / r2
+        D += E * np.maximum((n * l).sum(-1, keepdims=True), 0.0)
+        h = l + view
+        h /= np.linalg.norm(h, axis=-1, keepdims=True)
+        S += E * np.maximum((n * h).sum(-1, keepdims=True), 0.0) ** power
+    return ka + kd * D * lit, ks * S * lit
+
+
 def box_interval(o, d):
     """Entry and exit distance of rays o + t d through [0, 1]^3 (t0 >= 0; empty: t1 <= t0)."""
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -39,18 +77,23 @@ def box_interval(o, d):
     return np.maximum(tmin.max(axis=-1), 0.0), tmax.min(axis=-1)
 
 
-def fine_step(vol, tf, to_local, origins, directions, background, h, field="scalar", tf_table=None):
+def fine_step(vol, tf, to_local, origins, directions, background, h, field="scalar", tf_table=None,
+              shading=None):
     """Radiance along world rays through a volume, by the midpoint rule with step h.
 
     ``to_local``: 4x4 matrix world -> unit cube.  ``background``: radiance behind
     (broadcast to (M, 3)).  ``field='preclassified'`` interpolates kappa and kappa c
     of the classified voxels instead of s (the model that pre-classification
     converges to); ``tf_table`` (N, 4) then classifies through that table.
+    ``shading``: (coefficients, lights) of ``phong``: each step's emission c (1 - e^-tau)
+    becomes (c L_c + L_w)(1 - e^-tau), the light at its midpoint.
     """
     A = np.asarray(to_local, dtype=np.float64)
     o = origins @ A[:3, :3].T + A[:3, 3]
     w = directions @ A[:3, :3].T
     t0, t1 = box_interval(o, w)
+    miss = ~(t1 > t0)                    # (their t may be infinite: keep them out of the lookups)
+    t0, t1 = np.where(miss, 0.0, t0), np.where(miss, 0.0, t1)
     M = len(o)
     C = np.zeros((M, 3))
     T = np.ones(M)
@@ -62,6 +105,7 @@ def fine_step(vol, tf, to_local, origins, directions, background, h, field="scal
         else:
             kappa_v, col = tf(vol)
             kc_v = [kappa_v * col[..., c] for c in range(3)]
+    grad = voxel_gradient(vol) if shading is not None else None
     length = np.maximum(t1 - t0, 0.0)
     steps = int(np.ceil(length.max() / h)) if M and length.max() > 0 else 0
     chunk = max(1, min(steps, (1 << 21) // max(M, 1)))   # steps per vectorised block
@@ -77,6 +121,10 @@ def fine_step(vol, tf, to_local, origins, directions, background, h, field="scal
             c = np.where(kappa[..., None] > 0, kc / np.maximum(kappa, 1e-30)[..., None], 0.0)
         else:
             kappa, c = tf(trilinear(vol, q))
+        if shading is not None:
+            p_world = origins[:, None, :] + (0.5 * (a + b))[..., None] * directions[:, None, :]
+            L_c, L_w = phong(grad, q, p_world, -directions[:, None, :], A, *shading)
+            c = c * L_c + L_w
         tau = kappa * dt
         alpha = -np.expm1(-tau)
         T_before = T[:, None] * np.exp(-(np.cumsum(tau, axis=1) - tau))  # T at each step's front
@@ -117,13 +165,14 @@ def constant_background(scene):
 FineStep = namedtuple("FineStep", "image T h_voxels change")
 
 
-def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-4, h_min=1 / 256):
+def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-4, h_min=1 / 256, shading=None):
     """The fine-step quadrature through the scene's camera, as an (H, W, 3) image.
 
     With ``h_voxels`` None the step starts at voxel/16 and halves until the image
     changes by less than ``tol`` (relative RMS) and is at most voxel/64, or reaches
     ``h_min``.  Returns a ``FineStep``: image, transmittance, the step used (voxels) and
     the relative change of the last halving (an estimate of the remaining error).
+    ``shading``: (coefficients, lights) as for ``fine_step``.
     """
     from .integrator import find_tfmedium
     m = find_tfmedium(scene, "fine-step reference")
@@ -133,7 +182,7 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-
     vol = m.scalar.astype(np.float64)
 
     def run(h):
-        img, T = fine_step(vol, m.tf, to_local, o, d, bg, h * m.voxel_size, field, tf_table)
+        img, T = fine_step(vol, m.tf, to_local, o, d, bg, h * m.voxel_size, field, tf_table, shading)
         return img.reshape(H, W, 3), T.reshape(H, W)
 
     if h_voxels is not None:

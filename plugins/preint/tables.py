@@ -24,7 +24,7 @@ import numpy as np
 
 from .errors import PreintError
 
-KINDS = ("tf", "nosa", "mean1d", "nosa2d", "full2d")
+KINDS = ("tf", "nosa", "mean1d", "nosa2d", "full2d", "full2d_back", "nosa_moment", "mean1d_moment")
 #: Largest full 2-D table (final float32 bytes) built unless the caller raises it.
 DEFAULT_MAX_TABLE_BYTES = 256 * 2**20
 #: Largest table_size: resolves every 16-bit value (the 1-D tables are then 1 MiB).
@@ -37,7 +37,7 @@ def coord(s, n):
 
 
 def table_bytes(kind, n):
-    return 16 * n * n if kind in ("full2d", "nosa2d") else 16 * n
+    return {"full2d": 16, "nosa2d": 16, "full2d_back": 32}.get(kind, 0) * n * n or 16 * n
 
 
 def under_resolution(tf, n):
@@ -130,7 +130,7 @@ def nosa2d_table(tf, n, d):
 
 
 # -- full 2-D table ------------------------------------------------------------
-def full2d_table(tf, n, d):
+def full2d_table(tf, n, d, back=False):
     """Pre-integrated (C, alpha) for every (s_f, s_b) pair, self-attenuation included.
 
     A segment from entry a to entry b = a +- m crosses m bins, each of optical
@@ -145,6 +145,14 @@ def full2d_table(tf, n, d):
     the same prefix sums in the same loop.  Bins are exact in alpha and use the
     extinction-weighted mean colour inside a bin.  The loop writes the (N, N, 4) table
     interleaved, so that it leaves Dr.Jit as one array.
+
+    ``back``: (N, N, 8), four more channels [C_b, A_b] for lighting: the same emission
+    weighted by the position along the segment (0 at the front, 1 at the back), of the TF's
+    colour and of white.  A bin at position k of m emits, weighted so,
+    k/m C_j + cbar_j psi(tau_j) / m with psi(x) = (1 - (1 + x) e^-x) / x (exact for a
+    homogeneous bin); sliding the window moves every bin one position back, which adds
+    W / m:  B(a) = B0_a + t_a (B(a+1) - Bend keep + (W(a+1) - C_end keep) / m).
+    C_f = C - C_b and A_f = alpha - A_b are the front-weighted parts.
     """
     import drjit as dr
     import mitsuba as mi
@@ -154,6 +162,7 @@ def full2d_table(tf, n, d):
     Kbar = _bin_mean_kc(kappa, color)
     nb = n - 1                                     # bins
     L = 2 * n                                      # bins incl. zero padding past the end
+    ch = 8 if back else 4
 
     def padded(kb, Kb):
         kp = np.zeros(L); kp[:nb] = kb
@@ -171,49 +180,92 @@ def full2d_table(tf, n, d):
     direction = lane // nb                          # 0: s_b > s_f, 1: s_b < s_f
     m = lane - direction * nb + 1                   # window length in bins
     h = F64(d) / F64(m)
+    inv_m = 1.0 / F64(m)
     off_b, off_S = direction * L, direction * (L + 1)
-    out = dr.zeros(mi.Float, n * n * 4)            # float32 results, float64 sums
+    out = dr.zeros(mi.Float, n * n * ch)           # float32 results, float64 sums
 
-    def bin_colour(j):
-        tau = h * dr.gather(F64, kb_all, off_b + j)
-        # phi = (1 - e^-tau) / tau, by its series where the quotient would cancel
+    def bin_terms(j):
+        """(tau, colour C_j, white a_j, back-weighted colour and white at position 0)."""
+        kb = dr.gather(F64, kb_all, off_b + j)
+        tau = h * kb
+        # phi = (1 - e^-tau) / tau and chi = psi / tau, by their series where they would cancel
         phi = dr.select(tau > 1e-4, (1.0 - dr.exp(-tau)) / dr.maximum(tau, 1e-4),
                         1.0 - tau * (0.5 - tau / 6.0))
-        return tau, [dr.gather(F64, K_all[c], off_b + j) * h * phi for c in range(3)]
+        K = [dr.gather(F64, K_all[c], off_b + j) for c in range(3)]
+        C = [Kc * h * phi for Kc in K]
+        if not back:
+            return tau, C, None, None, None
+        chi = dr.select(tau > 1e-2, (1.0 - (1.0 + tau) * dr.exp(-tau)) / dr.maximum(tau * tau, 1e-4),
+                        0.5 - tau * (1.0 / 3.0 - tau * (0.125 - tau / 30.0)))
+        return tau, C, kb * h * phi, [Kc * h * chi * inv_m for Kc in K], kb * h * chi * inv_m
 
-    def cond(a, W0, W1, W2):
+    def cond(a, *state):
         return a >= 0
 
-    def body(a, W0, W1, W2):
-        tau_a, C_a = bin_colour(a)
-        _, C_end = bin_colour(a + m)
+    def body(a, *state):
+        tau_a, C_a, w_a, Cb_a, wb_a = bin_terms(a)
+        _, C_end, w_end, Cb0_end, wb0_end = bin_terms(a + m)
         S_end = dr.gather(F64, S_all, off_S + a + m)
         S_next = dr.gather(F64, S_all, off_S + a + 1)
         tau = h * (S_end - dr.gather(F64, S_all, off_S + a))    # the window's optical depth
         alpha = dr.select(tau > 1e-4, 1.0 - dr.exp(-tau), tau * (1.0 - tau * (0.5 - tau / 6.0)))
         keep = dr.exp(-h * (S_end - S_next))        # transmittance of the bins a+1 .. a+m-1
         t_a = dr.exp(-tau_a)
-        W = [C_a[c] + t_a * (Wc - C_end[c] * keep) for c, Wc in enumerate((W0, W1, W2))]
+        W = [C_a[c] + t_a * (state[c] - C_end[c] * keep) for c in range(3)]
+        new = list(W)
+        values = W + [alpha]
+        if back:
+            Wa = w_a + t_a * (state[3] - w_end * keep)
+            # the bin leaving the window sat at position m - 1
+            B = [Cb_a[c] + t_a * (state[4 + c] - ((1.0 - inv_m) * C_end[c] + Cb0_end[c]) * keep
+                                  + (state[c] - C_end[c] * keep) * inv_m) for c in range(3)]
+            Ba = wb_a + t_a * (state[7] - ((1.0 - inv_m) * w_end + wb0_end) * keep
+                               + (state[3] - w_end * keep) * inv_m)
+            new = W + [Wa] + B + [Ba]
+            values = W + [alpha] + B + [Ba]
         valid = a + m <= nb
         front = dr.select(direction == 0, a, nb - a)
-        back = dr.select(direction == 0, a + m, nb - a - m)
-        entry = (front * n + back) * 4
-        for c, v in enumerate((W[0], W[1], W[2], alpha)):
+        back_i = dr.select(direction == 0, a + m, nb - a - m)
+        entry = (front * n + back_i) * ch
+        for c, v in enumerate(values):
             dr.scatter(out, mi.Float(v), entry + c, valid)
-        return a - 1, W[0], W[1], W[2]
+        return (a - 1, *new)
 
-    zero = dr.zeros(F64, 2 * nb)
-    dr.while_loop((dr.full(I32, n - 1, 2 * nb), zero, zero, zero), cond, body,
-                  label="preint_table")
+    zeros = [dr.zeros(F64, 2 * nb) for _ in range(8 if back else 3)]
+    dr.while_loop((dr.full(I32, n - 1, 2 * nb), *zeros), cond, body, label="preint_table")
 
-    # the diagonal takes its limit: alpha of kappa(s_j) over d, colour c(s_j) alpha
+    # the diagonal takes its limit: alpha of kappa(s_j) over d, colour c(s_j) alpha; the
+    # back-weighted parts of a homogeneous segment: c psi(kappa d), psi(kappa d)
     i = dr.arange(mi.UInt32, n)
-    alpha = -np.expm1(-d * kappa)
-    for c, v in enumerate((color[:, 0] * alpha, color[:, 1] * alpha, color[:, 2] * alpha, alpha)):
-        dr.scatter(out, mi.Float(v.astype(np.float32)), (i * (n + 1)) * 4 + c)
-    table = np.asarray(out).reshape(n, n, 4)       # shares Dr.Jit's buffer: read-only
+    tau = kappa * d
+    alpha = -np.expm1(-tau)
+    diag = [color[:, 0] * alpha, color[:, 1] * alpha, color[:, 2] * alpha, alpha]
+    if back:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            psi = np.where(tau > 1e-2, (1.0 - (1.0 + tau) * np.exp(-tau)) / np.where(tau > 0, tau, 1.0),
+                           tau * (0.5 - tau * (1.0 / 3.0 - tau * (0.125 - tau / 30.0))))
+        diag += [color[:, 0] * psi, color[:, 1] * psi, color[:, 2] * psi, psi]
+    for c, v in enumerate(diag):
+        dr.scatter(out, mi.Float(v.astype(np.float32)), (i * (n + 1)) * ch + c)
+    table = np.asarray(out).reshape(n, n, ch)      # shares Dr.Jit's buffer: read-only
     table.flags.writeable = False
     return table
+
+
+def moment_table(kind, tf, n, d=None):
+    """First moments of the 1-D integral functions, for lighting: (N, 4) with
+    M(s) = int_0^s s' f(s') ds' of the same integrands as ``nosa`` ([kappa, kappa c]) or
+    ``mean1d`` ([1 - e^-kappa d, c (1 - e^-kappa d)]), by the same rule on the same entries
+    (trapezoids of s f), so that (M_b - M_f - s_f (F_b - F_f)) / (s_b - s_f)^2, the
+    back-weighted mean, stays within the mean itself."""
+    kappa, color = tf.sample(n)
+    s = np.linspace(0.0, 1.0, n)
+    if kind == "nosa":
+        f = np.concatenate([kappa[:, None], kappa[:, None] * color], axis=1)
+    else:
+        opacity = -np.expm1(-kappa * d)
+        f = np.concatenate([opacity[:, None], color * opacity[:, None]], axis=1)
+    return _prefix_trapezoid(s[:, None] * f, 1.0 / (n - 1))
 
 
 # -- cache ---------------------------------------------------------------------
@@ -243,6 +295,12 @@ def get_table(kind, tf, n, d=None, max_bytes=DEFAULT_MAX_TABLE_BYTES):
         t = mean1d_table(tf, n, d)
     elif kind == "nosa2d":
         t = nosa2d_table(tf, n, d)
+    elif kind == "full2d_back":
+        t = full2d_table(tf, n, d, back=True)
+    elif kind == "nosa_moment":
+        t = moment_table("nosa", tf, n)
+    elif kind == "mean1d_moment":
+        t = moment_table("mean1d", tf, n, d)
     else:
         t = full2d_table(tf, n, d)
     t = np.ascontiguousarray(t, dtype=np.float32)
