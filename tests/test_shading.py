@@ -67,6 +67,15 @@ def test_ramp_under_a_directional_light_is_the_closed_form(ramp, mode, step):
     np.testing.assert_allclose(lit, expected, atol=2e-4)
 
 
+@pytest.mark.parametrize("mode", ["post", "preint"])
+def test_closed_form_in_mono_too(ramp, mode, variant):
+    """Mono variants: the same model on luminance (the lights' and the TF's)."""
+    lit = render(ramp_scene(ramp, mode, 1.0, shading="phong", specular=0.0))
+    plain, opacity = render(ramp_scene(ramp, mode, 1.0)), render(ramp_scene(ramp, mode, 1.0, tf="white.json", emission=False))
+    factor = 0.1 + 0.7 * E * max(-LIGHT @ np.array([0, 0, 1.0]), 0)
+    np.testing.assert_allclose(lit, factor * (plain - opacity) + opacity, atol=2e-4)
+
+
 @pytest.mark.parametrize("mode", MODES)
 def test_ambient_only_equals_unshaded(ramp, mode):
     a = render(ramp_scene(ramp, mode, 1.0, shading="phong", ambient=1.0, diffuse=0.0, specular=0.0))
