@@ -40,11 +40,13 @@ def test_scene_every_mode(generated, path, mode):
     # 1024 table entries: the comb's narrow peaks survive the TF's resampling
     sc = load(path, generated, classification=mode, step=step, table_size="1024")
     img = render(sc)
+    from preint import references
+    shading = references.scene_lighting(sc)        # a lit scene: the shaded reference
     if mode == "pre":
         tf_tab = tables.get_table("tf", medium_of(sc).tf, 1024)
-        ref, _ = reference_image(sc, 1 / 32, field="preclassified", tf_table=tf_tab)
+        ref = references.fine_step_image(sc, 1 / 32, field="preclassified", tf_table=tf_tab, shading=shading).image
     else:
-        ref, _ = reference_image(sc, 1 / 32)
+        ref = references.fine_step_image(sc, 1 / 32, shading=shading).image
     err = rel_rmse(img, ref)
     assert err < 0.01, (os.path.basename(path), mode, err)
 

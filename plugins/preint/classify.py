@@ -60,13 +60,18 @@ def _texture1d(table):
 
 
 class Classifier:
-    def __init__(self, mode, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False):
+    def __init__(self, mode, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False,
+                 iso=None):
         if mode not in MODES:
             raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
         self.mode, self.n, self.d = mode, int(n), float(d)
         self.medium = medium
-        self.lit = lit
+        self.lit = lit                # the back-weighted tables exist (lighting, isosurfaces)
+        self.iso = iso                # (values, opacity, bisection steps) of the isosurfaces, or None
         self.shader = None            # a shading.Shader while a lit wavefront is marched
+        self.ray_local = None         # (o, w) of that wavefront in unit-cube coordinates
+        self.ambient = 1.0            # the volume's lighting factor when it is not lit
+        self.volume_lit = False       # the volume shaded by the lights (else by ``ambient``)
         tf = medium.tf
         tf_tab = tables.get_table("tf", tf, n)
         self.tf_table = tf_tab
@@ -114,11 +119,15 @@ class Classifier:
     # -- per sample ----------------------------------------------------------
     def fetch(self, p, t=None):
         """What a sample stores at unit-cube point p (ray parameter t): s, or (kappa, kappa c)
-        for ``pre``; lit, also the lighting factors (L_c, L_w) there."""
+        for ``pre``; with a shader (lighting or isosurfaces) the record (that, L_c, L_w, t, s)
+        with the lighting factors there (1 and 0 when the volume is not lit)."""
         if self.shader is not None:
             s, g = self.shader.fetch(p)
-            L_c, L_w = self.shader.light(t, g)
-            return (self._stored(p) if self.mode == "pre" else s), L_c, L_w
+            if self.volume_lit:
+                L_c, L_w = self.shader.light(t, g)
+            else:
+                L_c, L_w = mi.Color3f(self.ambient), mi.Color3f(0.0)
+            return (self._stored(p) if self.mode == "pre" else s), L_c, L_w, mi.Float(t), s
         return self._stored(p)
 
     def _stored(self, p):
@@ -140,7 +149,12 @@ class Classifier:
         """Per table bin [s_j, s_j+1]: does the N-entry kappa that every mode reads exceed
         zero anywhere on it (kappa is linear between entries)?  Empty-space skipping."""
         kappa = self.tf_table[:, 0]
-        return (kappa[:-1] > 0) | (kappa[1:] > 0)
+        positive = (kappa[:-1] > 0) | (kappa[1:] > 0)
+        if self.iso is not None:   # a cell whose range holds an iso value holds a surface
+            edges = np.linspace(0.0, 1.0, self.n)
+            for v in self.iso[0]:
+                positive |= (edges[:-1] <= v) & (v <= edges[1:])
+        return positive
 
     # -- per segment ---------------------------------------------------------
     def segment(self, s_f, s_b, dt=None):
@@ -150,10 +164,59 @@ class Classifier:
         emission split into its front- and back-weighted parts (weights 1 - u and u along
         it) of the TF's colour (C) and of white (A): interpolated pre-integrated lighting."""
         if isinstance(s_f, tuple):
-            (v_f, Lc_f, Lw_f), (v_b, Lc_b, Lw_b) = s_f, s_b
-            C_f, C_b, A_f, A_b, alpha = self.parts(v_f, v_b, dt)
-            return Lc_f * C_f + Lc_b * C_b + Lw_f * A_f + Lw_b * A_b, alpha
+            if self.iso is not None:
+                return self._iso_segment(s_f, s_b, dt)
+            return self._lit_segment(s_f[:3], s_b[:3], dt)
         return self._segment(s_f, s_b, dt)
+
+    def _lit_segment(self, f, b, dt):
+        (v_f, Lc_f, Lw_f), (v_b, Lc_b, Lw_b) = f, b
+        C_f, C_b, A_f, A_b, alpha = self.parts(v_f, v_b, dt)
+        return Lc_f * C_f + Lc_b * C_b + Lw_f * A_f + Lw_b * A_b, alpha
+
+    @dr.syntax
+    def _iso_segment(self, f, b, dt):
+        """The segment with the first isosurface it crosses (pre-integrated isosurfaces,
+        Engel, Kraus & Ertl 2001): a crossing is read off (s_f, s_b) -- at any step, so a
+        thin shell is not lost between samples -- and the hit found by bisection on the
+        trilinear field (to 1e-3 voxel); the volume before it, the shaded surface (the TF's
+        colour at the iso value, ``iso_opacity``) and the volume after it composite front to
+        back into one (C, alpha).  One surface per segment (the first along the ray)."""
+        v_f, Lc_f, Lw_f, t_f, s_f = f
+        v_b, Lc_b, Lw_b, t_b, s_b = b
+        values, opacity, steps = self.iso
+        up = s_b >= s_f
+        lo_s, hi_s = dr.minimum(s_f, s_b), dr.maximum(s_f, s_b)
+        v_iso = mi.Float(0.0)
+        hit = mi.Bool(False)
+        for v in values:          # ascending: going up the first is the smallest, going down the largest
+            crosses = (lo_s < v) & (v <= hi_s) & (s_f != v)
+            v_iso = dr.select(crosses & (~hit | ~up), v, v_iso)
+            hit |= crosses
+        C, alpha = self._lit_segment((v_f, Lc_f, Lw_f), (v_b, Lc_b, Lw_b), dt)
+        if hit:
+            o, w = self.ray_local
+            lo, hi, s_lo = mi.Float(t_f), mi.Float(t_b), mi.Float(s_f)
+            for _ in range(steps):
+                m = 0.5 * (lo + hi)
+                s_m = self.medium.eval_scalar(o + m * w)
+                same = (s_m - v_iso) * (s_lo - v_iso) > 0.0
+                lo, s_lo = dr.select(same, m, lo), dr.select(same, s_m, s_lo)
+                hi = dr.select(same, hi, m)
+            t_hit = 0.5 * (lo + hi)
+            p_hit = o + t_hit * w
+            _, g = self.shader.fetch(p_hit)
+            Ls_c, Ls_w = self.shader.light(t_hit, g)                 # the surface, always lit
+            v_hit = self._stored(p_hit) if self.mode == "pre" else v_iso
+            Lh_c = Ls_c if self.volume_lit else mi.Color3f(self.ambient)
+            Lh_w = Ls_w if self.volume_lit else mi.Color3f(0.0)
+            C_1, alpha_1 = self._lit_segment((v_f, Lc_f, Lw_f), (v_hit, Lh_c, Lh_w), t_hit - t_f)
+            C_2, alpha_2 = self._lit_segment((v_hit, Lh_c, Lh_w), (v_b, Lc_b, Lw_b), t_b - t_hit)
+            _, c_iso = self._tf(v_iso)
+            C_s = opacity * (c_iso * Ls_c + Ls_w)
+            C = C_1 + (1.0 - alpha_1) * (C_s + (1.0 - opacity) * C_2)
+            alpha = 1.0 - (1.0 - alpha_1) * (1.0 - opacity) * (1.0 - alpha_2)
+        return C, alpha
 
     def parts(self, s_f, s_b, dt=None):
         """(C_f, C_b, A_f, A_b, alpha): the segment's emission weighted towards its front and

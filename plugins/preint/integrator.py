@@ -100,6 +100,8 @@ MIN_STEP = 1.0 / 256
 AUTO_EMPTY_FRACTION = 0.25
 
 
+#: Isosurfaces a render may hold (each costs a test per segment)
+MAX_ISO_VALUES = 16
 #: Where segments end: ``even`` every step_size along the ray; ``cells`` at the ray's
 #: crossings of the dual grid's faces (the planes through the voxel centres, where the
 #: trilinear field kinks), cells longer than a step split evenly.
@@ -165,6 +167,16 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
      * - ambient, diffuse, specular, specular_power
        - |float|
        - The Phong coefficients. (Default: VTK's, 0.1, 0.7, 0.2, 10)
+     * - iso_values
+       - |string|
+       - Isosurfaces at these normalised scalars ("v1 v2 ...", increasing, in [0, 1], at most
+         16): pre-integrated isosurfaces (a crossing found from (s_f, s_b) at any step, the
+         hit refined on the trilinear field to 1e-3 voxel), shaded by the scene's delta
+         emitters with the Phong coefficients, coloured by the TF at the iso value,
+         composited with the volume in depth order. (Default: none)
+     * - iso_opacity
+       - |float|
+       - Opacity of the isosurfaces, in [0, 1]. (Default: 1)
      * - emission
        - |bool|
        - false renders only the transmittance T L_bg (what ``volpath`` renders for a
@@ -234,7 +246,12 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise PreintError("jitter: only with segments = 'even' (cell-aligned segments end at the "
                               "dual grid's faces, not at offsets a jitter could move)")
         self.shading = shading.check(get_string(props, "shading", "none"))
-        self.phong = shading.read_properties(props) if self.shading == "phong" else None
+        coefficients = shading.read_properties(props) \
+            if self.shading == "phong" or "iso_values" in props else tuple(shading.DEFAULTS.values())
+        self.phong = coefficients if self.shading == "phong" else None       # the volume's lighting
+        self.surface_phong = coefficients                                    # the isosurfaces'
+
+        self.iso = self._iso_properties(props)
         self.count_fetches = False    # diagnostics (bench): volume fetches per ray in last_fetches
         self.last_fetches = None
         self.progress = None          # callable(fraction done), set by the CLI for long renders
@@ -253,6 +270,29 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         self.lit = False                                 # this render shades with the gradient
         self._grid_key = self._flags_key = None          # what the macro grid was built for
 
+    def _iso_properties(self, props):
+        """(values, opacity, bisection steps) from iso_values / iso_opacity, or None."""
+        if "iso_values" not in props:
+            if "iso_opacity" in props:
+                get_float(props, "iso_opacity", 1.0)          # referenced, and checked
+                raise PreintError("iso_opacity: given without iso_values")
+            return None
+        text = get_string(props, "iso_values", "")
+        try:
+            values = [float(v) for v in text.replace(",", " ").split()]
+        except ValueError:
+            raise PreintError(f"iso_values: expected numbers in [0, 1], got '{text[:60]}'")
+        if not 1 <= len(values) <= MAX_ISO_VALUES:
+            raise PreintError(f"iso_values: needs 1 to {MAX_ISO_VALUES} values, got {len(values)}")
+        if not all(np.isfinite(v) and 0.0 <= v <= 1.0 for v in values):
+            raise PreintError(f"iso_values: each must lie in [0, 1] (normalised scalar), got '{text[:60]}'")
+        if any(b <= a for a, b in zip(values, values[1:])):
+            raise PreintError(f"iso_values: must be strictly increasing, got '{text[:60]}'")
+        opacity = get_float(props, "iso_opacity", 1.0, lo=0.0, hi=1.0)
+        # bisection to 1e-3 voxel over a segment of at most step_size voxels
+        steps = max(1, int(np.ceil(np.log2(max(self.step_size, 1e-3) / 1e-3))) + 1)
+        return tuple(values), opacity, steps
+
     # -- scene set-up (Python level, once per render) ---------------------------
     def classifier(self, medium, octants=range(8)):
         """The classifier (tables) and macro grid for this medium, rebuilt only when the
@@ -261,11 +301,12 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         d = self.step_size * medium.voxel_size
         n = self.table_size or tables.auto_size(medium.tf, "full2d" if self.mode == "preint" else "tf",
                                                 self.max_table_bytes)
-        key = (medium.tf.key, self.mode, n, d, self.lit,
+        key = (medium.tf.key, self.mode, n, d, self.lit, self.iso,
                medium.data_key if self.mode == "pre" else None)
         if self._classifier is None or self._classifier[0] != key:
             self._classifier = (key, Classifier(self.mode, medium, n, d,
-                                                self.max_table_bytes, lit=self.lit))
+                                                self.max_table_bytes, lit=self.lit or self.iso is not None,
+                                                iso=self.iso))
         self.use_grid = False
         if self.skipping is not False:
             grid_key = (medium.data_key, self.macro_cell, medium.voxel_edges)
@@ -419,13 +460,18 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             self.lit = (kd > 0 or ks > 0) and bool(shading.delta_emitters(scene))
             ambient = 1.0 if self.lit else ka
         cls = self.classifier(vol, octants)
-        cls.shader = shading.Shader(scene, vol, self.phong, ray) if self.lit else None
+        # isosurfaces are shaded whether or not the volume is (VTK's coefficients by default)
+        cls.shader = shading.Shader(scene, vol, self.surface_phong, ray) if (self.lit or self.iso) else None
+        cls.volume_lit = self.lit
+        if self.iso is not None:          # the volume's own factor goes into the records
+            cls.ambient, ambient = ambient, 1.0
         ray_l = vol.local_ray(ray)
         # a non-finite ray (from a sensor other than the checked camera) is a miss: its
         # NaN would otherwise index the grid and the tables (a wild read)
         finite = dr.all(dr.isfinite(ray_l.o) & dr.isfinite(ray_l.d))
         ray_l = mi.Ray3f(dr.select(finite, ray_l.o, 0.0), dr.select(finite, ray_l.d, mi.Vector3f(0, 0, 1)))
         active = mi.Bool(active) & finite
+        cls.ray_local = (ray_l.o, ray_l.d)
         t0, t1 = unit_box_interval(ray_l.o, ray_l.d)
         t0 = dr.maximum(t0, 0.0)
         inside = mi.Bool(active) & (t1 > t0)
@@ -439,7 +485,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             C, T = self.march_cells(cls, vol, ray_l.o, ray_l.d, t0, t1, inside)
         else:
             C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside, u)
-        cls.shader = None
+        cls.shader = cls.ray_local = None
         L = T * background(scene, ray, active)
         if self.emission:
             L += to_spectrum(C * ambient if ambient != 1.0 else C)

@@ -162,6 +162,32 @@ def constant_background(scene):
     return np.broadcast_to(v, (3,)).copy() if v.size in (1, 3) else v[:3]
 
 
+def scene_lighting(scene):
+    """(coefficients, lights) of a scene whose preint integrator shades (else None), the
+    lights read from the emitters' own parameters (directional: to_world's z axis and
+    irradiance; point: position and intensity) for ``phong``; spot lights are not modelled."""
+    import mitsuba as mi
+    coefficients = getattr(scene.integrator(), "phong", None)
+    if coefficients is None:
+        return None
+    lights = []
+    for e in scene.emitters():
+        if not mi.has_flag(e.flags(), mi.EmitterFlags.Delta):
+            continue
+        p = mi.traverse(e)
+        rgb = lambda key: np.broadcast_to(np.array(p[key], dtype=np.float64).ravel(), (3,)).copy()
+        if "irradiance.value" in p:
+            M = np.array(p["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+            lights.append({"type": "directional", "direction": M[:3, 2] / np.linalg.norm(M[:3, 2]),
+                           "irradiance": rgb("irradiance.value")})
+        elif "position" in p:
+            lights.append({"type": "point", "position": np.array(p["position"], dtype=np.float64).ravel(),
+                           "intensity": rgb("intensity.value")})
+        else:
+            raise ValueError(f"scene_lighting: {e.class_name()} is not modelled by the reference")
+    return coefficients, lights
+
+
 FineStep = namedtuple("FineStep", "image T h_voxels change")
 
 
