@@ -3,7 +3,7 @@
     python scripts/fig_lighting.py
 
 Renders scenes/headsq_lit.xml (a directional light, shading="phong") unlit and lit with
-preint at one voxel, and measures on a Marschner-Lobb volume (a directional and a point
+preint at one voxel, and with an isosurface at s = 0.3 (bone) in the unlit skin, and measures on a Marschner-Lobb volume (a directional and a point
 light) the relative RMSE of shaded post and preint against the shaded fine-step reference
 (numpy, references.phong) over steps 2 .. 0.25.  Writes results/fig_lighting/figure.png and
 numbers.json.  The head needs ../shared/data.
@@ -57,22 +57,28 @@ def main():
                   for st in STEPS] for m in ("post", "preint", "preint_1d")}
     numbers = {"steps_voxels": STEPS, "rel_rmse_vs_shaded_reference": curves,
                "volume": "Marschner-Lobb 48^3, 64x64, a directional and a point light, VTK's coefficients"}
-    fig, ax = F.plt.subplots(1, 3, figsize=(13, 4.2))
+    fig, ax = F.plt.subplots(1, 4, figsize=(17, 4.2))
     head = os.path.join(F.SHARED, "headsq.nrrd")
     if os.path.isfile(head):
         scene = os.path.join(F.ROOT, "scenes", "headsq_lit.xml")
-        for a, shading in zip(ax[:2], ("none", "phong")):
-            sc = F.mi.load_file(scene, volume=head, res="384", shading=shading)
+        iso = os.path.join(tmp, "headsq_iso.xml")
+        with open(scene) as f, open(iso, "w") as g:
+            g.write(f.read().replace('<integrator type="preint">',
+                                     '<integrator type="preint"><string name="iso_values" value="0.3"/>'))
+        tf_path = os.path.join(F.ROOT, "scenes", "tf", "ct_skin_bone.json")
+        for a, (path, shading, title) in zip(ax[:3], ((scene, "none", "shading=none"), (scene, "phong", "shading=phong"),
+                                                     (iso, "none", "iso_values=0.3 in the unlit skin"))):
+            sc = F.mi.load_file(path, volume=head, res="384", shading=shading, tf=tf_path)
             img = np.array(F.mi.render(sc))
             a.imshow(np.clip(img[..., :3], 0, 1) ** (1 / 2.2))
-            a.set_title(f"CT head, preint, 1 voxel, shading={shading}", fontsize=9)
+            a.set_title(f"CT head, preint, 1 voxel, {title}", fontsize=9)
             a.axis("off")
     for m, e in curves.items():
-        ax[2].loglog(STEPS, e, "o-", label=m)
-    ax[2].invert_xaxis()
-    ax[2].set_xlabel("step [voxels]"), ax[2].set_ylabel("rel. RMSE vs shaded fine-step reference")
-    ax[2].set_title("shaded: per-sample (post) vs interpolated pre-integrated lighting", fontsize=9)
-    ax[2].legend()
+        ax[3].loglog(STEPS, e, "o-", label=m)
+    ax[3].invert_xaxis()
+    ax[3].set_xlabel("step [voxels]"), ax[3].set_ylabel("rel. RMSE vs shaded fine-step reference")
+    ax[3].set_title("shaded: per-sample (post) vs interpolated pre-integrated", fontsize=9)
+    ax[3].legend()
     fig.tight_layout()
     fig.savefig(os.path.join(out, "figure.png"), dpi=110)
     F.save_json(numbers, os.path.join(out, "numbers.json"))

@@ -123,3 +123,32 @@ def test_iso_values_keep_cells_from_being_skipped(folder):
 def test_bad_iso_input(folder, value, match):
     with pytest.raises(Exception, match=f"iso_values: .*{match}"):
         sphere_scene(folder, 1.0, iso_values=value)
+
+
+def test_no_holes_on_a_one_voxel_shell_at_four_voxels(folder):
+    """s rises from 0 to 1 within about a voxel at the sphere: a narrow TF peak there, point
+    sampled every four voxels, loses pixels; the isosurface, found from (s_f, s_b), none."""
+    x = (np.arange(N) + 0.5) / N
+    Z, Y, X = np.meshgrid(x, x, x, indexing="ij")
+    d = np.sqrt((X - 0.5) ** 2 + (Y - 0.5) ** 2 + (Z - 0.5) ** 2)
+    np.save(folder / "shell.npy", np.clip(0.5 + N * (R - d), 0.0, 1.0).astype(np.float32))
+    write_tf(folder / "peak.json", [0, 0.45, 0.5, 0.55, 1], [[1, 1, 1]] * 5, [0, 0, 400, 0, 0])
+    u = (np.arange(RES) + 0.5) / RES
+    xx, yy = np.meshgrid(0.5 + HALF * (2 * u - 1), 0.5 + HALF * (1 - 2 * u))
+    inner = (xx - 0.5) ** 2 + (yy - 0.5) ** 2 < (0.9 * R) ** 2
+
+    sc = sphere_scene(folder, 4.0, tf="zero.json")
+    med = next(k for k in mi.traverse(sc).keys() if k.endswith("data"))
+    params = mi.traverse(sc)
+    params[med] = mi.TensorXf(np.load(folder / "shell.npy")[..., None])
+    params.update()
+    iso = render(sc)
+    peak = mi.load_dict({"type": "scene", "integrator": {"type": "preint", "classification": "post", "step_size": 4.0},
+                         "sensor": sc.sensors()[0],
+                         "cube": {"type": "cube", "to_world": T4().translate([0.5] * 3) @ T4().scale(0.5),
+                                  "bsdf": {"type": "null"},
+                                  "interior": {"type": "tfmedium", "filename": str(folder / "shell.npy"),
+                                               "transfer_function": str(folder / "peak.json")}}})
+    post = render(peak)
+    assert (iso[..., 3][inner] > 0.999).all()
+    assert (post[..., 3][inner] < 0.5).mean() > 0.2            # post at four voxels: holes
