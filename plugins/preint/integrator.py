@@ -9,7 +9,7 @@ from .errors import PreintError
 from .medium import unit_box_interval
 from .traversal import MacroGrid, blocks_for
 from .props import get_bool, get_float, get_int, get_string
-from . import shading
+from . import shading, surfaces
 from .volume import MAX_DIMENSION
 
 
@@ -196,8 +196,10 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
     (one per scene), where L_bg is what the scene's emitters show behind the volume
     (``null``-BSDF surfaces are passed through; a ``constant`` emitter gives T L_bg).
     Samples lie at lambda_0 + i d from the ray's entry into the volume box; the last,
-    partial segment is rescaled as the design page says.  Opaque surfaces inside the
-    volume are not composited with it (limitation).
+    partial segment is rescaled as the design page says.  The march stops at the first
+    opaque (non-null) surface, which adds its emission and one emitter sample of direct
+    light through its BSDF, the shadow ray attenuated by the volume (``surfaces.py``);
+    surfaces get direct light only.
 
     .. tabs::
         .. code-tab:: xml
@@ -377,6 +379,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         vol, spp, octants = self.check_render(scene, sensor, spp)
+        if surfaces.opaque_surfaces(scene):
+            octants = tuple(range(8))          # shadow rays go every way
         film = sensor.film()
         pixels = int(dr.prod(film.crop_size()))
         per_pass = max(1, min(spp, MAX_LANES // pixels))
@@ -474,6 +478,10 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         cls.ray_local = (ray_l.o, ray_l.d)
         t0, t1 = unit_box_interval(ray_l.o, ray_l.d)
         t0 = dr.maximum(t0, 0.0)
+        opaque = surfaces.opaque_surfaces(scene)
+        if opaque:                    # the march stops at the first opaque surface
+            si, hit, t_s = surfaces.first_surface(scene, ray, active)
+            t1 = dr.minimum(t1, t_s)
         inside = mi.Bool(active) & (t1 > t0)
         # rays that miss the box get [0, 0]: their t1 may be -inf, and a position o + t w
         # with 0 * inf = NaN would index the grid and the tables through NaN (Dr.Jit's
@@ -486,10 +494,37 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         else:
             C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside, u)
         cls.shader = cls.ray_local = None
-        L = T * background(scene, ray, active)
+        if opaque:
+            L_s = surfaces.direct_light(scene, si, hit, sampler.next_2d(active),
+                                        lambda o, d, dist, a: self.shadow_transmittance(cls, vol, o, d, dist, a))
+            L = T * dr.select(hit, L_s, si.emitter(scene).eval(si, active & ~hit))
+        else:
+            L = T * background(scene, ray, active)
         if self.emission:
             L += to_spectrum(C * ambient if ambient != 1.0 else C)
         return L, T
+
+    def shadow_transmittance(self, cls, vol, o, d, dist, active):
+        """The volume's transmittance along world segments o + t d, t in [0, dist]: the
+        march with emission, lighting and jitter off (its colour is not used)."""
+        ray_l = vol.local_ray(mi.Ray3f(o, d))
+        finite = dr.all(dr.isfinite(ray_l.o) & dr.isfinite(ray_l.d))
+        o_l = dr.select(finite, ray_l.o, 0.0)
+        w_l = dr.select(finite, ray_l.d, mi.Vector3f(0, 0, 1))
+        t0, t1 = unit_box_interval(o_l, w_l)
+        t0, t1 = dr.maximum(t0, 0.0), dr.minimum(t1, dist)
+        inside = mi.Bool(active) & finite & (t1 > t0)
+        t0, t1 = dr.select(inside, t0, 0.0), dr.select(inside, t1, 0.0)
+        shader, jitter = cls.shader, self.jitter
+        cls.shader, self.jitter = None, False
+        try:
+            if self.segments == "cells":
+                _, T = self.march_cells(cls, vol, o_l, w_l, t0, t1, inside)
+            else:
+                _, T = self.march(cls, o_l, w_l, t0, t1, inside, mi.Float(1.0))
+        finally:
+            cls.shader, self.jitter = shader, jitter
+        return dr.select(inside, T, 1.0)
 
     @dr.syntax
     def march(self, cls, o, w, t0, t1, active, u):
