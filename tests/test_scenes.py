@@ -71,5 +71,5 @@ def test_scene_publishes_the_medium_as_volume(generated, path):
     """The shipped scenes declare the medium with id "volume": the README's keys."""
     sc = load(path, generated, res="8")
     keys = {k for k in mi.traverse(sc).keys() if k.startswith("volume.")}
-    assert keys == {"volume.data", "volume.tf_points", "volume.tf_color", "volume.tf_extinction",
+    assert keys == {"volume.data", "volume.tf_points", "volume.tf_color", "volume.tf_extinction", "volume.tf_albedo",
                     "volume.extinction_scale"}

@@ -76,9 +76,12 @@ class TFMedium(mi.Medium):
          points strictly increasing in [0, 1], linear RGB, extinction per unit world length;
          or a ParaView preset file (``RGBPoints``, ``Points`` with midpoint and sharpness,
          ``ColorSpace``, ``UseLogScale``).
-     * - tf_points, tf_color, tf_extinction
+     * - tf_points, tf_color, tf_extinction, tf_albedo
        - |tensor|
-       - The TF in memory instead of a file: ``mi.TensorXf`` (N,), (N, 3), (N,).
+       - The TF in memory instead of a file: ``mi.TensorXf`` (N,), (N, 3), (N,) and the
+         optional albedo (N, 3) (a TF file's optional key ``albedo``: per point, grey or RGB
+         in [0, 1], default 0): sigma_s = albedo kappa, which Mitsuba's ``volpath`` sees too;
+         the medium's nested ``phase`` (default isotropic) is its phase function.
      * - tf_preset
        - |string|
        - Name of the preset to use from a ParaView file holding several (default: the first);
@@ -139,7 +142,7 @@ class TFMedium(mi.Medium):
     is_tfmedium = True  # duck-typed by the integrator (classes are rebuilt per variant)
 
     #: What ``traverse`` publishes: name -> differentiable.  ``data`` is the normalised s.
-    PARAMETERS = {"data": True, "tf_points": False, "tf_color": True, "tf_extinction": True,
+    PARAMETERS = {"data": True, "tf_points": False, "tf_color": True, "tf_extinction": True, "tf_albedo": True,
                   "extinction_scale": True}
     TF_KEYS = ("tf_points", "tf_color", "tf_extinction")
     #: Largest optical depth of one voxel: kappa above this is opaque within a voxel
@@ -237,7 +240,8 @@ class TFMedium(mi.Medium):
                 if name in props:
                     raise PreintError(f"{name}: applies to a ParaView preset file, but the TF is given "
                                       f"as tf_points / tf_color / tf_extinction")
-            tf = TransferFunction.from_tensors(*(tensor_prop(props, k) for k in self.TF_KEYS))
+            tf = TransferFunction.from_tensors(*(tensor_prop(props, k) for k in self.TF_KEYS),
+                                               albedo=tensor_prop(props, "tf_albedo") if "tf_albedo" in props else None)
         self.tf_source = tf.source
         # checked here too, before _derive, to name the file rather than the tensor
         scale_ok = self._optical_depth(tf.max_extinction, s.shape) <= self.MAX_OPTICAL_DEPTH
@@ -249,6 +253,7 @@ class TFMedium(mi.Medium):
         self.tf_points = mi.TensorXf(tf.points.astype(np.float32))
         self.tf_color = mi.TensorXf(tf.color.astype(np.float32))
         self.tf_extinction = mi.TensorXf(tf.extinction.astype(np.float32))
+        self.tf_albedo = mi.TensorXf(tf.albedo.astype(np.float32))
         self.extinction_scale = mi.Float(scale)
         self._committed = {}
         self._derive(set(self.PARAMETERS), checked_data=True)   # normalise() checked s
@@ -290,8 +295,13 @@ class TFMedium(mi.Medium):
         Nothing is assigned until every check has passed."""
         if "data" in keys:
             s = self._data_view() if checked_data else self._checked_data()
-        if keys & {"tf_points", "tf_color", "tf_extinction", "extinction_scale"}:
-            raw_tf = TransferFunction.from_tensors(self.tf_points, self.tf_color, self.tf_extinction)
+        if keys & {"tf_points", "tf_color", "tf_extinction", "tf_albedo", "extinction_scale"}:
+            albedo = np.asarray(self.tf_albedo)
+            # a TF edit that changes the point count and leaves the default (zero) albedo
+            # alone keeps a pure absorber, not a length mismatch
+            if albedo.shape[:1] != tuple(np.asarray(self.tf_points).shape[:1]) and not np.any(albedo):
+                albedo = None
+            raw_tf = TransferFunction.from_tensors(self.tf_points, self.tf_color, self.tf_extinction, albedo)
             scale = self._checked_scale()
             shape = s.shape if "data" in keys else self.scalar.shape
             tf = raw_tf.scaled(scale)
@@ -307,7 +317,9 @@ class TFMedium(mi.Medium):
             self.voxel_size = min(self.voxel_edges)                   # the unit of step_size
             self.s_tex = mi.Texture3f(self.data, filter_mode=dr.FilterMode.Linear,
                                       wrap_mode=dr.WrapMode.Clamp)
-        if keys & {"tf_points", "tf_color", "tf_extinction", "extinction_scale"}:
+        if keys & {"tf_points", "tf_color", "tf_extinction", "tf_albedo", "extinction_scale"}:
+            if albedo is None:
+                self.tf_albedo = mi.TensorXf(tf.albedo.astype(np.float32))
             self.tf = tf                                              # extinction scaled
             self.majorant = tf.max_extinction
         for name in keys:                                             # snapshots to roll back to
@@ -390,11 +402,16 @@ class TFMedium(mi.Medium):
         return t1 >= t0, t0, t1
 
     def get_scattering_coefficients(self, mei, active=True):
-        # sigma_t = kappa(s(x)) of the exact TF; sigma_n = majorant - sigma_t; no scattering.
-        kappa, _ = self.exact_kappa(mei.p)
-        sigma_t = mi.UnpolarizedSpectrum(dr.select(mi.Bool(active), kappa, 0.0))
+        # sigma_t = kappa(s(x)) of the exact TF; sigma_s = albedo(s) sigma_t; sigma_n = majorant - sigma_t
+        kappa, s = self.exact_kappa(mei.p)
+        kappa = dr.select(mi.Bool(active), kappa, 0.0)
+        sigma_t = mi.UnpolarizedSpectrum(kappa)
         sigma_n = mi.UnpolarizedSpectrum(self.majorant) - sigma_t
-        return mi.UnpolarizedSpectrum(0.0), sigma_n, sigma_t
+        if not self.tf.scatters:
+            return mi.UnpolarizedSpectrum(0.0), sigma_n, sigma_t
+        albedo = mi.Color3f(*(dr_interp(s, self.tf.points, self.tf.albedo[:, i]) for i in range(3)))
+        sigma_s = albedo * kappa if mi.is_rgb else mi.UnpolarizedSpectrum(mi.luminance(albedo) * kappa)
+        return sigma_s, sigma_n, sigma_t
 
     def to_string(self):
         nz, ny, nx = self.scalar.shape

@@ -55,15 +55,17 @@ def json_numbers(v, what):
 
 
 #: Where a TF's arrays come from: JSON keys of a file, or the medium's properties.
-FILE_KEYS = {"points": "points", "color": "color", "extinction": "extinction"}
-PROPERTY_KEYS = {"points": "tf_points", "color": "tf_color", "extinction": "tf_extinction"}
+FILE_KEYS = {"points": "points", "color": "color", "extinction": "extinction", "albedo": "albedo"}
+PROPERTY_KEYS = {"points": "tf_points", "color": "tf_color", "extinction": "tf_extinction", "albedo": "tf_albedo"}
 MAX_POINTS = 1 << 20           # control points (a dense preset has ~4k)
 
 
 class TransferFunction:
-    def __init__(self, points, color, extinction, source="transfer function", keys=FILE_KEYS):
+    def __init__(self, points, color, extinction, source="transfer function", keys=FILE_KEYS, albedo=None):
         """``source`` names the file (or is None for properties); ``keys`` maps 'points',
-        'color', 'extinction' to the names a message should use."""
+        'color', 'extinction', 'albedo' to the names a message should use.  ``albedo``
+        (optional, per point, grey or RGB in [0, 1]; default 0, a pure absorber) gives the
+        scattering coefficient sigma_s = albedo kappa."""
         self.source = source or "properties"
         where = (lambda k: f"{source}: '{keys[k]}'") if source else (lambda k: f"{keys[k]}:")
         other = (lambda k: f"'{keys[k]}'") if source else (lambda k: keys[k])
@@ -84,7 +86,19 @@ class TransferFunction:
         if c.shape != (s.size, 3):
             raise PreintError(f"{where('color')} must hold one [r, g, b] per point "
                               f"({s.size} points, got shape {list(c.shape)})")
-        for name, a in (("points", s), ("color", c), ("extinction", k)):
+        if albedo is None:
+            a_ = np.zeros((s.size, 3))
+        else:
+            try:
+                a_ = np.asarray(albedo, dtype=np.float64)
+            except (TypeError, ValueError) as e:
+                raise PreintError(f"{where('albedo')} must be numeric ({e})")
+            if a_.ndim == 1 and a_.size == s.size:
+                a_ = np.repeat(a_[:, None], 3, axis=1)
+            if a_.shape != (s.size, 3):
+                raise PreintError(f"{where('albedo')} must hold one value or [r, g, b] per point "
+                                  f"({s.size} points, got shape {list(a_.shape)})")
+        for name, a in (("points", s), ("color", c), ("extinction", k), ("albedo", a_)):
             if not np.all(np.isfinite(a)):
                 raise PreintError(f"{where(name)} contains NaN or infinite values")
         if np.any(np.diff(s) <= 0):
@@ -99,7 +113,9 @@ class TransferFunction:
         if np.any(c < 0) or np.any(c > 1):
             raise PreintError(f"{where('color')} must lie in [0, 1] (linear RGB), "
                               f"found [{c.min():g}, {c.max():g}]")
-        self.points, self.color, self.extinction = s, c, k
+        if np.any(a_ < 0) or np.any(a_ > 1):
+            raise PreintError(f"{where('albedo')} must lie in [0, 1], found [{a_.min():g}, {a_.max():g}]")
+        self.points, self.color, self.extinction, self.albedo = s, c, k, a_
 
     # -- construction -------------------------------------------------------
     @classmethod
@@ -130,19 +146,29 @@ class TransferFunction:
         missing = [k for k in ("points", "color", "extinction") if k not in d]
         if missing:
             raise PreintError(f"{source}: missing key(s) {', '.join(repr(m) for m in missing)}")
+        albedo = json_numbers(d["albedo"], f"{source}: 'albedo'") if "albedo" in d else None
         return cls(*(json_numbers(d[k], f"{source}: '{k}'") for k in ("points", "color", "extinction")),
-                   source=source)
+                   source=source, albedo=albedo)
 
     def scaled(self, factor):
         """The same TF with extinction multiplied by ``factor``."""
-        return TransferFunction(self.points, self.color, self.extinction * factor, self.source)
+        return TransferFunction(self.points, self.color, self.extinction * factor, self.source, albedo=self.albedo)
 
     @classmethod
-    def from_tensors(cls, points, color, extinction):
-        """From the medium's ``tf_points``, ``tf_color``, ``tf_extinction`` (Dr.Jit or numpy);
-        messages name those properties."""
+    def from_tensors(cls, points, color, extinction, albedo=None):
+        """From the medium's ``tf_points``, ``tf_color``, ``tf_extinction`` (and ``tf_albedo``;
+        Dr.Jit or numpy); messages name those properties."""
         arrays = [np.asarray(a, dtype=np.float64) for a in (points, color, extinction)]
-        return cls(*arrays, source=None, keys=PROPERTY_KEYS)
+        return cls(*arrays, source=None, keys=PROPERTY_KEYS,
+                   albedo=None if albedo is None else np.asarray(albedo, dtype=np.float64))
+
+    @property
+    def scatters(self):
+        return bool(np.any(self.albedo > 0))
+
+    def albedo_tf(self):
+        """The TF with the albedo as its colour: its emission tables are the scattering's."""
+        return TransferFunction(self.points, self.albedo, self.extinction, self.source)
 
     # -- evaluation ---------------------------------------------------------
     def __call__(self, s):
@@ -164,7 +190,7 @@ class TransferFunction:
     def key(self):
         """Content hash: tables are cached per (TF, size, step)."""
         h = hashlib.sha1()
-        for a in (self.points, self.color, self.extinction):
+        for a in (self.points, self.color, self.extinction) + ((self.albedo,) if self.scatters else ()):
             h.update(np.ascontiguousarray(a).tobytes())
         return h.hexdigest()
 
@@ -176,11 +202,16 @@ class TransferFunction:
         color = np.stack([mix(np.interp(s, self.points, self.color[:, c]),
                               np.interp(s, other.points, other.color[:, c])) for c in range(3)], axis=1)
         kappa = mix(np.interp(s, self.points, self.extinction), np.interp(s, other.points, other.extinction))
-        return TransferFunction(s, np.clip(color, 0.0, 1.0), np.maximum(kappa, 0.0), "blended TF")
+        albedo = np.stack([mix(np.interp(s, self.points, self.albedo[:, c]),
+                               np.interp(s, other.points, other.albedo[:, c])) for c in range(3)], axis=1)
+        return TransferFunction(s, np.clip(color, 0.0, 1.0), np.maximum(kappa, 0.0), "blended TF",
+                                albedo=np.clip(albedo, 0.0, 1.0))
 
     def to_dict(self):
-        return {"points": self.points.tolist(), "color": self.color.tolist(),
-                "extinction": self.extinction.tolist()}
+        d = {"points": self.points.tolist(), "color": self.color.tolist(), "extinction": self.extinction.tolist()}
+        if self.scatters:
+            d["albedo"] = self.albedo.tolist()
+        return d
 
     def save(self, path):
         """Write the project's JSON form; returns ``path`` as a string."""

@@ -298,7 +298,7 @@ def tf_sweep(paths, frames):
         u = k / max(frames - 1, 1) * (len(keys) - 1)
         j = min(int(u), len(keys) - 2)
         t = keys[j].blend(keys[j + 1], u - j)
-        return [t.points.tolist(), t.color.tolist(), t.extinction.tolist()]
+        return [t.points.tolist(), t.color.tolist(), t.extinction.tolist(), t.albedo.tolist()]
     return tf
 
 
@@ -403,7 +403,7 @@ def cmd_animate(args):
 
 class FrameParams:
     """What changes between frames, through mi.traverse: the first sensor's to_world, or the
-    tfmedium's tf_points / tf_color / tf_extinction."""
+    tfmedium's tf_points / tf_color / tf_extinction / tf_albedo."""
 
     def __init__(self, scene):
         import mitsuba as mi
@@ -417,7 +417,7 @@ class FrameParams:
             self.sensor["to_world"] = as_transform(change["to_world"])
             self.sensor.update()
         if "tf" in change:
-            for name, v in zip(("tf_points", "tf_color", "tf_extinction"), change["tf"]):
+            for name, v in zip(("tf_points", "tf_color", "tf_extinction", "tf_albedo"), change["tf"]):
                 self.scene[self.tf_prefix + name] = mi.TensorXf(np.asarray(v, dtype=np.float32))
             self.scene.update()
 
