@@ -61,18 +61,26 @@ def _texture1d(table):
 
 class Classifier:
     def __init__(self, mode, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False,
-                 iso=None):
+                 iso=None, scatter=False, tf=None):
         if mode not in MODES:
             raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
         self.mode, self.n, self.d = mode, int(n), float(d)
         self.medium = medium
-        self.lit = lit                # the back-weighted tables exist (lighting, isosurfaces)
+        lit = lit or scatter
+        self.lit = lit                # the back-weighted tables exist (lighting, isosurfaces, scattering)
         self.iso = iso                # (values, opacity, bisection steps) of the isosurfaces, or None
         self.shader = None            # a shading.Shader while a lit wavefront is marched
         self.ray_local = None         # (o, w) of that wavefront in unit-cube coordinates
         self.ambient = 1.0            # the volume's lighting factor when it is not lit
         self.volume_lit = False       # the volume shaded by the lights (else by ``ambient``)
-        tf = medium.tf
+        self.emission = True          # the TF's emission counts (off: scattering alone)
+        self.in_scatter = None        # callable(p_world_t) -> in-scattered light factor, while marching
+        # single scattering: the same tables built on the TF with the albedo as its colour,
+        # lit by the in-scattered light (an emission of colour albedo kappa, interpolated
+        # along the segment like the lighting)
+        self.scatter = Classifier(mode, medium, n, d, max_table_bytes, lit=True, tf=medium.tf.albedo_tf()) \
+            if scatter else None
+        tf = tf or medium.tf
         tf_tab = tables.get_table("tf", tf, n)
         self.tf_table = tf_tab
         _warn_under_resolution(tf, self.n)
@@ -127,7 +135,11 @@ class Classifier:
                 L_c, L_w = self.shader.light(t, g)
             else:
                 L_c, L_w = mi.Color3f(self.ambient), mi.Color3f(0.0)
-            return (self._stored(p) if self.mode == "pre" else s), L_c, L_w, mi.Float(t), s
+            record = ((self._stored(p) if self.mode == "pre" else s), L_c, L_w, mi.Float(t), s)
+            if self.in_scatter is not None:
+                scatter_value = self.scatter._stored(p) if self.mode == "pre" else s
+                record = record + (scatter_value, self.in_scatter(t))
+            return record
         return self._stored(p)
 
     def _stored(self, p):
@@ -166,13 +178,17 @@ class Classifier:
         if isinstance(s_f, tuple):
             if self.iso is not None:
                 return self._iso_segment(s_f, s_b, dt)
-            return self._lit_segment(s_f[:3], s_b[:3], dt)
+            return self._lit_segment(s_f, s_b, dt)
         return self._segment(s_f, s_b, dt)
 
     def _lit_segment(self, f, b, dt):
-        (v_f, Lc_f, Lw_f), (v_b, Lc_b, Lw_b) = f, b
+        (v_f, Lc_f, Lw_f), (v_b, Lc_b, Lw_b) = f[:3], b[:3]
         C_f, C_b, A_f, A_b, alpha = self.parts(v_f, v_b, dt)
-        return Lc_f * C_f + Lc_b * C_b + Lw_f * A_f + Lw_b * A_b, alpha
+        C = Lc_f * C_f + Lc_b * C_b + Lw_f * A_f + Lw_b * A_b if self.emission else mi.Color3f(0.0)
+        if len(f) > 5:      # single scattering: albedo-coloured emission lit by the in-scattered light
+            S_f, S_b, _, _, _ = self.scatter.parts(f[5], b[5], dt)
+            C += f[6] * S_f + b[6] * S_b
+        return C, alpha
 
     @dr.syntax
     def _iso_segment(self, f, b, dt):
@@ -182,8 +198,8 @@ class Classifier:
         trilinear field (to 1e-3 voxel); the volume before it, the shaded surface (the TF's
         colour at the iso value, ``iso_opacity``) and the volume after it composite front to
         back into one (C, alpha).  One surface per segment (the first along the ray)."""
-        v_f, Lc_f, Lw_f, t_f, s_f = f
-        v_b, Lc_b, Lw_b, t_b, s_b = b
+        v_f, Lc_f, Lw_f, t_f, s_f = f[:5]
+        v_b, Lc_b, Lw_b, t_b, s_b = b[:5]
         values, opacity, steps = self.iso
         up = s_b >= s_f
         lo_s, hi_s = dr.minimum(s_f, s_b), dr.maximum(s_f, s_b)

@@ -9,7 +9,7 @@ from .errors import PreintError
 from .medium import unit_box_interval
 from .traversal import MacroGrid, blocks_for
 from .props import get_bool, get_float, get_int, get_string
-from . import shading, surfaces
+from . import scattering, shading, surfaces
 from .volume import MAX_DIMENSION
 
 
@@ -177,6 +177,12 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
      * - iso_opacity
        - |float|
        - Opacity of the isosurfaces, in [0, 1]. (Default: 1)
+     * - scattering
+       - |string|
+       - ``none`` or ``single``: with a TF ``albedo``, the light of the scene's delta emitters
+         scattered once towards the eye (the medium's phase function), with volumetric
+         shadows (a shadow ray per sample through the same march), pre-integrated along each
+         segment like the lighting (``scattering.py``). (Default: none)
      * - emission
        - |bool|
        - false renders only the transmittance T L_bg (what ``volpath`` renders for a
@@ -254,6 +260,9 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         self.surface_phong = coefficients                                    # the isosurfaces'
 
         self.iso = self._iso_properties(props)
+        self.scattering = get_string(props, "scattering", "none")
+        if self.scattering not in scattering.SCATTERING:
+            raise PreintError(f"scattering: unknown model '{self.scattering}' (one of {', '.join(scattering.SCATTERING)})")
         self.count_fetches = False    # diagnostics (bench): volume fetches per ray in last_fetches
         self.last_fetches = None
         self.progress = None          # callable(fraction done), set by the CLI for long renders
@@ -303,12 +312,13 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         d = self.step_size * medium.voxel_size
         n = self.table_size or tables.auto_size(medium.tf, "full2d" if self.mode == "preint" else "tf",
                                                 self.max_table_bytes)
-        key = (medium.tf.key, self.mode, n, d, self.lit, self.iso,
+        scatter = self.scattering == "single" and medium.tf.scatters
+        key = (medium.tf.key, self.mode, n, d, self.lit, self.iso, scatter,
                medium.data_key if self.mode == "pre" else None)
         if self._classifier is None or self._classifier[0] != key:
             self._classifier = (key, Classifier(self.mode, medium, n, d,
                                                 self.max_table_bytes, lit=self.lit or self.iso is not None,
-                                                iso=self.iso))
+                                                iso=self.iso, scatter=scatter))
         self.use_grid = False
         if self.skipping is not False:
             grid_key = (medium.data_key, self.macro_cell, medium.voxel_edges)
@@ -465,10 +475,15 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             ambient = 1.0 if self.lit else ka
         cls = self.classifier(vol, octants)
         # isosurfaces are shaded whether or not the volume is (VTK's coefficients by default)
-        cls.shader = shading.Shader(scene, vol, self.surface_phong, ray) if (self.lit or self.iso) else None
+        scatter = cls.scatter is not None
+        cls.shader = shading.Shader(scene, vol, self.surface_phong, ray) if (self.lit or self.iso or scatter) else None
         cls.volume_lit = self.lit
-        if self.iso is not None:          # the volume's own factor goes into the records
-            cls.ambient, ambient = ambient, 1.0
+        cls.emission = self.emission
+        cls.in_scatter = scattering.InScatter(
+            scene, vol, ray, lambda o, d, dist, a: self.shadow_transmittance(cls, vol, o, d, dist, a)) \
+            if scatter else None
+        if cls.shader is not None:        # the volume's own factor goes into the records
+            cls.ambient, ambient = (1.0 if self.lit else ambient), 1.0
         ray_l = vol.local_ray(ray)
         # a non-finite ray (from a sensor other than the checked camera) is a miss: its
         # NaN would otherwise index the grid and the tables (a wild read)
@@ -493,14 +508,14 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             C, T = self.march_cells(cls, vol, ray_l.o, ray_l.d, t0, t1, inside)
         else:
             C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside, u)
-        cls.shader = cls.ray_local = None
+        cls.shader = cls.ray_local = cls.in_scatter = None
         if opaque:
             L_s = surfaces.direct_light(scene, si, hit, sampler.next_2d(active),
                                         lambda o, d, dist, a: self.shadow_transmittance(cls, vol, o, d, dist, a))
             L = T * dr.select(hit, L_s, si.emitter(scene).eval(si, active & ~hit))
         else:
             L = T * background(scene, ray, active)
-        if self.emission:
+        if self.emission or scatter:       # (the classifier left the emission out if it is off)
             L += to_spectrum(C * ambient if ambient != 1.0 else C)
         return L, T
 
