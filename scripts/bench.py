@@ -649,10 +649,63 @@ def _t(sc, ctx):
 
 
 # VTK last: its offscreen renderer shares the process (Mesa's threads), nothing runs after it
+def case_scattering(ctx):
+    """Single scattering on the CT head (albedo 0.8, a directional light, emission off, black
+    environment): the frame against an unlit one at 512^2 (shadow grid and shadow rays), and
+    the time volpath (max_depth 2) needs for the same image to 1 % noise (extrapolated from its
+    measured noise, ~ 1/sqrt(spp)), at ``quality_res``."""
+    T = mi.ScalarTransform4f
+    tf = os.path.join(ROOT, "scenes", "tf", "ct_skin_bone.json")
+
+    def build(res, **integ):
+        sc = mi.load_dict({
+            "type": "scene", "integrator": {"type": "preint", "classification": "preint", **integ},
+            "sensor": dict(HEAD_CAM, sampler={"type": "stratified", "sample_count": 1, "jitter": False},
+                           film={"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}),
+            "sun": {"type": "directional", "direction": [0.5, 0.8, -0.4], "irradiance": {"type": "rgb", "value": [2, 2, 2]}},
+            "volume": {"type": "tfmedium", "filename": os.path.join(SHARED, "headsq.nrrd"), "transfer_function": tf,
+                       "bits": 12},
+            "cube": {"type": "cube", "to_world": T().scale(list(HEAD_BOX)) @ UNIT_CUBE, "bsdf": {"type": "null"},
+                     "interior": {"type": "ref", "id": "volume"}}})
+        params = mi.traverse(sc)
+        params["volume.tf_albedo"] = mi.TensorXf(np.full(np.array(params["volume.tf_albedo"]).shape, 0.8, np.float32))
+        params.update()
+        return sc
+    res = ctx["res"]
+    scenes = {"unlit": build(res),
+              "single, shadow grid": build(res, scattering="single", emission=False),
+              "single, shadow rays": build(res, scattering="single", emission=False, shadows="rays")}
+    stats = interleaved({k: (lambda sc: (lambda: mi.render(sc)))(sc) for k, sc in scenes.items()}, max(2, ctx["reps"] // 2))
+    q = ctx["quality_res"]
+    small = build(q, scattering="single", emission=False)
+    img = render(small)
+    t_pre = interleaved({"preint": lambda: mi.render(small)}, ctx["reps"])["preint"]["median_s"]
+    spp0 = 64
+    t = time.perf_counter()
+    vp, se = references.mc_image(small, mi.load_dict({"type": "volpath", "max_depth": 2}), spp0, seed=7)
+    dr.sync_thread()
+    t_vp = time.perf_counter() - t
+    lit = vp[..., :3].mean(-1) > 0.01
+    noise = float(np.sqrt(np.mean(se[lit] ** 2)) / np.sqrt(np.mean(vp[lit] ** 2)))
+    t_1pc = t_vp * (noise / 0.01) ** 2
+    z = (img[..., :3] - vp[..., :3])[lit] / np.maximum(se[..., :3][lit], 1e-4)
+    ratio = stats["single, shadow grid"]["median_s"] / stats["unlit"]["median_s"]
+    speedup = t_1pc / t_pre
+    return {"pixels": f"{res}x{res}", "timings": stats, "grid_over_unlit": ratio,
+            "rays_over_unlit": stats["single, shadow rays"]["median_s"] / stats["unlit"]["median_s"],
+            "volpath": {"pixels": f"{q}x{q}", "spp": spp0, "seconds": t_vp, "rel_noise": noise,
+                        "seconds_for_1pc": t_1pc, "chi2_per_pixel_preint": float(np.mean(z ** 2))},
+            "preint_seconds_small": t_pre, "speedup_over_volpath_1pc": speedup,
+            "checks": {"single-scattering frame <= 8x unlit (512^2)": ratio <= 8.0,
+                       "same image to 1 % noise >= 100x faster than volpath": speedup >= 100.0},
+            "pass": ratio <= 8.0 and speedup >= 100.0}
+
+
 CASES = {"throughput": case_throughput, "quality": case_quality, "tables": case_tables,
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
          "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto,
-         "big_volumes": case_big_volumes, "turntable": case_turntable, "vtk": case_vtk}
+         "big_volumes": case_big_volumes, "turntable": case_turntable, "vtk": case_vtk,
+         "scattering": case_scattering}
 
 
 # -- report ---------------------------------------------------------------------------
@@ -768,6 +821,17 @@ def summary(results, meta, readme=True):
         one = max(get("nosa (1-D integral functions)", 4096), get("mean1d (1-D arithmetic mean)", 4096))
         L.append(f"| 1-D tables, N = 4096 | {one:.2f} ms | < 1 ms | {yes(one < 1)} |")
         L.append(f"| full 2-D table 4096² (12 bit) | {get('full2d', 4096):.0f} ms, 256 MiB | fits the budget | - |")
+    if "scattering" in results:
+        r = results["scattering"]
+        t = r["timings"]
+        L.append(f"| single scattering, CT head {r['pixels']} (albedo 0.8, a directional light) | shadow grid "
+                 f"{t['single, shadow grid']['median_s'] * 1e3:.0f} ms, shadow rays {t['single, shadow rays']['median_s'] * 1e3:.0f} ms, "
+                 f"unlit {t['unlit']['median_s'] * 1e3:.0f} ms: {r['grid_over_unlit']:.1f}x ({r['rays_over_unlit']:.0f}x with rays) "
+                 f"| <= 8x | {yes(r['grid_over_unlit'] <= 8)} |")
+        v = r["volpath"]
+        L.append(f"| single scattering against volpath max_depth 2, {v['pixels']} | volpath {v['seconds_for_1pc']:.1f} s to 1 % "
+                 f"noise (extrapolated), preint {r['preint_seconds_small'] * 1e3:.0f} ms: {r['speedup_over_volpath_1pc']:.0f}x; "
+                 f"chi^2 per pixel {v['chi2_per_pixel_preint']:.2f} | >= 100x | {yes(r['speedup_over_volpath_1pc'] >= 100)} |")
     if "volpath" in results:
         r = results["volpath"]
         L.append(f"| volpath, same transmittance image to 1 % rel. RMSE | "

@@ -39,9 +39,10 @@ def scatter_scene(folder, light="directional", phase=None, mode="preint", step=0
     return mi.load_dict(d)
 
 
+@pytest.mark.parametrize("shadows", ["rays", "grid"])
 @pytest.mark.parametrize("light,phase", [("directional", None), ("point", {"type": "hg", "g": 0.6})])
-def test_single_scattering_matches_volpath(folder, light, phase):
-    sc = scatter_scene(folder, light, phase)
+def test_single_scattering_matches_volpath(folder, light, phase, shadows):
+    sc = scatter_scene(folder, light, phase, shadows=shadows)
     img = render(sc)[..., :3]
     vp, se = references.mc_image(sc, mi.load_dict({"type": "volpath", "max_depth": 2}), 1024, seed=4)
     vp, se = vp[..., :3], se[..., :3]
@@ -67,3 +68,14 @@ def test_bad_scattering_input(folder):
         scatter_scene(folder, scattering="double")
     with pytest.raises(PreintError, match="albedo.* must lie in \\[0, 1\\]"):
         TransferFunction([0, 1], [[0, 0, 0]] * 2, [0, 1], albedo=[1.5, 0.2])
+
+
+@pytest.mark.parametrize("light", ["directional", "point"])
+def test_shadow_grid_matches_shadow_rays(folder, light):
+    """The light-transmittance grid against a shadow ray per sample: close, at a fraction of
+    the cost (measured in the README)."""
+    grid = render(scatter_scene(folder, light, shadows="grid"))
+    rays = render(scatter_scene(folder, light, shadows="rays"))
+    lit = rays[..., :3].mean(-1) > 0.01
+    rel = np.sqrt(np.mean((grid - rays)[lit] ** 2)) / np.sqrt(np.mean(rays[lit] ** 2))
+    assert rel < 0.02, rel

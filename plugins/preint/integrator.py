@@ -183,6 +183,11 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
          scattered once towards the eye (the medium's phase function), with volumetric
          shadows (a shadow ray per sample through the same march), pre-integrated along each
          segment like the lighting (``scattering.py``). (Default: none)
+     * - shadows
+       - |string|
+       - How single scattering finds the transmittance to a light: ``grid`` (a light-
+         transmittance grid at voxel centres, at most 128 an axis, rebuilt when the light, TF
+         or data change) or ``rays`` (a shadow ray per sample). (Default: grid)
      * - emission
        - |bool|
        - false renders only the transmittance T L_bg (what ``volpath`` renders for a
@@ -263,6 +268,10 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         self.scattering = get_string(props, "scattering", "none")
         if self.scattering not in scattering.SCATTERING:
             raise PreintError(f"scattering: unknown model '{self.scattering}' (one of {', '.join(scattering.SCATTERING)})")
+        self.shadows = get_string(props, "shadows", "grid") if self.scattering == "single" else "grid"
+        if self.shadows not in scattering.SHADOWS:
+            raise PreintError(f"shadows: unknown value '{self.shadows}' (one of {', '.join(scattering.SHADOWS)})")
+        self._grids = {}                                 # light-transmittance grids by what they depend on
         self.count_fetches = False    # diagnostics (bench): volume fetches per ray in last_fetches
         self.last_fetches = None
         self.progress = None          # callable(fraction done), set by the CLI for long renders
@@ -479,8 +488,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         cls.shader = shading.Shader(scene, vol, self.surface_phong, ray) if (self.lit or self.iso or scatter) else None
         cls.volume_lit = self.lit
         cls.emission = self.emission
-        cls.in_scatter = scattering.InScatter(
-            scene, vol, ray, lambda o, d, dist, a: self.shadow_transmittance(cls, vol, o, d, dist, a)) \
+        shadow = lambda o, d, dist, a: self.shadow_transmittance(cls, vol, o, d, dist, a)
+        cls.in_scatter = scattering.InScatter(scene, vol, ray, shadow, self.light_grids(scene, vol, cls, shadow)) \
             if scatter else None
         if cls.shader is not None:        # the volume's own factor goes into the records
             cls.ambient, ambient = (1.0 if self.lit else ambient), 1.0
@@ -518,6 +527,21 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if self.emission or scatter:       # (the classifier left the emission out if it is off)
             L += to_spectrum(C * ambient if ambient != 1.0 else C)
         return L, T
+
+    def light_grids(self, scene, vol, cls, shadow):
+        """Per delta light its transmittance grid (shadows="grid"), rebuilt only when the
+        light, the TF, the data or the step changed; None for shadow rays per sample."""
+        if self.shadows != "grid":
+            return None
+        grids = []
+        for emitter in shading.delta_emitters(scene):
+            key = (scattering.light_key(emitter), vol.tf.key, vol.data_key, cls.d, self.segments)
+            if key not in self._grids:
+                if len(self._grids) >= 8:
+                    self._grids.clear()
+                self._grids[key] = scattering.transmittance_grid(scene, vol, emitter, shadow)
+            grids.append(self._grids[key])
+        return grids
 
     def shadow_transmittance(self, cls, vol, o, d, dist, active):
         """The volume's transmittance along world segments o + t d, t in [0, dist]: the
