@@ -10,7 +10,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 FIGURES = ["fig_slides", "fig_high_frequency", "fig_convergence", "fig_segment_opacity", "fig_tables", "fig_cost",
-           "fig_presets", "fig_lighting", "fig_surfaces"]
+           "fig_presets", "fig_lighting", "fig_surfaces", "fig_scattering"]
 
 
 def main(argv=None):
