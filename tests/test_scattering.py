@@ -79,3 +79,16 @@ def test_shadow_grid_matches_shadow_rays(folder, light):
     lit = rays[..., :3].mean(-1) > 0.01
     rel = np.sqrt(np.mean((grid - rays)[lit] ** 2)) / np.sqrt(np.mean(rays[lit] ** 2))
     assert rel < 0.02, rel
+
+
+def test_shadow_rays_are_bounded(folder):
+    """shadows="rays" costs segments^2 a ray: refused where that passes 2^28."""
+    np.save(folder / "big.npy", np.zeros((128, 128, 128), np.float32))
+    sc = scatter_scene(folder, shadows="rays", step=1 / 256)
+    params = mi.traverse(sc)
+    params[[k for k in params.keys() if k.endswith(".data")][0]] = mi.TensorXf(np.load(folder / "big.npy")[..., None])
+    params.update()
+    from preint_cli import error_message
+    with pytest.raises(Exception) as e:
+        mi.render(sc)
+    assert "shadows: 'rays' marches a shadow ray" in error_message(e.value)     # the one line the CLI prints

@@ -90,6 +90,7 @@ class Classifier:
             # in Dr.Jit (every core): a TF edit reclassifies the whole volume
             # one lane per output float, written in place, interleaved (kappa, kappa c): a
             # 512^3 volume in ~1.8 s, where four strided scatters took ~4.5 s (measured)
+            medium.check_derived("classification pre", 16)
             s = medium.data.array
             j = dr.arange(mi.UInt32, 4 * dr.width(s))
             ch = j & 3

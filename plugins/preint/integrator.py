@@ -100,6 +100,8 @@ MIN_STEP = 1.0 / 256
 AUTO_EMPTY_FRACTION = 0.25
 
 
+#: Shadow-ray steps a camera ray may take with shadows="rays" (segments squared)
+MAX_SHADOW_STEPS = float(1 << 28)
 #: Isosurfaces a render may hold (each costs a test per segment)
 MAX_ISO_VALUES = 16
 #: Where segments end: ``even`` every step_size along the ray; ``cells`` at the ray's
@@ -387,6 +389,10 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if diag > MAX_SEGMENTS:
             raise PreintError(f"step_size: {self.step_size:g} voxels gives {diag:.3g} segments along the "
                               f"volume's diagonal, over {MAX_SEGMENTS}; use a larger step_size")
+        if self.scattering == "single" and self.shadows == "rays" and diag * diag > MAX_SHADOW_STEPS:
+            raise PreintError(f"shadows: 'rays' marches a shadow ray at each of {diag:.3g} samples along the "
+                              f"volume's diagonal, {diag * diag:.3g} steps a ray, over {MAX_SHADOW_STEPS:.3g}; "
+                              f"use shadows 'grid' or a larger step_size")
         return vol, spp, self.ray_octants(sensor, d)
 
     # -- rendering -----------------------------------------------------------

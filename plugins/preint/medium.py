@@ -9,7 +9,7 @@ from .errors import PreintError
 from .props import (check_range, get_bool, get_float, get_int, get_numbers, get_string,
                     get_transform, resolve_path)
 from .tf import TransferFunction, dr_interp
-from .volume import MAX_DIMENSION, RawLayout, default_budget_gib, load_volume, normalise
+from .volume import MAX_DIMENSION, WORK_BYTES_PER_VOXEL, RawLayout, default_budget_gib, load_volume, normalise
 
 
 def voxel_edges(to_world, shape):
@@ -173,6 +173,7 @@ class TFMedium(mi.Medium):
         unit_distance = (get_float(props, "opacity_unit_distance", 0.0, lo=0.0, lo_open=True)
                          if "opacity_unit_distance" in props else None)
         budget = get_float(props, "max_volume_gib", default_budget_gib(), lo=0.0, lo_open=True)
+        self.budget_gib = budget
         tf_color_space = get_string(props, "tf_color_space", "") or None
         if tf_color_space not in (None, "srgb", "linear"):
             raise PreintError(f"tf_color_space: expected 'srgb' or 'linear', got '{tf_color_space}'")
@@ -372,6 +373,16 @@ class TFMedium(mi.Medium):
         return v
 
     # -- scalar field -------------------------------------------------------
+    def check_derived(self, what, bytes_per_voxel):
+        """Refuse, before it is built, a per-voxel structure (``pre``'s classified volume, the
+        lighting's gradient texture) that would take the volume past ``max_volume_gib``."""
+        voxels = float(np.prod(np.asarray(self.scalar.shape, dtype=np.float64)))
+        need = voxels * (4 + WORK_BYTES_PER_VOXEL + bytes_per_voxel) / 2**30
+        if need > self.budget_gib:
+            nz, ny, nx = self.scalar.shape
+            raise PreintError(f"{what}: {bytes_per_voxel} bytes a voxel more for the {nx} x {ny} x {nz} volume "
+                              f"need about {need:.3g} GiB with it, over max_volume_gib = {self.budget_gib:.3g}")
+
     def local_ray(self, ray):
         """The ray in unit-cube coordinates; its parameter t is still world distance."""
         to_local = mi.Transform4f(self.to_local)

@@ -55,6 +55,7 @@ def gradient_texture(medium):
     cached = getattr(medium, "_gradient", None)
     if cached is not None and cached[0] == medium.data_key:
         return cached[1]
+    medium.check_derived("shading", 16)
     nz, ny, nx = medium.scalar.shape
     s = medium.data.array
     j = dr.arange(mi.UInt32, 4 * nx * ny * nz)
