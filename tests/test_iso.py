@@ -24,6 +24,8 @@ def sphere_field():
 def sphere_scene(folder, step, mode="preint", tf="zero.json", light=True, **kw):
     integ = {"type": "preint", "classification": mode, "step_size": step, "ert_threshold": 0.0,
              "iso_values": "0.5", "specular": 0.0, "ambient": KA, "diffuse": KD, **kw}
+    if integ["iso_values"] is None:                 # no isosurface (then no Phong coefficients either)
+        integ = {k: v for k, v in integ.items() if k not in ("iso_values", "specular", "ambient", "diffuse")}
     d = {"type": "scene", "integrator": integ,
          "sensor": {"type": "orthographic",
                     "to_world": T4().look_at(origin=[0.5, 0.5, 3], target=[0.5, 0.5, 0], up=[0, 1, 0])
@@ -152,3 +154,21 @@ def test_no_holes_on_a_one_voxel_shell_at_four_voxels(folder):
     post = render(peak)
     assert (iso[..., 3][inner] > 0.999).all()
     assert (post[..., 3][inner] < 0.5).mean() > 0.2            # post at four voxels: holes
+
+
+def test_isosurfaces_keep_the_volume_scattering(folder):
+    """Isosurfaces on in a scattering volume: beside the surface (rays that never cross it)
+    the image is the one without isosurfaces, and the surface shows in front of the rest."""
+    from preint.tf import TransferFunction
+    TransferFunction([0, 1], [[0, 0, 0]] * 2, [1.0, 1.0], albedo=[0.8, 0.8]).save(folder / "scat.json")
+    a = render(sphere_scene(folder, 1.0, tf="scat.json", scattering="single", emission=False, iso_values=None))
+    b = render(sphere_scene(folder, 1.0, tf="scat.json", scattering="single", emission=False))
+    plain = render(sphere_scene(folder, 1.0, tf="scat.json", scattering="single", emission=False, iso_values="0.5",
+                                iso_opacity=0.0))
+    u = (np.arange(RES) + 0.5) / RES
+    xx, yy = np.meshgrid(0.5 + HALF * (2 * u - 1), 0.5 + HALF * (1 - 2 * u))
+    beside = (xx - 0.5) ** 2 + (yy - 0.5) ** 2 > (1.1 * R) ** 2
+    assert a[..., :3].max() > 0.03                              # the volume scatters
+    np.testing.assert_allclose(b[beside], a[beside], atol=1e-5)
+    np.testing.assert_allclose(plain, a, atol=1e-4)             # a transparent surface changes nothing
+    assert (b[..., 3][~beside & (b[..., 3] > 0)] > 0.999).mean() > 0.5

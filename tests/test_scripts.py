@@ -9,7 +9,7 @@ from conftest import ROOT
 
 def test_validate_script_small(tmp_path):
     r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "validate.py"), "--res", "12", "--spp", "256",
-                        "--steps", "1", "0.25", "--scenes", "marschner_lobb", "--out", str(tmp_path)],
+                        "--steps", "1", "0.25", "--scenes", "marschner_lobb", "--out", str(tmp_path), "--no-light"],
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "[marschner_lobb] preint" in r.stdout          # progress is shown

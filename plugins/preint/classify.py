@@ -210,7 +210,7 @@ class Classifier:
             crosses = (lo_s < v) & (v <= hi_s) & (s_f != v)
             v_iso = dr.select(crosses & (~hit | ~up), v, v_iso)
             hit |= crosses
-        C, alpha = self._lit_segment((v_f, Lc_f, Lw_f), (v_b, Lc_b, Lw_b), dt)
+        C, alpha = self._lit_segment(f, b, dt)
         if hit:
             o, w = self.ray_local
             lo, hi, s_lo = mi.Float(t_f), mi.Float(t_b), mi.Float(s_f)
@@ -227,8 +227,11 @@ class Classifier:
             v_hit = self._stored(p_hit) if self.mode == "pre" else v_iso
             Lh_c = Ls_c if self.volume_lit else mi.Color3f(self.ambient)
             Lh_w = Ls_w if self.volume_lit else mi.Color3f(0.0)
-            C_1, alpha_1 = self._lit_segment((v_f, Lc_f, Lw_f), (v_hit, Lh_c, Lh_w), t_hit - t_f)
-            C_2, alpha_2 = self._lit_segment((v_hit, Lh_c, Lh_w), (v_b, Lc_b, Lw_b), t_b - t_hit)
+            h = (v_hit, Lh_c, Lh_w, t_hit, v_iso)
+            if len(f) > 5:      # single scattering: the in-scattered light at the hit too
+                h = h + ((self.scatter._stored(p_hit) if self.mode == "pre" else v_iso), self.in_scatter(t_hit))
+            C_1, alpha_1 = self._lit_segment(f, h, t_hit - t_f)
+            C_2, alpha_2 = self._lit_segment(h, b, t_b - t_hit)
             _, c_iso = self._tf(v_iso)
             C_s = opacity * (c_iso * Ls_c + Ls_w)
             C = C_1 + (1.0 - alpha_1) * (C_s + (1.0 - opacity) * C_2)
