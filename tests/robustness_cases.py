@@ -108,6 +108,10 @@ def setup(folder):
                                  "Points": [0, 0, 0.5, 0, 1, 1, 0.5, 0]}, **kw)]
     _write(folder, "odd_rgb.json", json.dumps(preset(RGBPoints=[0, 1, 1, 1, 1, 1, 1])))
     _write(folder, "rgb_text.json", json.dumps(preset(RGBPoints="0 1 1 1")))
+    _write(folder, "albedo_ok.json", json.dumps({"points": [0, 1], "color": [[1, 1, 1]] * 2, "extinction": [0, 4],
+                                                "albedo": [0.5, 0.5]}))
+    _write(folder, "albedo.json", json.dumps({"points": [0, 1], "color": [[1, 1, 1]] * 2, "extinction": [0, 4],
+                                             "albedo": [0, 2]}))
     _write(folder, "midpoint.json", json.dumps(preset(Points=[0, 0, 1.5, 0, 1, 1, 0.5, 0])))
     _write(folder, "sharpness.json", json.dumps(preset(Points=[0, 0, 0.5, -0.2, 1, 1, 0.5, 0])))
     comb = {"points": [0, 0.3, 0.31, 0.32, 1], "color": [[1, 1, 1]] * 5, "extinction": [0, 0, 50, 0, 0]}
@@ -149,6 +153,15 @@ CASES = [
     ("budget-gradient", "(the lighting's gradient texture)", medium_scene("bg.xml", '<float name="max_volume_gib" value="6e-5"/>',
                                                                            integrator='<string name="iso_values" value="0.5"/>'),
      [], 2, r"shading: 16 bytes a voxel more for the 16 x 16 x 16 volume"),
+    ("scatter-env-only", "(only delta emitters scatter: said once)", medium_scene("se.xml", tf="albedo_ok.json",
+                                                                                  integrator='<string name="scattering" value="single"/>'),
+     [], 0, r"scattering: the scene has no delta emitter"),
+    ("scatter-no-albedo", "(a TF without albedo scatters nothing: said)", medium_scene("sa.xml", integrator='<string name="scattering" value="single"/>'),
+     [], 0, r"scattering: the TF's albedo is zero everywhere"),
+    ("phase-unknown", "(a nested phase of an unknown type)", medium_scene("ph.xml", '<phase type="nope"/>'),
+     [], 2, r"nope"),
+    ("albedo-2", "(albedo outside [0, 1])", medium_scene("al.xml", tf="albedo.json"), [], 2,
+     r"albedo.json: 'albedo' must lie in \[0, 1\], found \[0, 2\]"),
     ("macro-cell-1e7", "6 GiB on a 16^3 volume", medium_scene("m.xml", integrator='<integer name="macro_cell" value="10000000"/>'),
      [], 2, r"macro_cell: must be <= 32768 voxels, got 10000000"),
     ("macro-cell-1e4", "(a cell larger than the volume is the volume)", medium_scene("m4.xml", integrator='<integer name="macro_cell" value="10000"/>'),

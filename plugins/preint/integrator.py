@@ -324,6 +324,9 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         n = self.table_size or tables.auto_size(medium.tf, "full2d" if self.mode == "preint" else "tf",
                                                 self.max_table_bytes)
         scatter = self.scattering == "single" and medium.tf.scatters
+        if self.scattering == "single" and not scatter:
+            scattering.warn_once(("albedo", medium.tf.key), "scattering: the TF's albedo is zero everywhere; "
+                                 "single scattering adds nothing (give the TF an 'albedo')")
         key = (medium.tf.key, self.mode, n, d, self.lit, self.iso, scatter,
                medium.data_key if self.mode == "pre" else None)
         if self._classifier is None or self._classifier[0] != key:

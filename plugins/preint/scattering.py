@@ -71,10 +71,9 @@ class InScatter:
         self.scene, self.transmittance = scene, transmittance
         self.ray_o, self.ray_d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
         self.phase = medium.phase_function()
-        if not self.lights and id(scene) not in _warned:
-            _warned.add(id(scene))
-            mi.Log(mi.LogLevel.Warn, "scattering: the scene has no delta emitter (directional, point, spot); "
-                                     "only those scatter, so single scattering adds nothing")
+        if not self.lights:
+            warn_once(("lights", id(scene)), "scattering: the scene has no delta emitter (directional, point, "
+                                             "spot); only those scatter, so single scattering adds nothing")
 
     def __call__(self, t, active=True):
         p = dr.fma(self.ray_d, t, self.ray_o)
@@ -100,6 +99,12 @@ class InScatter:
             value, _ = self.phase.eval_pdf(ctx, mei, ds.d, lit)
             S += dr.select(lit, as_color(E) * as_color(value) * T, 0.0)
         return S
+
+
+def warn_once(key, message):
+    if key not in _warned:
+        _warned.add(key)
+        mi.Log(mi.LogLevel.Warn, message)
 
 
 def emitter_index(lights, emitter):
