@@ -192,8 +192,9 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
          or data change) or ``rays`` (a shadow ray per sample). (Default: grid)
      * - emission
        - |bool|
-       - false renders only the transmittance T L_bg (what ``volpath`` renders for a
-         ``tfmedium``, a pure absorber), for opacity comparisons. (Default: true)
+       - false leaves the TF's emission out: T L_bg (what ``volpath`` renders for a pure
+         absorber), plus surfaces and scattered light where the scene has them (what
+         ``volpath`` renders for the same medium). (Default: true)
      * - max_table_mib
        - |float|
        - Memory budget of one classification table in MiB; the full 2-D table is kept
