@@ -18,35 +18,39 @@ def to_spectrum(C):
     return C if mi.is_rgb else mi.Spectrum(mi.luminance(C))
 
 
-def only_null_surfaces(scene):
-    """True when every shape is a non-emitting null interface (the usual volume scene):
-    then nothing but the environment lies behind the volume, and no ray is traced."""
-    return all(s.emitter() is None and s.bsdf() is not None
-               and mi.has_flag(s.bsdf().flags(), mi.BSDFFlags.Null) for s in scene.shapes())
-
-
-@dr.syntax
 def background(scene, ray, active):
-    """Radiance of the first emitter seen along the ray past null surfaces (the
-    volume's bounding cube): an emitting surface behind, or the environment."""
-    if dr.hint(only_null_surfaces(scene), mode="scalar"):
-        env = scene.environment()
-        if dr.hint(env is None, mode="scalar"):
-            return mi.Spectrum(0.0)
-        si = dr.zeros(mi.SurfaceInteraction3f)
-        si.wi = -ray.d
-        return dr.select(active, env.eval(si, active), 0.0)
-    ray = mi.Ray3f(ray)
-    si = scene.ray_intersect(ray, active)
-    k = mi.UInt32(0)
-    through = active & si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
-    while dr.hint(through, label="preint_background"):
-        ray = si.spawn_ray(ray.d)
-        si_next = scene.ray_intersect(ray, through)
-        si = dr.select(through, si_next, si)
-        k += 1
-        through &= si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null) & (k < 16)
-    return dr.select(active, si.emitter(scene).eval(si, active), 0.0)
+    """Radiance of the first emitter seen along the ray past null surfaces (the volume's
+    bounding cube): an emitting surface behind, or the environment; no ray is traced when
+    every shape is a null interface (the usual volume scene)."""
+    if surfaces.opaque_surfaces(scene):
+        si, _, _ = surfaces.first_surface(scene, ray, active)
+        return dr.select(active, si.emitter(scene).eval(si, active), 0.0)
+    env = scene.environment()
+    if env is None:
+        return mi.Spectrum(0.0)
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.wi = -ray.d
+    return dr.select(active, env.eval(si, active), 0.0)
+
+
+def box_segment(vol, ray, active, t_max=None):
+    """(o, w, t0, t1, active, inside): world rays in the volume's unit cube and the part of
+    them inside its box (up to ``t_max``), guarded so that nothing wild reaches the lookups.
+    A non-finite ray (from a sensor other than the checked camera) is a miss, and a ray that
+    misses the box gets [0, 0]: its t1 may be -inf, and a position o + t w with 0 * inf = NaN
+    would index the grid and the tables through NaN (Dr.Jit's min/max propagate NaN, so a
+    clip does not catch it): a wild read."""
+    ray_l = vol.local_ray(ray)
+    finite = dr.all(dr.isfinite(ray_l.o) & dr.isfinite(ray_l.d))
+    o = dr.select(finite, ray_l.o, 0.0)
+    w = dr.select(finite, ray_l.d, mi.Vector3f(0, 0, 1))
+    active = mi.Bool(active) & finite
+    t0, t1 = unit_box_interval(o, w)
+    t0 = dr.maximum(t0, 0.0)
+    if t_max is not None:
+        t1 = dr.minimum(t1, t_max)
+    inside = active & (t1 > t0)
+    return o, w, dr.select(inside, t0, 0.0), dr.select(inside, t1, 0.0), active, inside
 
 
 def find_tfmedium(scene, who):
@@ -503,34 +507,19 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             if scatter else None
         if cls.shader is not None:        # the volume's own factor goes into the records
             cls.ambient, ambient = (1.0 if self.lit else ambient), 1.0
-        ray_l = vol.local_ray(ray)
-        # a non-finite ray (from a sensor other than the checked camera) is a miss: its
-        # NaN would otherwise index the grid and the tables (a wild read)
-        finite = dr.all(dr.isfinite(ray_l.o) & dr.isfinite(ray_l.d))
-        ray_l = mi.Ray3f(dr.select(finite, ray_l.o, 0.0), dr.select(finite, ray_l.d, mi.Vector3f(0, 0, 1)))
-        active = mi.Bool(active) & finite
-        cls.ray_local = (ray_l.o, ray_l.d)
-        t0, t1 = unit_box_interval(ray_l.o, ray_l.d)
-        t0 = dr.maximum(t0, 0.0)
         opaque = surfaces.opaque_surfaces(scene)
+        t_s = None
         if opaque:                    # the march stops at the first opaque surface
-            si, hit, t_s = surfaces.first_surface(scene, ray, active)
-            t1 = dr.minimum(t1, t_s)
-        inside = mi.Bool(active) & (t1 > t0)
-        # rays that miss the box get [0, 0]: their t1 may be -inf, and a position o + t w
-        # with 0 * inf = NaN would index the grid and the tables through NaN (Dr.Jit's
-        # min/max propagate NaN, so a clip does not catch it): a wild read
-        t0, t1 = dr.select(inside, t0, 0.0), dr.select(inside, t1, 0.0)
+            finite = dr.all(dr.isfinite(ray.o) & dr.isfinite(ray.d))
+            si, hit, t_s = surfaces.first_surface(scene, ray, mi.Bool(active) & finite)
+        o_l, w_l, t0, t1, active, inside = box_segment(vol, ray, active, t_s)
+        cls.ray_local = (o_l, w_l)
         if u is None:
             u = sampler.next_1d(active) if self.jitter else mi.Float(1.0)
-        if self.segments == "cells":
-            C, T = self.march_cells(cls, vol, ray_l.o, ray_l.d, t0, t1, inside)
-        else:
-            C, T = self.march(cls, ray_l.o, ray_l.d, t0, t1, inside, u)
+        C, T = self.composite(cls, vol, o_l, w_l, t0, t1, inside, u)
         cls.shader = cls.ray_local = cls.in_scatter = None
         if opaque:
-            L_s = surfaces.direct_light(scene, si, hit, sampler.next_2d(active),
-                                        lambda o, d, dist, a: self.shadow_transmittance(cls, vol, o, d, dist, a))
+            L_s = surfaces.direct_light(scene, si, hit, sampler.next_2d(active), shadow)
             L = T * dr.select(hit, L_s, si.emitter(scene).eval(si, active & ~hit))
         else:
             L = T * background(scene, ray, active)
@@ -556,24 +545,20 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
     def shadow_transmittance(self, cls, vol, o, d, dist, active):
         """The volume's transmittance along world segments o + t d, t in [0, dist]: the
         march with emission, lighting and jitter off (its colour is not used)."""
-        ray_l = vol.local_ray(mi.Ray3f(o, d))
-        finite = dr.all(dr.isfinite(ray_l.o) & dr.isfinite(ray_l.d))
-        o_l = dr.select(finite, ray_l.o, 0.0)
-        w_l = dr.select(finite, ray_l.d, mi.Vector3f(0, 0, 1))
-        t0, t1 = unit_box_interval(o_l, w_l)
-        t0, t1 = dr.maximum(t0, 0.0), dr.minimum(t1, dist)
-        inside = mi.Bool(active) & finite & (t1 > t0)
-        t0, t1 = dr.select(inside, t0, 0.0), dr.select(inside, t1, 0.0)
+        o_l, w_l, t0, t1, _, inside = box_segment(vol, mi.Ray3f(o, d), active, dist)
         shader, jitter = cls.shader, self.jitter
         cls.shader, self.jitter = None, False
         try:
-            if self.segments == "cells":
-                _, T = self.march_cells(cls, vol, o_l, w_l, t0, t1, inside)
-            else:
-                _, T = self.march(cls, o_l, w_l, t0, t1, inside, mi.Float(1.0))
+            _, T = self.composite(cls, vol, o_l, w_l, t0, t1, inside, mi.Float(1.0))
         finally:
             cls.shader, self.jitter = shader, jitter
         return dr.select(inside, T, 1.0)
+
+    def composite(self, cls, vol, o, w, t0, t1, active, u):
+        """(C, T) along o + t w over [t0, t1], with the segments the integrator uses."""
+        if self.segments == "cells":
+            return self.march_cells(cls, vol, o, w, t0, t1, active)
+        return self.march(cls, o, w, t0, t1, active, u)
 
     @dr.syntax
     def march(self, cls, o, w, t0, t1, active, u):

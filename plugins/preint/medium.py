@@ -9,7 +9,7 @@ from .errors import PreintError
 from .props import (check_range, get_bool, get_float, get_int, get_numbers, get_string,
                     get_transform, resolve_path)
 from .tf import TransferFunction, dr_interp
-from .volume import MAX_DIMENSION, WORK_BYTES_PER_VOXEL, RawLayout, default_budget_gib, load_volume, normalise
+from .volume import MAX_DIMENSION, RawLayout, default_budget_gib, load_volume, need_gib, normalise
 
 
 def voxel_edges(to_world, shape):
@@ -376,8 +376,7 @@ class TFMedium(mi.Medium):
     def check_derived(self, what, bytes_per_voxel):
         """Refuse, before it is built, a per-voxel structure (``pre``'s classified volume, the
         lighting's gradient texture) that would take the volume past ``max_volume_gib``."""
-        voxels = float(np.prod(np.asarray(self.scalar.shape, dtype=np.float64)))
-        need = voxels * (4 + WORK_BYTES_PER_VOXEL + bytes_per_voxel) / 2**30
+        need = need_gib(self.scalar.shape, 4 + bytes_per_voxel)     # the float32 field and the structure
         if need > self.budget_gib:
             nz, ny, nx = self.scalar.shape
             raise PreintError(f"{what}: {bytes_per_voxel} bytes a voxel more for the {nx} x {ny} x {nz} volume "

@@ -17,11 +17,10 @@ surfaces block the shadow rays.  Only delta emitters (directional, point, spot) 
 """
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from . import surfaces
 from .shading import as_color, delta_emitters
-
-import numpy as np
 
 SCATTERING = ("none", "single")
 SHADOWS = ("grid", "rays")
@@ -84,14 +83,14 @@ class InScatter:
         mei.sh_frame = mi.Frame3f(mei.wi)
         ctx = mi.PhaseFunctionContext()
         S = mi.Color3f(0.0)
-        for emitter in self.lights:
+        for k, emitter in enumerate(self.lights):
             ds, E = emitter.sample_direction(it, mi.Point2f(0.5), active)
             lit = mi.Bool(active) & (ds.pdf > 0.0)
             if self.opaque:
                 _, blocked, _ = surfaces.first_surface(self.scene, mi.Ray3f(p, ds.d), lit, t_max=ds.dist)
                 lit &= ~blocked
             if self.grids is not None:
-                grid = self.grids[emitter_index(self.lights, emitter)]
+                grid = self.grids[k]
                 n = mi.Vector3f(*[float(v) for v in grid.shape[2::-1]])
                 T = grid.eval(((self.to_local @ p) * (n - 1.0) + 0.5) / n)[0]     # points at i / (n - 1)
             else:
@@ -106,6 +105,3 @@ def warn_once(key, message):
         _warned.add(key)
         mi.Log(mi.LogLevel.Warn, message)
 
-
-def emitter_index(lights, emitter):
-    return next(i for i, e in enumerate(lights) if e is emitter)

@@ -61,6 +61,12 @@ def default_budget_gib():
         return 8.0
 
 
+def need_gib(shape, bytes_per_voxel):
+    """Memory (GiB) a volume of this shape needs: ``bytes_per_voxel`` of its own (the file's
+    values, or a derived structure) beside the ~WORK_BYTES_PER_VOXEL a render works with."""
+    return float(np.prod(np.asarray(shape, dtype=np.float64))) * (bytes_per_voxel + WORK_BYTES_PER_VOXEL) / 2**30
+
+
 def check_budget(shape, itemsize, budget_gib, path):
     """Refuse, before anything is read, a volume whose load would pass the memory budget."""
     shape = [int(v) for v in shape]
@@ -68,8 +74,7 @@ def check_budget(shape, itemsize, budget_gib, path):
         raise PreintError(f"filename: {path} is not a 3-D volume (shape {shape})")
     if max(shape) > MAX_DIMENSION:
         raise PreintError(f"filename: {path} has {max(shape)} voxels along an axis, over {MAX_DIMENSION}")
-    voxels = float(np.prod(np.asarray(shape, dtype=np.float64)))
-    need = voxels * (itemsize + WORK_BYTES_PER_VOXEL) / 2**30
+    need = need_gib(shape, itemsize)
     if need > budget_gib:
         dims = " x ".join(map(str, shape[::-1]))
         raise PreintError(f"filename: {path} holds {dims} voxels, which need about {need:.3g} GiB "
