@@ -69,10 +69,7 @@ def main():
         for a, (path, shading, title) in zip(ax[:3], ((scene, "none", "shading=none"), (scene, "phong", "shading=phong"),
                                                      (iso, "none", "iso_values=0.3 in the unlit skin"))):
             sc = F.mi.load_file(path, volume=head, res="384", shading=shading, tf=tf_path)
-            img = np.array(F.mi.render(sc))
-            a.imshow(np.clip(img[..., :3], 0, 1) ** (1 / 2.2))
-            a.set_title(f"CT head, preint, 1 voxel, {title}", fontsize=9)
-            a.axis("off")
+            F.show(a, np.array(F.mi.render(sc)), f"CT head, preint, 1 voxel, {title}")
     for m, e in curves.items():
         ax[3].loglog(STEPS, e, "o-", label=m)
     ax[3].invert_xaxis()

@@ -41,30 +41,16 @@ def main():
     if not os.path.isfile(os.path.join(F.SHARED, "headsq.nrrd")):
         F.log("fig_scattering: needs ../shared/data/headsq.nrrd")
         return 1
-    from preint import references
-    mi = F.mi
     out = F.out_dir("scattering")
-    sc = scene()
-    pre = np.array(mi.render(sc))[..., :3]
-    vp, se = references.mc_image(sc, mi.load_dict({"type": "volpath", "max_depth": 2}), SPP, seed=2)
-    vp, se = vp[..., :3], se[..., :3]
-    lit = vp.mean(-1) > 0.01
-    z = (pre - vp)[lit] / np.maximum(se[lit], 1e-4)
+    pre, vp, se, lit, chi2, mean_z = F.against_volpath(scene(), SPP, seed=2, lit_min=0.01)
     numbers = {"pixels": f"{RES}x{RES}", "volpath_spp": SPP, "lit_pixels": int(lit.sum()),
-               "chi2_per_pixel": float(np.mean(z ** 2)), "mean_z": float(np.mean(z)),
+               "chi2_per_pixel": chi2, "mean_z": mean_z,
                "mean_preint": float(pre[lit].mean()), "mean_volpath": float(vp[lit].mean())}
     fig, ax = F.plt.subplots(1, 3, figsize=(13, 4.4))
     scale = 1.0 / max(np.percentile(vp[lit], 99), 1e-6)
-    for a, img, title in ((ax[0], pre, "preint, single scattering, shadow grid"),
-                          (ax[1], vp, f"volpath max_depth 2, {SPP} spp")):
-        a.imshow(np.clip(img * scale, 0, 1) ** (1 / 2.2))
-        a.set_title(title, fontsize=9)
-        a.axis("off")
-    zmap = np.where(lit, np.abs(pre - vp).mean(-1) / np.maximum(se.mean(-1), 1e-4), 0.0)
-    im = ax[2].imshow(zmap, vmin=0, vmax=4, cmap="magma")
-    ax[2].set_title(f"|preint - volpath| / std. error (chi^2 {numbers['chi2_per_pixel']:.2f})", fontsize=9)
-    ax[2].axis("off")
-    fig.colorbar(im, ax=ax[2], fraction=0.046)
+    F.show(ax[0], pre, "preint, single scattering, shadow grid", scale)
+    F.show(ax[1], vp, f"volpath max_depth 2, {SPP} spp", scale)
+    F.error_map(fig, ax[2], pre, vp, se, lit, f"|preint - volpath| / std. error (chi^2 {chi2:.2f})")
     fig.tight_layout()
     fig.savefig(os.path.join(out, "figure.png"), dpi=110)
     F.save_json(numbers, os.path.join(out, "numbers.json"))

@@ -40,29 +40,19 @@ def main():
     if not os.path.isfile(os.path.join(F.SHARED, "headsq.nrrd")):
         F.log("fig_surfaces: needs ../shared/data/headsq.nrrd")
         return 1
-    from preint import references
     mi = F.mi
     out = F.out_dir("surfaces")
     sc = scene(False)
-    pre = np.array(mi.render(sc))[..., :3]
-    vp, se = references.mc_image(sc, mi.load_dict({"type": "volpath", "max_depth": 2}), SPP, seed=1)
-    vp, se = vp[..., :3], se[..., :3]
-    lit = vp.mean(-1) > 0.03
-    z = (pre - vp)[lit] / np.maximum(se[lit], 1e-4)
+    pre, vp, se, lit, chi2, mean_z = F.against_volpath(sc, SPP, seed=1, lit_min=0.03)
     with_emission = np.array(mi.render(scene(True)))[..., :3]
     numbers = {"pixels": f"{RES}x{RES}", "volpath_spp": SPP, "lit_pixels": int(lit.sum()),
                "mean_green_lit_preint": float(pre[lit][:, 1].mean()), "mean_green_lit_volpath": float(vp[lit][:, 1].mean()),
-               "chi2_per_pixel": float(np.mean(z ** 2)), "mean_z": float(np.mean(z))}
+               "chi2_per_pixel": chi2, "mean_z": mean_z}
     fig, ax = F.plt.subplots(1, 4, figsize=(16, 4.2))
-    show = lambda a, img, title: (a.imshow(np.clip(img, 0, 1) ** (1 / 2.2)), a.set_title(title, fontsize=9), a.axis("off"))
-    show(ax[0], pre, "preint, emission off (a sphere behind the head)")
-    show(ax[1], vp, f"volpath max_depth 2, {SPP} spp")
-    zmap = np.where(lit, np.abs(pre - vp).mean(-1) / np.maximum(se.mean(-1), 1e-4), 0.0)
-    im = ax[2].imshow(zmap, vmin=0, vmax=4, cmap="magma")
-    ax[2].set_title(f"|preint - volpath| / std. error where lit (chi^2 {numbers['chi2_per_pixel']:.2f})", fontsize=9)
-    ax[2].axis("off")
-    fig.colorbar(im, ax=ax[2], fraction=0.046)
-    show(ax[3], with_emission, "preint, emission on")
+    F.show(ax[0], pre, "preint, emission off (a sphere behind the head)")
+    F.show(ax[1], vp, f"volpath max_depth 2, {SPP} spp")
+    F.error_map(fig, ax[2], pre, vp, se, lit, f"|preint - volpath| / std. error where lit (chi^2 {chi2:.2f})")
+    F.show(ax[3], with_emission, "preint, emission on")
     fig.tight_layout()
     fig.savefig(os.path.join(out, "figure.png"), dpi=110)
     F.save_json(numbers, os.path.join(out, "numbers.json"))

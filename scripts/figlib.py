@@ -123,6 +123,35 @@ def to_display(img):
     return np.clip(metrics.srgb(img), 0, 1)
 
 
+def against_volpath(sc, spp, seed, lit_min):
+    """preint and Mitsuba's volpath (max_depth 2: direct light and single scattering) through
+    the scene's pixel centres: (preint, volpath, its standard error, the pixels lit above
+    ``lit_min``, chi^2 per lit pixel, mean z)."""
+    from preint import references
+    pre = np.array(mi.render(sc))[..., :3]
+    vp, se = references.mc_image(sc, mi.load_dict({"type": "volpath", "max_depth": 2}), spp, seed=seed)
+    vp, se = vp[..., :3], se[..., :3]
+    lit = vp.mean(-1) > lit_min
+    z = (pre - vp)[lit] / np.maximum(se[lit], 1e-4)
+    return pre, vp, se, lit, float(np.mean(z ** 2)), float(np.mean(z))
+
+
+def show(ax, img, title, scale=1.0):
+    """A linear image on an axis, gamma 2.2, clipped."""
+    ax.imshow(np.clip(img[..., :3] * scale, 0, 1) ** (1 / 2.2))
+    ax.set_title(title, fontsize=9)
+    ax.axis("off")
+
+
+def error_map(fig, ax, pre, ref, se, lit, title):
+    """|pre - ref| in units of the reference's standard error, on the lit pixels."""
+    zmap = np.where(lit, np.abs(pre - ref).mean(-1) / np.maximum(se.mean(-1), 1e-4), 0.0)
+    im = ax.imshow(zmap, vmin=0, vmax=4, cmap="magma")
+    ax.set_title(title, fontsize=9)
+    ax.axis("off")
+    fig.colorbar(im, ax=ax, fraction=0.046)
+
+
 def save_json(obj, path):
     with open(path, "w") as f:
         json.dump(obj, f, indent=1)
