@@ -13,7 +13,7 @@ from .errors import PreintError
 __all__ = ["PreintError", "register"]
 
 __version__ = "0.1.0"
-_PLUGIN_MODULES = ("props", "tf", "medium", "classify", "integrator", "dtemission")
+_PLUGIN_MODULES = ("props", "tf", "medium", "classify", "compositing", "integrator", "dtemission")
 
 
 def register():

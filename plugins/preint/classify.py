@@ -54,14 +54,22 @@ def neighbour_pairs(t):
     return pairs
 
 
+def _unit(x):
+    """x clipped to [0, 1] with the derivative of x itself on the boundary (dr.clip's is
+    zero there: a transparent segment's alpha = 0 would lose d alpha / d kappa)."""
+    return dr.select(x < 0.0, 0.0, dr.select(x > 1.0, 1.0, x))
+
+
 def _texture1d(table):
-    return mi.Texture1f(mi.TensorXf(table), filter_mode=dr.FilterMode.Linear,
+    return mi.Texture1f(table if isinstance(table, mi.TensorXf) else mi.TensorXf(table), filter_mode=dr.FilterMode.Linear,
                         wrap_mode=dr.WrapMode.Clamp)
 
 
 class Classifier:
     def __init__(self, mode, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False,
-                 iso=None, scatter=False, tf=None):
+                 iso=None, scatter=False, tf=None, ad=None):
+        """``ad``: an ``adjoint.DiffTables`` for a derivative pass: the tables (and pre's
+        classified volume) are then its leaves, read through textures (differentiable)."""
         if mode not in MODES:
             raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
         self.mode, self.n, self.d = mode, int(n), float(d)
@@ -81,22 +89,26 @@ class Classifier:
         self.scatter = Classifier(mode, medium, n, d, max_table_bytes, lit=True, tf=medium.tf.albedo_tf()) \
             if scatter else None
         tf = tf or medium.tf
+        table = ad.table if ad is not None else tables.get_table
+        self.refetch = ad is not None and (mode == "pre" or "data" in ad.wrt)
         tf_tab = tables.get_table("tf", tf, n)
         self.tf_table = tf_tab
         _warn_under_resolution(tf, self.n)
-        self.tf_tex = _texture1d(tf_tab)
+        self.tf_tex = _texture1d(table("tf", tf, n))
         if mode == "pre":
             # Classify the voxels first (through the same N-entry TF), then interpolate;
             # in Dr.Jit (every core): a TF edit reclassifies the whole volume
             # one lane per output float, written in place, interleaved (kappa, kappa c): a
             # 512^3 volume in ~1.8 s, where four strided scatters took ~4.5 s (measured)
             medium.check_derived("classification pre", 16)
-            s = medium.data.array
+            s = ad.data() if ad is not None else medium.data.array
             j = dr.arange(mi.UInt32, 4 * dr.width(s))
             ch = j & 3
             kappa, c = self._tf(dr.gather(mi.Float, s, j >> 2))     # the N-entry TF every mode reads
             vox = kappa * dr.select(ch == 0, 1.0, dr.select(ch == 1, c.x, dr.select(ch == 2, c.y, c.z)))
             nz, ny, nx = medium.scalar.shape
+            if ad is not None:
+                vox = ad.classified(vox)
             self.vol_tex = mi.Texture3f(mi.TensorXf(vox, shape=(nz, ny, nx, 4)), filter_mode=dr.FilterMode.Linear,
                                         wrap_mode=dr.WrapMode.Clamp)
         elif mode == "preint":
@@ -106,8 +118,11 @@ class Classifier:
                 self.back_tex = mi.Texture2f(mi.TensorXf(np.ascontiguousarray(t8[..., 4:])),
                                              filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
             else:
-                t = tables.get_table("full2d", tf, n, d, max_table_bytes)
-            if 2 * t.nbytes <= max_table_bytes:
+                t = table("full2d", tf, n, d, max_table_bytes)
+            if ad is not None:      # the plain texture: differentiable in its entries
+                self.pairs, self.tex2 = None, mi.Texture2f(t, filter_mode=dr.FilterMode.Linear,
+                                                           wrap_mode=dr.WrapMode.Clamp)
+            elif 2 * t.nbytes <= max_table_bytes:
                 # Entry (i_f, i_b) stored with its neighbour (i_f, i_b + 1): a bilinear
                 # lookup is two 8-float gathers instead of four 4-float ones (frames
                 # ~15 % faster, measured; for the 1-D TF texture it was slower)
@@ -118,8 +133,8 @@ class Classifier:
                                          wrap_mode=dr.WrapMode.Clamp)
         # 1-D integral functions: T, K (nosa) or A, G (1d)
         if mode in ("preint_nosa", "preint_1d"):
-            self.int_tex = _texture1d(tables.get_table("mean1d", tf, n, d) if mode == "preint_1d"
-                                      else tables.get_table("nosa", tf, n))
+            self.int_tex = _texture1d(table("mean1d", tf, n, d) if mode == "preint_1d"
+                                      else table("nosa", tf, n))
         # lighting: the back-weighted moments of the integral functions (shading.py)
         if lit and mode in ("preint_nosa", "preint_1d"):
             self.moment_tex = _texture1d(tables.get_table("mean1d_moment", tf, n, d) if mode == "preint_1d"
@@ -142,6 +157,11 @@ class Classifier:
                 record = record + (scatter_value, self.in_scatter(t))
             return record
         return self._stored(p)
+
+    def again(self, value, p):
+        """A sample's value for a derivative pass's recomputation: fetched afresh at p when
+        it depends on what is differentiated (pre's classified volume, the voxels)."""
+        return self._stored(p) if self.refetch else value
 
     def _stored(self, p):
         if self.mode == "pre":
@@ -292,7 +312,7 @@ class Classifier:
             A = mi.Color3f(alpha)
         if dt is not None:                        # the tables' rescaling, applied to every part
             _, alpha_r = self._rescale(C, alpha, dt)
-            a = dr.clip(alpha, 0.0, 1.0)
+            a = _unit(alpha)
             f = dr.select(a > 1e-6, alpha_r / dr.maximum(a, 1e-6), dt / self.d)
             C, C_b, A, A_b, alpha = C * f, C_b * f, A * f, A_b * f, alpha_r
         return C - C_b, C_b, A - A_b, A_b, alpha
@@ -383,7 +403,7 @@ class Classifier:
         if dt is None:
             return C, alpha
         r = dt / self.d
-        alpha = dr.clip(alpha, 0.0, 1.0)
+        alpha = _unit(alpha)
         alpha_r = 1.0 - dr.power(1.0 - alpha, r)
         C = C * dr.select(alpha > 1e-6, alpha_r / dr.maximum(alpha, 1e-6), r)
         return C, alpha_r

@@ -3,19 +3,15 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import tables
+from . import adjoint, tables
 from .classify import MODES, Classifier
+from .compositing import AdjointComposite, Composite, to_spectrum
 from .errors import PreintError
 from .medium import unit_box_interval
 from .traversal import MacroGrid, blocks_for
 from .props import get_bool, get_float, get_int, get_string
 from . import scattering, shading, surfaces
 from .volume import MAX_DIMENSION
-
-
-def to_spectrum(C):
-    """Linear RGB to the variant's spectrum (mono: luminance)."""
-    return C if mi.is_rgb else mi.Spectrum(mi.luminance(C))
 
 
 def background(scene, ray, active):
@@ -117,7 +113,7 @@ SEGMENTS = ("even", "cells")
 FACE_EPS = 1e-4
 
 
-class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
+class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
     r"""
     .. _integrator-preint:
 
@@ -321,10 +317,12 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         return tuple(values), opacity, steps
 
     # -- scene set-up (Python level, once per render) ---------------------------
-    def classifier(self, medium, octants=range(8)):
+    def classifier(self, medium, octants=range(8), ad=None):
         """The classifier (tables) and macro grid for this medium, rebuilt only when the
         content they depend on changed: the TF (and for ``pre`` the voxels) for the
-        tables, the voxels for the grid's min/max, both for its empty flags."""
+        tables, the voxels for the grid's min/max, both for its empty flags.  ``ad``: an
+        ``adjoint.DiffTables``: a classifier of its leaves for a derivative pass (not kept),
+        skipping off when the TF's extinction is differentiated (see adjoint.py)."""
         d = self.step_size * medium.voxel_size
         n = self.table_size or tables.auto_size(medium.tf, "full2d" if self.mode == "preint" else "tf",
                                                 self.max_table_bytes)
@@ -348,6 +346,9 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                 self.grid.classify(self._classifier[1].positive_bins, octants)   # grid keeps what holds)
                 self._flags_key = (key, tuple(octants))
             self.use_grid = self.skipping or self.grid.empty_fraction >= AUTO_EMPTY_FRACTION
+        if ad is not None:
+            self.use_grid = self.use_grid and "tf_extinction" not in ad.wrt
+            return Classifier(self.mode, medium, n, d, self.max_table_bytes, ad=ad)
         return self._classifier[1]
 
     @staticmethod
@@ -412,6 +413,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         vol, spp, octants = self.check_render(scene, sensor, spp)
+        if adjoint.wanted(vol):                # a derivative pass will follow: refuse it now
+            adjoint.check_integrator(self, scene)
         if surfaces.opaque_surfaces(scene):
             octants = tuple(range(8))          # shadow rays go every way
         film = sensor.film()
@@ -474,19 +477,57 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             self.progress(start + share * (j + 1) / chunks)
         return L, T
 
+    def check_gradients(self, scene, sensor, spp):
+        """What a derivative pass needs, checked before it starts: (medium, parameters)."""
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        vol, spp, _ = self.check_render(scene, sensor, spp)
+        adjoint.check_integrator(self, scene)
+        pixels = int(dr.prod(sensor.film().crop_size()))
+        if pixels * spp > MAX_LANES:
+            raise PreintError(f"spp: a derivative pass renders {pixels} pixels x {spp} spp in one pass, over "
+                              f"{MAX_LANES} (2^24) samples; lower spp or the film size")
+        return vol, adjoint.wanted(vol)
+
+    def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
+        """RBIntegrator.render_forward, checked first: the image's tangent."""
+        self.check_gradients(scene, sensor, spp)
+        return super().render_forward(scene, params, sensor, seed, spp)
+
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+        """RBIntegrator.render_backward, checked first: gradients into the parameters."""
+        self.check_gradients(scene, sensor, spp)
+        return super().render_backward(scene, params, grad_in, sensor, seed, spp)
+
     def sample(self, mode, scene, sampler, ray, δL=None, state_in=None, active=True, **kwargs):
-        """ADIntegrator's interface: (L, valid, aovs, state).  Primal only, for now."""
-        if mode != dr.ADMode.Primal:
-            raise PreintError("preint: derivatives through the preint integrator are not available "
-                              "(render without gradient-enabled parameters)")
-        L, _ = self.radiance(scene, sampler, ray, active)
-        return L, mi.Bool(active), [], None
+        """RBIntegrator's interface: (L or its tangent, valid, aovs, state).  Primal: the
+        state is L itself; Backward / Forward replay the march (compositing.py) through the
+        leaves of an ``adjoint.DiffTables``, then chain them to the parameters."""
+        if mode == dr.ADMode.Primal:
+            L, _ = self.radiance(scene, sampler, ray, active)
+            return L, mi.Bool(active), [], L
+        vol = find_tfmedium(scene, "preint")
+        adjoint.check_integrator(self, scene)
+        ad = adjoint.DiffTables(vol, adjoint.wanted(vol))
+        backward = mode == dr.ADMode.Backward
+        acc = AdjointComposite.of(mode)(R=mi.Spectrum(state_in), δL=mi.Spectrum(δL) if backward else None)
+        with ad:
+            with dr.resume_grad():        # the textures over the leaves keep their AD links
+                cls = self.classifier(vol, ad=ad)
+            if not backward:
+                ad.forward()
+            L, _, acc = self.radiance(scene, sampler, ray, active, cls=cls, acc=acc)
+        if backward:
+            ad.backward()
+            return L, mi.Bool(active), [], None
+        return acc.δL, mi.Bool(active), [], None
 
     # -- per ray -------------------------------------------------------------
-    def radiance(self, scene, sampler, ray, active, octants=range(8), u=None):
+    def radiance(self, scene, sampler, ray, active, octants=range(8), u=None, cls=None, acc=None):
         """(L, T): radiance along the rays, and the volume's transmittance along them;
         ``octants``: the ray octants that can occur (empty-space skipping derives those);
-        ``u``: the jitter offsets, drawn from the sampler when not given."""
+        ``u``: the jitter offsets, drawn from the sampler when not given.  A derivative
+        pass gives its classifier ``cls`` and compositor ``acc`` and gets (L, T, acc)."""
         vol = find_tfmedium(scene, "preint")
         # lighting needs the gradient only with diffuse or specular light from a delta
         # emitter; otherwise shading is the ambient factor alone (the same image, scaled)
@@ -496,7 +537,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             ka, kd, ks, _ = self.phong
             self.lit = (kd > 0 or ks > 0) and bool(shading.delta_emitters(scene))
             ambient = 1.0 if self.lit else ka
-        cls = self.classifier(vol, octants)
+        adjoint_pass = acc is not None
+        cls = cls or self.classifier(vol, octants)
         # isosurfaces are shaded whether or not the volume is (VTK's coefficients by default)
         scatter = cls.scatter is not None
         cls.shader = shading.Shader(scene, vol, self.surface_phong, ray) if (self.lit or self.iso or scatter) else None
@@ -516,7 +558,8 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         cls.ray_local = (o_l, w_l)
         if u is None:
             u = sampler.next_1d(active) if self.jitter else mi.Float(1.0)
-        C, T = self.composite(cls, vol, o_l, w_l, t0, t1, inside, u)
+        acc = self.composite(cls, vol, o_l, w_l, t0, t1, inside, u, acc)
+        C, T = acc.C, acc.T
         cls.shader = cls.ray_local = cls.in_scatter = None
         if opaque:
             L_s = surfaces.direct_light(scene, si, hit, sampler.next_2d(active), shadow)
@@ -525,7 +568,7 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
             L = T * background(scene, ray, active)
         if self.emission or scatter:       # (the classifier left the emission out if it is off)
             L += to_spectrum(C * ambient if ambient != 1.0 else C)
-        return L, T
+        return (L, T, acc) if adjoint_pass else (L, T)
 
     def light_grids(self, scene, vol, cls, shadow):
         """Per delta light its transmittance grid (shadows="grid"), rebuilt only when the
@@ -549,19 +592,21 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         shader, jitter = cls.shader, self.jitter
         cls.shader, self.jitter = None, False
         try:
-            _, T = self.composite(cls, vol, o_l, w_l, t0, t1, inside, mi.Float(1.0))
+            T = self.composite(cls, vol, o_l, w_l, t0, t1, inside, mi.Float(1.0)).T
         finally:
             cls.shader, self.jitter = shader, jitter
         return dr.select(inside, T, 1.0)
 
-    def composite(self, cls, vol, o, w, t0, t1, active, u):
-        """(C, T) along o + t w over [t0, t1], with the segments the integrator uses."""
+    def composite(self, cls, vol, o, w, t0, t1, active, u, acc=None):
+        """The compositor (C, T) along o + t w over [t0, t1], with the segments the
+        integrator uses; ``acc``: the compositor to use (compositing.py; a fresh primal one)."""
+        acc = Composite() if acc is None else acc
         if self.segments == "cells":
-            return self.march_cells(cls, vol, o, w, t0, t1, active)
-        return self.march(cls, o, w, t0, t1, active, u)
+            return self.march_cells(cls, vol, o, w, t0, t1, active, acc)
+        return self.march(cls, o, w, t0, t1, active, u, acc)
 
     @dr.syntax
-    def march(self, cls, o, w, t0, t1, active, u):
+    def march(self, cls, o, w, t0, t1, active, u, acc):
         """Front-to-back compositing of segments [lambda_i, lambda_i+1] along o + t w.
 
         lambda_0 = t0, lambda_k = t0 + (k + u - 1) d (u = 1 without jitter).  Whole
@@ -576,8 +621,6 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         d = cls.d
         ert = self.ert_threshold
         grid = self.grid if self.use_grid else None
-        C = mi.Color3f(0.0)           # accumulated radiance
-        T = mi.Float(1.0)             # accumulated transmittance
         i = mi.UInt32(0)              # index of the segment whose front is t
         t = mi.Float(t0)              # front of the current segment
         s_f = cls.fetch(o + t * w, t)    # front sample
@@ -586,20 +629,21 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         if dr.hint(self.jitter, mode="scalar"):   # first, partial segment [t0, t0 + u d]
             t_b = dr.minimum(t0 + u * d, t1)
             s_b = cls.fetch(o + t_b * w, t_b)
-            C_0, alpha_0 = cls.segment(s_f, s_b, t_b - t0)
-            C = dr.select(active, C_0, C)
-            T = dr.select(active, 1.0 - alpha_0, T)
+            if active:
+                C_0, alpha_0 = cls.segment(s_f, s_b, t_b - t0)
+                acc = acc.add(C_0, alpha_0, lambda: cls.segment(cls.again(s_f, o + t0 * w),
+                                                               cls.again(s_b, o + t_b * w), t_b - t0))
             t, s_f, i = t_b, s_b, mi.UInt32(1)
         lam = lambda k: t0 + (mi.Float(k) + u - 1.0) * d      # no drift from t += d
         if dr.hint(grid is not None, mode="scalar"):
             ray_g = grid.ray(o, w)
             inv_d = 1.0 / d
             k_off = 1.0 - u - t0 * inv_d           # lambda_k <= t  <=>  k <= t / d + k_off
-        marching = active & (lam(i + 1) <= t1) & (T >= ert)
+        marching = active & (lam(i + 1) <= t1) & (acc.T >= ert)
         # Software-pipelined: an iteration fetches the next sample and composites the
         # segment fetched one iteration before, so that the table lookup does not wait
         # for the fetch's memory reads.  Same segments, same order, same ERT cut.
-        s_p = type(s_f)(s_f)          # front of the pending segment [s_p, s_f]
+        s_p, t_p = type(s_f)(s_f), mi.Float(t)     # front of the pending segment [s_p, s_f]
         pending = mi.Bool(False)
         while dr.hint(marching, label="preint_march"):
             t_next = lam(i + 1)
@@ -620,28 +664,25 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                 fetches += 1
             if pending:
                 C_i, alpha_i = cls.segment(s_p, s_f)      # a whole segment of length d
-                C += T * C_i
-                T *= 1.0 - alpha_i
+                acc = acc.add(C_i, alpha_i, lambda: cls.segment(cls.again(s_p, o + t_p * w), cls.again(s_f, o + t * w)))
             pending = ~skip               # a jump leaves no segment behind
-            s_p, t, s_f, i = s_f, t_next, s_b, i_next
-            marching &= (lam(i + 1) <= t1) & (T >= ert)
-        if active & pending & (T >= ert):
+            s_p, t_p, t, s_f, i = s_f, t, t_next, s_b, i_next
+            marching &= (lam(i + 1) <= t1) & (acc.T >= ert)
+        if active & pending & (acc.T >= ert):
             C_i, alpha_i = cls.segment(s_p, s_f)
-            C += T * C_i
-            T *= 1.0 - alpha_i
-        last = active & (t < t1) & (T >= ert)             # last, partial segment [t, t1]
+            acc = acc.add(C_i, alpha_i, lambda: cls.segment(cls.again(s_p, o + t_p * w), cls.again(s_f, o + t * w)))
+        last = active & (t < t1) & (acc.T >= ert)             # last, partial segment [t, t1]
         if last:
             s_b = cls.fetch(o + t1 * w, t1)
             fetches += 1
             C_i, alpha_i = cls.segment(s_f, s_b, t1 - t)
-            C += T * C_i
-            T *= 1.0 - alpha_i
+            acc = acc.add(C_i, alpha_i, lambda: cls.segment(cls.again(s_f, o + t * w), cls.again(s_b, o + t1 * w), t1 - t))
         if dr.hint(self.count_fetches, mode="scalar"):
             self.last_fetches = dr.select(active, fetches + (1 if self.jitter else 0), 0)
-        return C, T
+        return acc
 
     @dr.syntax
-    def march_cells(self, cls, vol, o, w, t0, t1, active):
+    def march_cells(self, cls, vol, o, w, t0, t1, active, acc):
         """Front-to-back compositing of cell-aligned segments along o + t w.
 
         In texel-centre coordinates x = p n - 1/2 (voxel centres at integers) the
@@ -662,15 +703,13 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
         wn = w * mi.Vector3f(nx, ny, nz)
         forward, backward = wn > 0.0, wn < 0.0
         inv_wn = dr.select(forward | backward, dr.rcp(wn), 0.0)
-        C = mi.Color3f(0.0)
-        T = mi.Float(1.0)
         t = mi.Float(t0)
         s_f = cls.fetch(o + t * w, t)
         fetches = mi.UInt32(1)
         if dr.hint(grid is not None, mode="scalar"):
             ray_g = grid.ray(o, w)
         active = mi.Bool(active)
-        marching = active & (t < t1) & (T >= ert)
+        marching = active & (t < t1) & (acc.T >= ert)
         # software-pipelined as march(): an iteration fetches the next sample and
         # composites the segment [t_p, t] fetched one iteration before
         s_p, t_p = type(s_f)(s_f), mi.Float(t)
@@ -693,18 +732,18 @@ class PreintIntegrator(mi.ad.integrators.common.ADIntegrator):
                 fetches += 1
             if pending:
                 C_i, alpha_i = cls.segment(s_p, s_f, t - t_p)
-                C += T * C_i
-                T *= 1.0 - alpha_i
+                acc = acc.add(C_i, alpha_i, lambda: cls.segment(cls.again(s_p, o + t_p * w), cls.again(s_f, o + t * w),
+                                                               t - t_p))
             pending = ~skip               # a jump leaves no segment behind
             s_p, t_p, s_f, t = s_f, t, s_b, t_next
-            marching &= (t < t1) & (T >= ert)
-        if active & pending & (T >= ert):
+            marching &= (t < t1) & (acc.T >= ert)
+        if active & pending & (acc.T >= ert):
             C_i, alpha_i = cls.segment(s_p, s_f, t - t_p)
-            C += T * C_i
-            T *= 1.0 - alpha_i
+            acc = acc.add(C_i, alpha_i, lambda: cls.segment(cls.again(s_p, o + t_p * w), cls.again(s_f, o + t * w),
+                                                           t - t_p))
         if dr.hint(self.count_fetches, mode="scalar"):
             self.last_fetches = dr.select(active, fetches, 0)
-        return C, T
+        return acc
 
     def aov_names(self):
         return []

@@ -130,6 +130,96 @@ def nosa2d_table(tf, n, d):
 
 
 # -- full 2-D table ------------------------------------------------------------
+def window_arrays(kappa, color):
+    """The bins of the N-entry TF laid out for the sliding window, both directions
+    (s_b > s_f first, then the reversed TF), each padded with zero bins to 2N:
+    [kbar (2L), S = the prefix sums of kbar (2(L + 1)), Kbar_r, Kbar_g, Kbar_b (2L each)],
+    kbar the bin's mean extinction and Kbar its exact mean of kappa c."""
+    n = len(kappa)
+    nb, L = n - 1, 2 * n
+    kbar = 0.5 * (kappa[:-1] + kappa[1:])
+    Kbar = _bin_mean_kc(kappa, color)
+
+    def padded(kb, Kb):
+        kp = np.zeros(L); kp[:nb] = kb
+        Kp = np.zeros((L, 3)); Kp[:nb] = Kb
+        return kp, Kp, np.concatenate([[0.0], np.cumsum(kp)])     # L + 1 sums
+
+    up, down = padded(kbar, Kbar), padded(kbar[::-1], Kbar[::-1])
+    return [np.concatenate([up[0], down[0]]), np.concatenate([up[2], down[2]])] + \
+        [np.concatenate([up[1][:, c], down[1][:, c]]) for c in range(3)]
+
+
+def window_lanes(n, d):
+    """One Dr.Jit lane per (window length m, direction): (m, h = d / m, 1 / m, direction,
+    offsets into the bins and into the sums)."""
+    import drjit as dr
+    import mitsuba as mi
+    nb, L = n - 1, 2 * n
+    lane = dr.arange(mi.Int32, 2 * nb)
+    direction = lane // nb                          # 0: s_b > s_f, 1: s_b < s_f
+    m = lane - direction * nb + 1                   # window length in bins
+    return dict(m=m, h=mi.Float64(d) / mi.Float64(m), inv_m=1.0 / mi.Float64(m), direction=direction,
+                off_b=direction * L, off_S=direction * (L + 1))
+
+
+def window_entry(a, lanes, n):
+    """(valid, entry index) of the table entry that the window starting at bin a fills."""
+    import drjit as dr
+    nb, m, direction = n - 1, lanes["m"], lanes["direction"]
+    front = dr.select(direction == 0, a, nb - a)
+    back_i = dr.select(direction == 0, a + m, nb - a - m)
+    return a + m <= nb, front * n + back_i
+
+
+def window_step(a, state, arrays, lanes, back=False):
+    """One step of the sliding window (see full2d_table): from the state of the window
+    starting at bin a + 1 (W, and for ``back`` the white and back-weighted sums) that of
+    the window starting at a.  Returns (W, alpha, t_a, the new state, the table values)."""
+    import drjit as dr
+    import mitsuba as mi
+    F64 = mi.Float64
+    kb_all, S_all, K_all = arrays[0], arrays[1], arrays[2:]
+    m, h, inv_m, off_b, off_S = (lanes[k] for k in ("m", "h", "inv_m", "off_b", "off_S"))
+
+    def bin_terms(j):
+        """(tau, colour C_j, white a_j, back-weighted colour and white at position 0)."""
+        kb = dr.gather(F64, kb_all, off_b + j)
+        tau = h * kb
+        # phi = (1 - e^-tau) / tau and chi = psi / tau, by their series where they would cancel
+        phi = dr.select(tau > 1e-4, (1.0 - dr.exp(-tau)) / dr.maximum(tau, 1e-4),
+                        1.0 - tau * (0.5 - tau / 6.0))
+        K = [dr.gather(F64, K_all[c], off_b + j) for c in range(3)]
+        C = [Kc * h * phi for Kc in K]
+        if not back:
+            return tau, C, None, None, None
+        chi = dr.select(tau > 1e-2, (1.0 - (1.0 + tau) * dr.exp(-tau)) / dr.maximum(tau * tau, 1e-4),
+                        0.5 - tau * (1.0 / 3.0 - tau * (0.125 - tau / 30.0)))
+        return tau, C, kb * h * phi, [Kc * h * chi * inv_m for Kc in K], kb * h * chi * inv_m
+
+    tau_a, C_a, w_a, Cb_a, wb_a = bin_terms(a)
+    _, C_end, w_end, Cb0_end, wb0_end = bin_terms(a + m)
+    S_end = dr.gather(F64, S_all, off_S + a + m)
+    S_next = dr.gather(F64, S_all, off_S + a + 1)
+    tau = h * (S_end - dr.gather(F64, S_all, off_S + a))    # the window's optical depth
+    alpha = dr.select(tau > 1e-4, 1.0 - dr.exp(-tau), tau * (1.0 - tau * (0.5 - tau / 6.0)))
+    keep = dr.exp(-h * (S_end - S_next))        # transmittance of the bins a+1 .. a+m-1
+    t_a = dr.exp(-tau_a)
+    W = [C_a[c] + t_a * (state[c] - C_end[c] * keep) for c in range(3)]
+    new = list(W)
+    values = W + [alpha]
+    if back:
+        Wa = w_a + t_a * (state[3] - w_end * keep)
+        # the bin leaving the window sat at position m - 1
+        B = [Cb_a[c] + t_a * (state[4 + c] - ((1.0 - inv_m) * C_end[c] + Cb0_end[c]) * keep
+                              + (state[c] - C_end[c] * keep) * inv_m) for c in range(3)]
+        Ba = wb_a + t_a * (state[7] - ((1.0 - inv_m) * w_end + wb0_end) * keep
+                           + (state[3] - w_end * keep) * inv_m)
+        new = W + [Wa] + B + [Ba]
+        values = W + [alpha] + B + [Ba]
+    return W, alpha, t_a, new, values
+
+
 def full2d_table(tf, n, d, back=False):
     """Pre-integrated (C, alpha) for every (s_f, s_b) pair, self-attenuation included.
 
@@ -158,81 +248,22 @@ def full2d_table(tf, n, d, back=False):
     import mitsuba as mi
 
     kappa, color = tf.sample(n)
-    kbar = 0.5 * (kappa[:-1] + kappa[1:])
-    Kbar = _bin_mean_kc(kappa, color)
     nb = n - 1                                     # bins
-    L = 2 * n                                      # bins incl. zero padding past the end
     ch = 8 if back else 4
-
-    def padded(kb, Kb):
-        kp = np.zeros(L); kp[:nb] = kb
-        Kp = np.zeros((L, 3)); Kp[:nb] = Kb
-        S = np.concatenate([[0.0], np.cumsum(kp)])  # L + 1 entries
-        return kp, Kp, S
-
-    up, down = padded(kbar, Kbar), padded(kbar[::-1], Kbar[::-1])
-    F64, I32 = mi.Float64, mi.Int32
-    kb_all = F64(np.concatenate([up[0], down[0]]))
-    S_all = F64(np.concatenate([up[2], down[2]]))
-    K_all = [F64(np.concatenate([up[1][:, c], down[1][:, c]])) for c in range(3)]
-
-    lane = dr.arange(I32, 2 * nb)
-    direction = lane // nb                          # 0: s_b > s_f, 1: s_b < s_f
-    m = lane - direction * nb + 1                   # window length in bins
-    h = F64(d) / F64(m)
-    inv_m = 1.0 / F64(m)
-    off_b, off_S = direction * L, direction * (L + 1)
+    F64 = mi.Float64
+    arrays = [F64(a) for a in window_arrays(kappa, color)]
+    lanes = window_lanes(n, d)
     out = dr.zeros(mi.Float, n * n * ch)           # float32 results, float64 sums
 
-    def bin_terms(j):
-        """(tau, colour C_j, white a_j, back-weighted colour and white at position 0)."""
-        kb = dr.gather(F64, kb_all, off_b + j)
-        tau = h * kb
-        # phi = (1 - e^-tau) / tau and chi = psi / tau, by their series where they would cancel
-        phi = dr.select(tau > 1e-4, (1.0 - dr.exp(-tau)) / dr.maximum(tau, 1e-4),
-                        1.0 - tau * (0.5 - tau / 6.0))
-        K = [dr.gather(F64, K_all[c], off_b + j) for c in range(3)]
-        C = [Kc * h * phi for Kc in K]
-        if not back:
-            return tau, C, None, None, None
-        chi = dr.select(tau > 1e-2, (1.0 - (1.0 + tau) * dr.exp(-tau)) / dr.maximum(tau * tau, 1e-4),
-                        0.5 - tau * (1.0 / 3.0 - tau * (0.125 - tau / 30.0)))
-        return tau, C, kb * h * phi, [Kc * h * chi * inv_m for Kc in K], kb * h * chi * inv_m
-
-    def cond(a, *state):
-        return a >= 0
-
     def body(a, *state):
-        tau_a, C_a, w_a, Cb_a, wb_a = bin_terms(a)
-        _, C_end, w_end, Cb0_end, wb0_end = bin_terms(a + m)
-        S_end = dr.gather(F64, S_all, off_S + a + m)
-        S_next = dr.gather(F64, S_all, off_S + a + 1)
-        tau = h * (S_end - dr.gather(F64, S_all, off_S + a))    # the window's optical depth
-        alpha = dr.select(tau > 1e-4, 1.0 - dr.exp(-tau), tau * (1.0 - tau * (0.5 - tau / 6.0)))
-        keep = dr.exp(-h * (S_end - S_next))        # transmittance of the bins a+1 .. a+m-1
-        t_a = dr.exp(-tau_a)
-        W = [C_a[c] + t_a * (state[c] - C_end[c] * keep) for c in range(3)]
-        new = list(W)
-        values = W + [alpha]
-        if back:
-            Wa = w_a + t_a * (state[3] - w_end * keep)
-            # the bin leaving the window sat at position m - 1
-            B = [Cb_a[c] + t_a * (state[4 + c] - ((1.0 - inv_m) * C_end[c] + Cb0_end[c]) * keep
-                                  + (state[c] - C_end[c] * keep) * inv_m) for c in range(3)]
-            Ba = wb_a + t_a * (state[7] - ((1.0 - inv_m) * w_end + wb0_end) * keep
-                               + (state[3] - w_end * keep) * inv_m)
-            new = W + [Wa] + B + [Ba]
-            values = W + [alpha] + B + [Ba]
-        valid = a + m <= nb
-        front = dr.select(direction == 0, a, nb - a)
-        back_i = dr.select(direction == 0, a + m, nb - a - m)
-        entry = (front * n + back_i) * ch
+        W, alpha, _, new, values = window_step(a, state, arrays, lanes, back)
+        valid, entry = window_entry(a, lanes, n)
         for c, v in enumerate(values):
-            dr.scatter(out, mi.Float(v), entry + c, valid)
+            dr.scatter(out, mi.Float(v), entry * ch + c, valid)
         return (a - 1, *new)
 
     zeros = [dr.zeros(F64, 2 * nb) for _ in range(8 if back else 3)]
-    dr.while_loop((dr.full(I32, n - 1, 2 * nb), *zeros), cond, body, label="preint_table")
+    dr.while_loop((dr.full(mi.Int32, n - 1, 2 * nb), *zeros), lambda a, *state: a >= 0, body, label="preint_table")
 
     # the diagonal takes its limit: alpha of kappa(s_j) over d, colour c(s_j) alpha; the
     # back-weighted parts of a homogeneous segment: c psi(kappa d), psi(kappa d)

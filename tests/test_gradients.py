@@ -1,0 +1,200 @@
+"""Gradients of the image (issue 13): reverse and forward mode through mi.render against
+central finite differences of the primal render, every mode and differentiable parameter,
+with empty-space skipping and early ray termination on; the skipping rule; bad input."""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from helpers import MODES, UNIT_CUBE, perspective
+from preint import PreintError
+
+KEY = "cube.interior_medium."
+RES = 12
+PTS = np.array([0.0, 0.3, 0.5, 0.7, 1.0])
+#: zero extinction below 0.3 and at 0.5: cells there are empty, yet their derivative is not
+EXT = np.array([0.0, 0.0, 6.0, 0.0, 30.0])
+
+
+def make_scene(mode, seed=1, table_size=32, **kw):
+    rng = np.random.default_rng(seed)
+    vol = (0.05 + 0.9 * rng.random((10, 11, 12))).astype(np.float32)
+    vol[:, :, :8] *= 0.2                        # a block of low values: empty macro cells
+    col = rng.uniform(0.1, 0.9, (5, 3))
+    integrator = dict(dict(type="preint", classification=mode, step_size=1.0, table_size=table_size,
+                           empty_space_skipping=True), **kw)
+    return mi.load_dict({
+        "type": "scene", "integrator": integrator, "sensor": perspective(res=RES),
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": [0.5] * 3}},
+        "cube": {"type": "cube", "to_world": UNIT_CUBE, "bsdf": {"type": "null"},
+                 "interior": {"type": "tfmedium", "data": mi.TensorXf(vol),
+                              "tf_points": mi.TensorXf(PTS.astype(np.float32)),
+                              "tf_color": mi.TensorXf(col.astype(np.float32)),
+                              "tf_extinction": mi.TensorXf(EXT.astype(np.float32))}}})
+
+
+def weights():
+    ch = 3 if mi.is_rgb else 1
+    return np.random.default_rng(7).uniform(0.5, 1.5, (RES, RES, ch)).astype(np.float32)
+
+
+def loss(img, w):
+    return dr.sum(img * mi.TensorXf(w), axis=None)
+
+
+def value(sc, w):
+    with dr.suspend_grad():
+        return float(np.sum(np.array(mi.render(sc, spp=1, seed=0), dtype=np.float64) * w))
+
+
+def reverse(sc, params, name, w):
+    dr.enable_grad(params[KEY + name])
+    params.update()
+    dr.backward(loss(mi.render(sc, params, spp=1, seed=0), w))
+    g = np.array(dr.grad(params[KEY + name]), dtype=np.float64).ravel()
+    dr.disable_grad(params[KEY + name])
+    params.update()
+    return g
+
+
+def forward(sc, params, name, v, w):
+    x = params[KEY + name]
+    dr.enable_grad(x)
+    params.update()
+    dr.set_grad(x, mi.TensorXf(v.astype(np.float32).reshape(x.shape)))
+    img = mi.render(sc, params, spp=1, seed=0)
+    t = float(np.sum(np.array(dr.forward_to(img), dtype=np.float64) * w))
+    dr.disable_grad(x)
+    params.update()
+    return t
+
+
+def at(sc, params, name, x0, w):
+    def f(x):
+        params[KEY + name] = mi.TensorXf(x.astype(np.float32).reshape(x0.shape))
+        params.update()
+        return value(sc, w)
+    return f
+
+
+def fd(f, x0, v, eps):
+    """Central difference along v; one-sided (second order) where x - eps v would leave
+    the parameter's domain (an extinction of 0)."""
+    if np.all(x0 - eps * v >= 0):
+        return (f(x0 + eps * v) - f(x0 - eps * v)) / (2 * eps)
+    return (-3 * f(x0) + 4 * f(x0 + eps * v) - f(x0 + 2 * eps * v)) / (2 * eps)
+
+
+def check_components(sc, name, eps, tol=0.02):
+    """Reverse mode against finite differences, component by component."""
+    params = mi.traverse(sc)
+    w = weights()
+    x0 = np.array(params[KEY + name], dtype=np.float64).ravel()
+    g = reverse(sc, params, name, w)
+    f = at(sc, params, name, np.array(params[KEY + name]), w)
+    ref = np.array([fd(f, x0, np.eye(x0.size)[k], eps) for k in range(x0.size)])
+    f(x0)
+    big = np.abs(ref) > 1e-2 * np.abs(ref).max()
+    err = np.abs(g - ref)[big] / np.abs(ref)[big]
+    assert err.max() <= tol, (name, g, ref)
+    return params, w, x0, g
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_tf_gradients_match_finite_differences(mode):
+    """tf_extinction (zero control values included), tf_color and extinction_scale, with
+    skipping and early termination on; forward mode agrees with reverse to 1e-4."""
+    sc = make_scene(mode)
+    for name, eps in (("tf_extinction", 1e-2), ("tf_color", 1e-3), ("extinction_scale", 1e-3)):
+        params, w, x0, g = check_components(sc, name, eps)
+        v = np.random.default_rng(3).standard_normal(x0.size)
+        t = forward(sc, params, name, v, w)
+        assert abs(t - g @ v) <= 1e-4 * max(abs(g @ v), np.abs(g).sum() * 1e-2), (name, t, g @ v)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_data_gradient_matches_finite_differences(mode):
+    """The voxels, along a random direction.  (A fine table: the 1-D modes switch to the
+    segment's midpoint limit below one bin of s_b - s_f, a jump of O(bin^2) that a finite
+    difference across it would see and the derivative does not.)"""
+    sc = make_scene(mode, table_size=256)
+    params = mi.traverse(sc)
+    w = weights()
+    x0 = np.array(params[KEY + "data"], dtype=np.float64)
+    g = reverse(sc, params, "data", w)
+    v = np.random.default_rng(5).standard_normal(x0.size)
+    f = at(sc, params, "data", x0, w)
+    ref = fd(f, x0.ravel(), v, 1e-4)     # kinks of kappa(s) at the control points: a small step
+    f(x0.ravel())
+    assert abs(g @ v - ref) <= 0.02 * abs(ref), (g @ v, ref)
+    t = forward(sc, params, "data", v, w)
+    assert abs(t - g @ v) <= 1e-4 * abs(g @ v)
+
+
+def test_gradients_mono_and_cells(variant):
+    """llvm_ad_mono as well as RGB, and cell-aligned segments."""
+    sc = make_scene("preint", segments="cells")
+    check_components(sc, "tf_extinction", 1e-2)
+
+
+def test_skipping_keeps_the_gradient_of_a_zero_extinction():
+    """The rule: with tf_extinction differentiated nothing is skipped, so the derivative
+    with respect to a zero control value (whose cells the primal skips) is there -- and the
+    same as without skipping; for tf_color skipping stays on and changes nothing."""
+    on, off = make_scene("preint"), make_scene("preint", empty_space_skipping=False)
+    w = weights()
+    g_on = reverse(on, mi.traverse(on), "tf_extinction", w)
+    g_off = reverse(off, mi.traverse(off), "tf_extinction", w)
+    assert on.integrator().grid.empty_fraction > 0.2
+    assert abs(g_on[1]) > 1e-3 * np.abs(g_on).max()       # points 0.3 (kappa 0) ...
+    np.testing.assert_allclose(g_on, g_off, rtol=1e-4, atol=1e-6 * np.abs(g_off).max())
+    c_on = reverse(on, mi.traverse(on), "tf_color", w)
+    c_off = reverse(off, mi.traverse(off), "tf_color", w)
+    np.testing.assert_allclose(c_on, c_off, rtol=1e-4, atol=1e-6 * np.abs(c_off).max())
+
+
+def test_optimizer_steps_reduce_the_loss():
+    """mi.ad.Adam and params.update(opt) unchanged: a few steps towards a target image."""
+    sc = make_scene("preint")
+    params = mi.traverse(sc)
+    target = mi.TensorXf(np.array(mi.render(sc, spp=1, seed=0)))
+    params[KEY + "tf_extinction"] = mi.TensorXf((EXT * 0.5).astype(np.float32))
+    params.update()
+    opt = mi.ad.Adam(lr=0.5)
+    opt[KEY + "tf_extinction"] = params[KEY + "tf_extinction"]
+    params.update(opt)
+    losses = []
+    for _ in range(6):
+        img = mi.render(sc, params, spp=1, seed=0)
+        L = dr.mean(dr.square(img - target), axis=None)
+        dr.backward(L)
+        losses.append(float(np.array(L).ravel()[0]))
+        opt.step()
+        opt[KEY + "tf_extinction"] = dr.maximum(opt[KEY + "tf_extinction"], 0.0)
+        params.update(opt)
+    assert losses[-1] < 0.5 * losses[0], losses
+
+
+def _error_of(fn):
+    from preint_cli import error_message
+    with pytest.raises(Exception) as e:
+        fn()
+    return error_message(e.value)
+
+
+def test_a_parameter_that_cannot_be_differentiated_is_named():
+    sc = make_scene("post")
+    params = mi.traverse(sc)
+    dr.enable_grad(params[KEY + "tf_points"])
+    params.update()
+    msg = _error_of(lambda: mi.render(sc, params, spp=1))
+    assert msg.startswith("tf_points: the control points' positions are not differentiable"), msg
+
+
+def test_gradients_of_a_lit_render_are_refused():
+    sc = make_scene("preint", shading="phong")
+    params = mi.traverse(sc)
+    dr.enable_grad(params[KEY + "tf_color"])
+    params.update()
+    msg = _error_of(lambda: mi.render(sc, params, spp=1))
+    assert msg.startswith("shading: gradients are available for unlit renders only"), msg
