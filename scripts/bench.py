@@ -118,6 +118,10 @@ HEAD_CAM = {"type": "perspective", "fov": 30,
             "to_world": T4().look_at(origin=[-1.3, -1.7, 0.1], target=[0.5, 0.5, 0.34], up=[0, 0, -1])}
 
 
+KEY = "cube.interior_medium."      # the medium's parameters in mi.traverse
+MODES = ("post", "pre", "preint", "preint_nosa", "preint_1d")
+
+
 def head_scene(tf, integrator, res, sensor=HEAD_CAM, **medium):
     return make_scene(os.path.join(SHARED, "headsq.nrrd"), tf, integrator, res, sensor=sensor,
                       medium=dict({"bits": 12}, **medium), box=HEAD_BOX)
@@ -701,11 +705,87 @@ def case_scattering(ctx):
             "pass": ratio <= 8.0 and speedup >= 100.0}
 
 
+def case_gradients(ctx):
+    """Reverse-mode gradients (issue 13) on the CT head at one voxel, 256^2: one gradient
+    (mi.render with the parameters, then dr.backward of an L2 loss, with respect to tf_color
+    and tf_extinction) against the primal frame at the default settings, interleaved, every
+    mode, the comb and a smooth TF; forward mode beside it; peak memory of each in a process
+    of its own, at one and at a quarter voxel (the adjoint must not grow with the steps)."""
+    import subprocess
+    res = 64 if ctx["res"] < 512 else 256
+    comb = os.path.join(ROOT, "scenes", "tf", "comb.json")
+    keys = [KEY + "tf_color", KEY + "tf_extinction"]
+    rows = []
+    for tf_name, tf in (("comb", comb), ("smooth", ctx["tf_smooth"])):
+        for mode in MODES:
+            sc = head_scene(tf, preint_int(mode, 1.0), res)
+            params = mi.traverse(sc)
+            for k in keys:
+                dr.enable_grad(params[k])
+            params.update()
+
+            def primal():
+                dr.eval(mi.render(sc, spp=1, seed=0))
+
+            def gradient():
+                img = mi.render(sc, params, spp=1, seed=0)
+                dr.backward(dr.mean(dr.square(img - 0.1), axis=None))
+                dr.eval(*[dr.grad(params[k]) for k in keys])
+                for k in keys:
+                    dr.set_grad(params[k], 0.0)
+
+            def forward():
+                for k in keys:
+                    dr.set_grad(params[k], 1.0)
+                dr.eval(dr.forward_to(mi.render(sc, params, spp=1, seed=0)))
+
+            st = interleaved({"primal": primal, "gradient": gradient, "forward": forward}, ctx["reps"])
+            rows.append({"tf": tf_name, "mode": mode, "primal_s": st["primal"]["median_s"],
+                         "gradient_s": st["gradient"]["median_s"], "forward_s": st["forward"]["median_s"],
+                         "ratio": st["gradient"]["median_s"] / st["primal"]["median_s"],
+                         "forward_ratio": st["forward"]["median_s"] / st["primal"]["median_s"]})
+            log(f"  gradients: {rows[-1]}")
+    memory = []
+    for mode in ("post", "preint"):
+        for step in (1.0, 0.25):
+            for what in ("primal", "gradient"):
+                r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "gradmem.py"), what, mode,
+                                    str(step), comb, str(res)], capture_output=True, text=True, timeout=1800)
+                if r.returncode:
+                    memory.append({"what": what, "mode": mode, "step": step, "error": r.stderr.strip().splitlines()[-1:]})
+                    continue
+                memory.append(json.loads(r.stdout.strip().splitlines()[-1]))
+                log(f"  gradient memory: {memory[-1]}")
+    mem = lambda what, mode, step, k: next(m[k] for m in memory if m["what"] == what and m["mode"] == mode
+                                             and m["step"] == step)
+    mem_rows = []
+    for mode in ("post", "preint"):
+        for step in (1.0, 0.25):
+            p_peak, g_peak = mem("primal", mode, step, "peak_gib"), mem("gradient", mode, step, "peak_gib")
+            p_inc = p_peak - mem("primal", mode, step, "loaded_gib")
+            g_inc = g_peak - mem("gradient", mode, step, "loaded_gib")
+            mem_rows.append({"mode": mode, "step": step, "primal_peak_gib": p_peak, "gradient_peak_gib": g_peak,
+                             "peak_ratio": g_peak / p_peak, "primal_above_scene_gib": p_inc,
+                             "gradient_above_scene_gib": g_inc})
+    worst = lambda tf: max(r["ratio"] for r in rows if r["tf"] == tf)
+    g_inc = {(r["mode"], r["step"]): r["gradient_above_scene_gib"] for r in mem_rows}
+    checks = {f"one gradient <= 4x the primal frame (CT head, {res}^2, one voxel, comb TF, every mode)": worst("comb") <= 4.0,
+              f"one gradient <= 4x the primal frame (smooth TF, every mode)": worst("smooth") <= 4.0,
+              "gradient peak RSS <= 3x the primal's (post, preint; steps 1 and 1/4)":
+                  max(r["peak_ratio"] for r in mem_rows) <= 3.0,
+              "gradient memory above the loaded scene <= 3x the primal's (post, preint; steps 1 and 1/4)":
+                  all(r["gradient_above_scene_gib"] <= 3.0 * r["primal_above_scene_gib"] for r in mem_rows),
+              "gradient memory above the scene at step 1/4 <= 1.25x that at step 1 (+ 50 MiB)":
+                  all(g_inc[(m, 0.25)] <= 1.25 * g_inc[(m, 1.0)] + 0.05 for m in ("post", "preint"))}
+    return {"pixels": f"{res}x{res}", "rows": rows, "memory": mem_rows, "checks": checks,
+            "pass": all(checks.values())}
+
+
 CASES = {"throughput": case_throughput, "quality": case_quality, "tables": case_tables,
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
          "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto,
          "big_volumes": case_big_volumes, "turntable": case_turntable, "vtk": case_vtk,
-         "scattering": case_scattering}
+         "scattering": case_scattering, "gradients": case_gradients}
 
 
 # -- report ---------------------------------------------------------------------------
@@ -832,6 +912,21 @@ def summary(results, meta, readme=True):
         L.append(f"| single scattering against volpath max_depth 2, {v['pixels']} | volpath {v['seconds_for_1pc']:.1f} s to 1 % "
                  f"noise (extrapolated), preint {r['preint_seconds_small'] * 1e3:.0f} ms: {r['speedup_over_volpath_1pc']:.0f}x; "
                  f"chi^2 per pixel {v['chi2_per_pixel_preint']:.2f} | >= 100x | {yes(r['speedup_over_volpath_1pc'] >= 100)} |")
+    if "gradients" in results:
+        r = results["gradients"]
+        for tf in ("comb", "smooth"):
+            rows = [x for x in r["rows"] if x["tf"] == tf]
+            cell = ", ".join(f"{x['mode']} {x['ratio']:.2f}x" for x in rows)
+            worst = max(x["ratio"] for x in rows if x["mode"] != "pre")
+            L.append(f"| one reverse-mode gradient (tf_color, tf_extinction) / primal frame, CT head {r['pixels']}, "
+                     f"1 voxel, {tf} TF | {cell} | <= 4x | {yes(worst <= 4.0)} (pre: report) |")
+            L.append(f"| one forward-mode tangent / primal frame, {tf} TF | "
+                     + ", ".join(f"{x['mode']} {x['forward_ratio']:.2f}x" for x in rows) + " | report | - |")
+        m = r["memory"]
+        L.append("| gradient peak RSS / primal's (own processes; post, preint; steps 1, 1/4) | "
+                 + ", ".join(f"{x['mode']} @{x['step']:g}: {x['peak_ratio']:.2f}x ({x['gradient_above_scene_gib'] * 1024:.0f} "
+                             f"vs {x['primal_above_scene_gib'] * 1024:.0f} MiB above the scene)" for x in m)
+                 + f" | <= 3x | {yes(all(x['peak_ratio'] <= 3 for x in m))} |")
     if "volpath" in results:
         r = results["volpath"]
         L.append(f"| volpath, same transmittance image to 1 % rel. RMSE | "

@@ -10,16 +10,21 @@ Each arrow is differentiated where it is cheapest:
 * The march (``compositing.AdjointComposite``): replayed, one local term per segment; the
   tables and the volume it reads are *leaves* here, so its gradients accumulate by
   scatter-add into table entries and voxels (the adjoint of a texture lookup).
-* The tables: the 1-D ones (``tf``, ``nosa``, ``mean1d``) are rebuilt as Dr.Jit graphs of
-  the N-entry TF (prefix sums, differentiable); the full 2-D table has its own replay
-  (:func:`full2d_backward`, :func:`full2d_forward`): its sliding-window recurrence is
-  W(a) = C_a + t_a (W(a+1) - ...), whose adjoint runs the other way,
-  lambda(a+1) = g(a+1) + t_a lambda(a), each step's local derivative taken by Dr.Jit.
-* The N-entry TF: linear in the control values (the points are fixed), times the scale.
+* The tables: the 1-D ones (``tf``, ``nosa``, ``mean1d``: prefix sums of the N entries)
+  have their tangents and adjoints written out in numpy (:func:`table_jvp`,
+  :func:`table_vjp`); the full 2-D table has its own replay (:func:`full2d_backward`,
+  :func:`full2d_forward`): its sliding-window recurrence is W(a) = C_a + t_a (W(a+1) - ...),
+  whose adjoint runs the other way, lambda(a+1) = g(a+1) + t_a lambda(a), each step's local
+  derivative taken by Dr.Jit inside a symbolic loop.
+* The N-entry TF (:class:`Entries`): linear in the control values (the points are fixed),
+  times the scale.  Its adjoint is accumulated into the parameters, and from them into
+  whatever they were computed from, by one traversal.
+* ``pre``: the classified volume is one more leaf, chained to the TF entries and the voxels
+  by :class:`Classified` (a bincount per channel).
 
-Forward mode runs the same chain with tangents: the tables' tangents first, set on the
-leaves, then the march.  ``pre`` classifies the voxels through the TF leaf: its classified
-volume is one more leaf, chained back through that classification.
+Forward mode runs the same chain with tangents: the leaves' tangents first, then the march.
+Derivatives are float32 throughout (the variants are); the tests hold them to 2 % of
+central finite differences and forward to reverse to 1e-4.
 
 Empty-space skipping stays exact for derivatives except with respect to ``tf_extinction``:
 a cell whose TF extinction is zero is skipped by the primal, yet raising a zero control
@@ -74,58 +79,128 @@ def check_integrator(integrator, scene):
                           f"{integrator.table_size}")
 
 
-# -- the N-entry TF as a graph of the parameters ----------------------------------------
-def tf_entries(vol, n):
-    """(kappa, [c_r, c_g, c_b]) at s_j = j / (N - 1), Dr.Jit graphs of tf_extinction,
-    tf_color and extinction_scale (the points fixed): np.interp as gathers and lerps."""
-    points = np.asarray(vol.tf_points, dtype=np.float64).ravel()
-    s = np.linspace(0.0, 1.0, n)
-    P = len(points)
-    j0 = np.clip(np.searchsorted(points, s, side="right") - 1, 0, max(P - 2, 0))
-    j1 = np.minimum(j0 + 1, P - 1)
-    gap = np.where(points[j1] > points[j0], points[j1] - points[j0], 1.0)
-    w = mi.Float(np.clip((s - points[j0]) / gap, 0.0, 1.0).astype(np.float32))
-    i0, i1 = mi.UInt32(j0.astype(np.uint32)), mi.UInt32(j1.astype(np.uint32))
-    ext, col = vol.tf_extinction.array, vol.tf_color.array
-    lerp = lambda a, k0, k1: dr.lerp(dr.gather(mi.Float, a, k0), dr.gather(mi.Float, a, k1), w)
-    kappa = lerp(ext, i0, i1) * vol.extinction_scale
-    grey = len(vol.tf_color.shape) == 1
-    color = [lerp(col, i0, i1) if grey else lerp(col, 3 * i0 + c, 3 * i1 + c) for c in range(3)]
-    return kappa, color
+def _array(a, T=None):
+    """A numpy array as a Dr.Jit array of its own (64-byte aligned) memory: Dr.Jit wraps a
+    numpy buffer in place, and a kernel compiled for one alignment of its inputs misses the
+    cache for the other (measured: a 40 ms compile on every gradient)."""
+    T = T or mi.Float
+    x = T(np.ascontiguousarray(a))
+    x = dr.gather(T, x, dr.arange(mi.UInt32, dr.width(x)))
+    dr.eval(x)
+    return x
 
 
-def _prefix_trapezoid(f, n):
-    """F_j = int_0^{s_j} f (f linear between entries), differentiable."""
-    j = dr.arange(mi.UInt32, n)
-    last = j + 1 < n
-    b = 0.5 * (f + dr.gather(mi.Float, f, dr.minimum(j + 1, n - 1))) / (n - 1)
-    return dr.prefix_sum(dr.select(last, b, 0.0))
+# -- the N-entry TF and the 1-D tables, linearised -------------------------------------------
+class Entries:
+    """The N-entry TF as a function of the parameters: kappa_j = scale sum_k W_jk ext_k,
+    c_j = sum_k W_jk col_k, W the hat weights of np.interp at s_j (the points fixed); its
+    tangent (``jvp``) and adjoint (``vjp``), in numpy (N and the points are small)."""
+
+    def __init__(self, vol, n):
+        points = np.asarray(vol.tf_points, dtype=np.float64).ravel()
+        s = np.linspace(0.0, 1.0, n)
+        P = len(points)
+        self.j0 = np.clip(np.searchsorted(points, s, side="right") - 1, 0, max(P - 2, 0))
+        self.j1 = np.minimum(self.j0 + 1, P - 1)
+        gap = np.where(points[self.j1] > points[self.j0], points[self.j1] - points[self.j0], 1.0)
+        self.w = np.clip((s - points[self.j0]) / gap, 0.0, 1.0)
+        self.P = P
+        self.grey = len(vol.tf_color.shape) == 1
+        with dr.suspend_grad():
+            self.ext = np.asarray(vol.tf_extinction, dtype=np.float64).ravel()
+            self.scale = float(np.asarray(vol.extinction_scale).ravel()[0])
+
+    def _apply(self, x):
+        return (1.0 - self.w)[:, None] * x[self.j0] + self.w[:, None] * x[self.j1]
+
+    def _apply_T(self, g):
+        out = np.zeros((self.P,) + g.shape[1:])
+        np.add.at(out, self.j0, (1.0 - self.w)[:, None] * g)
+        np.add.at(out, self.j1, self.w[:, None] * g)
+        return out
+
+    def jvp(self, d_ext, d_col, d_scale):
+        """(dkappa, dcolor) of the tangents of tf_extinction, tf_color, extinction_scale."""
+        raw = self._apply(self.ext[:, None])[:, 0]
+        dk = self.scale * self._apply(d_ext.reshape(-1, 1))[:, 0] + d_scale * raw
+        dc = self._apply(d_col.reshape(self.P, -1))
+        return dk, (np.repeat(dc, 3, axis=1) if dc.shape[1] == 1 else dc)
+
+    def vjp(self, g_kappa, g_color):
+        """(g_ext, g_col, g_scale) of the gradients of the entries."""
+        raw = self._apply(self.ext[:, None])[:, 0]
+        g_ext = self.scale * self._apply_T(g_kappa[:, None])[:, 0]
+        g_col = self._apply_T(g_color)
+        return g_ext, (g_col.sum(axis=1) if self.grey else g_col), float(np.sum(g_kappa * raw))
 
 
-def table_graph(kind, kappa, color, n, d):
-    """The four channels of a 1-D table as graphs of the N-entry TF (tables.py's formulas)."""
+def _trap(f, n):
+    """tables._prefix_trapezoid: F_j = sum_{i < j} (f_i + f_i+1) / 2 h, h = 1 / (N - 1)."""
+    out = np.zeros_like(f)
+    out[1:] = np.cumsum(0.5 * (f[1:] + f[:-1]), axis=0) / (n - 1)
+    return out
+
+
+def _trap_T(g, n):
+    """The adjoint of _trap: f_i gets h/2 (sum_{j > i} g_j + sum_{j > i - 1, j >= 1} ...)."""
+    tail = np.cumsum(g[::-1], axis=0)[::-1]          # tail[i] = sum_{j >= i} g_j
+    out = np.zeros_like(g)
+    out[:-1] += 0.5 * tail[1:] / (n - 1)             # f_i in bin i (j > i)
+    out[1:] += 0.5 * tail[1:] / (n - 1)              # f_i in bin i - 1 (j >= i)
+    return out
+
+
+def _bin_mean(k, c):
+    """Exact mean of kappa c over each bin (tables._bin_mean_kc), (N - 1, 3)."""
+    k0, k1, c0, c1 = k[:-1, None], k[1:, None], c[:-1], c[1:]
+    return (k0 * c0 + k1 * c1) / 3.0 + (k0 * c1 + k1 * c0) / 6.0
+
+
+def table_jvp(kind, kappa, color, d, dk, dc):
+    """The tangent (N, 4) of a 1-D table (tables.py's ``tf``, ``nosa``, ``mean1d``)."""
+    n = len(kappa)
     if kind == "tf":
-        return [kappa] + color
+        return np.concatenate([dk[:, None], dc], axis=1)
     if kind == "nosa":
-        j = dr.arange(mi.UInt32, n)
-        nxt = dr.minimum(j + 1, n - 1)
-        k1 = dr.gather(mi.Float, kappa, nxt)
-        K = []
-        for c in color:
-            c1 = dr.gather(mi.Float, c, nxt)
-            mean = (kappa * c + k1 * c1) / 3.0 + (kappa * c1 + k1 * c) / 6.0     # exact bin mean of kappa c
-            K.append(dr.prefix_sum(dr.select(j + 1 < n, mean / (n - 1), 0.0)))
-        return [_prefix_trapezoid(kappa, n)] + K
+        dK = np.zeros((n, 3))
+        dK[1:] = np.cumsum(_bin_mean(dk, color) + _bin_mean(kappa, dc), axis=0) / (n - 1)
+        return np.concatenate([_trap(dk[:, None], n), dK], axis=1)
     if kind == "mean1d":
-        opacity = 1.0 - dr.exp(-kappa * d)
-        return [_prefix_trapezoid(opacity, n)] + [_prefix_trapezoid(c * opacity, n) for c in color]
-    raise PreintError(f"gradients: no graph for table kind '{kind}'")
+        e = np.exp(-kappa * d)
+        op, dop = 1.0 - e, d * e * dk
+        return np.concatenate([_trap(dop[:, None], n), _trap(dc * op[:, None] + color * dop[:, None], n)], axis=1)
+    raise PreintError(f"gradients: no tangent for table kind '{kind}'")
+
+
+def table_vjp(kind, kappa, color, d, g):
+    """(g_kappa, g_color) of the gradient g (N, 4) of a 1-D table."""
+    n = len(kappa)
+    if kind == "tf":
+        return g[:, 0].copy(), g[:, 1:].copy()
+    if kind == "nosa":
+        g_k = _trap_T(g[:, :1], n)[:, 0]
+        g_c = np.zeros((n, 3))
+        # K_j = sum_{i < j} m_i / (N - 1): g_m_i = sum_{j > i} g_K_j / (N - 1)
+        g_m = np.cumsum(g[::-1, 1:], axis=0)[::-1][1:] / (n - 1)          # (N - 1, 3)
+        k0, k1, c0, c1 = kappa[:-1, None], kappa[1:, None], color[:-1], color[1:]
+        g_k[:-1] += np.sum(g_m * (c0 / 3.0 + c1 / 6.0), axis=1)
+        g_k[1:] += np.sum(g_m * (c1 / 3.0 + c0 / 6.0), axis=1)
+        g_c[:-1] += g_m * (k0 / 3.0 + k1 / 6.0)
+        g_c[1:] += g_m * (k1 / 3.0 + k0 / 6.0)
+        return g_k, g_c
+    if kind == "mean1d":
+        e = np.exp(-kappa * d)
+        g_op = _trap_T(g[:, :1], n)[:, 0]
+        g_cop = _trap_T(g[:, 1:], n)                                       # of c op, (N, 3)
+        g_op += np.sum(g_cop * color, axis=1)
+        return g_op * d * e, g_cop * (1.0 - e)[:, None]
+    raise PreintError(f"gradients: no adjoint for table kind '{kind}'")
 
 
 # -- the full 2-D table's replay -----------------------------------------------------------
 def _window_leaves(kappa, color):
     with dr.resume_grad():
-        arrays = [mi.Float64(a) for a in tables.window_arrays(kappa, color)]
+        arrays = [_array(a, mi.Float64) for a in tables.window_arrays(kappa, color)]
         for a in arrays:
             dr.enable_grad(a)
     return arrays
@@ -178,7 +253,7 @@ def full2d_backward(kappa, color, d, g):
             return (a - 1, *new)
         dr.while_loop((dr.full(mi.Int32, nb, width), *[dr.zeros(mi.Float64, width)] * 3),
                       lambda a, *s: a >= 0, body, label="preint_table_record")
-        G = mi.Float64(np.ascontiguousarray(g, dtype=np.float64).ravel())
+        G = _array(np.asarray(g, dtype=np.float64).ravel(), mi.Float64)
 
         def adjoint(a, *carry):
             valid, entry = tables.window_entry(a, lanes, n)
@@ -219,7 +294,7 @@ def full2d_forward(kappa, color, d, dkappa, dcolor):
     dKbar = (dk0 * c0 + k0 * dc0 + dk1 * c1 + k1 * dc1) / 3.0 + (dk0 * c1 + k0 * dc1 + dk1 * c0 + k1 * dc0) / 6.0
     tangents = _linear_window_arrays(0.5 * (dkappa[:-1] + dkappa[1:]), dKbar, n)
     for a, t in zip(leaves, tangents):
-        dr.set_grad(a, mi.Float64(t))
+        dr.set_grad(a, _array(t, mi.Float64))
     out = dr.zeros(mi.Float, n * n * 4)
     with dr.suspend_grad():
         def body(a, *state):
@@ -258,16 +333,54 @@ def _linear_window_arrays(kbar, Kbar, n):
         [np.concatenate([up[1][:, c], down[1][:, c]]) for c in range(3)]
 
 
+class Classified:
+    """pre's classified volume [kappa, kappa c](s_v) per voxel, the N-entry TF read at each
+    voxel's s by linear interpolation (as the classifier's texture reads it), linearised
+    in numpy: one bincount per channel instead of a scatter-add from every voxel into N
+    entries (measured 300 ms at 93 x 64 x 64 in Dr.Jit)."""
+
+    def __init__(self, s, kappa, color):
+        n = len(kappa)
+        x = np.clip(s.astype(np.float64).ravel(), 0.0, 1.0) * (n - 1)
+        self.j = np.minimum(np.floor(x), n - 2).astype(np.int64)
+        self.f = x - self.j
+        self.inside = (s.ravel() > 0.0) & (s.ravel() < 1.0)      # the clamp's derivative is 0 outside
+        self.n, self.kappa, self.color = n, kappa, color
+        lerp = lambda a: (1.0 - self.f)[:, None] * a[self.j] + self.f[:, None] * a[self.j + 1]
+        self.k_s = lerp(kappa[:, None])[:, 0]
+        self.c_s = lerp(color)
+        self.dk_ds = (kappa[self.j + 1] - kappa[self.j]) * (n - 1) * self.inside
+        self.dc_ds = (color[self.j + 1] - color[self.j]) * ((n - 1) * self.inside)[:, None]
+
+    def vjp(self, g):
+        """(g_kappa, g_color, g_s) of the gradient g (voxels, 4)."""
+        g_ks = g[:, 0] + np.sum(g[:, 1:] * self.c_s, axis=1)
+        g_cs = g[:, 1:] * self.k_s[:, None]
+        spread = lambda v: np.bincount(self.j, (1.0 - self.f) * v, self.n) + np.bincount(self.j + 1, self.f * v, self.n)
+        g_k = spread(g_ks)
+        g_c = np.stack([spread(g_cs[:, c]) for c in range(3)], axis=1)
+        g_s = g_ks * self.dk_ds + np.sum(g_cs * self.dc_ds, axis=1)
+        return g_k, g_c, g_s
+
+    def jvp(self, dk, dc, ds):
+        """The tangent (voxels, 4) for entry tangents (dk, dc) and voxel tangents ds."""
+        lerp = lambda a: (1.0 - self.f)[:, None] * a[self.j] + self.f[:, None] * a[self.j + 1]
+        dks = lerp(dk[:, None])[:, 0] + self.dk_ds * ds
+        dcs = lerp(dc) + self.dc_ds * ds[:, None]
+        return np.concatenate([dks[:, None], dks[:, None] * self.c_s + self.k_s[:, None] * dcs], axis=1)
+
+
 # -- one differentiable classification -------------------------------------------------------
 class DiffTables:
     """The leaves a Classifier reads in an adjoint march, and the chain from them back to the
     medium's parameters (``backward``) or from the parameters' tangents to them (``forward``).
     Pass it to ``Classifier(..., ad=this)``: the classifier then asks it for its tables."""
 
-    def __init__(self, vol, wrt):
+    def __init__(self, vol, wrt, mode):
         self.vol, self.wrt = vol, set(wrt)
+        self.pre_mode = mode == "pre"
         self.leaves = {}          # kind -> (leaf TensorXf, n, d)
-        self.pre = None           # (graph, leaf) of pre's classified volume
+        self.pre = None           # the leaf of pre's classified volume
         self.data_leaf = None
         self._s_tex = None
 
@@ -275,26 +388,26 @@ class DiffTables:
     def table(self, kind, tf, n, d=None, max_bytes=tables.DEFAULT_MAX_TABLE_BYTES):
         t = tables.get_table(kind, tf, n, d, max_bytes)
         with dr.resume_grad():
-            leaf = mi.TensorXf(np.ascontiguousarray(t, dtype=np.float32))
+            leaf = mi.TensorXf(_array(np.asarray(t, dtype=np.float32).ravel()), shape=t.shape)
             dr.enable_grad(leaf)
         self.leaves[kind] = (leaf, n, d)
+        return leaf
+
+    def classified(self, vox):
+        """pre: the classified volume as a leaf (chained by ``Classified``)."""
+        with dr.resume_grad():
+            leaf = mi.Float(dr.detach(vox))
+            dr.enable_grad(leaf)
+        self.pre = leaf
         return leaf
 
     def data(self):
         """The voxels the march reads: a leaf when ``data`` is differentiated."""
         return self.data_leaf.array if self.data_leaf is not None else dr.detach(self.vol.data.array)
 
-    def classified(self, vox):
-        """pre: the classified volume, graph of the TF leaf (and the voxels), as a leaf."""
-        with dr.resume_grad():
-            leaf = mi.Float(dr.detach(vox))
-            dr.enable_grad(leaf)
-        self.pre = (vox, leaf)
-        return leaf
-
     def __enter__(self):
         """Point the medium's scalar field at the data leaf while the march runs."""
-        if "data" in self.wrt:
+        if "data" in self.wrt and not self.pre_mode:
             self._s_tex = self.vol.s_tex
             with dr.resume_grad():            # (enable_grad is a no-op while suspended)
                 self.data_leaf = mi.TensorXf(dr.detach(self.vol.data))
@@ -308,68 +421,74 @@ class DiffTables:
             self.vol.s_tex, self._s_tex = self._s_tex, None
 
     # the chain
-    def _entries(self, n):
-        with dr.resume_grad():
-            return tf_entries(self.vol, n)
+    PARAMS = ("tf_extinction", "tf_color", "extinction_scale")
 
     def backward(self):
-        """Chain the leaves' gradients (accumulated by the march) to the parameters."""
+        """Chain the leaves' gradients (accumulated by the march) to the parameters: numpy
+        adjoints of the tables and the TF, accumulated into the parameters and propagated
+        from there in one traversal (as Mitsuba's render_backward does: they may depend on
+        the user's own variables)."""
         dr.eval()                           # the march's scatter-adds into the leaves
-        if self.pre is not None:            # pre's volume -> the TF leaf and the voxels
-            vox, leaf = self.pre
-            with dr.resume_grad():
-                dr.backward_from(vox * dr.grad(leaf), flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         with dr.resume_grad():
-            total = mi.Float(0.0)
+            g_k = g_c = entries = None
+            g_s = None
+            if self.pre is not None:        # pre's volume -> the N-entry TF and the voxels
+                n = self.leaves["tf"][1]
+                kappa, color = self.vol.tf.sample(n)
+                g_k, g_c, g_s = Classified(self.vol.scalar, kappa, color).vjp(
+                    np.asarray(dr.grad(self.pre), dtype=np.float64).reshape(-1, 4))
+                entries = Entries(self.vol, n)
             for kind, (leaf, n, d) in self.leaves.items():
                 g = np.asarray(dr.grad(leaf), dtype=np.float64)
                 if not np.any(g):
                     continue
-                kappa, color = tf_entries(self.vol, n)
+                kappa, color = self.vol.tf.sample(n)
                 if kind == "full2d":
-                    tf = self.vol.tf
-                    k_np, c_np = tf.sample(n)
-                    g_k, g_c = full2d_backward(k_np, c_np, d, g.reshape(n, n, 4))
-                    total += dr.sum(kappa * mi.Float(g_k)) + sum(dr.sum(color[c] * mi.Float(g_c[:, c]))
-                                                                 for c in range(3))
-                    continue
-                g = g.reshape(n, 4)
-                for ch, graph in enumerate(table_graph(kind, kappa, color, n, d)):
-                    total += dr.sum(graph * mi.Float(g[:, ch]))
-            if self.data_leaf is not None:
-                total += dr.sum(self.vol.data.array * dr.grad(self.data_leaf.array))
-            dr.backward_from(total, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+                    gk, gc = full2d_backward(kappa, color, d, g.reshape(n, n, 4))
+                else:
+                    gk, gc = table_vjp(kind, kappa, color, d, g.reshape(n, 4))
+                g_k, g_c = (gk, gc) if g_k is None else (g_k + gk, g_c + gc)
+                entries = entries or Entries(self.vol, n)
+            seeds = []
+            if g_k is not None:
+                g_ext, g_col, g_scale = entries.vjp(g_k, g_c)
+                for name, g in zip(self.PARAMS, (g_ext, g_col, np.array([g_scale]))):
+                    x = getattr(self.vol, name)
+                    if dr.grad_enabled(x):
+                        seeds.append((x.array if isinstance(x, mi.TensorXf) else x, _array(g.astype(np.float32).ravel())))
+            if self.data_leaf is not None and dr.grad_enabled(self.vol.data):
+                seeds.append((self.vol.data.array, dr.grad(self.data_leaf.array)))
+            if g_s is not None and dr.grad_enabled(self.vol.data):
+                seeds.append((self.vol.data.array, _array(g_s.astype(np.float32))))
+            for x, g in seeds:
+                dr.accum_grad(x, g)
+                dr.enqueue(dr.ADMode.Backward, x)
+            if seeds:
+                dr.traverse(dr.ADMode.Backward)
 
     def forward(self):
         """Set the leaves' gradients to the tangents the parameters' tangents give them."""
         with dr.resume_grad():
-            graphs, where = [], []
+            def tangent(name):
+                x = getattr(self.vol, name)
+                if not dr.grad_enabled(x):
+                    return np.zeros(dr.width(x))
+                return np.asarray(dr.forward_to(x, flags=dr.ADFlag.ClearNone | dr.ADFlag.AllowNoGrad),
+                                  dtype=np.float64).ravel() * np.ones(dr.width(x))
             for kind, (leaf, n, d) in self.leaves.items():
-                kappa, color = tf_entries(self.vol, n)
-                if kind == "full2d":
-                    graphs += [kappa] + color
-                else:
-                    graphs += table_graph(kind, kappa, color, n, d)
-                where.append((kind, len(graphs)))
+                entries = Entries(self.vol, n)
+                dk, dc = entries.jvp(tangent("tf_extinction"), tangent("tf_color"), tangent("extinction_scale")[0])
+                kappa, color = self.vol.tf.sample(n)
+                t = full2d_forward(kappa, color, d, dk, dc) if kind == "full2d" else \
+                    table_jvp(kind, kappa, color, d, dk, dc)
+                dr.set_grad(leaf, mi.TensorXf(_array(np.asarray(t, dtype=np.float32).ravel()), shape=leaf.shape))
             if self.data_leaf is not None:
-                graphs.append(self.vol.data.array)
-            tangents = dr.forward_to(*graphs, flags=dr.ADFlag.ClearEdges | dr.ADFlag.AllowNoGrad) if graphs else ()
-            if len(graphs) == 1:
-                tangents = (tangents,)
-            tangents = [np.asarray(t, dtype=np.float64) * np.ones(dr.width(g)) for t, g in zip(tangents, graphs)]
-            start = 0
-            for kind, end in where:
-                leaf, n, d = self.leaves[kind]
-                ch = tangents[start:end]
-                if kind == "full2d":
-                    k_np, c_np = self.vol.tf.sample(n)
-                    t = full2d_forward(k_np, c_np, d, ch[0], np.stack(ch[1:], axis=1))
-                else:
-                    t = np.stack(ch, axis=1)
-                dr.set_grad(leaf, mi.TensorXf(np.ascontiguousarray(t, dtype=np.float32).reshape(leaf.shape)))
-                start = end
-            if self.data_leaf is not None:
-                dr.set_grad(self.data_leaf, mi.TensorXf(tangents[-1].astype(np.float32).reshape(self.data_leaf.shape)))
+                dr.set_grad(self.data_leaf, mi.TensorXf(_array(tangent("data").astype(np.float32)),
+                                                        shape=self.data_leaf.shape))
             if self.pre is not None:
-                vox, leaf = self.pre
-                dr.set_grad(leaf, dr.forward_to(vox, flags=dr.ADFlag.ClearEdges | dr.ADFlag.AllowNoGrad))
+                n = self.leaves["tf"][1]
+                kappa, color = self.vol.tf.sample(n)
+                dk, dc = Entries(self.vol, n).jvp(tangent("tf_extinction"), tangent("tf_color"),
+                                                  tangent("extinction_scale")[0])
+                t = Classified(self.vol.scalar, kappa, color).jvp(dk, dc, tangent("data"))
+                dr.set_grad(self.pre, _array(t.astype(np.float32).ravel()))

@@ -104,8 +104,9 @@ class Classifier:
             s = ad.data() if ad is not None else medium.data.array
             j = dr.arange(mi.UInt32, 4 * dr.width(s))
             ch = j & 3
-            kappa, c = self._tf(dr.gather(mi.Float, s, j >> 2))     # the N-entry TF every mode reads
-            vox = kappa * dr.select(ch == 0, 1.0, dr.select(ch == 1, c.x, dr.select(ch == 2, c.y, c.z)))
+            with dr.suspend_grad():       # a derivative pass chains it itself (adjoint.Classified)
+                kappa, c = self._tf(dr.gather(mi.Float, s, j >> 2))     # the N-entry TF every mode reads
+                vox = kappa * dr.select(ch == 0, 1.0, dr.select(ch == 1, c.x, dr.select(ch == 2, c.y, c.z)))
             nz, ny, nx = medium.scalar.shape
             if ad is not None:
                 vox = ad.classified(vox)

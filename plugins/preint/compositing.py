@@ -64,11 +64,15 @@ class AdjointComposite:
         self.δL = mi.Spectrum(0.0) if δL is None else δL
 
     def add(self, C_i, alpha_i, again):
+        # the segment once, with gradients; its values serve the replay's own sums too (the
+        # march's primal (C_i, alpha_i) is then unused, and Dr.Jit drops its lookups)
+        with dr.resume_grad():
+            C_ad, alpha_ad = again()
+        C_i, alpha_i = dr.detach(C_ad), dr.detach(alpha_ad)
         R_next = self.R - to_spectrum(self.T * C_i)
         w = dr.select(1.0 - alpha_i > MIN_TRANSPARENCY, R_next / dr.maximum(1.0 - alpha_i, MIN_TRANSPARENCY), 0.0)
         δL = self.δL
         with dr.resume_grad():
-            C_ad, alpha_ad = again()
             y = to_spectrum(self.T * C_ad) - alpha_ad * w          # T, w: constants of the replay
             if self.mode == dr.ADMode.Backward:
                 dr.backward_from(self.δL * y, flags=dr.ADFlag.ClearEdges | dr.ADFlag.AllowNoGrad)

@@ -290,6 +290,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         if not (mi.is_rgb or mi.is_monochromatic) or mi.is_polarized:
             raise PreintError(f"preint: variant '{mi.variant()}' is not supported (use an RGB or mono variant)")
         self._classifier = None                          # (key, Classifier)
+        self._primal = None                              # (key, L per sample) for a derivative pass
         self.lit = False                                 # this render shades with the gradient
         self._grid_key = self._flags_key = None          # what the macro grid was built for
 
@@ -413,8 +414,10 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         vol, spp, octants = self.check_render(scene, sensor, spp)
-        if adjoint.wanted(vol):                # a derivative pass will follow: refuse it now
+        keep = bool(adjoint.wanted(vol)) and spp * int(dr.prod(sensor.film().crop_size())) <= MAX_LANES
+        if keep:                               # a derivative pass will follow: refuse it now
             adjoint.check_integrator(self, scene)
+        self._primal = None
         if surfaces.opaque_surfaces(scene):
             octants = tuple(range(8))          # shadow rays go every way
         film = sensor.film()
@@ -433,6 +436,8 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
                 ray, weight, pos = self.sample_rays(scene, sensor, sampler)
                 u = sampler.next_1d() if self.jitter else None
                 L, T = self.radiance_in_chunks(scene, sampler, ray, u, octants, vol, done / spp, k / spp)
+                if keep:                   # a derivative pass follows: it needs L per sample
+                    self._primal = (self._primal_key(scene, sensor, seed, spp), mi.Ray3f(ray.o, ray.d), L)
                 mi.ad.integrators.common.ADIntegrator._splat_to_block(
                     block, film, pos, value=L * weight, weight=1.0, alpha=1.0 - T,
                     aovs=[], wavelengths=ray.wavelengths)
@@ -490,14 +495,65 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         return vol, adjoint.wanted(vol)
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
-        """RBIntegrator.render_forward, checked first: the image's tangent."""
+        """The image's tangent (RBIntegrator.render_forward, checked first, the primal
+        radiance taken from the render just before when it is the same one)."""
+        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         self.check_gradients(scene, sensor, spp)
-        return super().render_forward(scene, params, sensor, seed, spp)
+        film = sensor.film()
+        with dr.suspend_grad():
+            sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
+            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+            L = self._primal_radiance(scene, sensor, seed, spp, sampler, ray)
+            δL, valid, _, _ = self.sample(dr.ADMode.Forward, scene, sampler, ray, state_in=L)
+            block = film.create_block()
+            mi.ad.integrators.common.ADIntegrator._splat_to_block(
+                block, film, pos, value=δL * weight, weight=1.0, alpha=dr.select(valid, 1.0, 0.0),
+                aovs=[], wavelengths=ray.wavelengths)
+            film.put_block(block)
+            return film.develop()
 
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
-        """RBIntegrator.render_backward, checked first: gradients into the parameters."""
+        """Gradients into the parameters (RBIntegrator.render_backward, checked first, the
+        primal radiance taken from the render just before when it is the same one)."""
+        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         self.check_gradients(scene, sensor, spp)
-        return super().render_backward(scene, params, grad_in, sensor, seed, spp)
+        film = sensor.film()
+        with dr.suspend_grad():
+            sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
+            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+            with dr.resume_grad():        # δL: the image gradient through the film's splatting
+                L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
+                dr.enable_grad(L)
+                block = film.create_block()
+                mi.ad.integrators.common.ADIntegrator._splat_to_block(
+                    block, film, pos, value=L * weight, weight=1.0, alpha=1.0, aovs=[],
+                    wavelengths=ray.wavelengths)
+                film.put_block(block)
+                image = film.develop()
+                dr.set_grad(image, grad_in)
+                dr.enqueue(dr.ADMode.Backward, image)
+                dr.traverse(dr.ADMode.Backward)
+                δL = dr.grad(L)
+            film.clear()
+            L = self._primal_radiance(scene, sensor, seed, spp, sampler, ray)
+            self.sample(dr.ADMode.Backward, scene, sampler, ray, δL=δL, state_in=L)
+            dr.eval()
+
+    def _primal_key(self, scene, sensor, seed, spp):
+        vol = find_tfmedium(scene, "preint")
+        return (id(scene), id(sensor), int(seed) if self.jitter else None, spp, vol.tf.key, vol.data_key)
+
+    def _primal_radiance(self, scene, sensor, seed, spp, sampler, ray):
+        """L per sample: kept from the render just before when it marched the same rays
+        (mi.render draws the derivative pass's samples with another seed: with a
+        deterministic sampler -- stratified, no jitter -- they are the same rays), else
+        marched again (on a clone of the sampler: the same samples as the replay)."""
+        kept, self._primal = self._primal, None
+        if kept is not None and kept[0] == self._primal_key(scene, sensor, seed, spp) \
+                and dr.width(kept[1].o) == dr.width(ray.o) \
+                and bool(dr.all(dr.all((kept[1].o == ray.o) & (kept[1].d == ray.d)), axis=None)):
+            return kept[2]
+        return self.sample(dr.ADMode.Primal, scene, sampler.clone(), ray)[0]
 
     def sample(self, mode, scene, sampler, ray, δL=None, state_in=None, active=True, **kwargs):
         """RBIntegrator's interface: (L or its tangent, valid, aovs, state).  Primal: the
@@ -508,7 +564,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
             return L, mi.Bool(active), [], L
         vol = find_tfmedium(scene, "preint")
         adjoint.check_integrator(self, scene)
-        ad = adjoint.DiffTables(vol, adjoint.wanted(vol))
+        ad = adjoint.DiffTables(vol, adjoint.wanted(vol), self.mode)
         backward = mode == dr.ADMode.Backward
         acc = AdjointComposite.of(mode)(R=mi.Spectrum(state_in), δL=mi.Spectrum(δL) if backward else None)
         with ad:
