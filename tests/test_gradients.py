@@ -182,13 +182,15 @@ def _error_of(fn):
     return error_message(e.value)
 
 
-def test_a_parameter_that_cannot_be_differentiated_is_named():
+@pytest.mark.parametrize("name, start", [("tf_points", "tf_points: the control points' positions are not differentiable"),
+                                         ("tf_albedo", "tf_albedo: gradients through single scattering are not available")])
+def test_a_parameter_that_cannot_be_differentiated_is_named(name, start):
     sc = make_scene("post")
     params = mi.traverse(sc)
-    dr.enable_grad(params[KEY + "tf_points"])
+    dr.enable_grad(params[KEY + name])
     params.update()
     msg = _error_of(lambda: mi.render(sc, params, spp=1))
-    assert msg.startswith("tf_points: the control points' positions are not differentiable"), msg
+    assert msg.startswith(start), msg
 
 
 def test_gradients_of_a_lit_render_are_refused():
@@ -198,3 +200,22 @@ def test_gradients_of_a_lit_render_are_refused():
     params.update()
     msg = _error_of(lambda: mi.render(sc, params, spp=1))
     assert msg.startswith("shading: gradients are available for unlit renders only"), msg
+
+
+def test_readme_gradient_example_runs_and_lowers_the_loss():
+    """The README's example, as written, on a small scene: the loss falls."""
+    import os
+    import re
+    from conftest import ROOT
+    text = open(os.path.join(ROOT, "README.md")).read()
+    code = re.search(r"## Gradients\n.*?```python\n(.*?)```", text, re.S).group(1)
+    code = code.replace('key = "volume."', f'key = "{KEY}"').replace("range(300)", "range(40)")
+    scene = make_scene("preint")
+    target = mi.TensorXf(np.array(mi.render(scene, spp=1, seed=0)))
+    params = mi.traverse(scene)
+    params[KEY + "tf_extinction"] = mi.TensorXf((EXT * 0.3 + 1.0).astype(np.float32))
+    params.update()
+    err = lambda: float(np.mean((np.array(mi.render(scene, spp=1, seed=0)) - np.array(target)) ** 2))
+    before = err()
+    exec(code, {"mi": mi, "dr": dr, "np": np, "scene": scene, "target": target})
+    assert err() < 0.2 * before

@@ -40,7 +40,7 @@ def test_traverse_publishes_the_medium(tmp_path, volumes):
     assert float(params[KEY + "extinction_scale"][0]) == 2.0
     flags = {k: params.flags(k) for k in params.keys() if k.startswith(KEY)}
     non_diff = int(mi.ParamFlags.NonDifferentiable)
-    assert {k[len(KEY):] for k, f in flags.items() if int(f) & non_diff} == {"tf_points"}
+    assert {k[len(KEY):] for k, f in flags.items() if int(f) & non_diff} == {"tf_points", "tf_albedo"}
     assert len(flags) == 6 and params[KEY + "tf_albedo"].shape == (5, 3)          # tf_albedo: zeros
 
 

@@ -25,3 +25,25 @@ def test_validate_script_small(tmp_path):
         assert rows[(mode, 0.25)]["vs_fine"]["rel_rmse"] < rows[(mode, 1.0)]["vs_fine"]["rel_rmse"]
     md = (tmp_path / "validation.md").read_text()
     assert md.count("| preint |") == 2 and "references agree" in md
+
+
+def test_fit_tf_script_small(tmp_path):
+    """fit_tf on a tiny configuration: the held-out view, which the fit never sees, gets
+    closer to the hidden TF's image (by PSNR) as the TF is fitted to the other views."""
+    from conftest import shared_file
+    shared_file("headsq.nrrd")
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "fit_tf.py"), "--iters", "40",
+                        "--compare-iters", "2", "--res", "32", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    with open(tmp_path / "fit.json") as f:
+        p1 = json.load(f)["part1"]
+    assert p1["held_out_psnr_final"] > p1["held_out_psnr_start"] + 5.0, p1["held_out_psnr_final"]
+    assert set(json.load(open(tmp_path / "fit.json"))["part2"]) == {"skin_bone", "peaks"}
+
+
+def test_fit_tf_refuses_bad_arguments(tmp_path):
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "fit_tf.py"), "--iters", "0",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and r.stderr.strip() == "fit_tf: --iters must be in [1, 100000], got 0"
+    assert not os.listdir(tmp_path)

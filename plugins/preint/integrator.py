@@ -201,6 +201,12 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
          twice (each entry beside its neighbour, a faster lookup) when that fits.
          (Default: 256)
 
+    Differentiable (``mi.render(scene, params)``, ``dr.backward``, ``dr.forward``) with respect
+    to the medium's ``tf_color``, ``tf_extinction``, ``extinction_scale`` and ``data`` in every
+    classification, unlit and without scattering or opaque surfaces: the derivative pass
+    replays the march (``compositing.py``) and chains the tables to the parameters
+    (``adjoint.py``); its memory does not grow with the number of steps.
+
     With an ``rgba`` film, alpha is 1 - T, the volume's opacity along the pixel's rays, so
     that the image composites over others.  More than 2^24 samples (pixels x spp) are
     rendered in passes of whole samples per pixel.  A render whose image holds a NaN or

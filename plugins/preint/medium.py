@@ -117,8 +117,10 @@ class TFMedium(mi.Medium):
        - |transform|
        - Maps the unit cube [0, 1]^3 to the world, as in ``gridvolume``. (Default: identity)
 
-    ``mi.traverse`` publishes ``data``, ``tf_points``, ``tf_color``, ``tf_extinction`` and
-    ``extinction_scale`` (all but ``tf_points`` differentiable); ``params.update()`` re-derives
+    ``mi.traverse`` publishes ``data``, ``tf_points``, ``tf_color``, ``tf_extinction``,
+    ``tf_albedo`` and ``extinction_scale`` (``data``, ``tf_color``, ``tf_extinction`` and
+    ``extinction_scale`` differentiable through the ``preint`` integrator, ``adjoint.py``);
+    ``params.update()`` re-derives
     what they feed, and a bad value raises, naming the key, with the scene left as it was.
 
     The interior medium of a ``cube`` (``null`` BSDF) that covers the same box.  For Mitsuba's
@@ -142,7 +144,7 @@ class TFMedium(mi.Medium):
     is_tfmedium = True  # duck-typed by the integrator (classes are rebuilt per variant)
 
     #: What ``traverse`` publishes: name -> differentiable.  ``data`` is the normalised s.
-    PARAMETERS = {"data": True, "tf_points": False, "tf_color": True, "tf_extinction": True, "tf_albedo": True,
+    PARAMETERS = {"data": True, "tf_points": False, "tf_color": True, "tf_extinction": True, "tf_albedo": False,
                   "extinction_scale": True}
     TF_KEYS = ("tf_points", "tf_color", "tf_extinction")
     #: Largest optical depth of one voxel: kappa above this is opaque within a voxel
