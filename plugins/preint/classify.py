@@ -173,9 +173,10 @@ class Classifier:
     def _u(self, s):
         return mi.Point1f(tables.coord(s, self.n))
 
-    def _tf(self, s):
-        """(kappa, c) of the N-entry TF at s."""
-        v = self.tf_tex.eval(self._u(s))
+    def _tf(self, s, active=True):
+        """(kappa, c) of the N-entry TF at s (zero where not ``active``: no memory traffic
+        there, and no scatter in a derivative pass)."""
+        v = self.tf_tex.eval(self._u(s), active)
         return v[0], mi.Color3f(v[1], v[2], v[3])
 
     @property
@@ -296,7 +297,7 @@ class Classifier:
             # where the two are less than a bin apart (the limit), clipped to [0, mean]
             back = [dr.clip(((mb - mf) - s_f * (b - f)) * inv_ds * inv_ds, dr.minimum(q, 0.0), dr.maximum(q, 0.0))
                     for f, b, mf, mb, q in zip(F_f, F_b, M_f, M_b, mean)]
-            kappa_m, c_m = self._tf(0.5 * (s_f + s_b))
+            kappa_m, c_m = self._tf(0.5 * (s_f + s_b), near)      # the limit, only where taken
             if mode == "preint_nosa":
                 lim = [kappa_m] + [kappa_m * c_m[k] for k in range(3)]
                 q = [dr.select(near, lim[k], mean[k]) * length for k in range(4)]
@@ -353,7 +354,7 @@ class Classifier:
         inv_ds = dr.rcp(dr.select(near, 1.0, ds))
         F_f, F_b = self.int_tex.eval(self._u(s_f)), self.int_tex.eval(self._u(s_b))
         q = [(b - f) * inv_ds for f, b in zip(F_f, F_b)]
-        kappa_m, c_m = self._tf(0.5 * (s_f + s_b))
+        kappa_m, c_m = self._tf(0.5 * (s_f + s_b), near)          # the limit, only where taken
 
         if mode == "preint_nosa":
             kappa_mean = dr.select(near, kappa_m, q[0])
