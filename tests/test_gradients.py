@@ -219,3 +219,28 @@ def test_readme_gradient_example_runs_and_lowers_the_loss():
     before = err()
     exec(code, {"mi": mi, "dr": dr, "np": np, "scene": scene, "target": target})
     assert err() < 0.2 * before
+
+
+def test_jittered_samples_are_replayed():
+    """With jitter and 4 spp the derivative pass replays the primal's samples: called with
+    the same seed (mi.render insists on another one, to decorrelate), render_backward gives
+    the finite difference of that very render."""
+    sc = make_scene("preint", jitter=True)
+    params = mi.traverse(sc)
+    w = weights()
+    x = params[KEY + "tf_extinction"]
+    dr.enable_grad(x)
+    params.update()
+    sc.integrator().render_backward(sc, params, mi.TensorXf(w), 0, 3, 4)
+    g = np.array(dr.grad(x), dtype=np.float64)
+    dr.disable_grad(x)
+    params.update()
+    x0 = np.array(x, dtype=np.float64)
+
+    def f(v):
+        params[KEY + "tf_extinction"] = mi.TensorXf(v.astype(np.float32))
+        params.update()
+        return float(np.sum(np.array(mi.render(sc, spp=4, seed=3), dtype=np.float64) * w))
+    ref = np.array([fd(f, x0, np.eye(x0.size)[k], 1e-2) for k in range(x0.size)])
+    big = np.abs(ref) > 1e-2 * np.abs(ref).max()
+    assert np.max(np.abs(g - ref)[big] / np.abs(ref)[big]) <= 0.02, (g, ref)
