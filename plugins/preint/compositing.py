@@ -15,7 +15,10 @@ since T_i (1 - alpha_i) L_after,i = R_i+1.  Every term is local to its segment: 
 derivative needs no tape, its memory does not grow with the number of steps.  ``again``
 recomputes (C_i, alpha_i) with gradients enabled, inside the compositor's scope, from the
 segment's end points (a Dr.Jit rule: the AD graph of a term and the
-``backward_from`` / ``forward_to`` that consumes it must be recorded in the same scope).
+``backward_from`` / ``forward_to`` that consumes it must be recorded in the same scope --
+a graph built in the loop body outside an ``if`` and consumed inside it gives no gradient).
+The replay uses those values for its own sums too.  Alpha's derivative is taken where the
+ray is not opaque (1 - alpha_i > 1e-6; early ray termination stops far before).
 """
 import drjit as dr
 import mitsuba as mi

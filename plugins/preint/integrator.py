@@ -511,12 +511,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
             ray, weight, pos = self.sample_rays(scene, sensor, sampler)
             L = self._primal_radiance(scene, sensor, seed, spp, sampler, ray)
             δL, valid, _, _ = self.sample(dr.ADMode.Forward, scene, sampler, ray, state_in=L)
-            block = film.create_block()
-            mi.ad.integrators.common.ADIntegrator._splat_to_block(
-                block, film, pos, value=δL * weight, weight=1.0, alpha=dr.select(valid, 1.0, 0.0),
-                aovs=[], wavelengths=ray.wavelengths)
-            film.put_block(block)
-            return film.develop()
+            return self.develop(film, pos, ray, δL * weight, dr.select(valid, 1.0, 0.0))
 
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         """Gradients into the parameters (RBIntegrator.render_backward, checked first, the
@@ -530,12 +525,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
             with dr.resume_grad():        # δL: the image gradient through the film's splatting
                 L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
                 dr.enable_grad(L)
-                block = film.create_block()
-                mi.ad.integrators.common.ADIntegrator._splat_to_block(
-                    block, film, pos, value=L * weight, weight=1.0, alpha=1.0, aovs=[],
-                    wavelengths=ray.wavelengths)
-                film.put_block(block)
-                image = film.develop()
+                image = self.develop(film, pos, ray, L * weight, 1.0)
                 dr.set_grad(image, grad_in)
                 dr.enqueue(dr.ADMode.Backward, image)
                 dr.traverse(dr.ADMode.Backward)
@@ -544,6 +534,15 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
             L = self._primal_radiance(scene, sensor, seed, spp, sampler, ray)
             self.sample(dr.ADMode.Backward, scene, sampler, ray, δL=δL, state_in=L)
             dr.eval()
+
+    @staticmethod
+    def develop(film, pos, ray, value, alpha):
+        """The image of one pass of samples (Mitsuba's splatting, the film's filter)."""
+        block = film.create_block()
+        mi.ad.integrators.common.ADIntegrator._splat_to_block(
+            block, film, pos, value=value, weight=1.0, alpha=alpha, aovs=[], wavelengths=ray.wavelengths)
+        film.put_block(block)
+        return film.develop()
 
     def _primal_key(self, scene, sensor, seed, spp):
         vol = find_tfmedium(scene, "preint")
