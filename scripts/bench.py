@@ -872,7 +872,7 @@ def summary(results, meta, readme=True):
             L.append(f"| throughput, {m} ({r['volume']}, {r['pixels']}, 1 sample/voxel) | "
                      f"{t['preint_' + m]['Msamples_per_s']:.0f} M samples/s vs baseline "
                      f"{t['baseline_' + m]['Msamples_per_s']:.0f}: {r['throughput_ratio_vs_baseline'][m]:.2f}x | "
-                     f">= 0.7x | {yes(r['throughput_ratio_vs_baseline'][m] >= 0.7)} |")
+                     f">= 0.9x | {yes(r['throughput_ratio_vs_baseline'][m] >= 0.9)} |")
     if "vtk" in results:
         r = results["vtk"]
         if "skipped" in r:
