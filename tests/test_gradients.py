@@ -244,3 +244,19 @@ def test_jittered_samples_are_replayed():
     ref = np.array([fd(f, x0, np.eye(x0.size)[k], 1e-2) for k in range(x0.size)])
     big = np.abs(ref) > 1e-2 * np.abs(ref).max()
     assert np.max(np.abs(g - ref)[big] / np.abs(ref)[big]) <= 0.02, (g, ref)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_gradients_stay_finite_for_opaque_and_empty_tfs(mode):
+    """Extinction from 0 to an optical depth of ~1e4 a voxel, and a TF that is zero
+    everywhere: every gradient finite (the replay divides by 1 - alpha only where the ray is
+    not opaque; the tables' series branches cover tau -> 0)."""
+    for ext in (np.array([0.0, 1e5, 0.0, 1e5, 0.0]), np.zeros(5)):
+        sc = make_scene(mode)
+        params = mi.traverse(sc)
+        params[KEY + "tf_extinction"] = mi.TensorXf(ext.astype(np.float32))
+        params.update()
+        w = weights()
+        for name in ("tf_extinction", "tf_color", "data"):
+            g = reverse(sc, params, name, w)
+            assert np.all(np.isfinite(g)), (mode, name, ext)
