@@ -239,12 +239,15 @@ QUALITY_VIEWS = {"CT head": {"perspective": HEAD_CAM, "orthographic": "ortho"},
 
 
 #: The curves of the quality case: (classification, segments); "preint, cells" is the full
-#: 2-D table with cell-aligned segments.
+#: 2-D table with cell-aligned segments, "preint, cubic" with each cell piece taken as the
+#: exact cubic's parts; "post, cubic" is post-classification with the same parts (the
+#: lever is not pre-integration's alone: it is measured for post too)
 QUALITY_CURVES = {"post": ("post", "even"), "pre": ("pre", "even"), "preint": ("preint", "even"),
                   "preint_nosa": ("preint_nosa", "even"), "preint_1d": ("preint_1d", "even"),
-                  "preint, cells": ("preint", "cells")}
+                  "preint, cells": ("preint", "cells"), "preint, cubic": ("preint", "cubic"),
+                  "post, cubic": ("post", "cubic")}
 #: Candidates for "the best pre-integrated mode at its default step" (one voxel)
-QUALITY_CANDIDATES = ("preint", "preint, cells")
+QUALITY_CANDIDATES = ("preint", "preint, cells", "preint, cubic")
 
 
 def fetches_per_ray(sc):

@@ -45,9 +45,9 @@ def setup(tmp_path_factory):
     return d / "z.npy", tf, quadrature(TransferFunction(PTS, COL, KAP), values)
 
 
-def pixel(setup, segments, step=1.0, mode="preint"):
+def pixel(setup, segments, step=1.0, mode="preint", table=TABLE):
     vol, tf, _ = setup
-    sc = scene(vol, tf, preint_integrator(mode, step, table_size=TABLE, segments=segments, ert_threshold=0.0,
+    sc = scene(vol, tf, preint_integrator(mode, step, table_size=table, segments=segments, ert_threshold=0.0,
                                           empty_space_skipping=False), sensor=ortho_z(4), bg=BG)
     img = render(sc)
     assert np.ptp(img, axis=(0, 1)).max() < 1e-5          # every ray sees the same profile
@@ -113,3 +113,52 @@ def test_cells_refuse_jitter(ml):
     with pytest.raises(Exception, match="segments: unknown value 'faces'"):
         ml_scene(ml, "preint", 1.0, "faces")
     assert PreintError
+
+
+def test_cubic_is_exact_on_the_piecewise_linear_profile(setup):
+    """segments="cubic" on the z-profile: s along the ray is linear in each cell, its cubic
+    degenerates and the parts are exact -- up to the table's bilinear interpolation, as the
+    parts' ends fall between entries (0.005 at 256^2, 1/N^2)."""
+    err = [np.abs(pixel(setup, "cubic", table=n) - setup[2]).max() for n in (256, 2048)]
+    assert err[1] < 2e-4 and err[1] < err[0] / 20, err
+
+
+@pytest.mark.parametrize("mode", ["post", "preint", "preint_nosa", "preint_1d"])
+def test_cubic_pieces_beat_linear_ones_in_perspective(ml, ml_reference, mode):
+    """In a perspective view s(t) is a cubic inside each cell: pre-integrating the cubic's
+    linear parts (from the same one fetch a piece) is at least 3x closer to the fine-step
+    reference than the piece taken as linear, at one and two voxels."""
+    for step in (1.0, 2.0):
+        cells = rel_rmse(render(ml_scene(ml, mode, step, "cells")), ml_reference)
+        cubic = rel_rmse(render(ml_scene(ml, mode, step, "cubic")), ml_reference)
+        assert cubic < cells / 3, (mode, step, cells, cubic)
+
+
+def test_cubic_with_skipping_gives_the_same_image_and_counts_a_fetch_a_piece(ml):
+    sc = ml_scene(ml, "preint", 1.0, "cubic", tf=2, empty_space_skipping=True)
+    a = render(sc)
+    b = render(ml_scene(ml, "preint", 1.0, "cubic", tf=2, empty_space_skipping=False))
+    assert np.abs(a - b).max() < 1e-5 and a.max() > 0.35
+    c, d = (ml_scene(ml, "preint", 1.0, seg, empty_space_skipping=False) for seg in ("cells", "cubic"))
+    for sc in (c, d):
+        sc.integrator().count_fetches = True
+        render(sc)
+    # cells: the entry sample and one a piece; cubic: one a piece (the cell's 8 voxels)
+    np.testing.assert_array_equal(np.array(d.integrator().last_fetches) + 1,
+                                  np.where(np.array(c.integrator().last_fetches) > 0, np.array(c.integrator().last_fetches), 1))
+
+
+def test_cubic_refuses_lighting_and_gradients(ml):
+    with pytest.raises(Exception, match="segments: 'cubic' renders the unlit volume"):
+        ml_scene(ml, "preint", 1.0, "cubic", shading="phong")
+    import drjit as dr
+    import mitsuba as mi
+    from preint_cli import error_message
+    sc = ml_scene(ml, "preint", 1.0, "cubic")
+    params = mi.traverse(sc)
+    key = [k for k in params.keys() if k.endswith("tf_color")][0]
+    dr.enable_grad(params[key])
+    params.update()
+    with pytest.raises(Exception) as e:
+        mi.render(sc, params)
+    assert error_message(e.value).startswith("segments: gradients are available with 'even' and 'cells'")

@@ -71,6 +71,8 @@ def check_integrator(integrator, scene):
                           "iso_values)")
     if integrator.scattering != "none":
         raise PreintError("scattering: gradients are available without single scattering only")
+    if integrator.segments == "cubic":
+        raise PreintError("segments: gradients are available with 'even' and 'cells' segments")
     if surfaces.opaque_surfaces(scene):
         raise PreintError("gradients: the scene has opaque surfaces (their shadow rays are not "
                           "differentiated); render the volume alone")

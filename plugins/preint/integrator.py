@@ -107,7 +107,10 @@ MAX_ISO_VALUES = 16
 #: Where segments end: ``even`` every step_size along the ray; ``cells`` at the ray's
 #: crossings of the dual grid's faces (the planes through the voxel centres, where the
 #: trilinear field kinks), cells longer than a step split evenly.
-SEGMENTS = ("even", "cells")
+SEGMENTS = ("even", "cells", "cubic")
+#: segments="cubic": every cell piece is pre-integrated as this many linear parts of the
+#: exact cubic s(t) that the cell's 8 voxels give along the ray (one fetch a piece)
+CUBIC_PARTS = 4
 #: Within this much of a face (texel-centre units) a point counts as on it: the next face
 #: is then the one after, so a step always advances by nearly a whole cell or a piece.
 FACE_EPS = 1e-4
@@ -264,7 +267,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.segments = get_string(props, "segments", "even")
         if self.segments not in SEGMENTS:
             raise PreintError(f"segments: unknown value '{self.segments}' (one of {', '.join(SEGMENTS)})")
-        if self.segments == "cells" and self.jitter:
+        if self.segments != "even" and self.jitter:
             raise PreintError("jitter: only with segments = 'even' (cell-aligned segments end at the "
                               "dual grid's faces, not at offsets a jitter could move)")
         self.shading = shading.check(get_string(props, "shading", "none"))
@@ -280,6 +283,9 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.shadows = get_string(props, "shadows", "grid") if self.scattering == "single" else "grid"
         if self.shadows not in scattering.SHADOWS:
             raise PreintError(f"shadows: unknown value '{self.shadows}' (one of {', '.join(scattering.SHADOWS)})")
+        if self.segments == "cubic" and (self.shading != "none" or self.iso is not None or self.scattering != "none"):
+            raise PreintError("segments: 'cubic' renders the unlit volume (no shading, iso_values or "
+                              "scattering); use 'cells'")
         self._grids = {}                                 # light-transmittance grids by what they depend on
         self.count_fetches = False    # diagnostics (bench): volume fetches per ray in last_fetches
         self.last_fetches = None
@@ -330,7 +336,8 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         tables, the voxels for the grid's min/max, both for its empty flags.  ``ad``: an
         ``adjoint.DiffTables``: a classifier of its leaves for a derivative pass (not kept),
         skipping off when the TF's extinction is differentiated (see adjoint.py)."""
-        d = self.step_size * medium.voxel_size
+        # cubic: the tables are for the parts (a step's piece is CUBIC_PARTS of them)
+        d = self.step_size * medium.voxel_size / (CUBIC_PARTS if self.segments == "cubic" else 1)
         n = self.table_size or tables.auto_size(medium.tf, "full2d" if self.mode == "preint" else "tf",
                                                 self.max_table_bytes)
         scatter = self.scattering == "single" and medium.tf.scatters
@@ -662,7 +669,9 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         """The compositor (C, T) along o + t w over [t0, t1], with the segments the
         integrator uses; ``acc``: the compositor to use (compositing.py; a fresh primal one)."""
         acc = Composite() if acc is None else acc
-        if self.segments == "cells":
+        if self.segments == "cubic" and cls.shader is None:     # (shadow rays of surfaces: cells)
+            return self.march_cubic(cls, vol, o, w, t0, t1, active, acc)
+        if self.segments != "even":
             return self.march_cells(cls, vol, o, w, t0, t1, active, acc)
         return self.march(cls, o, w, t0, t1, active, u, acc)
 
@@ -805,6 +814,91 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         if dr.hint(self.count_fetches, mode="scalar"):
             self.last_fetches = dr.select(active, fetches, 0)
         return acc
+
+    @dr.syntax
+    def march_cubic(self, cls, vol, o, w, t0, t1, active, acc):
+        """Cell-aligned pieces as march_cells, each from the exact s(t) inside its cell.
+
+        Inside a cell of the dual grid the trilinear scalar along the ray is a cubic in t,
+        fixed by the cell's 8 voxels: one fetch of those (``eval_fetch``, the texels one
+        trilinear lookup reads) at the piece's midpoint gives s anywhere on the piece.  The
+        piece is then pre-integrated as CUBIC_PARTS linear parts of that cubic (table
+        lookups, no further fetches), so a segment's linear-s assumption holds to
+        second order in the part instead of the piece.  Unlit only (records carry lighting
+        from a per-sample fetch); ``pre`` reads the 8 voxels of its classified volume.  The
+        tables are built for the parts, d = step / CUBIC_PARTS (``classifier``).
+        """
+        d = cls.d * CUBIC_PARTS                  # the step (the tables are for its parts)
+        ert = self.ert_threshold
+        grid = self.grid if self.use_grid else None
+        nz, ny, nx = vol.scalar.shape
+        x0 = dr.fma(o, mi.Vector3f(nx, ny, nz), -0.5)        # texel-centre coordinates at t = 0
+        wn = w * mi.Vector3f(nx, ny, nz)
+        forward, backward = wn > 0.0, wn < 0.0
+        inv_wn = dr.select(forward | backward, dr.rcp(wn), 0.0)
+        K = CUBIC_PARTS
+        t = mi.Float(t0)
+        fetches = mi.UInt32(0)
+        if dr.hint(grid is not None, mode="scalar"):
+            ray_g = grid.ray(o, w)
+        active = mi.Bool(active)
+        marching = active & (t < t1) & (acc.T >= ert)
+        # software-pipelined: an iteration fetches the next piece and composites the
+        # one fetched before (its K + 1 values and length)
+        values = self.piece_values(cls, vol, o, w, x0, wn, t, t, K)
+        dt_p = mi.Float(0.0)
+        pending = mi.Bool(False)
+        while dr.hint(marching, label="preint_march_cubic"):
+            x = dr.fma(wn, t, x0)
+            face = dr.select(forward, dr.floor(x + FACE_EPS) + 1.0, dr.ceil(x - FACE_EPS) - 1.0)
+            t_face = dr.select(forward | backward, (face - x0) * inv_wn, dr.inf)
+            t_exit = dr.minimum(dr.min(t_face), t1)                    # this cell's far face
+            pieces = dr.maximum(dr.ceil((t_exit - t) / d - 1e-4), 1.0)
+            t_next = dr.select(pieces > 1.0, t + (t_exit - t) / pieces, t_exit)
+            t_next = dr.maximum(t_next, dr.fma(dr.abs(t), 1e-6, t))    # float safety: always advance
+            skip = mi.Bool(False)
+            if dr.hint(grid is not None, mode="scalar"):
+                empty, t_far = grid.cell(ray_g, 0.5 * (t + t_exit))
+                skip = empty & (t_far > t)
+                t_next = dr.select(skip, dr.minimum(dr.maximum(t_far, t_next), t1), t_next)
+            new = self.piece_values(cls, vol, o, w, x0, wn, t, t_next, K)
+            if dr.hint(self.count_fetches, mode="scalar"):
+                fetches += 1
+            if pending:
+                for j in range(K):
+                    C_i, alpha_i = cls.segment(values[j], values[j + 1], dt_p / K)
+                    acc = acc.add(C_i, alpha_i)
+            pending = ~skip               # a jump leaves no piece behind
+            values, dt_p, t = new, t_next - t, t_next
+            marching &= (t < t1) & (acc.T >= ert)
+        if active & pending & (acc.T >= ert):
+            for j in range(K):
+                C_i, alpha_i = cls.segment(values[j], values[j + 1], dt_p / K)
+                acc = acc.add(C_i, alpha_i)
+        if dr.hint(self.count_fetches, mode="scalar"):
+            self.last_fetches = dr.select(active, fetches, 0)
+        return acc
+
+    @staticmethod
+    def piece_values(cls, vol, o, w, x0, wn, t_a, t_b, K):
+        """What a sample stores (s, or pre's (kappa, kappa c)) at K + 1 even points of the
+        piece [t_a, t_b] inside one cell: the trilinear interpolation of the cell's 8 voxels,
+        fetched once at the piece's midpoint (eval_fetch: bit 0 of a corner's index is x,
+        bit 1 y, bit 2 z)."""
+        m = 0.5 * (t_a + t_b)
+        p = o + m * w
+        if cls.mode == "pre":
+            corners = [mi.Vector4f(c[0], c[1], c[2], c[3]) for c in cls.vol_tex.eval_fetch(p)]
+        else:
+            corners = [c[0] for c in vol.s_tex.eval_fetch(p)]
+        cell = dr.floor(dr.fma(wn, m, x0))
+        out = []
+        for j in range(K + 1):
+            f = dr.clip(dr.fma(wn, t_a + (t_b - t_a) * (j / K), x0) - cell, 0.0, 1.0)
+            c0 = dr.lerp(dr.lerp(corners[0], corners[1], f.x), dr.lerp(corners[2], corners[3], f.x), f.y)
+            c1 = dr.lerp(dr.lerp(corners[4], corners[5], f.x), dr.lerp(corners[6], corners[7], f.x), f.y)
+            out.append(dr.lerp(c0, c1, f.z))
+        return tuple(out)
 
     def aov_names(self):
         return []
