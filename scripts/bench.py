@@ -245,9 +245,9 @@ QUALITY_VIEWS = {"CT head": {"perspective": HEAD_CAM, "orthographic": "ortho"},
 QUALITY_CURVES = {"post": ("post", "even"), "pre": ("pre", "even"), "preint": ("preint", "even"),
                   "preint_nosa": ("preint_nosa", "even"), "preint_1d": ("preint_1d", "even"),
                   "preint, cells": ("preint", "cells"), "preint, cubic": ("preint", "cubic"),
-                  "post, cubic": ("post", "cubic")}
+                  "preint_1d, cubic": ("preint_1d", "cubic"), "post, cubic": ("post", "cubic")}
 #: Candidates for "the best pre-integrated mode at its default step" (one voxel)
-QUALITY_CANDIDATES = ("preint", "preint, cells", "preint, cubic")
+QUALITY_CANDIDATES = ("preint", "preint, cells", "preint, cubic", "preint_1d, cubic")
 
 
 def fetches_per_ray(sc):

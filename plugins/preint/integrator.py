@@ -157,7 +157,9 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
        - ``even``: segments of ``step_size`` from the ray's entry; ``cells``: segments end
          where the ray crosses a face of the dual grid (the planes through voxel centres,
          where the trilinear scalar kinks), so that s is smooth within each segment; a
-         cell piece longer than ``step_size`` splits into equal pieces. (Default: even)
+         cell piece longer than ``step_size`` splits into equal pieces; ``cubic``: the pieces
+         of ``cells``, each from the exact cubic s(t) of its cell's 8 voxels (one fetch a
+         piece), pre-integrated as 4 linear parts (unlit; no gradients). (Default: even)
      * - jitter
        - |bool|
        - Offset each ray's samples by a random fraction of a step: slicing artefacts become
