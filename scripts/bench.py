@@ -246,6 +246,8 @@ QUALITY_CURVES = {"post": ("post", "even"), "pre": ("pre", "even"), "preint": ("
                   "preint_nosa": ("preint_nosa", "even"), "preint_1d": ("preint_1d", "even"),
                   "preint, cells": ("preint", "cells"), "preint, cubic": ("preint", "cubic"),
                   "preint_1d, cubic": ("preint_1d", "cubic"), "post, cubic": ("post", "cubic")}
+#: Steps below the curves' last that post alone is rendered at
+POST_EXTRA_STEPS = (0.044, 0.03125)
 #: Candidates for "the best pre-integrated mode at its default step" (one voxel)
 QUALITY_CANDIDATES = ("preint", "preint, cells", "preint, cubic", "preint_1d, cubic")
 
@@ -299,6 +301,15 @@ def quality_subject(ctx, subject, view):
                               "fetches_per_ray": fetches_per_ray(sc),
                               "seconds": stats[m]["median_s"], "all_s": stats[m]["all_s"],
                               "kernel_s": stats[m]["kernel_median_s"]})
+    # post alone a little further, so that it reaches what the best candidates reach at one
+    # voxel (the reference's own error, the last halving's change, stays below those)
+    for st in POST_EXTRA_STEPS:
+        sc_t = build(tf, integ("post", st), res_t)
+        stats = interleaved({"post": lambda: mi.render(sc_t)}, max(2, ctx["reps"] // 2))
+        sc = build(tf, integ("post", st), res)
+        curves["post"].append({"step": st, "rel_rmse": metrics.rel_rmse(render(sc), ref.image),
+                               "fetches_per_ray": fetches_per_ray(sc), "seconds": stats["post"]["median_s"],
+                               "all_s": stats["post"]["all_s"], "kernel_s": stats["post"]["kernel_median_s"]})
     post = curves["post"]
     out = {"scene": f"{subject} ({view}) with the comb TF (scenes/tf/comb.json), table_size 256 for the "
                     "2-D table, 1024 for the 1-D ones",
