@@ -753,6 +753,36 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
             self.last_fetches = dr.select(active, fetches + (1 if self.jitter else 0), 0)
         return acc
 
+    @staticmethod
+    def dual_grid_ray(vol, o, w):
+        """(x0, wn, forward, backward, 1 / wn): the ray o + t w in texel-centre coordinates
+        x = p n - 1/2 (voxel centres at integers, the dual grid's faces at integer planes)."""
+        nz, ny, nx = vol.scalar.shape
+        x0 = dr.fma(o, mi.Vector3f(nx, ny, nz), -0.5)
+        wn = w * mi.Vector3f(nx, ny, nz)
+        forward, backward = wn > 0.0, wn < 0.0
+        return x0, wn, forward, backward, dr.select(forward | backward, dr.rcp(wn), 0.0)
+
+    @staticmethod
+    def next_piece(dda, t, t1, d, grid, ray_g):
+        """(t_next, skip): the end of the piece that starts at t -- the cell's far face (found
+        afresh from the position, so nothing drifts), or an equal part of a cell longer than
+        d -- or, with a macro grid, the far side of the empty cube around the piece."""
+        x0, wn, forward, backward, inv_wn = dda
+        x = dr.fma(wn, t, x0)
+        face = dr.select(forward, dr.floor(x + FACE_EPS) + 1.0, dr.ceil(x - FACE_EPS) - 1.0)
+        t_face = dr.select(forward | backward, (face - x0) * inv_wn, dr.inf)
+        t_exit = dr.minimum(dr.min(t_face), t1)                    # this cell's far face
+        pieces = dr.maximum(dr.ceil((t_exit - t) / d - 1e-4), 1.0)
+        t_next = dr.select(pieces > 1.0, t + (t_exit - t) / pieces, t_exit)
+        t_next = dr.maximum(t_next, dr.fma(dr.abs(t), 1e-6, t))    # float safety: always advance
+        skip = mi.Bool(False)
+        if grid is not None:
+            empty, t_far = grid.cell(ray_g, 0.5 * (t + t_exit))
+            skip = empty & (t_far > t)
+            t_next = dr.select(skip, dr.minimum(dr.maximum(t_far, t_next), t1), t_next)
+        return t_next, skip
+
     @dr.syntax
     def march_cells(self, cls, vol, o, w, t0, t1, active, acc):
         """Front-to-back compositing of cell-aligned segments along o + t w.
@@ -770,16 +800,11 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         d = cls.d
         ert = self.ert_threshold
         grid = self.grid if self.use_grid else None
-        nz, ny, nx = vol.scalar.shape
-        x0 = dr.fma(o, mi.Vector3f(nx, ny, nz), -0.5)        # texel-centre coordinates at t = 0
-        wn = w * mi.Vector3f(nx, ny, nz)
-        forward, backward = wn > 0.0, wn < 0.0
-        inv_wn = dr.select(forward | backward, dr.rcp(wn), 0.0)
+        dda = self.dual_grid_ray(vol, o, w)
         t = mi.Float(t0)
         s_f = cls.fetch(o + t * w, t)
         fetches = mi.UInt32(1)
-        if dr.hint(grid is not None, mode="scalar"):
-            ray_g = grid.ray(o, w)
+        ray_g = grid.ray(o, w) if grid is not None else None
         active = mi.Bool(active)
         marching = active & (t < t1) & (acc.T >= ert)
         # software-pipelined as march(): an iteration fetches the next sample and
@@ -787,18 +812,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         s_p, t_p = type(s_f)(s_f), mi.Float(t)
         pending = mi.Bool(False)
         while dr.hint(marching, label="preint_march_cells"):
-            x = dr.fma(wn, t, x0)
-            face = dr.select(forward, dr.floor(x + FACE_EPS) + 1.0, dr.ceil(x - FACE_EPS) - 1.0)
-            t_face = dr.select(forward | backward, (face - x0) * inv_wn, dr.inf)
-            t_exit = dr.minimum(dr.min(t_face), t1)                    # this cell's far face
-            pieces = dr.maximum(dr.ceil((t_exit - t) / d - 1e-4), 1.0)
-            t_next = dr.select(pieces > 1.0, t + (t_exit - t) / pieces, t_exit)
-            t_next = dr.maximum(t_next, dr.fma(dr.abs(t), 1e-6, t))    # float safety: always advance
-            skip = mi.Bool(False)
-            if dr.hint(grid is not None, mode="scalar"):
-                empty, t_far = grid.cell(ray_g, 0.5 * (t + t_exit))
-                skip = empty & (t_far > t)
-                t_next = dr.select(skip, dr.minimum(dr.maximum(t_far, t_next), t1), t_next)
+            t_next, skip = self.next_piece(dda, t, t1, d, grid, ray_g)
             s_b = cls.fetch(o + t_next * w, t_next)
             if dr.hint(self.count_fetches, mode="scalar"):
                 fetches += 1
@@ -833,16 +847,12 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         d = cls.d * CUBIC_PARTS                  # the step (the tables are for its parts)
         ert = self.ert_threshold
         grid = self.grid if self.use_grid else None
-        nz, ny, nx = vol.scalar.shape
-        x0 = dr.fma(o, mi.Vector3f(nx, ny, nz), -0.5)        # texel-centre coordinates at t = 0
-        wn = w * mi.Vector3f(nx, ny, nz)
-        forward, backward = wn > 0.0, wn < 0.0
-        inv_wn = dr.select(forward | backward, dr.rcp(wn), 0.0)
+        dda = self.dual_grid_ray(vol, o, w)
+        x0, wn = dda[0], dda[1]
         K = CUBIC_PARTS
         t = mi.Float(t0)
         fetches = mi.UInt32(0)
-        if dr.hint(grid is not None, mode="scalar"):
-            ray_g = grid.ray(o, w)
+        ray_g = grid.ray(o, w) if grid is not None else None
         active = mi.Bool(active)
         marching = active & (t < t1) & (acc.T >= ert)
         # software-pipelined: an iteration fetches the next piece and composites the
@@ -851,18 +861,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         dt_p = mi.Float(0.0)
         pending = mi.Bool(False)
         while dr.hint(marching, label="preint_march_cubic"):
-            x = dr.fma(wn, t, x0)
-            face = dr.select(forward, dr.floor(x + FACE_EPS) + 1.0, dr.ceil(x - FACE_EPS) - 1.0)
-            t_face = dr.select(forward | backward, (face - x0) * inv_wn, dr.inf)
-            t_exit = dr.minimum(dr.min(t_face), t1)                    # this cell's far face
-            pieces = dr.maximum(dr.ceil((t_exit - t) / d - 1e-4), 1.0)
-            t_next = dr.select(pieces > 1.0, t + (t_exit - t) / pieces, t_exit)
-            t_next = dr.maximum(t_next, dr.fma(dr.abs(t), 1e-6, t))    # float safety: always advance
-            skip = mi.Bool(False)
-            if dr.hint(grid is not None, mode="scalar"):
-                empty, t_far = grid.cell(ray_g, 0.5 * (t + t_exit))
-                skip = empty & (t_far > t)
-                t_next = dr.select(skip, dr.minimum(dr.maximum(t_far, t_next), t1), t_next)
+            t_next, skip = self.next_piece(dda, t, t1, d, grid, ray_g)
             new = self.piece_values(cls, vol, o, w, x0, wn, t, t_next, K)
             if dr.hint(self.count_fetches, mode="scalar"):
                 fetches += 1
