@@ -135,7 +135,7 @@ prop_values = {
     "jitter": ("boolean", st.booleans()),
     "empty_space_skipping": ("boolean", st.booleans()),
     "classification": ("string", st.sampled_from(["post", "pre", "preint", "preint_nosa", "preint_1d", "x", ""])),
-    "segments": ("string", st.sampled_from(["even", "cells", "faces", ""])),
+    "segments": ("string", st.sampled_from(["even", "cells", "cubic", "faces", ""])),
     "shading": ("string", st.sampled_from(["none", "phong", "gouraud"])),
     "specular_power": ("float", weird_floats),
     "iso_values": ("string", st.lists(st.one_of(weird_floats, st.floats(0, 1)), max_size=4).map(lambda v: " ".join(map(str, v)))),
