@@ -16,6 +16,11 @@ def write_tf(path, points, color, extinction):
     return TransferFunction(points, color, extinction).save(path)
 
 
+def sun(direction, irradiance):
+    """A directional light (the lighting tests' one light)."""
+    return {"sun": {"type": "directional", "direction": [float(v) for v in direction], "irradiance": {"type": "rgb", "value": [irradiance] * 3}}}
+
+
 def ortho_z(res=8, half=0.4, flip=False, center=(0.5, 0.5)):
     """Orthographic camera looking down -z (or +z with flip) through the unit cube."""
     cx, cy = center
@@ -36,10 +41,11 @@ def perspective(res=16, origin=(1.6, -1.2, 2.0), target=(0.5, 0.5, 0.5), fov=35,
                      "pixel_format": "rgb"}}
 
 
-def scene(volume, tf, integrator, sensor=None, bg=0.5, to_world=UNIT_CUBE, medium=None, box=None):
+def scene(volume, tf, integrator, sensor=None, bg=0.5, to_world=UNIT_CUBE, medium=None, box=None, emitters=None):
     """A tfmedium inside a null cube.  ``to_world`` places the cube (and the medium's unit
     cube with it); ``box`` (x, y, z) is the proportions the medium derives from the file's
-    spacing, which only the cube must be told about."""
+    spacing, which only the cube must be told about; ``emitters``: more scene entries
+    (lights) by name."""
     med = {"type": "tfmedium", "filename": str(volume), "transfer_function": str(tf)}
     med.update(medium or {})
     if to_world is not UNIT_CUBE:
@@ -52,6 +58,7 @@ def scene(volume, tf, integrator, sensor=None, bg=0.5, to_world=UNIT_CUBE, mediu
         "sensor": sensor or ortho_z(),
         "env": {"type": "constant", "radiance": {"type": "rgb", "value": [bg] * 3}},
         "cube": {"type": "cube", "to_world": to_world, "bsdf": {"type": "null"}, "interior": med},
+        **(emitters or {}),
     })
 
 

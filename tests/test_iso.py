@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import mitsuba as mi
-from helpers import MODES, render, write_tf
+from helpers import MODES, render, scene, sun, write_tf
 
 T4 = mi.ScalarTransform4f
 N, R, C0 = 40, 0.3, np.array([0.5, 0.5, 0.5])
@@ -26,19 +26,13 @@ def sphere_scene(folder, step, mode="preint", tf="zero.json", light=True, **kw):
              "iso_values": "0.5", "specular": 0.0, "ambient": KA, "diffuse": KD, **kw}
     if integ["iso_values"] is None:                 # no isosurface (then no Phong coefficients either)
         integ = {k: v for k, v in integ.items() if k not in ("iso_values", "specular", "ambient", "diffuse")}
-    d = {"type": "scene", "integrator": integ,
-         "sensor": {"type": "orthographic",
-                    "to_world": T4().look_at(origin=[0.5, 0.5, 3], target=[0.5, 0.5, 0], up=[0, 1, 0])
-                    @ T4().scale([HALF, HALF, 1]),
-                    "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
-                    "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"},
-                             "pixel_format": "rgba"}},
-         "cube": {"type": "cube", "to_world": T4().translate([0.5] * 3) @ T4().scale(0.5), "bsdf": {"type": "null"},
-                  "interior": {"type": "tfmedium", "filename": str(folder / "sphere.npy"),
-                               "transfer_function": str(folder / tf)}}}
-    if light:
-        d["sun"] = {"type": "directional", "direction": LIGHT.tolist(), "irradiance": {"type": "rgb", "value": [E] * 3}}
-    return mi.load_dict(d)
+    sensor = {"type": "orthographic",
+              "to_world": T4().look_at(origin=[0.5, 0.5, 3], target=[0.5, 0.5, 0], up=[0, 1, 0]) @ T4().scale([HALF, HALF, 1]),
+              "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
+              "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}, "pixel_format": "rgba"}}
+    # a black environment: the surface and volume alone
+    return scene(folder / "sphere.npy", folder / tf, integ, sensor=sensor, bg=0.0,
+                 emitters=sun(LIGHT, E) if light else None)
 
 
 @pytest.fixture(scope="module")

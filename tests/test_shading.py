@@ -3,7 +3,7 @@ and convergence of the shaded modes to a shaded fine-step reference."""
 import numpy as np
 import pytest
 
-from helpers import MODES, preint_integrator, render, write_tf
+from helpers import MODES, preint_integrator, render, scene, sun, write_tf
 import mitsuba as mi
 
 T4 = mi.ScalarTransform4f
@@ -27,15 +27,8 @@ def ortho(res=6):
 
 
 def ramp_scene(folder, mode, step, tf="tf.json", light=True, **kw):
-    integ = preint_integrator(mode, step, ert_threshold=0.0, **kw)
-    d = {"type": "scene", "integrator": integ, "sensor": ortho(),
-         "env": {"type": "constant", "radiance": {"type": "rgb", "value": [BG] * 3}},
-         "cube": {"type": "cube", "to_world": T4().translate([0.5] * 3) @ T4().scale(0.5), "bsdf": {"type": "null"},
-                  "interior": {"type": "tfmedium", "filename": str(folder / "ramp.npy"),
-                               "transfer_function": str(folder / tf)}}}
-    if light:
-        d["sun"] = {"type": "directional", "direction": LIGHT.tolist(), "irradiance": {"type": "rgb", "value": [E] * 3}}
-    return mi.load_dict(d)
+    return scene(folder / "ramp.npy", folder / tf, preint_integrator(mode, step, ert_threshold=0.0, **kw),
+                 sensor=ortho(), bg=BG, emitters=sun(LIGHT, E) if light else None)
 
 
 @pytest.fixture(scope="module")

@@ -137,10 +137,8 @@ class Entries:
 
 
 def _trap(f, n):
-    """tables._prefix_trapezoid: F_j = sum_{i < j} (f_i + f_i+1) / 2 h, h = 1 / (N - 1)."""
-    out = np.zeros_like(f)
-    out[1:] = np.cumsum(0.5 * (f[1:] + f[:-1]), axis=0) / (n - 1)
-    return out
+    """tables._prefix_trapezoid with h = 1 / (N - 1)."""
+    return tables._prefix_trapezoid(f, 1.0 / (n - 1))
 
 
 def _trap_T(g, n):
@@ -152,10 +150,21 @@ def _trap_T(g, n):
     return out
 
 
-def _bin_mean(k, c):
-    """Exact mean of kappa c over each bin (tables._bin_mean_kc), (N - 1, 3)."""
-    k0, k1, c0, c1 = k[:-1, None], k[1:, None], c[:-1], c[1:]
-    return (k0 * c0 + k1 * c1) / 3.0 + (k0 * c1 + k1 * c0) / 6.0
+def _bin_mean_vjp(g_m, kappa, color):
+    """(g_kappa, g_color) of the gradient g_m (N - 1, 3) of tables._bin_mean_kc, the exact
+    bin mean of kappa c (bilinear in the entries)."""
+    k0, k1, c0, c1 = kappa[:-1, None], kappa[1:, None], color[:-1], color[1:]
+    g_k, g_c = np.zeros(len(kappa)), np.zeros((len(kappa), 3))
+    g_k[:-1] += np.sum(g_m * (c0 / 3.0 + c1 / 6.0), axis=1)
+    g_k[1:] += np.sum(g_m * (c1 / 3.0 + c0 / 6.0), axis=1)
+    g_c[:-1] += g_m * (k0 / 3.0 + k1 / 6.0)
+    g_c[1:] += g_m * (k1 / 3.0 + k0 / 6.0)
+    return g_k, g_c
+
+
+def _bin_mean_jvp(kappa, color, dk, dc):
+    """The tangent of tables._bin_mean_kc."""
+    return tables._bin_mean_kc(dk, color) + tables._bin_mean_kc(kappa, dc)
 
 
 def table_jvp(kind, kappa, color, d, dk, dc):
@@ -165,7 +174,7 @@ def table_jvp(kind, kappa, color, d, dk, dc):
         return np.concatenate([dk[:, None], dc], axis=1)
     if kind == "nosa":
         dK = np.zeros((n, 3))
-        dK[1:] = np.cumsum(_bin_mean(dk, color) + _bin_mean(kappa, dc), axis=0) / (n - 1)
+        dK[1:] = np.cumsum(_bin_mean_jvp(kappa, color, dk, dc), axis=0) / (n - 1)
         return np.concatenate([_trap(dk[:, None], n), dK], axis=1)
     if kind == "mean1d":
         e = np.exp(-kappa * d)
@@ -180,16 +189,10 @@ def table_vjp(kind, kappa, color, d, g):
     if kind == "tf":
         return g[:, 0].copy(), g[:, 1:].copy()
     if kind == "nosa":
-        g_k = _trap_T(g[:, :1], n)[:, 0]
-        g_c = np.zeros((n, 3))
         # K_j = sum_{i < j} m_i / (N - 1): g_m_i = sum_{j > i} g_K_j / (N - 1)
         g_m = np.cumsum(g[::-1, 1:], axis=0)[::-1][1:] / (n - 1)          # (N - 1, 3)
-        k0, k1, c0, c1 = kappa[:-1, None], kappa[1:, None], color[:-1], color[1:]
-        g_k[:-1] += np.sum(g_m * (c0 / 3.0 + c1 / 6.0), axis=1)
-        g_k[1:] += np.sum(g_m * (c1 / 3.0 + c0 / 6.0), axis=1)
-        g_c[:-1] += g_m * (k0 / 3.0 + k1 / 6.0)
-        g_c[1:] += g_m * (k1 / 3.0 + k0 / 6.0)
-        return g_k, g_c
+        g_k, g_c = _bin_mean_vjp(g_m, kappa, color)
+        return g_k + _trap_T(g[:, :1], n)[:, 0], g_c
     if kind == "mean1d":
         e = np.exp(-kappa * d)
         g_op = _trap_T(g[:, :1], n)[:, 0]
@@ -209,8 +212,8 @@ def _window_leaves(kappa, color):
 
 
 def _bins_vjp(g_arrays, kappa, color):
-    """The adjoint of tables.window_arrays (linear in the bins kbar, Kbar, which are linear
-    and bilinear in the entries): (g_kappa, g_color), numpy."""
+    """The adjoint of tables.window_arrays (the layout linear in the bins kbar, Kbar, which
+    are linear and bilinear in the entries): (g_kappa, g_color), numpy."""
     n = len(kappa)
     nb, L = n - 1, 2 * n
     g_kb, g_S, g_K = g_arrays[0], g_arrays[1], g_arrays[2:]
@@ -221,16 +224,9 @@ def _bins_vjp(g_arrays, kappa, color):
         g_kb[o_b:o_b + L] += np.cumsum(gS[::-1])[::-1][1:]
     g_kbar = g_kb[:nb] + g_kb[L:L + nb][::-1]
     g_Kbar = np.stack([g_K[c][:nb] + g_K[c][L:L + nb][::-1] for c in range(3)], axis=1)
-    g_kappa = np.zeros(n)
-    g_color = np.zeros((n, 3))
+    g_kappa, g_color = _bin_mean_vjp(g_Kbar, kappa, color)
     g_kappa[:-1] += 0.5 * g_kbar
     g_kappa[1:] += 0.5 * g_kbar
-    k0, k1 = kappa[:-1, None], kappa[1:, None]
-    c0, c1 = color[:-1], color[1:]
-    g_kappa[:-1] += np.sum(g_Kbar * (c0 / 3.0 + c1 / 6.0), axis=1)
-    g_kappa[1:] += np.sum(g_Kbar * (c1 / 3.0 + c0 / 6.0), axis=1)
-    g_color[:-1] += g_Kbar * (k0 / 3.0 + k1 / 6.0)
-    g_color[1:] += g_Kbar * (k1 / 3.0 + k0 / 6.0)
     return g_kappa, g_color
 
 
@@ -290,11 +286,8 @@ def full2d_forward(kappa, color, d, dkappa, dcolor):
     lanes = tables.window_lanes(n, d)
     width = 2 * nb
     leaves = _window_leaves(kappa, color)
-    # the bins' tangents: window_arrays is linear in (kbar, Kbar); Kbar is bilinear
-    k0, k1, c0, c1 = kappa[:-1, None], kappa[1:, None], color[:-1], color[1:]
-    dk0, dk1, dc0, dc1 = dkappa[:-1, None], dkappa[1:, None], dcolor[:-1], dcolor[1:]
-    dKbar = (dk0 * c0 + k0 * dc0 + dk1 * c1 + k1 * dc1) / 3.0 + (dk0 * c1 + k0 * dc1 + dk1 * c0 + k1 * dc0) / 6.0
-    tangents = _linear_window_arrays(0.5 * (dkappa[:-1] + dkappa[1:]), dKbar, n)
+    # the bins' tangents: the layout is linear in (kbar, Kbar); Kbar is bilinear
+    tangents = tables.window_layout(0.5 * (dkappa[:-1] + dkappa[1:]), _bin_mean_jvp(kappa, color, dkappa, dcolor))
     for a, t in zip(leaves, tangents):
         dr.set_grad(a, _array(t, mi.Float64))
     out = dr.zeros(mi.Float, n * n * 4)
@@ -319,20 +312,6 @@ def full2d_forward(kappa, color, d, dkappa, dcolor):
     t[i, i, 3] = da
     t[i, i, :3] = dcolor * (-np.expm1(-kappa * d))[:, None] + color * da[:, None]
     return t
-
-
-def _linear_window_arrays(kbar, Kbar, n):
-    """tables.window_arrays' layout of given bins (it is linear in them)."""
-    nb, L = n - 1, 2 * n
-
-    def padded(kb, Kb):
-        kp = np.zeros(L); kp[:nb] = kb
-        Kp = np.zeros((L, 3)); Kp[:nb] = Kb
-        return kp, Kp, np.concatenate([[0.0], np.cumsum(kp)])
-
-    up, down = padded(kbar, Kbar), padded(kbar[::-1], Kbar[::-1])
-    return [np.concatenate([up[0], down[0]]), np.concatenate([up[2], down[2]])] + \
-        [np.concatenate([up[1][:, c], down[1][:, c]]) for c in range(3)]
 
 
 class Classified:
@@ -431,29 +410,23 @@ class DiffTables:
         from there in one traversal (as Mitsuba's render_backward does: they may depend on
         the user's own variables)."""
         dr.eval()                           # the march's scatter-adds into the leaves
+        n = self.leaves["tf"][1]            # every table of a classifier has its N entries
+        kappa, color = self.vol.tf.sample(n)
         with dr.resume_grad():
-            g_k = g_c = entries = None
-            g_s = None
+            g_k, g_c, g_s = np.zeros(n), np.zeros((n, 3)), None
             if self.pre is not None:        # pre's volume -> the N-entry TF and the voxels
-                n = self.leaves["tf"][1]
-                kappa, color = self.vol.tf.sample(n)
                 g_k, g_c, g_s = Classified(self.vol.scalar, kappa, color).vjp(
                     np.asarray(dr.grad(self.pre), dtype=np.float64).reshape(-1, 4))
-                entries = Entries(self.vol, n)
-            for kind, (leaf, n, d) in self.leaves.items():
+            for kind, (leaf, _, d) in self.leaves.items():
                 g = np.asarray(dr.grad(leaf), dtype=np.float64)
                 if not np.any(g):
                     continue
-                kappa, color = self.vol.tf.sample(n)
-                if kind == "full2d":
-                    gk, gc = full2d_backward(kappa, color, d, g.reshape(n, n, 4))
-                else:
-                    gk, gc = table_vjp(kind, kappa, color, d, g.reshape(n, 4))
-                g_k, g_c = (gk, gc) if g_k is None else (g_k + gk, g_c + gc)
-                entries = entries or Entries(self.vol, n)
+                gk, gc = full2d_backward(kappa, color, d, g.reshape(n, n, 4)) if kind == "full2d" else \
+                    table_vjp(kind, kappa, color, d, g.reshape(n, 4))
+                g_k, g_c = g_k + gk, g_c + gc
             seeds = []
-            if g_k is not None:
-                g_ext, g_col, g_scale = entries.vjp(g_k, g_c)
+            if np.any(g_k) or np.any(g_c):
+                g_ext, g_col, g_scale = Entries(self.vol, n).vjp(g_k, g_c)
                 for name, g in zip(self.PARAMS, (g_ext, g_col, np.array([g_scale]))):
                     x = getattr(self.vol, name)
                     if dr.grad_enabled(x):
@@ -470,6 +443,8 @@ class DiffTables:
 
     def forward(self):
         """Set the leaves' gradients to the tangents the parameters' tangents give them."""
+        n = self.leaves["tf"][1]
+        kappa, color = self.vol.tf.sample(n)
         with dr.resume_grad():
             def tangent(name):
                 x = getattr(self.vol, name)
@@ -477,20 +452,16 @@ class DiffTables:
                     return np.zeros(dr.width(x))
                 return np.asarray(dr.forward_to(x, flags=dr.ADFlag.ClearNone | dr.ADFlag.AllowNoGrad),
                                   dtype=np.float64).ravel() * np.ones(dr.width(x))
-            for kind, (leaf, n, d) in self.leaves.items():
-                entries = Entries(self.vol, n)
-                dk, dc = entries.jvp(tangent("tf_extinction"), tangent("tf_color"), tangent("extinction_scale")[0])
-                kappa, color = self.vol.tf.sample(n)
+            dk, dc = Entries(self.vol, n).jvp(tangent("tf_extinction"), tangent("tf_color"),
+                                              tangent("extinction_scale")[0])
+            for kind, (leaf, _, d) in self.leaves.items():
                 t = full2d_forward(kappa, color, d, dk, dc) if kind == "full2d" else \
                     table_jvp(kind, kappa, color, d, dk, dc)
                 dr.set_grad(leaf, mi.TensorXf(_array(np.asarray(t, dtype=np.float32).ravel()), shape=leaf.shape))
+            if self.data_leaf is not None or self.pre is not None:
+                ds = tangent("data")
             if self.data_leaf is not None:
-                dr.set_grad(self.data_leaf, mi.TensorXf(_array(tangent("data").astype(np.float32)),
-                                                        shape=self.data_leaf.shape))
+                dr.set_grad(self.data_leaf, mi.TensorXf(_array(ds.astype(np.float32)), shape=self.data_leaf.shape))
             if self.pre is not None:
-                n = self.leaves["tf"][1]
-                kappa, color = self.vol.tf.sample(n)
-                dk, dc = Entries(self.vol, n).jvp(tangent("tf_extinction"), tangent("tf_color"),
-                                                  tangent("extinction_scale")[0])
-                t = Classified(self.vol.scalar, kappa, color).jvp(dk, dc, tangent("data"))
+                t = Classified(self.vol.scalar, kappa, color).jvp(dk, dc, ds)
                 dr.set_grad(self.pre, _array(t.astype(np.float32).ravel()))

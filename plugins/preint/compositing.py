@@ -40,9 +40,6 @@ class Composite:
     def add(self, C_i, alpha_i, again=None):
         return Composite(self.C + self.T * C_i, self.T * (1.0 - alpha_i))
 
-    def fresh(self):
-        return Composite()
-
 
 #: Below this transparency a segment's derivative through R / (1 - alpha) is dropped: the
 #: ray is opaque there (early ray termination stops it long before, at 1e-3 by default).
@@ -82,10 +79,6 @@ class AdjointComposite:
             else:
                 δL = δL + dr.forward_to(y, flags=dr.ADFlag.ClearEdges | dr.ADFlag.AllowNoGrad)
         return type(self)(self.C + self.T * C_i, self.T * (1.0 - alpha_i), R_next, δL)
-
-    def fresh(self):
-        """The same compositor for another march (a shadow ray): no derivatives there."""
-        return Composite()
 
 
 class ForwardComposite(AdjointComposite):

@@ -497,27 +497,27 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
             self.progress(start + share * (j + 1) / chunks)
         return L, T
 
-    def check_gradients(self, scene, sensor, spp):
-        """What a derivative pass needs, checked before it starts: (medium, parameters)."""
+    def derivative_rays(self, scene, sensor, seed, spp):
+        """What a derivative pass needs, checked before it starts, and its samples:
+        (sensor, film, sampler, spp, rays, weights, film positions)."""
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
-        vol, spp, _ = self.check_render(scene, sensor, spp)
+        vol, spp_checked, _ = self.check_render(scene, sensor, spp)
         adjoint.check_integrator(self, scene)
         pixels = int(dr.prod(sensor.film().crop_size()))
-        if pixels * spp > MAX_LANES:
-            raise PreintError(f"spp: a derivative pass renders {pixels} pixels x {spp} spp in one pass, over "
+        if pixels * spp_checked > MAX_LANES:
+            raise PreintError(f"spp: a derivative pass renders {pixels} pixels x {spp_checked} spp in one pass, over "
                               f"{MAX_LANES} (2^24) samples; lower spp or the film size")
-        return vol, adjoint.wanted(vol)
+        adjoint.wanted(vol)                    # names a parameter that cannot be differentiated
+        sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
+        ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+        return sensor, sensor.film(), sampler, spp, ray, weight, pos
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         """The image's tangent (RBIntegrator.render_forward, checked first, the primal
         radiance taken from the render just before when it is the same one)."""
-        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
-        self.check_gradients(scene, sensor, spp)
-        film = sensor.film()
         with dr.suspend_grad():
-            sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
-            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+            sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, sensor, seed, spp)
             L = self._primal_radiance(scene, sensor, seed, spp, sampler, ray)
             δL, valid, _, _ = self.sample(dr.ADMode.Forward, scene, sampler, ray, state_in=L)
             return self.develop(film, pos, ray, δL * weight, dr.select(valid, 1.0, 0.0))
@@ -525,12 +525,8 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         """Gradients into the parameters (RBIntegrator.render_backward, checked first, the
         primal radiance taken from the render just before when it is the same one)."""
-        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
-        self.check_gradients(scene, sensor, spp)
-        film = sensor.film()
         with dr.suspend_grad():
-            sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
-            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+            sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, sensor, seed, spp)
             with dr.resume_grad():        # δL: the image gradient through the film's splatting
                 L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
                 dr.enable_grad(L)

@@ -131,14 +131,18 @@ def nosa2d_table(tf, n, d):
 
 # -- full 2-D table ------------------------------------------------------------
 def window_arrays(kappa, color):
-    """The bins of the N-entry TF laid out for the sliding window, both directions
-    (s_b > s_f first, then the reversed TF), each padded with zero bins to 2N:
-    [kbar (2L), S = the prefix sums of kbar (2(L + 1)), Kbar_r, Kbar_g, Kbar_b (2L each)],
-    kbar the bin's mean extinction and Kbar its exact mean of kappa c."""
-    n = len(kappa)
-    nb, L = n - 1, 2 * n
-    kbar = 0.5 * (kappa[:-1] + kappa[1:])
-    Kbar = _bin_mean_kc(kappa, color)
+    """The bins of the N-entry TF laid out for the sliding window (``window_layout``):
+    kbar the bin's mean extinction, Kbar its exact mean of kappa c."""
+    return window_layout(0.5 * (kappa[:-1] + kappa[1:]), _bin_mean_kc(kappa, color))
+
+
+def window_layout(kbar, Kbar):
+    """Bins (N - 1 of kbar, (N - 1, 3) of Kbar) laid out for the sliding window, both
+    directions (s_b > s_f first, then reversed), each padded with zero bins to 2N:
+    [kbar (2L), S = the prefix sums of kbar (2(L + 1)), Kbar_r, Kbar_g, Kbar_b (2L each)].
+    Linear in the bins (the adjoint's tangents go through it too)."""
+    nb = len(kbar)
+    L = 2 * (nb + 1)
 
     def padded(kb, Kb):
         kp = np.zeros(L); kp[:nb] = kb
