@@ -118,9 +118,9 @@ def test_cells_refuse_jitter(ml):
 def test_cubic_is_exact_on_the_piecewise_linear_profile(setup):
     """segments="cubic" on the z-profile: s along the ray is linear in each cell, its cubic
     degenerates and the parts are exact -- up to the table's bilinear interpolation, as the
-    parts' ends fall between entries (0.005 at 256^2, 1/N^2)."""
+    parts' ends fall between entries (1e-5 at 256^2 for parts of 1/8 voxel, falling as 1/N^2)."""
     err = [np.abs(pixel(setup, "cubic", table=n) - setup[2]).max() for n in (256, 2048)]
-    assert err[1] < 2e-4 and err[1] < err[0] / 20, err
+    assert err[0] < 5e-5 and err[1] < 5e-6 and err[1] < err[0] / 5, err
 
 
 @pytest.mark.parametrize("mode", ["post", "preint", "preint_nosa", "preint_1d"])

@@ -54,6 +54,17 @@ def neighbour_pairs(t):
     return pairs
 
 
+def neighbour_records(t):
+    """The (N, 8) table as records of 16 floats, entry j then j + 1 (clamped)."""
+    n = t.shape[0]
+    k = dr.arange(mi.UInt32, 16 * n)
+    rec, c = k >> 4, k & 15
+    src = dr.minimum(rec + (c >> 3), n - 1)
+    pairs = dr.gather(mi.Float, mi.Float(np.ascontiguousarray(t).ravel()), src * 8 + (c & 7))
+    dr.eval(pairs)
+    return pairs
+
+
 def _unit(x):
     """x clipped to [0, 1] with the derivative of x itself on the boundary (dr.clip's is
     zero there: a transparent segment's alpha = 0 would lose d alpha / d kappa)."""
@@ -67,8 +78,8 @@ def _texture1d(table):
 
 class Classifier:
     def __init__(self, mode, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False,
-                 iso=None, scatter=False, tf=None, ad=None):
-        """``ad``: an ``adjoint.DiffTables`` for a derivative pass: the tables (and pre's
+                 iso=None, scatter=False, tf=None, ad=None, cubic=False):
+        """``cubic``: pieces of the exact cubic s(t) are asked for (``piece``).  ``ad``: an ``adjoint.DiffTables`` for a derivative pass: the tables (and pre's
         classified volume) are then its leaves, read through textures (differentiable)."""
         if mode not in MODES:
             raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
@@ -136,6 +147,13 @@ class Classifier:
         if mode in ("preint_nosa", "preint_1d"):
             self.int_tex = _texture1d(table("mean1d", tf, n, d) if mode == "preint_1d"
                                       else table("nosa", tf, n))
+        # cubic cell pieces: the integral function and its integrand in one lookup
+        # (entry j with entry j + 1 in one record of 16 floats: a lookup is one packet
+        # gather, not a gather per channel and neighbour)
+        self.piece_pairs = None
+        if cubic and mode in ("preint_nosa", "preint_1d"):
+            self.piece_pairs = neighbour_records(tables.get_table(
+                "mean1d_piece" if mode == "preint_1d" else "nosa_piece", tf, n, d if mode == "preint_1d" else None))
         # lighting: the back-weighted moments of the integral functions (shading.py)
         if lit and mode in ("preint_nosa", "preint_1d"):
             self.moment_tex = _texture1d(tables.get_table("mean1d_moment", tf, n, d) if mode == "preint_1d"
@@ -203,6 +221,61 @@ class Classifier:
                 return self._iso_segment(s_f, s_b, dt)
             return self._lit_segment(s_f, s_b, dt)
         return self._segment(s_f, s_b, dt)
+
+    def piece(self, cubic, dt, K):
+        """(C, alpha) of a cell piece of length dt whose stored value is the cubic
+        sum_k p_k u^k (u in [0, 1], ``segments="cubic"``), pre-integrated as K linear parts
+        between its values at u = j / K and composited front to back.  The integral-function
+        modes read F and its integrand once per point (K + 1 lookups, not 3 K: a part's back
+        is the next one's front), take a part less than a bin long in s as the mean of the
+        integrand at its ends (f is linear there), and preint_1d rescales the piece once:
+        its parts share one length, and (1 - alpha)^r of the piece is the product of the
+        parts' (1 - alpha_j)^r."""
+        p0, p1, p2, p3 = cubic
+        value = lambda j: ((p3 * (j / K) + p2) * (j / K) + p1) * (j / K) + p0
+        C, T = mi.Color3f(0.0), mi.Float(1.0)
+        length = dt / K
+        v_f = p0
+        if self.piece_pairs is None:
+            for j in range(1, K + 1):
+                v_b = value(j)
+                C_j, alpha_j = self.segment(v_f, v_b, length)
+                C += T * C_j
+                T *= 1.0 - alpha_j
+                v_f = v_b
+            return C, 1.0 - T
+        F_f = self._piece_lookup(v_f)
+        for j in range(1, K + 1):
+            v_b = value(j)
+            F_b = self._piece_lookup(v_b)
+            ds = v_b - v_f
+            near = dr.abs(ds) < 1.0 / (self.n - 1)
+            inv_ds = dr.rcp(dr.select(near, 1.0, ds))
+            q = [dr.select(near, 0.5 * (F_f[4 + k] + F_b[4 + k]), (F_b[k] - F_f[k]) * inv_ds) for k in range(4)]
+            if self.mode == "preint_nosa":       # exact in the length: no rescaling
+                alpha_j = 1.0 - dr.exp(-q[0] * length)
+                C += T * mi.Color3f(q[1], q[2], q[3]) * length
+            else:
+                alpha_j = _unit(q[0])
+                C += T * mi.Color3f(q[1], q[2], q[3])
+            T *= 1.0 - alpha_j
+            v_f, F_f = v_b, F_b
+        alpha = 1.0 - T
+        if self.mode == "preint_1d":             # the tables are for parts of length d
+            r = length / self.d
+            alpha_r = 1.0 - dr.power(T, r)
+            C *= dr.select(alpha > 1e-6, alpha_r / dr.maximum(alpha, 1e-6), r)
+            alpha = alpha_r
+        return C, alpha
+
+    def _piece_lookup(self, s):
+        """[F, f] at s, linear between entries (clamped), from the records of ``piece``."""
+        n = self.n
+        x = dr.clip(s, 0.0, 1.0) * (n - 1)
+        j = dr.minimum(dr.floor(x), n - 2)
+        u = x - j
+        r = dr.gather(mi.ArrayXf, self.piece_pairs, mi.UInt32(j), shape=(16, dr.width(x)))
+        return [dr.lerp(r[k], r[k + 8], u) for k in range(8)]
 
     def _lit_segment(self, f, b, dt):
         (v_f, Lc_f, Lw_f), (v_b, Lc_b, Lw_b) = f[:3], b[:3]

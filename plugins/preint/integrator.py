@@ -110,7 +110,7 @@ MAX_ISO_VALUES = 16
 SEGMENTS = ("even", "cells", "cubic")
 #: segments="cubic": every cell piece is pre-integrated as this many linear parts of the
 #: exact cubic s(t) that the cell's 8 voxels give along the ray (one fetch a piece)
-CUBIC_PARTS = 4
+CUBIC_PARTS = 8
 #: Within this much of a face (texel-centre units) a point counts as on it: the next face
 #: is then the one after, so a step always advances by nearly a whole cell or a piece.
 FACE_EPS = 1e-4
@@ -267,6 +267,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
             raise PreintError(f"macro_cell: must be <= {MAX_DIMENSION} voxels, got {self.macro_cell}")
         self.jitter = get_bool(props, "jitter", False)
         self.segments = get_string(props, "segments", "even")
+        self.cubic_parts = CUBIC_PARTS    # (an attribute: the benchmark weighs other counts)
         if self.segments not in SEGMENTS:
             raise PreintError(f"segments: unknown value '{self.segments}' (one of {', '.join(SEGMENTS)})")
         if self.segments != "even" and self.jitter:
@@ -339,19 +340,20 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         ``adjoint.DiffTables``: a classifier of its leaves for a derivative pass (not kept),
         skipping off when the TF's extinction is differentiated (see adjoint.py)."""
         # cubic: the tables are for the parts (a step's piece is CUBIC_PARTS of them)
-        d = self.step_size * medium.voxel_size / (CUBIC_PARTS if self.segments == "cubic" else 1)
+        d = self.step_size * medium.voxel_size / (self.cubic_parts if self.segments == "cubic" else 1)
         n = self.table_size or tables.auto_size(medium.tf, "full2d" if self.mode == "preint" else "tf",
                                                 self.max_table_bytes)
         scatter = self.scattering == "single" and medium.tf.scatters
         if self.scattering == "single" and not scatter:
             scattering.warn_once(("albedo", medium.tf.key), "scattering: the TF's albedo is zero everywhere; "
                                  "single scattering adds nothing (give the TF an 'albedo')")
-        key = (medium.tf.key, self.mode, n, d, self.lit, self.iso, scatter,
+        cubic = self.segments == "cubic"
+        key = (medium.tf.key, self.mode, n, d, self.lit, self.iso, scatter, cubic,
                medium.data_key if self.mode == "pre" else None)
         if self._classifier is None or self._classifier[0] != key:
             self._classifier = (key, Classifier(self.mode, medium, n, d,
                                                 self.max_table_bytes, lit=self.lit or self.iso is not None,
-                                                iso=self.iso, scatter=scatter))
+                                                iso=self.iso, scatter=scatter, cubic=cubic))
         self.use_grid = False
         if self.skipping is not False:
             grid_key = (medium.data_key, self.macro_cell, medium.voxel_edges)
@@ -840,62 +842,69 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         from a per-sample fetch); ``pre`` reads the 8 voxels of its classified volume.  The
         tables are built for the parts, d = step / CUBIC_PARTS (``classifier``).
         """
-        d = cls.d * CUBIC_PARTS                  # the step (the tables are for its parts)
+        K = self.cubic_parts
+        d = cls.d * K                            # the step (the tables are for its parts)
         ert = self.ert_threshold
         grid = self.grid if self.use_grid else None
         dda = self.dual_grid_ray(vol, o, w)
         x0, wn = dda[0], dda[1]
-        K = CUBIC_PARTS
         t = mi.Float(t0)
         fetches = mi.UInt32(0)
         ray_g = grid.ray(o, w) if grid is not None else None
         active = mi.Bool(active)
         marching = active & (t < t1) & (acc.T >= ert)
         # software-pipelined: an iteration fetches the next piece and composites the
-        # one fetched before (its K + 1 values and length)
-        values = self.piece_values(cls, vol, o, w, x0, wn, t, t, K)
+        # one fetched before (its cubic and length)
+        cubic = self.piece_cubic(cls, vol, o, w, x0, wn, t, t)
         dt_p = mi.Float(0.0)
         pending = mi.Bool(False)
         while dr.hint(marching, label="preint_march_cubic"):
             t_next, skip = self.next_piece(dda, t, t1, d, grid, ray_g)
-            new = self.piece_values(cls, vol, o, w, x0, wn, t, t_next, K)
+            new = self.piece_cubic(cls, vol, o, w, x0, wn, t, t_next)
             if dr.hint(self.count_fetches, mode="scalar"):
                 fetches += 1
             if pending:
-                for j in range(K):
-                    C_i, alpha_i = cls.segment(values[j], values[j + 1], dt_p / K)
-                    acc = acc.add(C_i, alpha_i)
+                C_i, alpha_i = cls.piece(cubic, dt_p, K)
+                acc = acc.add(C_i, alpha_i)
             pending = ~skip               # a jump leaves no piece behind
-            values, dt_p, t = new, t_next - t, t_next
+            cubic, dt_p, t = new, t_next - t, t_next
             marching &= (t < t1) & (acc.T >= ert)
         if active & pending & (acc.T >= ert):
-            for j in range(K):
-                C_i, alpha_i = cls.segment(values[j], values[j + 1], dt_p / K)
-                acc = acc.add(C_i, alpha_i)
+            C_i, alpha_i = cls.piece(cubic, dt_p, K)
+            acc = acc.add(C_i, alpha_i)
         if dr.hint(self.count_fetches, mode="scalar"):
             self.last_fetches = dr.select(active, fetches, 0)
         return acc
 
     @staticmethod
-    def piece_values(cls, vol, o, w, x0, wn, t_a, t_b, K):
-        """What a sample stores (s, or pre's (kappa, kappa c)) at K + 1 even points of the
-        piece [t_a, t_b] inside one cell: the trilinear interpolation of the cell's 8 voxels,
-        fetched once at the piece's midpoint (eval_fetch: bit 0 of a corner's index is x,
-        bit 1 y, bit 2 z)."""
+    def piece_cubic(cls, vol, o, w, x0, wn, t_a, t_b):
+        """(p_0, p_1, p_2, p_3): what a sample stores (s, or pre's (kappa, kappa c)) on the
+        piece [t_a, t_b] inside one cell as the cubic sum_k p_k u^k, u in [0, 1]: the
+        trilinear interpolant of the cell's 8 voxels, fetched once at the piece's midpoint
+        (eval_fetch: bit 0 of a corner's index is x, bit 1 y, bit 2 z), along the line
+        x = a + u e.  The interpolant is multilinear (no x^2 terms), so its Taylor
+        expansion at a ends at the mixed third derivative."""
         m = 0.5 * (t_a + t_b)
         p = o + m * w
         if cls.mode == "pre":
-            corners = [mi.Vector4f(c[0], c[1], c[2], c[3]) for c in cls.vol_tex.eval_fetch(p)]
+            c = [mi.Vector4f(v[0], v[1], v[2], v[3]) for v in cls.vol_tex.eval_fetch(p)]
         else:
-            corners = [c[0] for c in vol.s_tex.eval_fetch(p)]
-        cell = dr.floor(dr.fma(wn, m, x0))
-        out = []
-        for j in range(K + 1):
-            f = dr.clip(dr.fma(wn, t_a + (t_b - t_a) * (j / K), x0) - cell, 0.0, 1.0)
-            c0 = dr.lerp(dr.lerp(corners[0], corners[1], f.x), dr.lerp(corners[2], corners[3], f.x), f.y)
-            c1 = dr.lerp(dr.lerp(corners[4], corners[5], f.x), dr.lerp(corners[6], corners[7], f.x), f.y)
-            out.append(dr.lerp(c0, c1, f.z))
-        return tuple(out)
+            c = [v[0] for v in vol.s_tex.eval_fetch(p)]
+        a = dr.fma(wn, t_a, x0) - dr.floor(dr.fma(wn, m, x0))      # the piece's start in the cell
+        e = wn * (t_b - t_a)                                        # and its extent
+        # s = c0 + B x + C y + D z + E xy + F xz + G yz + H xyz; its derivatives at a
+        B, C, D = c[1] - c[0], c[2] - c[0], c[4] - c[0]
+        E, F, G = c[3] - c[2] - B, c[5] - c[4] - B, c[6] - c[4] - C
+        H = c[7] - c[6] - c[5] + c[4] - c[3] + c[2] + B
+        s_xy, s_xz, s_yz = E + H * a.z, F + H * a.y, G + H * a.x
+        s_x = B + E * a.y + s_xz * a.z
+        s_y = C + E * a.x + s_yz * a.z
+        s_z = D + F * a.x + s_yz * a.y
+        p0 = c[0] + s_x * a.x + (C + G * a.z) * a.y + D * a.z
+        p1 = s_x * e.x + s_y * e.y + s_z * e.z
+        p2 = s_xy * (e.x * e.y) + s_xz * (e.x * e.z) + s_yz * (e.y * e.z)
+        p3 = H * (e.x * e.y * e.z)
+        return p0, p1, p2, p3
 
     def aov_names(self):
         return []

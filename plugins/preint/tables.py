@@ -12,6 +12,9 @@ Kinds (channels last, float32):
 * ``mean1d``  (N, 4): [A, G_r, G_g, G_b], A = int (1 - exp(-kappa d)) = s - E with the
   design page's E = int exp(-kappa d) (stored as A: 1 - dE/ds would cancel where kappa
   is small), G = int c (1 - exp(-kappa d))
+* ``nosa_piece``, ``mean1d_piece`` (N, 8): ``nosa`` / ``mean1d`` with their integrands
+  at the entries ([kappa, kappa c] / [1 - exp(-kappa d), c (1 - exp(-kappa d))]): a cubic
+  cell piece (``segments="cubic"``) reads both at each of its points in one lookup
 * ``nosa2d``  (N, N, 4): the no-self-attenuation formulas tabulated for one d (the
   literature's N^2 form of ``nosa``; the integrator evaluates ``nosa`` directly).
 * ``full2d``  (N, N, 4): [C_r, C_g, C_b, alpha] of a whole segment of length d.
@@ -24,7 +27,7 @@ import numpy as np
 
 from .errors import PreintError
 
-KINDS = ("tf", "nosa", "mean1d", "nosa2d", "full2d", "full2d_back", "nosa_moment", "mean1d_moment")
+KINDS = ("tf", "nosa", "mean1d", "nosa_piece", "mean1d_piece", "nosa2d", "full2d", "full2d_back", "nosa_moment", "mean1d_moment")
 #: Largest full 2-D table (final float32 bytes) built unless the caller raises it.
 DEFAULT_MAX_TABLE_BYTES = 256 * 2**20
 #: Largest table_size: resolves every 16-bit value (the 1-D tables are then 1 MiB).
@@ -37,7 +40,8 @@ def coord(s, n):
 
 
 def table_bytes(kind, n):
-    return {"full2d": 16, "nosa2d": 16, "full2d_back": 32}.get(kind, 0) * n * n or 16 * n
+    return {"full2d": 16, "nosa2d": 16, "full2d_back": 32}.get(kind, 0) * n * n or \
+        (32 if kind.endswith("_piece") else 16) * n
 
 
 def under_resolution(tf, n):
@@ -108,6 +112,17 @@ def mean1d_table(tf, n, d):
     A = _prefix_trapezoid(opacity, ds)
     G = _prefix_trapezoid(color * opacity[:, None], ds)
     return np.concatenate([A[:, None], G], axis=1)
+
+
+def piece_table(kind, tf, n, d=None):
+    """[F, f] (N, 8): the integral function of ``kind`` ("nosa" or "mean1d") and its
+    integrand at the entries, the limit (F(s_b) - F(s_f)) / (s_b - s_f) takes as s_b -> s_f."""
+    kappa, color = tf.sample(n)
+    if kind == "nosa":
+        F, f = nosa_table(tf, n), kappa
+    else:
+        F, f = mean1d_table(tf, n, d), -np.expm1(-kappa * d)
+    return np.concatenate([F, f[:, None], color * f[:, None]], axis=1)
 
 
 def nosa2d_table(tf, n, d):
@@ -328,6 +343,8 @@ def get_table(kind, tf, n, d=None, max_bytes=DEFAULT_MAX_TABLE_BYTES):
         t = nosa_table(tf, n)
     elif kind == "mean1d":
         t = mean1d_table(tf, n, d)
+    elif kind in ("nosa_piece", "mean1d_piece"):
+        t = piece_table(kind[:-6], tf, n, d)
     elif kind == "nosa2d":
         t = nosa2d_table(tf, n, d)
     elif kind == "full2d_back":
