@@ -247,7 +247,7 @@ QUALITY_CURVES = {"post": ("post", "even"), "pre": ("pre", "even"), "preint": ("
                   "preint, cells": ("preint", "cells"), "preint, cubic": ("preint", "cubic"),
                   "preint_1d, cubic": ("preint_1d", "cubic"), "post, cubic": ("post", "cubic")}
 #: Steps below the curves' last that post alone is rendered at
-POST_EXTRA_STEPS = (0.044, 0.03125, 0.022, 0.0156)
+POST_EXTRA_STEPS = (0.044, 0.03125, 0.022, 0.0156, 0.011, 0.0078, 0.0055)
 #: Candidates for "the best pre-integrated mode at its default step" (one voxel)
 QUALITY_CANDIDATES = ("preint", "preint, cells", "preint, cubic", "preint_1d, cubic")
 
@@ -281,16 +281,20 @@ def quality_subject(ctx, subject, view):
     res, res_t = ctx["quality_res"], ctx["res"]
     tf = os.path.join(ROOT, "scenes", "tf", "comb.json")
     log(f"  quality, {subject}, {view}: fine-step reference ...")
-    # halved until the last halving changes it by < 2e-4, well below the errors compared
-    ref = references.fine_step_image(build(tf, preint_int("post"), res), tol=2e-4)
+    # at most voxel/128, halved until the last halving changes it by < 2e-4 (second order:
+    # its own error is about a third of that, below the 1e-4 the best modes reach)
+    ref = references.fine_step_image(build(tf, preint_int("post"), res), tol=2e-4, h_max=1 / 128)
     steps = [4, 2.8, 2, 1.4, 1, 0.7, 0.5, 0.35, 0.25, 0.18, 0.125, 0.09, 0.0625]
     # 1-D tables at 4096 entries: at 1024 the N-entry TF's own error floors post and
     # preint_1d + cubic near 1.6e-4 on the CT head (at 4096 and 16384: 1.1e-4, the same);
     # the full 2-D table stays at 256^2 (its error at one voxel is the same at 1024^2 and
     # 4096^2: 0.0115, 0.0119, 0.0119 with cells on the CT head)
     size = lambda m: 256 if m == "preint" else 4096
+    # early ray termination off: its cut (T < 1e-3 by default) leaves every mode 4.5e-4 from
+    # the reference on the walnut (post at 1/128 voxel: 4.5e-4 with it, 1.0e-4 without), a
+    # floor under the errors compared here (its own effect is the "ert" case)
     integ = lambda name, st: preint_int(QUALITY_CURVES[name][0], st, table_size=size(QUALITY_CURVES[name][0]),
-                                        segments=QUALITY_CURVES[name][1])
+                                        segments=QUALITY_CURVES[name][1], ert_threshold=0.0)
     curves = {m: [] for m in QUALITY_CURVES}
     for st in steps:   # the modes interleaved at each step, so their ratios share one moment
         timed_scenes = {m: build(tf, integ(m, st), res_t) for m in QUALITY_CURVES}
@@ -314,7 +318,7 @@ def quality_subject(ctx, subject, view):
                                "all_s": stats["post"]["all_s"], "kernel_s": stats["post"]["kernel_median_s"]})
     post = curves["post"]
     out = {"scene": f"{subject} ({view}) with the comb TF (scenes/tf/comb.json), table_size 256 for the "
-                    "2-D table, 4096 for the 1-D ones",
+                    "2-D table, 4096 for the 1-D ones, early ray termination off",
            "pixels": f"{res}x{res}", "timed_pixels": f"{res_t}x{res_t}",
            "reference": f"fine-step quadrature, voxel/{1 / ref.h_voxels:.0f} (last halving changed it by {ref.change:.1e})",
            "curves": curves, "candidates": {}}

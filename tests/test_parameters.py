@@ -214,3 +214,33 @@ def test_alpha_is_one_minus_transmittance(tmp_path):
         if mode == "preint_nosa":      # its colour is first order in kappa d (design page)
             continue
         np.testing.assert_allclose(img[3:5, 3:5, 0], 0.8 * (1 - np.exp(-kappa)), rtol=5e-3, err_msg=mode)
+
+
+@pytest.mark.parametrize("film", [dict(width=9, height=7), dict(width=9, height=7, pixel_format="rgba"),
+                                  dict(width=12, height=10, crop_offset_x=3, crop_offset_y=2, crop_width=5,
+                                       crop_height=6)])
+def test_one_sample_a_pixel_image_is_mitsubas_splat(tmp_path, monkeypatch, film):
+    """One sample a pixel through a box filter: the integrator writes the image block as it
+    is, and the image is the one Mitsuba's splat (a scatter-add) makes, bit for bit -- in a
+    crop window, with alpha, with jittered samples."""
+    from preint.integrator import PreintIntegrator
+    np.save(tmp_path / "v.npy", np.random.default_rng(3).random((6, 7, 8)).astype(np.float32))
+    tf = write_tf(tmp_path / "tf.json", [0, 0.5, 1], [[1, 0.2, 0.1], [0.1, 1, 0.3], [0.2, 0.3, 1]], [0, 4, 9])
+    sensor = ortho_z(half=0.6)
+    sensor["film"].update(film)
+    sensor["sampler"]["jitter"] = True
+    sc = scene(tmp_path / "v.npy", tf, preint_integrator("preint", 1.0), sensor=sensor, bg=0.2)
+    assert PreintIntegrator.one_pixel_a_sample(sc.sensors()[0].film())
+    direct = np.array(mi.render(sc, seed=5))
+    monkeypatch.setattr(PreintIntegrator, "one_pixel_a_sample", staticmethod(lambda f: False))
+    splat = np.array(mi.render(sc, seed=5))
+    assert direct.shape == splat.shape and np.ptp(splat) > 0.1
+    assert np.array_equal(direct, splat)
+
+
+def test_other_filters_splat():
+    """A filter wider than a pixel spreads a sample over its neighbours: splatted."""
+    from preint.integrator import PreintIntegrator
+    for rfilter in ("gaussian", "tent"):
+        film = mi.load_dict({"type": "hdrfilm", "width": 4, "height": 4, "rfilter": {"type": rfilter}})
+        assert not PreintIntegrator.one_pixel_a_sample(film)

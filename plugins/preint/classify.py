@@ -6,7 +6,9 @@ A :class:`Classifier` answers two questions for the integrator:
   the scalar s, or for pre-classification the interpolated (kappa, kappa c);
 * ``segment(f, b, dt)``: (C, alpha) of the segment of length dt (default: a whole
   one, d) between the front sample ``f`` and the back sample ``b`` (the formulas of
-  ``shared/design/preintegration.md``, section 2).
+  ``shared/design/preintegration.md``, section 2);
+* ``piece(cubic, dt, K)``: (C, alpha) of a cell piece whose value is a cubic in the ray
+  parameter (``segments="cubic"``), as K linear parts.
 
 Compositing does not care which mode produced (C, alpha).  Table modes are built
 for the render's step ``d``; a shorter last segment dt uses
@@ -79,7 +81,8 @@ def _texture1d(table):
 class Classifier:
     def __init__(self, mode, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False,
                  iso=None, scatter=False, tf=None, ad=None, cubic=False):
-        """``cubic``: pieces of the exact cubic s(t) are asked for (``piece``).  ``ad``: an ``adjoint.DiffTables`` for a derivative pass: the tables (and pre's
+        """``cubic``: pieces of the exact cubic s(t) are asked for (``piece``).  ``ad``: an
+        ``adjoint.DiffTables`` for a derivative pass: the tables (and pre's
         classified volume) are then its leaves, read through textures (differentiable)."""
         if mode not in MODES:
             raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
@@ -228,22 +231,23 @@ class Classifier:
         between its values at u = j / K and composited front to back.  The integral-function
         modes read F and its integrand once per point (K + 1 lookups, not 3 K: a part's back
         is the next one's front), take a part less than a bin long in s as the mean of the
-        integrand at its ends (f is linear there), and preint_1d rescales the piece once:
-        its parts share one length, and (1 - alpha)^r of the piece is the product of the
-        parts' (1 - alpha_j)^r."""
+        integrand at its ends (f is linear there)."""
         p0, p1, p2, p3 = cubic
         value = lambda j: ((p3 * (j / K) + p2) * (j / K) + p1) * (j / K) + p0
         C, T = mi.Color3f(0.0), mi.Float(1.0)
         length = dt / K
+        # the table modes' parts are read for length d and the piece rescaled once (its parts
+        # share one length); post, pre and preint_nosa take the length exactly
+        rescale = self.mode in ("preint", "preint_1d")
         v_f = p0
         if self.piece_pairs is None:
             for j in range(1, K + 1):
                 v_b = value(j)
-                C_j, alpha_j = self.segment(v_f, v_b, length)
+                C_j, alpha_j = self.segment(v_f, v_b, None if rescale else length)
                 C += T * C_j
                 T *= 1.0 - alpha_j
                 v_f = v_b
-            return C, 1.0 - T
+            return self._rescale_piece(C, T, length) if rescale else (C, 1.0 - T)
         F_f = self._piece_lookup(v_f)
         for j in range(1, K + 1):
             v_b = value(j)
@@ -260,13 +264,14 @@ class Classifier:
                 C += T * mi.Color3f(q[1], q[2], q[3])
             T *= 1.0 - alpha_j
             v_f, F_f = v_b, F_b
-        alpha = 1.0 - T
-        if self.mode == "preint_1d":             # the tables are for parts of length d
-            r = length / self.d
-            alpha_r = 1.0 - dr.power(T, r)
-            C *= dr.select(alpha > 1e-6, alpha_r / dr.maximum(alpha, 1e-6), r)
-            alpha = alpha_r
-        return C, alpha
+        return self._rescale_piece(C, T, length) if rescale else (C, 1.0 - T)
+
+    def _rescale_piece(self, C, T, length):
+        """(C, alpha) of parts read for length d, composited (C, T), at parts of ``length``:
+        (1 - alpha)^r of the piece is the product of its parts' (1 - alpha_j)^r."""
+        r = length / self.d
+        alpha, alpha_r = 1.0 - T, 1.0 - dr.power(T, r)
+        return C * dr.select(alpha > 1e-6, alpha_r / dr.maximum(alpha, 1e-6), r), alpha_r
 
     def _piece_lookup(self, s):
         """[F, f] at s, linear between entries (clamped), from the records of ``piece``."""

@@ -109,7 +109,10 @@ MAX_ISO_VALUES = 16
 #: trilinear field kinks), cells longer than a step split evenly.
 SEGMENTS = ("even", "cells", "cubic")
 #: segments="cubic": every cell piece is pre-integrated as this many linear parts of the
-#: exact cubic s(t) that the cell's 8 voxels give along the ray (one fetch a piece)
+#: exact cubic s(t) that the cell's 8 voxels give along the ray (one fetch a piece).  A
+#: part's error falls as 1 / K^2 and its cost is a table lookup: at 8 (parts of 1/8 voxel
+#: at one voxel's step) preint_1d's error on the comb TF is 0.0002-0.0005 on the CT head
+#: and the walnut in perspective, a frame 1.5x that at 4 (scripts/bench.py --only quality)
 CUBIC_PARTS = 8
 #: Within this much of a face (texel-centre units) a point counts as on it: the next face
 #: is then the one after, so a step always advances by nearly a whole cell or a piece.
@@ -159,7 +162,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
          where the trilinear scalar kinks), so that s is smooth within each segment; a
          cell piece longer than ``step_size`` splits into equal pieces; ``cubic``: the pieces
          of ``cells``, each from the exact cubic s(t) of its cell's 8 voxels (one fetch a
-         piece), pre-integrated as 4 linear parts (unlit; no gradients). (Default: even)
+         piece), pre-integrated as 8 linear parts (unlit; no gradients). (Default: even)
      * - jitter
        - |bool|
        - Offset each ray's samples by a random fraction of a step: slicing artefacts become
@@ -455,9 +458,12 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
                 L, T = self.radiance_in_chunks(scene, sampler, ray, u, octants, vol, done / spp, k / spp)
                 if keep:                   # a derivative pass follows: it needs L per sample
                     self._primal = (self._primal_key(scene, sensor, seed, spp), mi.Ray3f(ray.o, ray.d), L)
-                mi.ad.integrators.common.ADIntegrator._splat_to_block(
-                    block, film, pos, value=L * weight, weight=1.0, alpha=1.0 - T,
-                    aovs=[], wavelengths=ray.wavelengths)
+                if spp == 1 and self.one_pixel_a_sample(film):
+                    block = self.block_of(film, L * weight, 1.0 - T)
+                else:
+                    mi.ad.integrators.common.ADIntegrator._splat_to_block(
+                        block, film, pos, value=L * weight, weight=1.0, alpha=1.0 - T,
+                        aovs=[], wavelengths=ray.wavelengths)
                 done += k
                 if done < spp:
                     dr.eval(block.tensor())
@@ -541,6 +547,28 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
             L = self._primal_radiance(scene, sensor, seed, spp, sampler, ray)
             self.sample(dr.ADMode.Backward, scene, sampler, ray, δL=δL, state_in=L)
             dr.eval()
+
+    @staticmethod
+    def one_pixel_a_sample(film):
+        """Does every sample of a one-sample-a-pixel render land in its own pixel, whole?
+        (A box filter of radius 1/2, no border: the film's splat is then a permutation.)"""
+        rfilter = film.rfilter()
+        return (rfilter.class_name() == "BoxFilter" and rfilter.border_size() == 0 and not film.sample_border()
+                and not mi.has_flag(film.flags(), mi.FilmFlags.Special) and not mi.is_spectral
+                and not mi.is_polarized)
+
+    @staticmethod
+    def block_of(film, value, alpha):
+        """The film's image block of one sample a pixel, in sample_rays' pixel order, written
+        as it is: the same values as _splat_to_block's, without its scatter-add (for each
+        thread a copy of the block, then their sum: 1.5 ms of a 17 ms frame at 512^2)."""
+        rgb = mi.Color3f(value.x) if mi.is_monochromatic else value
+        channels = [rgb.x, rgb.y, rgb.z] + ([alpha] if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else [])
+        channels.append(dr.full(mi.Float, 1.0, dr.width(alpha)))        # the filter's weight
+        w, h = film.crop_size()
+        data = dr.ravel(mi.ArrayXf(channels))
+        return mi.ImageBlock(mi.TensorXf(data, shape=(int(h), int(w), len(channels))), film.crop_offset(),
+                             film.rfilter())
 
     @staticmethod
     def develop(film, pos, ray, value, alpha):
@@ -835,12 +863,13 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
 
         Inside a cell of the dual grid the trilinear scalar along the ray is a cubic in t,
         fixed by the cell's 8 voxels: one fetch of those (``eval_fetch``, the texels one
-        trilinear lookup reads) at the piece's midpoint gives s anywhere on the piece.  The
-        piece is then pre-integrated as CUBIC_PARTS linear parts of that cubic (table
-        lookups, no further fetches), so a segment's linear-s assumption holds to
-        second order in the part instead of the piece.  Unlit only (records carry lighting
-        from a per-sample fetch); ``pre`` reads the 8 voxels of its classified volume.  The
-        tables are built for the parts, d = step / CUBIC_PARTS (``classifier``).
+        trilinear lookup reads) at the piece's midpoint gives its coefficients
+        (``piece_cubic``).  The piece is then pre-integrated as ``cubic_parts`` linear parts
+        of that cubic (``Classifier.piece``: table lookups, no further fetches), so a
+        segment's linear-s assumption holds to second order in the part instead of the
+        piece.  Unlit only (records carry lighting from a per-sample fetch); ``pre`` reads
+        the 8 voxels of its classified volume.  The tables are built for the parts,
+        d = step / cubic_parts (``classifier``).
         """
         K = self.cubic_parts
         d = cls.d * K                            # the step (the tables are for its parts)

@@ -191,12 +191,13 @@ def scene_lighting(scene):
 FineStep = namedtuple("FineStep", "image T h_voxels change")
 
 
-def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-4, h_min=1 / 256, shading=None):
+def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-4, h_min=1 / 256, shading=None,
+                    h_max=1 / 64):
     """The fine-step quadrature through the scene's camera, as an (H, W, 3) image.
 
     With ``h_voxels`` None the step starts at voxel/16 and halves until the image
-    changes by less than ``tol`` (relative RMS) and is at most voxel/64, or reaches
-    ``h_min``.  Returns a ``FineStep``: image, transmittance, the step used (voxels) and
+    changes by less than ``tol`` (relative RMS) and is at most ``h_max`` voxels, or
+    reaches ``h_min``.  Returns a ``FineStep``: image, transmittance, the step used (voxels) and
     the relative change of the last halving (an estimate of the remaining error).
     ``shading``: (coefficients, lights) as for ``fine_step``.
     """
@@ -219,7 +220,7 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-
         h /= 2
         cur = run(h)
         change = np.sqrt(np.mean((cur[0] - prev[0]) ** 2)) / max(np.sqrt(np.mean(cur[0] ** 2)), 1e-12)
-        if (change < tol and h <= 1 / 64) or h <= h_min:
+        if (change < tol and h <= h_max) or h <= h_min:
             return FineStep(*cur, h, change)
         prev = cur
 

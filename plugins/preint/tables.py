@@ -62,9 +62,22 @@ AUTO_MIN_SIZE = 256
 AUTO_TOLERANCE = 0.01
 
 
+_auto_sizes = {}
+
+
 def auto_size(tf, kind, max_bytes=DEFAULT_MAX_TABLE_BYTES):
     """The default table_size for ``tf``: the smallest power of two from 256 whose N-entry
-    TF keeps the extinction integral to 1 %, within the memory budget of one table."""
+    TF keeps the extinction integral to 1 %, within the memory budget of one table
+    (remembered per TF content: every frame asks)."""
+    key = (tf.key, kind, max_bytes)
+    if key not in _auto_sizes:
+        if len(_auto_sizes) > 256:
+            _auto_sizes.clear()
+        _auto_sizes[key] = _auto_size(tf, kind, max_bytes)
+    return _auto_sizes[key]
+
+
+def _auto_size(tf, kind, max_bytes):
     cap = MAX_TABLE_SIZE
     while cap > 2 and table_bytes(kind, cap) > max_bytes:
         cap //= 2
