@@ -247,7 +247,7 @@ QUALITY_CURVES = {"post": ("post", "even"), "pre": ("pre", "even"), "preint": ("
                   "preint, cells": ("preint", "cells"), "preint, cubic": ("preint", "cubic"),
                   "preint_1d, cubic": ("preint_1d", "cubic"), "post, cubic": ("post", "cubic")}
 #: Steps below the curves' last that post alone is rendered at
-POST_EXTRA_STEPS = (0.044, 0.03125, 0.022, 0.0156, 0.011, 0.0078, 0.0055)
+POST_EXTRA_STEPS = (0.044, 0.03125, 0.022, 0.0156, 0.011, 0.0078, 0.0055, 1 / 256)
 #: Candidates for "the best pre-integrated mode at its default step" (one voxel)
 QUALITY_CANDIDATES = ("preint", "preint, cells", "preint, cubic", "preint_1d, cubic")
 
