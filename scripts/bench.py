@@ -361,6 +361,29 @@ def case_quality(ctx):
             "pass": all(r["pass"] for r in subjects.values())}
 
 
+def case_cubic_parts(ctx):
+    """segments="cubic": error and frame time of preint_1d at one voxel against the number of
+    linear parts a cell piece is pre-integrated as (the integrator's ``cubic_parts``), walnut
+    in perspective, comb TF, early ray termination off; the frames interleaved."""
+    from preint.integrator import CUBIC_PARTS
+    tf = os.path.join(ROOT, "scenes", "tf", "comb.json")
+    res = ctx["quality_res"] // 2
+    ref = references.fine_step_image(walnut_scene(tf, preint_int("post"), res), tol=2e-4, h_max=1 / 128)
+    integ = preint_int("preint_1d", 1.0, table_size=4096, segments="cubic", ert_threshold=0.0)
+    rows, timed_scenes = {}, {}
+    for K in (2, 4, 8, 16):
+        sc = walnut_scene(tf, integ, res)
+        sc.integrator().cubic_parts = K          # before the first render: the tables follow
+        rows[str(K)] = {"rel_rmse": metrics.rel_rmse(render(sc), ref.image)}
+        timed_scenes[str(K)] = walnut_scene(tf, integ, ctx["res"])
+        timed_scenes[str(K)].integrator().cubic_parts = K
+    st = interleaved({k: (lambda sc: (lambda: mi.render(sc)))(sc) for k, sc in timed_scenes.items()}, ctx["reps"])
+    for k in rows:
+        rows[k].update(seconds=st[k]["median_s"], timings=st[k])
+    return {"scene": "walnut, perspective, comb TF, preint_1d + segments=cubic at 1 voxel, table 4096, ERT off",
+            "pixels": f"{res}x{res} (error), {ctx['res']}x{ctx['res']} (time)", "default": CUBIC_PARTS, "parts": rows}
+
+
 def case_tables(ctx):
     """Build time and memory of every table kind for N up to 4096."""
     tf = TransferFunction(**SMOOTH)
@@ -802,7 +825,8 @@ def case_gradients(ctx):
             "pass": all(checks.values())}
 
 
-CASES = {"throughput": case_throughput, "quality": case_quality, "tables": case_tables,
+CASES = {"throughput": case_throughput, "quality": case_quality, "cubic_parts": case_cubic_parts,
+         "tables": case_tables,
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
          "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto,
          "big_volumes": case_big_volumes, "turntable": case_turntable, "vtk": case_vtk,
@@ -954,6 +978,11 @@ def summary(results, meta, readme=True):
                  f"{r['volpath_seconds_for_1pc (extrapolated, noise ~ 1/sqrt(spp))']:.1f} s "
                  f"({r['volpath_spp_for_1pc']:.0f} spp) vs preint {r['preint_seconds'] * 1e3:.0f} ms: "
                  f"{r['preint_speedup']:.0f}x | report | - |")
+    if "cubic_parts" in results:
+        r = results["cubic_parts"]
+        parts = ", ".join(f"{k}: {v['rel_rmse']:.1e} in {v['seconds'] * 1e3:.0f} ms" for k, v in r["parts"].items())
+        L.append(f"| segments=cubic, parts a piece ({r['scene']}): rel. RMSE and frame | {parts} "
+                 f"(default {r['default']}) | report | - |")
     if "ert" in results:
         r = results["ert"]
         L.append(f"| early ray termination, opaque TF | {r['speedup']:.2f}x, max change {r['max_abs_image_change']:.1e} "

@@ -16,15 +16,17 @@ PTS = np.array([0.0, 0.3, 0.5, 0.7, 1.0])
 EXT = np.array([0.0, 0.0, 6.0, 0.0, 30.0])
 
 
-def make_scene(mode, seed=1, table_size=32, **kw):
+def make_scene(mode, seed=1, table_size=32, film=None, **kw):
     rng = np.random.default_rng(seed)
+    sensor = perspective(res=RES)
+    sensor["film"].update(film or {})
     vol = (0.05 + 0.9 * rng.random((10, 11, 12))).astype(np.float32)
     vol[:, :, :8] *= 0.2                        # a block of low values: empty macro cells
     col = rng.uniform(0.1, 0.9, (5, 3))
     integrator = dict(dict(type="preint", classification=mode, step_size=1.0, table_size=table_size,
                            empty_space_skipping=True), **kw)
     return mi.load_dict({
-        "type": "scene", "integrator": integrator, "sensor": perspective(res=RES),
+        "type": "scene", "integrator": integrator, "sensor": sensor,
         "env": {"type": "constant", "radiance": {"type": "rgb", "value": [0.5] * 3}},
         "cube": {"type": "cube", "to_world": UNIT_CUBE, "bsdf": {"type": "null"},
                  "interior": {"type": "tfmedium", "data": mi.TensorXf(vol),
@@ -260,3 +262,23 @@ def test_gradients_stay_finite_for_opaque_and_empty_tfs(mode):
         for name in ("tf_extinction", "tf_color", "data"):
             g = reverse(sc, params, name, w)
             assert np.all(np.isfinite(g)), (mode, name, ext)
+
+
+@pytest.mark.parametrize("pixel_format", ["rgb", "rgba"])
+def test_one_sample_a_pixel_derivatives_are_the_splats(monkeypatch, pixel_format):
+    """With one sample a pixel through a box filter the derivative passes read and write the
+    image per pixel: the same gradient and tangent as through Mitsuba's splat (whose
+    adjoint is a gather), with and without alpha (whose channel is not differentiated)."""
+    from preint.integrator import PreintIntegrator
+    sc = make_scene("preint", film={"pixel_format": pixel_format})
+    params = mi.traverse(sc)
+    w = weights()
+    if pixel_format == "rgba":
+        w = np.concatenate([w, np.ones((RES, RES, 1), np.float32)], axis=-1)
+    v = np.random.default_rng(2).normal(size=EXT.size)
+    direct = (reverse(sc, params, "tf_extinction", w), forward(sc, params, "tf_extinction", v, w))
+    monkeypatch.setattr(PreintIntegrator, "one_pixel_a_sample", staticmethod(lambda f: False))
+    splat = (reverse(sc, params, "tf_extinction", w), forward(sc, params, "tf_extinction", v, w))
+    assert np.abs(direct[0]).max() > 1e-3
+    np.testing.assert_allclose(direct[0], splat[0], rtol=1e-5, atol=1e-7 * np.abs(splat[0]).max())
+    np.testing.assert_allclose(direct[1], splat[1], rtol=1e-5)

@@ -528,6 +528,9 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
             sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, sensor, seed, spp)
             L = self._primal_radiance(scene, sensor, seed, spp, sampler, ray)
             δL, valid, _, _ = self.sample(dr.ADMode.Forward, scene, sampler, ray, state_in=L)
+            if spp == 1 and self.one_pixel_a_sample(film):
+                film.put_block(self.block_of(film, δL * weight, dr.select(valid, 1.0, 0.0)))
+                return film.develop()
             return self.develop(film, pos, ray, δL * weight, dr.select(valid, 1.0, 0.0))
 
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
@@ -535,15 +538,23 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         primal radiance taken from the render just before when it is the same one)."""
         with dr.suspend_grad():
             sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, sensor, seed, spp)
-            with dr.resume_grad():        # δL: the image gradient through the film's splatting
-                L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
-                dr.enable_grad(L)
-                image = self.develop(film, pos, ray, L * weight, 1.0)
-                dr.set_grad(image, grad_in)
-                dr.enqueue(dr.ADMode.Backward, image)
-                dr.traverse(dr.ADMode.Backward)
-                δL = dr.grad(L)
-            film.clear()
+            if spp == 1 and mi.is_rgb and self.one_pixel_a_sample(film):
+                # each sample is its pixel: δL is the image gradient there (develop divides
+                # by the weight 1; the alpha channel is not differentiated, as below)
+                g, channels = grad_in.array, grad_in.shape[2]
+                i = dr.arange(mi.UInt32, dr.width(ray)) * channels
+                δL = mi.Spectrum(dr.gather(mi.Float, g, i), dr.gather(mi.Float, g, i + 1),
+                                 dr.gather(mi.Float, g, i + 2)) * weight
+            else:
+                with dr.resume_grad():        # δL: the image gradient through the film's splatting
+                    L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
+                    dr.enable_grad(L)
+                    image = self.develop(film, pos, ray, L * weight, 1.0)
+                    dr.set_grad(image, grad_in)
+                    dr.enqueue(dr.ADMode.Backward, image)
+                    dr.traverse(dr.ADMode.Backward)
+                    δL = dr.grad(L)
+                film.clear()
             L = self._primal_radiance(scene, sensor, seed, spp, sampler, ray)
             self.sample(dr.ADMode.Backward, scene, sampler, ray, δL=δL, state_in=L)
             dr.eval()
