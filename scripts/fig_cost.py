@@ -14,7 +14,8 @@ import numpy as np
 
 import figlib as F
 
-LEVELS = (0.05, 0.02, 0.01)
+#: errors down to what the cell-aligned cubic pieces reach at one voxel (1e-4 - 4e-4)
+LEVELS = (0.02, 0.005, 0.001, 0.0003)
 
 
 def at_error(rows, target):
@@ -45,13 +46,19 @@ def main():
                 rows_of.append({"volume": subject, "mode": mode, "rel_rmse": level, "step_voxels": step,
                                 "seconds": secs})
         table += rows_of
-        lines = ["| mode | " + " | ".join(f"time at {lv:.0%} [ms] (step)" for lv in LEVELS) + " |",
+        lines = ["| mode | " + " | ".join(f"time at {100 * lv:g} % [ms] (step)" for lv in LEVELS) + " |",
                  "|---|" + "---|" * len(LEVELS)]
         for mode in q["curves"]:
             cells = []
             for level in LEVELS:
                 r = next(x for x in rows_of if x["mode"] == mode and x["rel_rmse"] == level)
-                cells.append("not reached" if r["seconds"] is None else f"{1e3 * r['seconds']:.0f} ({r['step_voxels']:.2f})")
+                first = q["curves"][mode][0]
+                if r["seconds"] is not None:
+                    cells.append(f"{1e3 * r['seconds']:.0f} ({r['step_voxels']:.2f})")
+                elif first["rel_rmse"] < level:      # below it already at the largest step
+                    cells.append(f"<= {1e3 * first['seconds']:.0f} (below at {first['step']:g})")
+                else:
+                    cells.append("not reached")
             lines.append(f"| {mode} | " + " | ".join(cells) + " |")
         timed = q.get("timed_pixels", q["pixels"])
         md += [f"Cost of quality on the {q['scene']}: error at {res}² pixels, frame time at {timed} "
