@@ -8,7 +8,7 @@ not the renderer's code -- where even spacing from the box face straddles every 
 import numpy as np
 import pytest
 
-from helpers import (MODES, ortho_z, perspective, preint_integrator, reference_image, rel_rmse, render,
+from helpers import (MODES, medium_of, ortho_z, perspective, preint_integrator, reference_image, rel_rmse, render,
                      scene, write_tf)
 from preint import synthetic
 from preint.errors import PreintError
@@ -162,3 +162,17 @@ def test_cubic_refuses_lighting_and_gradients(ml):
     with pytest.raises(Exception) as e:
         mi.render(sc, params)
     assert error_message(e.value).startswith("segments: gradients are available with 'even' and 'cells'")
+
+
+def test_pre_cubic_converges_to_the_preclassified_model(ml):
+    """pre with cubic pieces reads the 8 classified voxels of a cell once: its parts follow
+    the trilinear (kappa, kappa c) along the ray, so at one voxel it is closer to the
+    pre-classified model's fine-step reference than cells are, and it converges."""
+    from preint import tables
+    sc = ml_scene(ml, "pre", 1.0, "cubic", table_size=256)
+    tab = tables.get_table("tf", medium_of(sc).tf, 256)
+    ref = reference_image(ml_scene(ml, "pre", 1.0, "even", table_size=256), 1 / 64, field="preclassified",
+                          tf_table=tab)[0]
+    cells = rel_rmse(render(ml_scene(ml, "pre", 1.0, "cells", table_size=256)), ref)
+    cubic = [rel_rmse(render(ml_scene(ml, "pre", st, "cubic", table_size=256)), ref) for st in (1.0, 0.25)]
+    assert cubic[0] < cells / 2 and cubic[1] < cubic[0] / 2, (cells, cubic)
