@@ -219,10 +219,10 @@ def test_alpha_is_one_minus_transmittance(tmp_path):
 @pytest.mark.parametrize("film", [dict(width=9, height=7), dict(width=9, height=7, pixel_format="rgba"),
                                   dict(width=12, height=10, crop_offset_x=3, crop_offset_y=2, crop_width=5,
                                        crop_height=6)])
-def test_one_sample_a_pixel_image_is_mitsubas_splat(tmp_path, monkeypatch, film):
+def test_one_sample_a_pixel_image_is_mitsubas_splat(tmp_path, monkeypatch, film, variant):
     """One sample a pixel through a box filter: the integrator writes the image block as it
     is, and the image is the one Mitsuba's splat (a scatter-add) makes, bit for bit -- in a
-    crop window, with alpha, with jittered samples."""
+    crop window, with alpha, with jittered samples, in RGB and mono."""
     from preint.integrator import PreintIntegrator
     np.save(tmp_path / "v.npy", np.random.default_rng(3).random((6, 7, 8)).astype(np.float32))
     tf = write_tf(tmp_path / "tf.json", [0, 0.5, 1], [[1, 0.2, 0.1], [0.1, 1, 0.3], [0.2, 0.3, 1]], [0, 4, 9])
