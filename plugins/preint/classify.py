@@ -43,26 +43,16 @@ def _warn_under_resolution(tf, n):
 
 
 def neighbour_pairs(t):
-    """The (N, N, 4) table as records of 8 floats, entry (i_f, i_b) then (i_f, i_b + 1)
-    (clamped), gathered in Dr.Jit: its buffers are 64-byte aligned and the copy runs on
-    every core."""
-    n = t.shape[0]
-    k = dr.arange(mi.UInt32, 8 * n * n)
-    rec, c = k >> 3, k & 7
-    i_f, i_b = rec // n, rec % n
-    src_b = dr.minimum(i_b + (c >> 2), n - 1)
-    pairs = dr.gather(mi.Float, mi.Float(np.ascontiguousarray(t).ravel()), (i_f * n + src_b) * 4 + (c & 3))
-    dr.eval(pairs)
-    return pairs
-
-
-def neighbour_records(t):
-    """The (N, 8) table as records of 16 floats, entry j then j + 1 (clamped)."""
-    n = t.shape[0]
-    k = dr.arange(mi.UInt32, 16 * n)
-    rec, c = k >> 4, k & 15
-    src = dr.minimum(rec + (c >> 3), n - 1)
-    pairs = dr.gather(mi.Float, mi.Float(np.ascontiguousarray(t).ravel()), src * 8 + (c & 7))
+    """A table (..., N, C) as records of 2 C floats, entry [..., i] then [..., i + 1]
+    (clamped at N - 1): a linear lookup along that axis is one packet gather of a record
+    instead of a gather per channel and neighbour.  Gathered in Dr.Jit: its buffers are
+    64-byte aligned and the copy runs on every core."""
+    n, c = t.shape[-2], t.shape[-1]
+    k = dr.arange(mi.UInt32, 2 * t.size)
+    rec, ch = k // (2 * c), k % (2 * c)
+    row, i = rec // n, rec % n
+    src = row * n + dr.minimum(i + ch // c, n - 1)
+    pairs = dr.gather(mi.Float, mi.Float(np.ascontiguousarray(t).ravel()), src * c + ch % c)
     dr.eval(pairs)
     return pairs
 
@@ -155,7 +145,7 @@ class Classifier:
         # gather, not a gather per channel and neighbour)
         self.piece_pairs = None
         if cubic and mode in ("preint_nosa", "preint_1d"):
-            self.piece_pairs = neighbour_records(tables.get_table(
+            self.piece_pairs = neighbour_pairs(tables.get_table(
                 "mean1d_piece" if mode == "preint_1d" else "nosa_piece", tf, n, d if mode == "preint_1d" else None))
         # lighting: the back-weighted moments of the integral functions (shading.py)
         if lit and mode in ("preint_nosa", "preint_1d"):
@@ -247,7 +237,7 @@ class Classifier:
                 C += T * C_j
                 T *= 1.0 - alpha_j
                 v_f = v_b
-            return self._rescale_piece(C, T, length) if rescale else (C, 1.0 - T)
+            return self._scaled(C, 1.0 - T, T, length / self.d) if rescale else (C, 1.0 - T)
         F_f = self._piece_lookup(v_f)
         for j in range(1, K + 1):
             v_b = value(j)
@@ -264,14 +254,8 @@ class Classifier:
                 C += T * mi.Color3f(q[1], q[2], q[3])
             T *= 1.0 - alpha_j
             v_f, F_f = v_b, F_b
-        return self._rescale_piece(C, T, length) if rescale else (C, 1.0 - T)
-
-    def _rescale_piece(self, C, T, length):
-        """(C, alpha) of parts read for length d, composited (C, T), at parts of ``length``:
-        (1 - alpha)^r of the piece is the product of its parts' (1 - alpha_j)^r."""
-        r = length / self.d
-        alpha, alpha_r = 1.0 - T, 1.0 - dr.power(T, r)
-        return C * dr.select(alpha > 1e-6, alpha_r / dr.maximum(alpha, 1e-6), r), alpha_r
+        # (1 - alpha)^r of the piece is the product of its parts' (1 - alpha_j)^r
+        return self._scaled(C, 1.0 - T, T, length / self.d) if rescale else (C, 1.0 - T)
 
     def _piece_lookup(self, s):
         """[F, f] at s, linear between entries (clamped), from the records of ``piece``."""
@@ -482,8 +466,11 @@ class Classifier:
         """Table entries are for length d; rescale for a segment of length dt."""
         if dt is None:
             return C, alpha
-        r = dt / self.d
         alpha = _unit(alpha)
-        alpha_r = 1.0 - dr.power(1.0 - alpha, r)
-        C = C * dr.select(alpha > 1e-6, alpha_r / dr.maximum(alpha, 1e-6), r)
-        return C, alpha_r
+        return self._scaled(C, alpha, 1.0 - alpha, dt / self.d)
+
+    @staticmethod
+    def _scaled(C, alpha, T, r):
+        """(C, alpha) of length d (T = 1 - alpha) at r times that length."""
+        alpha_r = 1.0 - dr.power(T, r)
+        return C * dr.select(alpha > 1e-6, alpha_r / dr.maximum(alpha, 1e-6), r), alpha_r

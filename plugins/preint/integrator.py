@@ -443,6 +443,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         film = sensor.film()
         pixels = int(dr.prod(film.crop_size()))
         per_pass = max(1, min(spp, MAX_LANES // pixels))
+        direct = spp == 1 and self.one_pixel_a_sample(film)      # one pass, each sample its pixel
         with dr.suspend_grad():
             block = None
             done = 0
@@ -450,7 +451,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
                 k = min(per_pass, spp - done)
                 sampler, k = self.prepare(sensor=sensor, seed=mi.sample_tea_32(seed, done)[0] if done else seed,
                                           spp=k, aovs=self.aov_names())
-                if block is None:
+                if block is None and not direct:
                     block = film.create_block()
                     block.set_coalesce(block.coalesce() and k >= 4)
                 ray, weight, pos = self.sample_rays(scene, sensor, sampler)
@@ -458,7 +459,7 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
                 L, T = self.radiance_in_chunks(scene, sampler, ray, u, octants, vol, done / spp, k / spp)
                 if keep:                   # a derivative pass follows: it needs L per sample
                     self._primal = (self._primal_key(scene, sensor, seed, spp), mi.Ray3f(ray.o, ray.d), L)
-                if spp == 1 and self.one_pixel_a_sample(film):
+                if direct:
                     block = self.block_of(film, L * weight, 1.0 - T)
                 else:
                     mi.ad.integrators.common.ADIntegrator._splat_to_block(
@@ -528,10 +529,8 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
             sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, sensor, seed, spp)
             L = self._primal_radiance(scene, sensor, seed, spp, sampler, ray)
             δL, valid, _, _ = self.sample(dr.ADMode.Forward, scene, sampler, ray, state_in=L)
-            if spp == 1 and self.one_pixel_a_sample(film):
-                film.put_block(self.block_of(film, δL * weight, dr.select(valid, 1.0, 0.0)))
-                return film.develop()
-            return self.develop(film, pos, ray, δL * weight, dr.select(valid, 1.0, 0.0))
+            return self.develop(film, pos, ray, δL * weight, dr.select(valid, 1.0, 0.0),
+                                direct=spp == 1 and self.one_pixel_a_sample(film))
 
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         """Gradients into the parameters (RBIntegrator.render_backward, checked first, the
@@ -581,12 +580,16 @@ class PreintIntegrator(mi.ad.integrators.common.RBIntegrator):
         return mi.ImageBlock(mi.TensorXf(data, shape=(int(h), int(w), len(channels))), film.crop_offset(),
                              film.rfilter())
 
-    @staticmethod
-    def develop(film, pos, ray, value, alpha):
-        """The image of one pass of samples (Mitsuba's splatting, the film's filter)."""
-        block = film.create_block()
-        mi.ad.integrators.common.ADIntegrator._splat_to_block(
-            block, film, pos, value=value, weight=1.0, alpha=alpha, aovs=[], wavelengths=ray.wavelengths)
+    @classmethod
+    def develop(cls, film, pos, ray, value, alpha, direct=False):
+        """The image of one pass of samples: Mitsuba's splatting through the film's filter,
+        or with ``direct`` (one sample a pixel, ``one_pixel_a_sample``) the block as it is."""
+        if direct:
+            block = cls.block_of(film, value, alpha)
+        else:
+            block = film.create_block()
+            mi.ad.integrators.common.ADIntegrator._splat_to_block(
+                block, film, pos, value=value, weight=1.0, alpha=alpha, aovs=[], wavelengths=ray.wavelengths)
         film.put_block(block)
         return film.develop()
 
