@@ -50,9 +50,9 @@ def main():
                  "|---|" + "---|" * len(LEVELS)]
         for mode in q["curves"]:
             cells = []
+            first = q["curves"][mode][0]             # the largest step
             for level in LEVELS:
                 r = next(x for x in rows_of if x["mode"] == mode and x["rel_rmse"] == level)
-                first = q["curves"][mode][0]
                 if r["seconds"] is not None:
                     cells.append(f"{1e3 * r['seconds']:.0f} ({r['step_voxels']:.2f})")
                 elif first["rel_rmse"] < level:      # below it already at the largest step
