@@ -109,7 +109,7 @@ def preint_int(mode, step=1.0, **kw):
 
 
 def medium_of(sc):
-    from preint.integrator import find_tfmedium
+    from preint.scene import find_tfmedium
     return find_tfmedium(sc, "bench")
 
 
@@ -623,7 +623,7 @@ def case_tf_edit(ctx):
     params = mi.traverse(sc)
     s0 = np.array(params[key + "data"])
     versions = [mi.TensorXf(np.clip(s0 * (1.0 + 0.01 * k), 0, 1).astype(np.float32)) for k in range(1, 4)]
-    from preint.traversal import MacroGrid, blocks_for
+    from preint.macrogrid import MacroGrid, blocks_for
     med = medium_of(sc)
     block = blocks_for(med.voxel_edges, None, med.scalar.shape)
     counter = [0]

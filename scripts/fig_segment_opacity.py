@@ -14,12 +14,12 @@ import types
 import numpy as np
 
 import figlib as F
-from preint.classify import Classifier
+from preint.classify import MODES
 from preint.tf import TransferFunction
 
 
 def alpha(mode, tf, n, d, s_f, s_b):
-    cls = Classifier(mode, types.SimpleNamespace(tf=tf, data=np.zeros((2, 2, 2), np.float32)), n, d)
+    cls = MODES[mode](types.SimpleNamespace(tf=tf, data=np.zeros((2, 2, 2), np.float32)), n, d)
     return float(cls.segment(F.mi.Float(s_f), F.mi.Float(s_b))[1][0])
 
 

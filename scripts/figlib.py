@@ -91,7 +91,7 @@ def voxel_size(sc):
 
 
 def medium_of(sc):
-    from preint.integrator import find_tfmedium
+    from preint.scene import find_tfmedium
     return find_tfmedium(sc, "figure")
 
 

@@ -61,7 +61,7 @@ def main(argv=None):
     mi.set_variant("llvm_ad_rgb")
     import preint  # noqa: F401  (registers the plugins)
     from preint import metrics, references, synthetic, tables
-    from preint.integrator import find_tfmedium
+    from preint.scene import find_tfmedium
 
     generated = synthetic.ensure_generated(os.path.join(ROOT, "scenes", "generated"))
     img_dir = os.path.join(args.out, "validation")

@@ -76,7 +76,7 @@ def render(sc, spp=None):
 
 
 def medium_of(sc):
-    from preint.integrator import find_tfmedium
+    from preint.scene import find_tfmedium
     return find_tfmedium(sc, "test")
 
 

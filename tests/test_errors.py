@@ -36,7 +36,7 @@ def test_integrator_properties(good):
 
 def test_macro_grid_too_fine(good, monkeypatch):
     """A macro grid over its cell limit is refused at render start, naming macro_cell."""
-    from preint.traversal import MacroGrid
+    from preint.macrogrid import MacroGrid
     vol, tf = good
     monkeypatch.setattr(MacroGrid, "MAX_CELLS", 20)
     raises(r"macro_cell", vol, tf, preint_integrator("post", macro_cell=0))   # < 1 voxel

@@ -5,7 +5,7 @@ import pytest
 from conftest import shared_file
 from helpers import MODES, ortho_z, perspective, preint_integrator, render, scene, write_tf
 from preint import synthetic
-from preint.traversal import cell_of, forward_cubes, minmax_grid
+from preint.macrogrid import cell_of, forward_cubes, minmax_grid
 
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from preint import tables
-from preint.classify import Classifier
+from preint.classify import MODES
 from preint.tf import TransferFunction
 
 ASYM = TransferFunction([0, 0.3, 0.5, 0.7, 1], [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 1, 1]],
@@ -73,7 +73,7 @@ def blocks_tf(transparencies, d, eps=1e-6):
 def segment_alpha(mode, tf, n, d, s_f, s_b):
     """alpha of one segment through the project's own classifier (textures and all)."""
     med = types.SimpleNamespace(tf=tf, data=np.zeros((2, 2, 2), np.float32))
-    cls = Classifier(mode, med, n, d)
+    cls = MODES[mode](med, n, d)
     _, alpha = cls.segment(mi.Float(s_f), mi.Float(s_b), mi.Float(d))
     return float(alpha[0])
 
@@ -124,7 +124,7 @@ def test_full2d_lookup_is_bilinear(budget):
     tab = tables.full2d_table(ASYM, n, d).astype(np.float64)
     med = types.SimpleNamespace(tf=ASYM, data=np.zeros((2, 2, 2), np.float32))
     max_bytes = 2 * n * n * 16 if budget == "pairs" else n * n * 16
-    cls = Classifier("preint", med, n, d, max_bytes)
+    cls = MODES["preint"](med, n, d, max_bytes)
     assert (cls.pairs is None) == (budget == "texture")
     if cls.pairs is not None:   # 32-byte records on cache lines (Dr.Jit's own buffer)
         assert np.from_dlpack(cls.pairs).ctypes.data % 64 == 0
@@ -156,7 +156,7 @@ def test_full2d_near_its_diagonal(n):
     rng = np.random.default_rng(5)
     for tf in (linear, ASYM):
         med = types.SimpleNamespace(tf=tf, scalar=np.zeros((2, 2, 2), np.float32))
-        cls = Classifier("preint", med, n, d)
+        cls = MODES["preint"](med, n, d)
         s_f = rng.random(200)
         s_b = np.clip(s_f + (rng.random(200) - 0.5) * 1.8 / (n - 1), 0, 1)
         C, alpha = cls.segment(mi.Float(s_f), mi.Float(s_b))

@@ -13,7 +13,9 @@ from .errors import PreintError
 __all__ = ["PreintError", "register"]
 
 __version__ = "0.1.0"
-_PLUGIN_MODULES = ("props", "tf", "medium", "classify", "compositing", "integrator", "dtemission")
+#: in import order: a module is reloaded after those it binds variant types from
+_PLUGIN_MODULES = ("props", "tf", "medium", "shading", "scattering", "iso", "classify", "compositing", "segments",
+                   "march", "macrogrid", "settings", "scene", "render", "integrator", "dtemission")
 
 
 def register():

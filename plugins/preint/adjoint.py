@@ -63,22 +63,22 @@ def wanted(vol):
     return on
 
 
-def check_integrator(integrator, scene):
-    """Refuse, in one line, what the adjoint does not cover."""
+def check_integrator(settings, scene):
+    """Refuse, in one line, what the adjoint does not cover (``settings``: the integrator's)."""
     from . import surfaces
-    if integrator.phong is not None or integrator.iso is not None:
+    if settings.phong is not None or settings.iso is not None:
         raise PreintError("shading: gradients are available for unlit renders only (shading 'none', no "
                           "iso_values)")
-    if integrator.scattering != "none":
+    if settings.scattering != "none":
         raise PreintError("scattering: gradients are available without single scattering only")
-    if integrator.segments == "cubic":
+    if settings.segments == "cubic":
         raise PreintError("segments: gradients are available with 'even' and 'cells' segments")
     if surfaces.opaque_surfaces(scene):
         raise PreintError("gradients: the scene has opaque surfaces (their shadow rays are not "
                           "differentiated); render the volume alone")
-    if integrator.mode == "preint" and (integrator.table_size or 0) > MAX_FULL2D_SIZE:
+    if settings.classification.table_kind == "full2d" and (settings.table_size or 0) > MAX_FULL2D_SIZE:
         raise PreintError(f"table_size: the full 2-D table is differentiated up to {MAX_FULL2D_SIZE}, got "
-                          f"{integrator.table_size}")
+                          f"{settings.table_size}")
 
 
 def _array(a, T=None):
@@ -355,11 +355,12 @@ class Classified:
 class DiffTables:
     """The leaves a Classifier reads in an adjoint march, and the chain from them back to the
     medium's parameters (``backward``) or from the parameters' tangents to them (``forward``).
-    Pass it to ``Classifier(..., ad=this)``: the classifier then asks it for its tables."""
+    Pass it to a classifier, ``Mode(..., ad=this)``: the classifier then asks it for its tables."""
 
     def __init__(self, vol, wrt, mode):
+        """``mode``: the classification's class (``classify.MODES``)."""
         self.vol, self.wrt = vol, set(wrt)
-        self.pre_mode = mode == "pre"
+        self.pre_mode = mode.classifies_voxels
         self.leaves = {}          # kind -> (leaf TensorXf, n, d)
         self.pre = None           # the leaf of pre's classified volume
         self.data_leaf = None

@@ -1,27 +1,34 @@
-"""The one owner of the classification modes.
+"""The classification modes: one class each, one registry (``MODES``).
 
-A :class:`Classifier` answers two questions for the integrator:
+A classifier answers, for the march:
 
-* ``fetch(p)``: what is stored per sample point ``p`` (unit-cube coordinates) --
-  the scalar s, or for pre-classification the interpolated (kappa, kappa c);
-* ``segment(f, b, dt)``: (C, alpha) of the segment of length dt (default: a whole
-  one, d) between the front sample ``f`` and the back sample ``b`` (the formulas of
-  ``shared/design/preintegration.md``, section 2);
+* ``fetch(wf, p, t)``: what is stored per sample point ``p`` (unit-cube coordinates) --
+  the scalar s, or for pre-classification the interpolated (kappa, kappa c); in a lit
+  wavefront ``wf`` a ``shading.LitSample`` with the lighting there;
+* ``segment(f, b, dt, wf)``: (C, alpha) of the segment of length dt (default: a whole
+  one, d) between the front sample ``f`` and the back sample ``b`` (the formulas of the
+  README's "Classification modes" section, after Engel, Kraus & Ertl 2001 and Lum, Wilson &
+  Ma 2004);
 * ``piece(cubic, dt, K)``: (C, alpha) of a cell piece whose value is a cubic in the ray
   parameter (``segments="cubic"``), as K linear parts.
 
 Compositing does not care which mode produced (C, alpha).  Table modes are built
 for the render's step ``d``; a shorter last segment dt uses
 ``alpha' = 1 - (1 - alpha)^(dt/d)`` and ``C' = C alpha' / alpha``.
+
+A mode is a subclass of :class:`Classifier` with its ``name`` in ``MODES``: it builds its
+tables (``build``) and says what a sample stores (``stored``), what a segment gives
+(``_segment``) and its front- and back-weighted parts for lighting (``parts``).
 """
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import tables
+from . import iso as isosurfaces, tables
 from .errors import PreintError
+from .scattering import ScatterSample, warn_once
+from .shading import LitSample
 
-MODES = ("post", "pre", "preint", "preint_nosa", "preint_1d")
 #: Largest full 2-D table whose near-diagonal segments are integrated exactly (see segment)
 EXACT_DIAGONAL_MAX_N = 16
 
@@ -68,118 +75,79 @@ def _texture1d(table):
                         wrap_mode=dr.WrapMode.Clamp)
 
 
+
 class Classifier:
-    def __init__(self, mode, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False,
+    """What every mode shares: the N-entry TF (every mode reads it: post's lookups, the
+    limits, skipping's bins), the per-sample records, rescaling, cubic pieces."""
+    name = None
+    #: what the automatic table size is chosen for: the N-entry 1-D tables ("tf") or
+    #: the full 2-D table ("full2d", N^2 entries)
+    table_kind = "tf"
+    #: the voxels are classified before interpolation (the classifier depends on the data)
+    classifies_voxels = False
+    #: the tables hold segments of length d: shorter ones are rescaled
+    tables_for_d = False
+
+    def __init__(self, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False,
                  iso=None, scatter=False, tf=None, ad=None, cubic=False):
-        """``cubic``: pieces of the exact cubic s(t) are asked for (``piece``).  ``ad``: an
-        ``adjoint.DiffTables`` for a derivative pass: the tables (and pre's
-        classified volume) are then its leaves, read through textures (differentiable)."""
-        if mode not in MODES:
-            raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
-        self.mode, self.n, self.d = mode, int(n), float(d)
+        """``lit``: the back-weighted tables exist (lighting, isosurfaces, scattering).
+        ``iso``: a ``settings.Iso`` or None.  ``scatter``: single scattering's twin on the TF
+        with the albedo as its colour, lit by the in-scattered light (an emission of colour
+        albedo kappa, interpolated along the segment like the lighting).  ``cubic``: pieces
+        of the exact cubic s(t) are asked for (``piece``).  ``ad``: an
+        ``adjoint.DiffTables`` for a derivative pass: the tables (and pre's classified
+        volume) are then its leaves, read through textures (differentiable)."""
+        self.n, self.d = int(n), float(d)
         self.medium = medium
-        lit = lit or scatter
-        self.lit = lit                # the back-weighted tables exist (lighting, isosurfaces, scattering)
-        self.iso = iso                # (values, opacity, bisection steps) of the isosurfaces, or None
-        self.shader = None            # a shading.Shader while a lit wavefront is marched
-        self.ray_local = None         # (o, w) of that wavefront in unit-cube coordinates
-        self.ambient = 1.0            # the volume's lighting factor when it is not lit
-        self.volume_lit = False       # the volume shaded by the lights (else by ``ambient``)
-        self.emission = True          # the TF's emission counts (off: scattering alone)
-        self.in_scatter = None        # callable(p_world_t) -> in-scattered light factor, while marching
-        # single scattering: the same tables built on the TF with the albedo as its colour,
-        # lit by the in-scattered light (an emission of colour albedo kappa, interpolated
-        # along the segment like the lighting)
-        self.scatter = Classifier(mode, medium, n, d, max_table_bytes, lit=True, tf=medium.tf.albedo_tf()) \
+        self.lit = lit or scatter
+        self.iso = iso
+        self.scatter = type(self)(medium, n, d, max_table_bytes, lit=True, tf=medium.tf.albedo_tf()) \
             if scatter else None
         tf = tf or medium.tf
-        table = ad.table if ad is not None else tables.get_table
-        self.refetch = ad is not None and (mode == "pre" or "data" in ad.wrt)
-        tf_tab = tables.get_table("tf", tf, n)
-        self.tf_table = tf_tab
+        self.table = ad.table if ad is not None else tables.get_table
+        self.refetch = ad is not None and (self.classifies_voxels or "data" in ad.wrt)
+        self.tf_table = tables.get_table("tf", tf, n)
         _warn_under_resolution(tf, self.n)
-        self.tf_tex = _texture1d(table("tf", tf, n))
-        if mode == "pre":
-            # Classify the voxels first (through the same N-entry TF), then interpolate;
-            # in Dr.Jit (every core): a TF edit reclassifies the whole volume
-            # one lane per output float, written in place, interleaved (kappa, kappa c): a
-            # 512^3 volume in ~1.8 s, where four strided scatters took ~4.5 s (measured)
-            medium.check_derived("classification pre", 16)
-            s = ad.data() if ad is not None else medium.data.array
-            j = dr.arange(mi.UInt32, 4 * dr.width(s))
-            ch = j & 3
-            with dr.suspend_grad():       # a derivative pass chains it itself (adjoint.Classified)
-                kappa, c = self._tf(dr.gather(mi.Float, s, j >> 2))     # the N-entry TF every mode reads
-                vox = kappa * dr.select(ch == 0, 1.0, dr.select(ch == 1, c.x, dr.select(ch == 2, c.y, c.z)))
-            nz, ny, nx = medium.scalar.shape
-            if ad is not None:
-                vox = ad.classified(vox)
-            self.vol_tex = mi.Texture3f(mi.TensorXf(vox, shape=(nz, ny, nx, 4)), filter_mode=dr.FilterMode.Linear,
-                                        wrap_mode=dr.WrapMode.Clamp)
-        elif mode == "preint":
-            if lit:   # [C, alpha] and the back-weighted [C_b, A_b] of one build (lighting)
-                t8 = tables.get_table("full2d_back", tf, n, d, 2 * max_table_bytes)
-                t = np.ascontiguousarray(t8[..., :4])
-                self.back_tex = mi.Texture2f(mi.TensorXf(np.ascontiguousarray(t8[..., 4:])),
-                                             filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
-            else:
-                t = table("full2d", tf, n, d, max_table_bytes)
-            if ad is not None:      # the plain texture: differentiable in its entries
-                self.pairs, self.tex2 = None, mi.Texture2f(t, filter_mode=dr.FilterMode.Linear,
-                                                           wrap_mode=dr.WrapMode.Clamp)
-            elif 2 * t.nbytes <= max_table_bytes:
-                # Entry (i_f, i_b) stored with its neighbour (i_f, i_b + 1): a bilinear
-                # lookup is two 8-float gathers instead of four 4-float ones (frames
-                # ~15 % faster, measured; for the 1-D TF texture it was slower)
-                self.pairs, self.tex2 = neighbour_pairs(t), None
-            else:   # no room for the copy: the plain texture, the same numbers
-                self.pairs = None
-                self.tex2 = mi.Texture2f(mi.TensorXf(t), filter_mode=dr.FilterMode.Linear,
-                                         wrap_mode=dr.WrapMode.Clamp)
-        # 1-D integral functions: T, K (nosa) or A, G (1d)
-        if mode in ("preint_nosa", "preint_1d"):
-            self.int_tex = _texture1d(table("mean1d", tf, n, d) if mode == "preint_1d"
-                                      else table("nosa", tf, n))
-        # cubic cell pieces: the integral function and its integrand in one lookup
-        # (entry j with entry j + 1 in one record of 16 floats: a lookup is one packet
-        # gather, not a gather per channel and neighbour)
-        self.piece_pairs = None
-        if cubic and mode in ("preint_nosa", "preint_1d"):
-            self.piece_pairs = neighbour_pairs(tables.get_table(
-                "mean1d_piece" if mode == "preint_1d" else "nosa_piece", tf, n, d if mode == "preint_1d" else None))
-        # lighting: the back-weighted moments of the integral functions (shading.py)
-        if lit and mode in ("preint_nosa", "preint_1d"):
-            self.moment_tex = _texture1d(tables.get_table("mean1d_moment", tf, n, d) if mode == "preint_1d"
-                                         else tables.get_table("nosa_moment", tf, n))
+        self.tf_tex = _texture1d(self.table("tf", tf, n))
+        self.build(tf, max_table_bytes, ad, cubic)
+
+    def build(self, tf, max_table_bytes, ad, cubic):
+        """The mode's own tables (none: post reads the TF)."""
 
     # -- per sample ----------------------------------------------------------
-    def fetch(self, p, t=None):
-        """What a sample stores at unit-cube point p (ray parameter t): s, or (kappa, kappa c)
-        for ``pre``; with a shader (lighting or isosurfaces) the record (that, L_c, L_w, t, s)
-        with the lighting factors there (1 and 0 when the volume is not lit)."""
-        if self.shader is not None:
-            s, g = self.shader.fetch(p)
-            if self.volume_lit:
-                L_c, L_w = self.shader.light(t, g)
-            else:
-                L_c, L_w = mi.Color3f(self.ambient), mi.Color3f(0.0)
-            record = ((self._stored(p) if self.mode == "pre" else s), L_c, L_w, mi.Float(t), s)
-            if self.in_scatter is not None:
-                scatter_value = self.scatter._stored(p) if self.mode == "pre" else s
-                record = record + (scatter_value, self.in_scatter(t))
-            return record
-        return self._stored(p)
+    def fetch(self, wf, p, t=None):
+        """What a sample stores at unit-cube point p (ray parameter t); in a wavefront with
+        a shader (lighting, isosurfaces, scattering) the record with the lighting factors
+        there (``wf.ambient`` and 0 when the volume is not lit)."""
+        if wf.shader is None:
+            return self.stored(p)
+        s, g = wf.shader.fetch(p)
+        if wf.volume_lit:
+            L_c, L_w = wf.shader.light(t, g)
+        else:
+            L_c, L_w = mi.Color3f(wf.ambient), mi.Color3f(0.0)
+        if wf.in_scatter is None:
+            return LitSample(self.value_at(p, s), L_c, L_w, mi.Float(t), s)
+        return ScatterSample(self.value_at(p, s), L_c, L_w, mi.Float(t), s, self.scatter.value_at(p, s),
+                             wf.in_scatter(t))
 
     def again(self, value, p):
         """A sample's value for a derivative pass's recomputation: fetched afresh at p when
         it depends on what is differentiated (pre's classified volume, the voxels)."""
-        return self._stored(p) if self.refetch else value
+        return self.stored(p) if self.refetch else value
 
-    def _stored(self, p):
-        if self.mode == "pre":
-            v = self.vol_tex.eval(p)
-            return mi.Vector4f(v[0], v[1], v[2], v[3])
+    def stored(self, p):
+        """What a sample stores at p: the scalar."""
         return self.medium.eval_scalar(p)
+
+    def value_at(self, p, s):
+        """What a sample stores at p, where the scalar s is known."""
+        return s
+
+    def corners(self, p):
+        """The stored values of the 8 voxels of the cell around p (bit 0 of a corner's
+        index is x, bit 1 y, bit 2 z): what one trilinear lookup reads."""
+        return [v[0] for v in self.medium.s_tex.eval_fetch(p)]
 
     def _u(self, s):
         return mi.Point1f(tables.coord(s, self.n))
@@ -198,238 +166,198 @@ class Classifier:
         positive = (kappa[:-1] > 0) | (kappa[1:] > 0)
         if self.iso is not None:   # a cell whose range holds an iso value holds a surface
             edges = np.linspace(0.0, 1.0, self.n)
-            for v in self.iso[0]:
+            for v in self.iso.values:
                 positive |= (edges[:-1] <= v) & (v <= edges[1:])
         return positive
 
     # -- per segment ---------------------------------------------------------
-    def segment(self, s_f, s_b, dt=None):
+    def segment(self, s_f, s_b, dt=None, wf=None):
         """(C, alpha) of a segment of length dt, or of a whole one (length d) by default:
-        then the tables are read as they are, without rescaling.  Lit samples (tuples from
-        ``fetch``) shade it: C = L_c,f C_f + L_c,b C_b + L_w,f A_f + L_w,b A_b, the segment's
-        emission split into its front- and back-weighted parts (weights 1 - u and u along
-        it) of the TF's colour (C) and of white (A): interpolated pre-integrated lighting."""
-        if isinstance(s_f, tuple):
+        then the tables are read as they are, without rescaling.  Lit samples
+        (``LitSample``, from a lit wavefront ``wf``) shade it (``lit_segment``), and cross
+        isosurfaces (``iso.py``) when the render has them."""
+        if isinstance(s_f, LitSample):
             if self.iso is not None:
-                return self._iso_segment(s_f, s_b, dt)
-            return self._lit_segment(s_f, s_b, dt)
+                return isosurfaces.segment(self, wf, s_f, s_b, dt)
+            return self.lit_segment(wf, s_f, s_b, dt)
         return self._segment(s_f, s_b, dt)
+
+    def lit_segment(self, wf, f, b, dt):
+        """C = L_c,f C_f + L_c,b C_b + L_w,f A_f + L_w,b A_b: the segment's emission split
+        into its front- and back-weighted parts (weights 1 - u and u along it) of the TF's
+        colour (C) and of white (A): interpolated pre-integrated lighting."""
+        C_f, C_b, A_f, A_b, alpha = self.parts(f.v, b.v, dt)
+        C = f.L_c * C_f + b.L_c * C_b + f.L_w * A_f + b.L_w * A_b if wf.emission else mi.Color3f(0.0)
+        if isinstance(f, ScatterSample):    # albedo-coloured emission lit by the in-scattered light
+            S_f, S_b, _, _, _ = self.scatter.parts(f.v_scatter, b.v_scatter, dt)
+            C += f.S * S_f + b.S * S_b
+        return C, alpha
 
     def piece(self, cubic, dt, K):
         """(C, alpha) of a cell piece of length dt whose stored value is the cubic
         sum_k p_k u^k (u in [0, 1], ``segments="cubic"``), pre-integrated as K linear parts
-        between its values at u = j / K and composited front to back.  The integral-function
-        modes read F and its integrand once per point (K + 1 lookups, not 3 K: a part's back
-        is the next one's front), take a part less than a bin long in s as the mean of the
-        integrand at its ends (f is linear there)."""
+        between its values at u = j / K and composited front to back.  The table modes'
+        parts are read for length d and the piece rescaled once (its parts share one
+        length); the others take the length exactly."""
         p0, p1, p2, p3 = cubic
         value = lambda j: ((p3 * (j / K) + p2) * (j / K) + p1) * (j / K) + p0
         C, T = mi.Color3f(0.0), mi.Float(1.0)
         length = dt / K
-        # the table modes' parts are read for length d and the piece rescaled once (its parts
-        # share one length); post, pre and preint_nosa take the length exactly
-        rescale = self.mode in ("preint", "preint_1d")
+        rescale = self.tables_for_d
         v_f = p0
-        if self.piece_pairs is None:
-            for j in range(1, K + 1):
-                v_b = value(j)
-                C_j, alpha_j = self.segment(v_f, v_b, None if rescale else length)
-                C += T * C_j
-                T *= 1.0 - alpha_j
-                v_f = v_b
-            return self._scaled(C, 1.0 - T, T, length / self.d) if rescale else (C, 1.0 - T)
-        F_f = self._piece_lookup(v_f)
         for j in range(1, K + 1):
             v_b = value(j)
-            F_b = self._piece_lookup(v_b)
-            ds = v_b - v_f
-            near = dr.abs(ds) < 1.0 / (self.n - 1)
-            inv_ds = dr.rcp(dr.select(near, 1.0, ds))
-            q = [dr.select(near, 0.5 * (F_f[4 + k] + F_b[4 + k]), (F_b[k] - F_f[k]) * inv_ds) for k in range(4)]
-            if self.mode == "preint_nosa":       # exact in the length: no rescaling
-                alpha_j = 1.0 - dr.exp(-q[0] * length)
-                C += T * mi.Color3f(q[1], q[2], q[3]) * length
-            else:
-                alpha_j = _unit(q[0])
-                C += T * mi.Color3f(q[1], q[2], q[3])
+            C_j, alpha_j = self._segment(v_f, v_b, None if rescale else length)
+            C += T * C_j
             T *= 1.0 - alpha_j
-            v_f, F_f = v_b, F_b
-        # (1 - alpha)^r of the piece is the product of its parts' (1 - alpha_j)^r
+            v_f = v_b
         return self._scaled(C, 1.0 - T, T, length / self.d) if rescale else (C, 1.0 - T)
 
-    def _piece_lookup(self, s):
-        """[F, f] at s, linear between entries (clamped), from the records of ``piece``."""
-        n = self.n
-        x = dr.clip(s, 0.0, 1.0) * (n - 1)
-        j = dr.minimum(dr.floor(x), n - 2)
-        u = x - j
-        r = dr.gather(mi.ArrayXf, self.piece_pairs, mi.UInt32(j), shape=(16, dr.width(x)))
-        return [dr.lerp(r[k], r[k + 8], u) for k in range(8)]
-
-    def _lit_segment(self, f, b, dt):
-        (v_f, Lc_f, Lw_f), (v_b, Lc_b, Lw_b) = f[:3], b[:3]
-        C_f, C_b, A_f, A_b, alpha = self.parts(v_f, v_b, dt)
-        C = Lc_f * C_f + Lc_b * C_b + Lw_f * A_f + Lw_b * A_b if self.emission else mi.Color3f(0.0)
-        if len(f) > 5:      # single scattering: albedo-coloured emission lit by the in-scattered light
-            S_f, S_b, _, _, _ = self.scatter.parts(f[5], b[5], dt)
-            C += f[6] * S_f + b[6] * S_b
-        return C, alpha
-
-    @dr.syntax
-    def _iso_segment(self, f, b, dt):
-        """The segment with the first isosurface it crosses (pre-integrated isosurfaces,
-        Engel, Kraus & Ertl 2001): a crossing is read off (s_f, s_b) -- at any step, so a
-        thin shell is not lost between samples -- and the hit found by bisection on the
-        trilinear field (to 1e-3 voxel); the volume before it, the shaded surface (the TF's
-        colour at the iso value, ``iso_opacity``) and the volume after it composite front to
-        back into one (C, alpha).  One surface per segment (the first along the ray)."""
-        v_f, Lc_f, Lw_f, t_f, s_f = f[:5]
-        v_b, Lc_b, Lw_b, t_b, s_b = b[:5]
-        values, opacity, steps = self.iso
-        up = s_b >= s_f
-        lo_s, hi_s = dr.minimum(s_f, s_b), dr.maximum(s_f, s_b)
-        v_iso = mi.Float(0.0)
-        hit = mi.Bool(False)
-        for v in values:          # ascending: going up the first is the smallest, going down the largest
-            crosses = (lo_s < v) & (v <= hi_s) & (s_f != v)
-            v_iso = dr.select(crosses & (~hit | ~up), v, v_iso)
-            hit |= crosses
-        C, alpha = self._lit_segment(f, b, dt)
-        if hit:
-            o, w = self.ray_local
-            lo, hi, s_lo = mi.Float(t_f), mi.Float(t_b), mi.Float(s_f)
-            for _ in range(steps):
-                m = 0.5 * (lo + hi)
-                s_m = self.medium.eval_scalar(o + m * w)
-                same = (s_m - v_iso) * (s_lo - v_iso) > 0.0
-                lo, s_lo = dr.select(same, m, lo), dr.select(same, s_m, s_lo)
-                hi = dr.select(same, hi, m)
-            t_hit = 0.5 * (lo + hi)
-            p_hit = o + t_hit * w
-            _, g = self.shader.fetch(p_hit)
-            Ls_c, Ls_w = self.shader.light(t_hit, g)                 # the surface, always lit
-            v_hit = self._stored(p_hit) if self.mode == "pre" else v_iso
-            Lh_c = Ls_c if self.volume_lit else mi.Color3f(self.ambient)
-            Lh_w = Ls_w if self.volume_lit else mi.Color3f(0.0)
-            h = (v_hit, Lh_c, Lh_w, t_hit, v_iso)
-            if len(f) > 5:      # single scattering: the in-scattered light at the hit too
-                h = h + ((self.scatter._stored(p_hit) if self.mode == "pre" else v_iso), self.in_scatter(t_hit))
-            C_1, alpha_1 = self._lit_segment(f, h, t_hit - t_f)
-            C_2, alpha_2 = self._lit_segment(h, b, t_b - t_hit)
-            _, c_iso = self._tf(v_iso)
-            C_s = opacity * (c_iso * Ls_c + Ls_w)
-            C = C_1 + (1.0 - alpha_1) * (C_s + (1.0 - opacity) * C_2)
-            alpha = 1.0 - (1.0 - alpha_1) * (1.0 - opacity) * (1.0 - alpha_2)
-        return C, alpha
-
-    def parts(self, s_f, s_b, dt=None):
-        """(C_f, C_b, A_f, A_b, alpha): the segment's emission weighted towards its front and
-        its back, of the TF's colour and of white (C_f + C_b = C, A_f + A_b = the white
-        emission).  post and pre shade at the front sample (per-sample shading)."""
-        mode = self.mode
-        length = self.d if dt is None else dt
-        zero = mi.Color3f(0.0)
-        if mode == "post":
-            kappa, c = self._tf(s_f)
-            alpha = 1.0 - dr.exp(-kappa * length)
-            return c * alpha, zero, mi.Color3f(alpha), zero, alpha
-        if mode == "pre":
-            C, alpha = self._segment(s_f, s_b, dt)
-            return C, zero, mi.Color3f(alpha), zero, alpha
-        if mode == "preint":
-            v = self._table2d(s_f, s_b)
-            C, alpha = mi.Color3f(v[0], v[1], v[2]), v[3]
-            w = self.back_tex.eval(mi.Point2f(tables.coord(s_b, self.n), tables.coord(s_f, self.n)))
-            C_b, A_b = mi.Color3f(w[0], w[1], w[2]), mi.Color3f(w[3])
-            if self.n <= EXACT_DIAGONAL_MAX_N:     # as in segment(); split evenly (thin limit)
-                near = dr.abs(s_b - s_f) < 1.0 / (self.n - 1)
-                C_n, alpha_n = self._near_diagonal(s_f, s_b)
-                C, alpha = dr.select(near, C_n, C), dr.select(near, alpha_n, alpha)
-                C_b, A_b = dr.select(near, 0.5 * C, C_b), dr.select(near, mi.Color3f(0.5 * alpha), A_b)
-            A = mi.Color3f(alpha)
-        else:
-            ds = s_b - s_f
-            near = dr.abs(ds) < 1.0 / (self.n - 1)
-            inv_ds = dr.rcp(dr.select(near, 1.0, ds))
-            u_f, u_b = self._u(s_f), self._u(s_b)
-            F_f, F_b = self.int_tex.eval(u_f), self.int_tex.eval(u_b)
-            M_f, M_b = self.moment_tex.eval(u_f), self.moment_tex.eval(u_b)
-            mean = [(b - f) * inv_ds for f, b in zip(F_f, F_b)]
-            # the mean of u f over the segment, u = (s - s_f) / (s_b - s_f): half the mean
-            # where the two are less than a bin apart (the limit), clipped to [0, mean]
-            back = [dr.clip(((mb - mf) - s_f * (b - f)) * inv_ds * inv_ds, dr.minimum(q, 0.0), dr.maximum(q, 0.0))
-                    for f, b, mf, mb, q in zip(F_f, F_b, M_f, M_b, mean)]
-            kappa_m, c_m = self._tf(0.5 * (s_f + s_b), near)      # the limit, only where taken
-            if mode == "preint_nosa":
-                lim = [kappa_m] + [kappa_m * c_m[k] for k in range(3)]
-                q = [dr.select(near, lim[k], mean[k]) * length for k in range(4)]
-                qb = [dr.select(near, 0.5 * lim[k], back[k]) * length for k in range(4)]
-                alpha = 1.0 - dr.exp(-q[0])
-                C, C_b = mi.Color3f(q[1], q[2], q[3]), mi.Color3f(qb[1], qb[2], qb[3])
-                A, A_b = mi.Color3f(q[0]), mi.Color3f(qb[0])
-                return C - C_b, C_b, A - A_b, A_b, alpha
-            alpha_m = 1.0 - dr.exp(-kappa_m * self.d)
-            lim = [alpha_m] + [c_m[k] * alpha_m for k in range(3)]
-            q = [dr.select(near, lim[k], mean[k]) for k in range(4)]
-            qb = [dr.select(near, 0.5 * lim[k], back[k]) for k in range(4)]
-            alpha, C, C_b, A_b = q[0], mi.Color3f(q[1], q[2], q[3]), mi.Color3f(qb[1], qb[2], qb[3]), mi.Color3f(qb[0])
-            A = mi.Color3f(alpha)
-        if dt is not None:                        # the tables' rescaling, applied to every part
+    def _rescaled_parts(self, C, C_b, A, A_b, alpha, dt):
+        """(C_f, C_b, A_f, A_b, alpha) of the table modes: the tables' rescaling to dt,
+        applied to every part."""
+        if dt is not None:
             _, alpha_r = self._rescale(C, alpha, dt)
             a = _unit(alpha)
             f = dr.select(a > 1e-6, alpha_r / dr.maximum(a, 1e-6), dt / self.d)
             C, C_b, A, A_b, alpha = C * f, C_b * f, A * f, A_b * f, alpha_r
         return C - C_b, C_b, A - A_b, A_b, alpha
 
+    def _rescale(self, C, alpha, dt):
+        """Table entries are for length d; rescale for a segment of length dt."""
+        if dt is None:
+            return C, alpha
+        alpha = _unit(alpha)
+        return self._scaled(C, alpha, 1.0 - alpha, dt / self.d)
+
+    @staticmethod
+    def _scaled(C, alpha, T, r):
+        """(C, alpha) of length d (T = 1 - alpha) at r times that length."""
+        alpha_r = 1.0 - dr.power(T, r)
+        return C * dr.select(alpha > 1e-6, alpha_r / dr.maximum(alpha, 1e-6), r), alpha_r
+
+
+class Post(Classifier):
+    """Post-classification: the TF at the front sample, over the segment's length."""
+    name = "post"
+
     def _segment(self, s_f, s_b, dt=None):
-        mode = self.mode
+        kappa, c = self._tf(s_f)
+        alpha = 1.0 - dr.exp(-kappa * (self.d if dt is None else dt))
+        return c * alpha, alpha
+
+    def parts(self, s_f, s_b, dt=None):
+        """Per-sample shading: everything at the front."""
+        kappa, c = self._tf(s_f)
+        alpha = 1.0 - dr.exp(-kappa * (self.d if dt is None else dt))
+        zero = mi.Color3f(0.0)
+        return c * alpha, zero, mi.Color3f(alpha), zero, alpha
+
+
+class Pre(Classifier):
+    """Pre-classification: the voxels classified through the TF first, (kappa, kappa c)
+    interpolated, taken at the front sample."""
+    name = "pre"
+    classifies_voxels = True
+
+    def build(self, tf, max_table_bytes, ad, cubic):
+        # Classify the voxels first (through the same N-entry TF), then interpolate;
+        # in Dr.Jit (every core): a TF edit reclassifies the whole volume
+        # one lane per output float, written in place, interleaved (kappa, kappa c): a
+        # 512^3 volume in ~1.8 s, where four strided scatters took ~4.5 s (measured)
+        medium = self.medium
+        medium.check_derived("classification pre", 16)
+        s = ad.data() if ad is not None else medium.data.array
+        j = dr.arange(mi.UInt32, 4 * dr.width(s))
+        ch = j & 3
+        with dr.suspend_grad():       # a derivative pass chains it itself (adjoint.Classified)
+            kappa, c = self._tf(dr.gather(mi.Float, s, j >> 2))     # the N-entry TF every mode reads
+            vox = kappa * dr.select(ch == 0, 1.0, dr.select(ch == 1, c.x, dr.select(ch == 2, c.y, c.z)))
+        nz, ny, nx = medium.scalar.shape
+        if ad is not None:
+            vox = ad.classified(vox)
+        self.vol_tex = mi.Texture3f(mi.TensorXf(vox, shape=(nz, ny, nx, 4)), filter_mode=dr.FilterMode.Linear,
+                                    wrap_mode=dr.WrapMode.Clamp)
+
+    def stored(self, p):
+        v = self.vol_tex.eval(p)
+        return mi.Vector4f(v[0], v[1], v[2], v[3])
+
+    def value_at(self, p, s):
+        return self.stored(p)
+
+    def corners(self, p):
+        return [mi.Vector4f(v[0], v[1], v[2], v[3]) for v in self.vol_tex.eval_fetch(p)]
+
+    def _segment(self, s_f, s_b, dt=None):
         length = self.d if dt is None else dt
-        if mode == "post":
-            kappa, c = self._tf(s_f)
-            alpha = 1.0 - dr.exp(-kappa * length)
-            return c * alpha, alpha
+        kappa, kc = s_f.x, mi.Color3f(s_f.y, s_f.z, s_f.w)
+        alpha = 1.0 - dr.exp(-kappa * length)
+        return kc * dr.select(kappa > 0.0, alpha / dr.maximum(kappa, 1e-30), length), alpha
 
-        if mode == "pre":
-            kappa, kc = s_f.x, mi.Color3f(s_f.y, s_f.z, s_f.w)
-            alpha = 1.0 - dr.exp(-kappa * length)
-            return kc * dr.select(kappa > 0.0, alpha / dr.maximum(kappa, 1e-30), length), alpha
+    def parts(self, s_f, s_b, dt=None):
+        """Per-sample shading: everything at the front."""
+        C, alpha = self._segment(s_f, s_b, dt)
+        zero = mi.Color3f(0.0)
+        return C, zero, mi.Color3f(alpha), zero, alpha
 
-        if mode == "preint":
-            v = self._table2d(s_f, s_b)
-            C, alpha = mi.Color3f(v[0], v[1], v[2]), v[3]
-            # Within one bin of the diagonal the bilinear lookup mixes the diagonal's
-            # homogeneous entries with whole-ramp ones (alpha 17-43 % off at N <= 4 on TFs
-            # that N entries hold exactly): small tables integrate such segments from the
-            # 1-D TF directly.  From N = 64 on that error is second order and invisible (CT
-            # head, comb TF, steps 0.25-2: the same image error at N = 256 and 1024 with
-            # and without), while the extra lookups cost 30-40 % of a frame.
-            if self.n <= EXACT_DIAGONAL_MAX_N:
-                near = dr.abs(s_b - s_f) < 1.0 / (self.n - 1)
-                C_n, alpha_n = self._near_diagonal(s_f, s_b)
-                C, alpha = dr.select(near, C_n, C), dr.select(near, alpha_n, alpha)
-            return self._rescale(C, alpha, dt)
 
-        # Integral-function modes: (F(s_b) - F(s_f)) / (s_b - s_f), or its limit at
-        # s_mean when the two are less than one table bin apart.
-        ds = s_b - s_f
-        near = dr.abs(ds) < 1.0 / (self.n - 1)
-        inv_ds = dr.rcp(dr.select(near, 1.0, ds))
-        F_f, F_b = self.int_tex.eval(self._u(s_f)), self.int_tex.eval(self._u(s_b))
-        q = [(b - f) * inv_ds for f, b in zip(F_f, F_b)]
-        kappa_m, c_m = self._tf(0.5 * (s_f + s_b), near)          # the limit, only where taken
+class Preint(Classifier):
+    """Full pre-integration: the 2-D table of whole segments (with self-attenuation)."""
+    name = "preint"
+    table_kind = "full2d"
+    tables_for_d = True
 
-        if mode == "preint_nosa":
-            kappa_mean = dr.select(near, kappa_m, q[0])
-            kc_mean = dr.select(near, kappa_m * c_m, mi.Color3f(q[1], q[2], q[3]))
-            alpha = 1.0 - dr.exp(-kappa_mean * length)
-            return kc_mean * length, alpha
+    def build(self, tf, max_table_bytes, ad, cubic):
+        n, d = self.n, self.d
+        if self.lit:   # [C, alpha] and the back-weighted [C_b, A_b] of one build (lighting)
+            t8 = tables.get_table("full2d_back", tf, n, d, 2 * max_table_bytes)
+            t = np.ascontiguousarray(t8[..., :4])
+            self.back_tex = mi.Texture2f(mi.TensorXf(np.ascontiguousarray(t8[..., 4:])),
+                                         filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+        else:
+            t = self.table("full2d", tf, n, d, max_table_bytes)
+        if ad is not None:      # the plain texture: differentiable in its entries
+            self.pairs, self.tex2 = None, mi.Texture2f(t, filter_mode=dr.FilterMode.Linear,
+                                                       wrap_mode=dr.WrapMode.Clamp)
+        elif 2 * t.nbytes <= max_table_bytes:
+            # Entry (i_f, i_b) stored with its neighbour (i_f, i_b + 1): a bilinear
+            # lookup is two 8-float gathers instead of four 4-float ones (frames
+            # ~15 % faster, measured; for the 1-D TF texture it was slower)
+            self.pairs, self.tex2 = neighbour_pairs(t), None
+        else:   # no room for the copy: the plain texture, the same numbers
+            self.pairs = None
+            self.tex2 = mi.Texture2f(mi.TensorXf(t), filter_mode=dr.FilterMode.Linear,
+                                     wrap_mode=dr.WrapMode.Clamp)
 
-        # preint_1d: arithmetic means of 1 - exp(-kappa d) (= 1 - mean transparency) and
-        # of c (1 - exp(-kappa d))
-        alpha_m = 1.0 - dr.exp(-kappa_m * self.d)
-        alpha = dr.select(near, alpha_m, q[0])
-        C = dr.select(near, c_m * alpha_m, mi.Color3f(q[1], q[2], q[3]))
+    def _segment(self, s_f, s_b, dt=None):
+        v = self._table2d(s_f, s_b)
+        C, alpha = mi.Color3f(v[0], v[1], v[2]), v[3]
+        # Within one bin of the diagonal the bilinear lookup mixes the diagonal's
+        # homogeneous entries with whole-ramp ones (alpha 17-43 % off at N <= 4 on TFs
+        # that N entries hold exactly): small tables integrate such segments from the
+        # 1-D TF directly.  From N = 64 on that error is second order and invisible (CT
+        # head, comb TF, steps 0.25-2: the same image error at N = 256 and 1024 with
+        # and without), while the extra lookups cost 30-40 % of a frame.
+        if self.n <= EXACT_DIAGONAL_MAX_N:
+            near = dr.abs(s_b - s_f) < 1.0 / (self.n - 1)
+            C_n, alpha_n = self._near_diagonal(s_f, s_b)
+            C, alpha = dr.select(near, C_n, C), dr.select(near, alpha_n, alpha)
         return self._rescale(C, alpha, dt)
+
+    def parts(self, s_f, s_b, dt=None):
+        """The back-weighted table [C_b, A_b] beside the table; near the diagonal of a small
+        table split evenly (the thin limit), as in _segment."""
+        v = self._table2d(s_f, s_b)
+        C, alpha = mi.Color3f(v[0], v[1], v[2]), v[3]
+        w = self.back_tex.eval(mi.Point2f(tables.coord(s_b, self.n), tables.coord(s_f, self.n)))
+        C_b, A_b = mi.Color3f(w[0], w[1], w[2]), mi.Color3f(w[3])
+        if self.n <= EXACT_DIAGONAL_MAX_N:
+            near = dr.abs(s_b - s_f) < 1.0 / (self.n - 1)
+            C_n, alpha_n = self._near_diagonal(s_f, s_b)
+            C, alpha = dr.select(near, C_n, C), dr.select(near, alpha_n, alpha)
+            C_b, A_b = dr.select(near, 0.5 * C, C_b), dr.select(near, mi.Color3f(0.5 * alpha), A_b)
+        return self._rescaled_parts(C, C_b, mi.Color3f(alpha), A_b, alpha, dt)
 
     def _near_diagonal(self, s_f, s_b):
         """(C, alpha) of a whole segment less than one bin long in s.  The N-entry
@@ -462,15 +390,185 @@ class Classifier:
         hi = dr.gather(mi.ArrayXf, self.pairs, j + n, shape=(8, dr.width(j)))    # row y0 + 1
         return [dr.lerp(dr.lerp(lo[k], lo[k + 4], fx), dr.lerp(hi[k], hi[k + 4], fx), fy) for k in range(4)]
 
-    def _rescale(self, C, alpha, dt):
-        """Table entries are for length d; rescale for a segment of length dt."""
-        if dt is None:
-            return C, alpha
-        alpha = _unit(alpha)
-        return self._scaled(C, alpha, 1.0 - alpha, dt / self.d)
+
+class IntegralFunctions(Classifier):
+    """The 1-D modes: a segment's mean of an integrand is (F(s_b) - F(s_f)) / (s_b - s_f),
+    or its limit at the mean s when the two are less than one table bin apart."""
+    #: the table kind of the integral functions (its ``_piece`` and ``_moment`` kinds too)
+    int_kind = None
+
+    def build(self, tf, max_table_bytes, ad, cubic):
+        n, d = self.n, (self.d if self.tables_for_d else None)
+        self.int_tex = _texture1d(self.table(self.int_kind, tf, n, d))
+        # cubic cell pieces: the integral function and its integrand in one lookup
+        # (entry j with entry j + 1 in one record of 16 floats: a lookup is one packet
+        # gather, not a gather per channel and neighbour)
+        self.piece_pairs = neighbour_pairs(tables.get_table(self.int_kind + "_piece", tf, n, d)) if cubic else None
+        # lighting: the back-weighted moments of the integral functions (shading.py)
+        if self.lit:
+            self.moment_tex = _texture1d(tables.get_table(self.int_kind + "_moment", tf, n, d))
+
+    def _means(self, s_f, s_b):
+        """(near, inv_ds, F_f, F_b, the means q, (kappa, c) at the mean s where near)."""
+        ds = s_b - s_f
+        near = dr.abs(ds) < 1.0 / (self.n - 1)
+        inv_ds = dr.rcp(dr.select(near, 1.0, ds))
+        u_f, u_b = self._u(s_f), self._u(s_b)
+        F_f, F_b = self.int_tex.eval(u_f), self.int_tex.eval(u_b)
+        q = [(b - f) * inv_ds for f, b in zip(F_f, F_b)]
+        kappa_m, c_m = self._tf(0.5 * (s_f + s_b), near)          # the limit, only where taken
+        return near, inv_ds, (u_f, u_b), F_f, F_b, q, kappa_m, c_m
+
+    def _segment(self, s_f, s_b, dt=None):
+        near, _, _, _, _, q, kappa_m, c_m = self._means(s_f, s_b)
+        return self._from_means(near, q, kappa_m, c_m, dt)
+
+    def parts(self, s_f, s_b, dt=None):
+        """The means and the back-weighted means (the moments M of u f, u = (s - s_f) /
+        (s_b - s_f)): half the mean where the two are less than a bin apart (the limit),
+        clipped to [0, mean]."""
+        near, inv_ds, (u_f, u_b), F_f, F_b, mean, kappa_m, c_m = self._means(s_f, s_b)
+        M_f, M_b = self.moment_tex.eval(u_f), self.moment_tex.eval(u_b)
+        back = [dr.clip(((mb - mf) - s_f * (b - f)) * inv_ds * inv_ds, dr.minimum(q, 0.0), dr.maximum(q, 0.0))
+                for f, b, mf, mb, q in zip(F_f, F_b, M_f, M_b, mean)]
+        return self._parts_from_means(near, mean, back, kappa_m, c_m, dt)
+
+    def piece(self, cubic, dt, K):
+        """As Classifier.piece, reading F and its integrand once per point (K + 1 lookups,
+        not 3 K: a part's back is the next one's front); a part less than a bin long in s
+        takes the mean of the integrand at its ends (f is linear there)."""
+        if self.piece_pairs is None:
+            return Classifier.piece(self, cubic, dt, K)
+        p0, p1, p2, p3 = cubic
+        value = lambda j: ((p3 * (j / K) + p2) * (j / K) + p1) * (j / K) + p0
+        C, T = mi.Color3f(0.0), mi.Float(1.0)
+        length = dt / K
+        v_f = p0
+        F_f = self._piece_lookup(v_f)
+        for j in range(1, K + 1):
+            v_b = value(j)
+            F_b = self._piece_lookup(v_b)
+            ds = v_b - v_f
+            near = dr.abs(ds) < 1.0 / (self.n - 1)
+            inv_ds = dr.rcp(dr.select(near, 1.0, ds))
+            q = [dr.select(near, 0.5 * (F_f[4 + k] + F_b[4 + k]), (F_b[k] - F_f[k]) * inv_ds) for k in range(4)]
+            C, alpha_j = self._add_part(C, T, q, length)
+            T *= 1.0 - alpha_j
+            v_f, F_f = v_b, F_b
+        # (1 - alpha)^r of the piece is the product of its parts' (1 - alpha_j)^r
+        return self._scaled(C, 1.0 - T, T, length / self.d) if self.tables_for_d else (C, 1.0 - T)
+
+    def _piece_lookup(self, s):
+        """[F, f] at s, linear between entries (clamped), from the records of ``piece``."""
+        n = self.n
+        x = dr.clip(s, 0.0, 1.0) * (n - 1)
+        j = dr.minimum(dr.floor(x), n - 2)
+        u = x - j
+        r = dr.gather(mi.ArrayXf, self.piece_pairs, mi.UInt32(j), shape=(16, dr.width(x)))
+        return [dr.lerp(r[k], r[k + 8], u) for k in range(8)]
+
+
+class PreintNosa(IntegralFunctions):
+    """Integral functions of kappa and kappa c, no self-attenuation: exact in the length."""
+    name = "preint_nosa"
+    int_kind = "nosa"
+
+    def _from_means(self, near, q, kappa_m, c_m, dt):
+        length = self.d if dt is None else dt
+        kappa_mean = dr.select(near, kappa_m, q[0])
+        kc_mean = dr.select(near, kappa_m * c_m, mi.Color3f(q[1], q[2], q[3]))
+        alpha = 1.0 - dr.exp(-kappa_mean * length)
+        return kc_mean * length, alpha
+
+    def _parts_from_means(self, near, mean, back, kappa_m, c_m, dt):
+        length = self.d if dt is None else dt
+        lim = [kappa_m] + [kappa_m * c_m[k] for k in range(3)]
+        q = [dr.select(near, lim[k], mean[k]) * length for k in range(4)]
+        qb = [dr.select(near, 0.5 * lim[k], back[k]) * length for k in range(4)]
+        alpha = 1.0 - dr.exp(-q[0])
+        C, C_b = mi.Color3f(q[1], q[2], q[3]), mi.Color3f(qb[1], qb[2], qb[3])
+        A, A_b = mi.Color3f(q[0]), mi.Color3f(qb[0])
+        return C - C_b, C_b, A - A_b, A_b, alpha
 
     @staticmethod
-    def _scaled(C, alpha, T, r):
-        """(C, alpha) of length d (T = 1 - alpha) at r times that length."""
-        alpha_r = 1.0 - dr.power(T, r)
-        return C * dr.select(alpha > 1e-6, alpha_r / dr.maximum(alpha, 1e-6), r), alpha_r
+    def _add_part(C, T, q, length):
+        return C + T * mi.Color3f(q[1], q[2], q[3]) * length, 1.0 - dr.exp(-q[0] * length)
+
+
+class Preint1D(IntegralFunctions):
+    """The 1-D arithmetic-mean table: the means of 1 - exp(-kappa d) (= 1 - mean
+    transparency) and of c (1 - exp(-kappa d)) over the segment's s range."""
+    name = "preint_1d"
+    int_kind = "mean1d"
+    tables_for_d = True
+
+    def _from_means(self, near, q, kappa_m, c_m, dt):
+        alpha_m = 1.0 - dr.exp(-kappa_m * self.d)
+        alpha = dr.select(near, alpha_m, q[0])
+        C = dr.select(near, c_m * alpha_m, mi.Color3f(q[1], q[2], q[3]))
+        return self._rescale(C, alpha, dt)
+
+    def _parts_from_means(self, near, mean, back, kappa_m, c_m, dt):
+        alpha_m = 1.0 - dr.exp(-kappa_m * self.d)
+        lim = [alpha_m] + [c_m[k] * alpha_m for k in range(3)]
+        q = [dr.select(near, lim[k], mean[k]) for k in range(4)]
+        qb = [dr.select(near, 0.5 * lim[k], back[k]) for k in range(4)]
+        alpha, C, C_b, A_b = q[0], mi.Color3f(q[1], q[2], q[3]), mi.Color3f(qb[1], qb[2], qb[3]), mi.Color3f(qb[0])
+        return self._rescaled_parts(C, C_b, mi.Color3f(alpha), A_b, alpha, dt)
+
+    @staticmethod
+    def _add_part(C, T, q, length):
+        return C + T * mi.Color3f(q[1], q[2], q[3]), _unit(q[0])
+
+
+#: The registry: a classification's name -> its class.  A new mode is a subclass of
+#: Classifier (or IntegralFunctions) with a ``name``, listed here.
+MODES = {cls.name: cls for cls in (Post, Pre, Preint, PreintNosa, Preint1D)}
+
+
+def make(mode, medium, n, d, **kw):
+    """The classifier of the mode named ``mode``."""
+    if mode not in MODES:
+        raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
+    return MODES[mode](medium, n, d, **kw)
+
+
+class ClassifierCache:
+    """The integrator's classifier (its tables), rebuilt only when what it depends on
+    changed: the TF (and for modes that classify the voxels, the data), the table size and
+    step, the lighting, isosurfaces, scattering and segment kind."""
+
+    def __init__(self):
+        self.current = None              # (key, classifier)
+
+    @staticmethod
+    def layout(settings, medium):
+        """(N, d): the table size (automatic per TF unless set) and the length the tables
+        are built for (segments="cubic": the parts of a step)."""
+        parts = settings.cubic_parts if settings.segments == "cubic" else 1
+        d = settings.step_size * medium.voxel_size / parts
+        n = settings.table_size or tables.auto_size(medium.tf, MODES[settings.mode].table_kind,
+                                                    settings.max_table_bytes)
+        return n, d
+
+    def get(self, settings, medium, lit):
+        """(classifier, key) for a render that shades the volume when ``lit``."""
+        n, d = self.layout(settings, medium)
+        mode = MODES[settings.mode]
+        scatter = settings.scattering == "single" and medium.tf.scatters
+        if settings.scattering == "single" and not scatter:
+            warn_once(("albedo", medium.tf.key), "scattering: the TF's albedo is zero everywhere; "
+                      "single scattering adds nothing (give the TF an 'albedo')")
+        cubic = settings.segments == "cubic"
+        key = (medium.tf.key, settings.mode, n, d, lit, settings.iso, scatter, cubic,
+               medium.data_key if mode.classifies_voxels else None)
+        if self.current is None or self.current[0] != key:
+            self.current = (key, mode(medium, n, d, settings.max_table_bytes, lit=lit or settings.iso is not None,
+                                      iso=settings.iso, scatter=scatter, cubic=cubic))
+        return self.current[1], key
+
+    def differentiable(self, settings, medium, ad):
+        """A classifier of the leaves of ``ad`` (an ``adjoint.DiffTables``) for a derivative
+        pass: built afresh, not kept."""
+        n, d = self.layout(settings, medium)
+        return MODES[settings.mode](medium, n, d, settings.max_table_bytes, ad=ad)

@@ -2,7 +2,8 @@
 import drjit as dr
 import mitsuba as mi
 
-from .integrator import background, find_tfmedium, to_spectrum
+from .compositing import to_spectrum
+from .scene import background, find_tfmedium
 from .props import get_int
 
 

@@ -201,7 +201,7 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-
     the relative change of the last halving (an estimate of the remaining error).
     ``shading``: (coefficients, lights) as for ``fine_step``.
     """
-    from .integrator import find_tfmedium
+    from .scene import find_tfmedium
     m = find_tfmedium(scene, "fine-step reference")
     o, d, (H, W) = camera_rays(scene)
     bg = constant_background(scene)

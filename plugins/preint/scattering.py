@@ -20,7 +20,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import surfaces
-from .shading import as_color, delta_emitters
+from .shading import LitSample, as_color, delta_emitters
 
 SCATTERING = ("none", "single")
 SHADOWS = ("grid", "rays")
@@ -37,8 +37,8 @@ def light_key(emitter):
 
 
 def transmittance_grid(scene, medium, emitter, transmittance):
-    """(nz, ny, nx) grid of the volume's transmittance from voxel-centre points to the light,
-    as a linear texture over the unit cube."""
+    """(nz, ny, nx) grid of the volume's transmittance to the light from the points i / (n - 1)
+    of the unit cube (its faces included), as a linear texture over the unit cube."""
     # twice the volume's resolution, points on the box's faces too (a lookup near a face must
     # not clamp to a point half a cell inside: measured, that darkened shadows near the light)
     nz, ny, nx = (min(2 * n + 1, GRID_MAX) for n in medium.scalar.shape)
@@ -57,6 +57,16 @@ def transmittance_grid(scene, medium, emitter, transmittance):
     T = dr.select(lit, transmittance(p, ds.d, ds.dist, lit), 0.0)
     return mi.Texture3f(mi.TensorXf(T, shape=(nz, ny, nx, 1)), filter_mode=dr.FilterMode.Linear,
                         wrap_mode=dr.WrapMode.Clamp)
+
+
+class ScatterSample(LitSample):
+    """A lit sample with single scattering: also what the albedo TF's twin classifier
+    stores (``v_scatter``) and the in-scattered light factor S there."""
+    DRJIT_STRUCT = dict(LitSample.DRJIT_STRUCT, v_scatter=object, S=mi.Color3f)
+
+    def __init__(self, v=None, L_c=None, L_w=None, t=None, s=None, v_scatter=None, S=None):
+        LitSample.__init__(self, v, L_c, L_w, t, s)
+        self.v_scatter, self.S = v_scatter, S
 
 
 class InScatter:

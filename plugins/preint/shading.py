@@ -115,6 +115,16 @@ class Shader:
         return L_c, L_w
 
 
+class LitSample:
+    """A sample of a lit wavefront: what the mode stores (``v``: s, or pre's (kappa,
+    kappa c)), the lighting factors (L_c, L_w) there, its ray parameter t and scalar s
+    (isosurfaces read s and t)."""
+    DRJIT_STRUCT = {"v": object, "L_c": mi.Color3f, "L_w": mi.Color3f, "t": mi.Float, "s": mi.Float}
+
+    def __init__(self, v=None, L_c=None, L_w=None, t=None, s=None):
+        self.v, self.L_c, self.L_w, self.t, self.s = v, L_c, L_w, t, s
+
+
 def check(shading):
     if shading not in SHADING:
         raise PreintError(f"shading: unknown model '{shading}' (one of {', '.join(SHADING)})")

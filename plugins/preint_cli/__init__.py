@@ -352,7 +352,7 @@ def cmd_animate(args):
         raise UsageError("animate: the scene's sensor has no to_world to move")
     M0 = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
     T0 = mi.ScalarTransform4f(mi.ScalarMatrix4f(M0))
-    from preint.integrator import find_tfmedium
+    from preint.scene import find_tfmedium
     centre = find_tfmedium(scene, "animate").bbox.center()
     up = M0[:3, 1] / np.linalg.norm(M0[:3, 1])                       # the camera's up axis
     n = args.frames if tf_of else args.turntable if poses is None else len(poses)

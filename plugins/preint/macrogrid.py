@@ -1,4 +1,5 @@
-"""Empty-space skipping: a grid of macro cells and the distance to leave an empty one.
+"""Empty-space skipping: a grid of macro cells, the distance to leave an empty one, and the
+integrator's cache of it.
 
 Macro cells are laid on the texel centres: along an axis with cells of ``B`` voxels,
 cell c spans texel coordinates [c B, (c + 1) B] (texel i's centre at i), so the
@@ -200,3 +201,35 @@ class MacroGrid:
         r = mi.Float((dr.gather(mi.UInt32, self.edges, mi.UInt32(dr.fma(idx, 2.0, word))) >> shift) & 0xFF)
         t_far = dr.fma(dr.fma(sgn, r, c + c_off), inv_wg, t_og)
         return r > 0.0, dr.min(t_far)
+
+
+#: Automatic empty-space skipping: on when at least this fraction of the macro cells is
+#: empty for the TF.  Measured (bench ``ess_auto``): nothing empty, skipping costs 13-15 %
+#: of a frame; 72 % empty (CT head, comb TF) it gains 1.7x, 89 % (bone only) 2.6x.
+AUTO_EMPTY_FRACTION = 0.25
+
+
+class GridCache:
+    """The macro grid of the volume last rendered, rebuilt only when the voxels or the cell
+    size change, its empty cells re-derived only when the classifier or the ray octants do."""
+
+    def __init__(self):
+        self.grid = None
+        self.used = False                                # skipping in the last render
+        self._grid_key = self._flags_key = None          # what the grid and its flags are for
+
+    def get(self, settings, medium, classifier, classifier_key, octants=range(8)):
+        """The grid to skip with in this render, or None (``settings.skipping``: on, off,
+        or None for automatic: on when at least AUTO_EMPTY_FRACTION of the cells is empty)."""
+        self.used = False
+        if settings.skipping is False:
+            return None
+        grid_key = (medium.data_key, settings.macro_cell, medium.voxel_edges)
+        if self.grid is None or self._grid_key != grid_key:
+            block = blocks_for(medium.voxel_edges, settings.macro_cell, medium.scalar.shape)
+            self.grid, self._grid_key, self._flags_key = MacroGrid(medium.scalar, block), grid_key, None
+        if self._flags_key != (classifier_key, tuple(octants)):   # re-derive the empty cells (the
+            self.grid.classify(classifier.positive_bins, octants)   # grid keeps what holds)
+            self._flags_key = (classifier_key, tuple(octants))
+        self.used = bool(settings.skipping or self.grid.empty_fraction >= AUTO_EMPTY_FRACTION)
+        return self.grid if self.used else None

@@ -1,0 +1,235 @@
+"""Render passes and film writing: what turns per-ray radiance into images and gradients.
+
+:class:`FilmIntegrator` is the base of the ``preint`` integrator, as Mitsuba's
+``ADIntegrator`` (``mitsuba/python/ad/integrators/common.py``) is of ``prb``: the
+subclass supplies ``check_render`` (what a render will spend, checked first),
+``radiance`` (per ray) and ``sample`` (the primal and the derivative replays).  Mitsuba's
+own ``render`` methods are not reused as they are: alpha here is the volume's opacity
+1 - T (not 1 per hit), work is checked before it starts, many samples run in passes of
+bounded memory, and one sample a pixel skips the splat's scatter-add.
+"""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from . import adjoint
+from .errors import PreintError
+from .scene import find_tfmedium
+
+#: Samples per wavefront: more are rendered in several passes (each of whole samples per
+#: pixel), so that memory stays bounded whatever the film size and spp.
+MAX_LANES = 1 << 24
+
+
+class PrimalCache:
+    """L per sample of the last render, kept for the derivative pass that follows it."""
+
+    def __init__(self):
+        self.kept = None                 # (key, rays, L)
+
+    @staticmethod
+    def key(scene, sensor, seed, spp, jitter):
+        vol = find_tfmedium(scene, "preint")
+        return (id(scene), id(sensor), int(seed) if jitter else None, spp, vol.tf.key, vol.data_key)
+
+    def clear(self):
+        self.kept = None
+
+    def keep(self, key, ray, L):
+        self.kept = (key, mi.Ray3f(ray.o, ray.d), L)
+
+    def take(self, key, ray):
+        """L of the rays ``ray`` when the last render marched them for ``key``, else None
+        (either way the kept radiance is dropped)."""
+        kept, self.kept = self.kept, None
+        if kept is not None and kept[0] == key and dr.width(kept[1].o) == dr.width(ray.o) \
+                and bool(dr.all(dr.all((kept[1].o == ray.o) & (kept[1].d == ray.d)), axis=None)):
+            return kept[2]
+        return None
+
+
+class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
+    #: A render of more ray steps than this reports progress (when ``progress`` is set) in
+    #: chunks of about PROGRESS_CHUNK steps: ~1e9 steps take a second here.
+    PROGRESS_WORK = 1 << 32
+    PROGRESS_CHUNK = 1 << 30
+
+    def __init__(self, props):
+        # CppADIntegrator's, not ADIntegrator's: that one reads max_depth / rr_depth,
+        # which mean nothing here and must stay "unreferenced" when given
+        mi.CppADIntegrator.__init__(self, props)
+        self.primal = PrimalCache()
+        self.progress = None          # callable(fraction done), set by the CLI for long renders
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        """ADIntegrator.render, but alpha is the volume's opacity 1 - T, work is checked
+        before it starts, large sample counts run in passes, and a non-finite image raises."""
+        if not develop:
+            raise PreintError("develop: the preint integrator returns developed images only")
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        vol, spp, octants = self.check_render(scene, sensor, spp)
+        film = sensor.film()
+        pixels = int(dr.prod(film.crop_size()))
+        keep = bool(adjoint.wanted(vol)) and spp * pixels <= MAX_LANES
+        if keep:                               # a derivative pass will follow: refuse it now
+            adjoint.check_integrator(self.settings, scene)
+        self.primal.clear()
+        per_pass = max(1, min(spp, MAX_LANES // pixels))
+        direct = spp == 1 and self.one_pixel_a_sample(film)      # one pass, each sample its pixel
+        with dr.suspend_grad():
+            block = None
+            done = 0
+            while done < spp:
+                k = min(per_pass, spp - done)
+                sampler, k = self.prepare(sensor=sensor, seed=mi.sample_tea_32(seed, done)[0] if done else seed,
+                                          spp=k, aovs=self.aov_names())
+                if block is None and not direct:
+                    block = film.create_block()
+                    block.set_coalesce(block.coalesce() and k >= 4)
+                ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+                u = sampler.next_1d() if self.settings.jitter else None
+                L, T = self.radiance_in_chunks(scene, sampler, ray, u, octants, vol, done / spp, k / spp)
+                if keep:                   # a derivative pass follows: it needs L per sample
+                    self.primal.keep(self.primal.key(scene, sensor, seed, spp, self.settings.jitter), ray, L)
+                if direct:
+                    block = self.block_of(film, L * weight, 1.0 - T)
+                else:
+                    mi.ad.integrators.common.ADIntegrator._splat_to_block(
+                        block, film, pos, value=L * weight, weight=1.0, alpha=1.0 - T,
+                        aovs=[], wavelengths=ray.wavelengths)
+                done += k
+                if done < spp:
+                    dr.eval(block.tensor())
+                del sampler, ray, weight, pos, L, T, u
+            film.put_block(block)
+            img = film.develop()
+            bad = int(np.count_nonzero(~np.isfinite(np.asarray(img))))
+            if bad:
+                raise PreintError(f"render: {bad} image value(s) are NaN or infinite; the radiance of an "
+                                  f"emitter or surface behind the volume is the likely cause")
+            return img
+
+    def radiance_in_chunks(self, scene, sampler, ray, u, octants, vol, start, share):
+        """radiance() of every lane; with a ``progress`` callback (set by the CLI) and much
+        work, lane ranges are marched one after another and progress reported as the
+        fraction of the render done.  The rays and jitter are drawn once, before, so every
+        lane's samples and its arithmetic are those of one wavefront: the image is the same
+        bits."""
+        n = dr.width(ray.o)
+        steps = float(dr.norm(vol.bbox.extents())) / (self.settings.step_size * vol.voxel_size)
+        chunks = min(64, int(np.ceil(n * steps / self.PROGRESS_CHUNK)))
+        if self.progress is None or n * steps <= self.PROGRESS_WORK or chunks < 2:
+            return self.radiance(scene, sampler, ray, mi.Bool(True), octants, u)[:2]
+        dr.eval(ray, u)
+        L, T = dr.zeros(mi.Spectrum, n), dr.zeros(mi.Float, n)
+        bounds = np.linspace(0, n, chunks + 1).astype(np.int64)
+        for j in range(chunks):
+            idx = dr.arange(mi.UInt32, int(bounds[j]), int(bounds[j + 1]))
+            L_j, T_j, _ = self.radiance(scene, sampler, dr.gather(type(ray), ray, idx), mi.Bool(True), octants,
+                                        None if u is None else dr.gather(mi.Float, u, idx))
+            dr.scatter(L, L_j, idx)
+            dr.scatter(T, T_j, idx)
+            dr.eval(L, T)
+            self.progress(start + share * (j + 1) / chunks)
+        return L, T
+
+    def derivative_rays(self, scene, sensor, seed, spp):
+        """What a derivative pass needs, checked before it starts, and its samples:
+        (sensor, film, sampler, spp, rays, weights, film positions)."""
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        vol, spp_checked, _ = self.check_render(scene, sensor, spp)
+        adjoint.check_integrator(self.settings, scene)
+        pixels = int(dr.prod(sensor.film().crop_size()))
+        if pixels * spp_checked > MAX_LANES:
+            raise PreintError(f"spp: a derivative pass renders {pixels} pixels x {spp_checked} spp in one pass, over "
+                              f"{MAX_LANES} (2^24) samples; lower spp or the film size")
+        adjoint.wanted(vol)                    # names a parameter that cannot be differentiated
+        sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
+        ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+        return sensor, sensor.film(), sampler, spp, ray, weight, pos
+
+    def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
+        """The image's tangent (RBIntegrator.render_forward, checked first, the primal
+        radiance taken from the render just before when it is the same one)."""
+        with dr.suspend_grad():
+            sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, sensor, seed, spp)
+            L = self.primal_radiance(scene, sensor, seed, spp, sampler, ray)
+            δL, valid, _, _ = self.sample(dr.ADMode.Forward, scene, sampler, ray, state_in=L)
+            return self.develop(film, pos, ray, δL * weight, dr.select(valid, 1.0, 0.0),
+                                direct=spp == 1 and self.one_pixel_a_sample(film))
+
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+        """Gradients into the parameters (RBIntegrator.render_backward, checked first, the
+        primal radiance taken from the render just before when it is the same one)."""
+        with dr.suspend_grad():
+            sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, sensor, seed, spp)
+            if spp == 1 and mi.is_rgb and self.one_pixel_a_sample(film):
+                # each sample is its pixel: δL is the image gradient there (develop divides
+                # by the weight 1; the alpha channel is not differentiated, as below)
+                g, channels = grad_in.array, grad_in.shape[2]
+                i = dr.arange(mi.UInt32, dr.width(ray)) * channels
+                δL = mi.Spectrum(dr.gather(mi.Float, g, i), dr.gather(mi.Float, g, i + 1),
+                                 dr.gather(mi.Float, g, i + 2)) * weight
+            else:
+                with dr.resume_grad():        # δL: the image gradient through the film's splatting
+                    L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
+                    dr.enable_grad(L)
+                    image = self.develop(film, pos, ray, L * weight, 1.0)
+                    dr.set_grad(image, grad_in)
+                    dr.enqueue(dr.ADMode.Backward, image)
+                    dr.traverse(dr.ADMode.Backward)
+                    δL = dr.grad(L)
+                film.clear()
+            L = self.primal_radiance(scene, sensor, seed, spp, sampler, ray)
+            self.sample(dr.ADMode.Backward, scene, sampler, ray, δL=δL, state_in=L)
+            dr.eval()
+
+    def primal_radiance(self, scene, sensor, seed, spp, sampler, ray):
+        """L per sample: kept from the render just before when it marched the same rays
+        (mi.render draws the derivative pass's samples with another seed: with a
+        deterministic sampler -- stratified, no jitter -- they are the same rays), else
+        marched again (on a clone of the sampler: the same samples as the replay)."""
+        L = self.primal.take(self.primal.key(scene, sensor, seed, spp, self.settings.jitter), ray)
+        if L is not None:
+            return L
+        return self.sample(dr.ADMode.Primal, scene, sampler.clone(), ray)[0]
+
+    @staticmethod
+    def one_pixel_a_sample(film):
+        """Does every sample of a one-sample-a-pixel render land in its own pixel, whole?
+        (A box filter of radius 1/2, no border: the film's splat is then a permutation.)"""
+        rfilter = film.rfilter()
+        return (rfilter.class_name() == "BoxFilter" and rfilter.border_size() == 0 and not film.sample_border()
+                and not mi.has_flag(film.flags(), mi.FilmFlags.Special) and not mi.is_spectral
+                and not mi.is_polarized)
+
+    @staticmethod
+    def block_of(film, value, alpha):
+        """The film's image block of one sample a pixel, in sample_rays' pixel order, written
+        as it is: the same values as _splat_to_block's, without its scatter-add (for each
+        thread a copy of the block, then their sum: 1.5 ms of a 17 ms frame at 512^2)."""
+        rgb = mi.Color3f(value.x) if mi.is_monochromatic else value
+        channels = [rgb.x, rgb.y, rgb.z] + ([alpha] if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else [])
+        channels.append(dr.full(mi.Float, 1.0, dr.width(alpha)))        # the filter's weight
+        w, h = film.crop_size()
+        data = dr.ravel(mi.ArrayXf(channels))
+        return mi.ImageBlock(mi.TensorXf(data, shape=(int(h), int(w), len(channels))), film.crop_offset(),
+                             film.rfilter())
+
+    @classmethod
+    def develop(cls, film, pos, ray, value, alpha, direct=False):
+        """The image of one pass of samples: Mitsuba's splatting through the film's filter,
+        or with ``direct`` (one sample a pixel, ``one_pixel_a_sample``) the block as it is."""
+        if direct:
+            block = cls.block_of(film, value, alpha)
+        else:
+            block = film.create_block()
+            mi.ad.integrators.common.ADIntegrator._splat_to_block(
+                block, film, pos, value=value, weight=1.0, alpha=alpha, aovs=[], wavelengths=ray.wavelengths)
+        film.put_block(block)
+        return film.develop()
+
+    def aov_names(self):
+        return []

@@ -1,0 +1,301 @@
+"""Where segments begin and end along a ray: the segment kinds, one class each.
+
+A kind is an iterator over one wavefront's segments -- pbrt-v4's majorant iterator
+flattened for SIMD lanes: every lane holds its own state (a ``DRJIT_STRUCT``), and the one
+march (``march.py``) asks it, per iteration, for the next segment end while it composites
+the pending segment.  The protocol:
+
+* ``start(acc)``: (state, acc, fetches) at the ray's entry (a first, partial segment may
+  already be composited);
+* ``more(state)``: whether the march goes on from this state;
+* ``advance(state)``: (the next state, skip): the next segment end and its sample fetched;
+  ``skip`` when the step jumped over empty space (it leaves no segment behind);
+* ``add(acc, state)``: the state's pending segment composited (its (C, alpha) through the
+  classifier);
+* ``finish(state, acc, fetches)``: what follows the loop (a last, partial segment).
+
+``SEGMENTS`` maps each kind's name to its class: a new kind is one class and an entry.
+"""
+import copy
+
+import drjit as dr
+import mitsuba as mi
+
+from .medium import unit_box_interval
+
+#: Within this much of a face (texel-centre units) a point counts as on it: the next face
+#: is then the one after, so a step always advances by nearly a whole cell or a piece.
+FACE_EPS = 1e-4
+
+
+class SegmentRay:
+    """The part of a wavefront's rays inside the volume's box, in its unit cube: o + t w for
+    t in [t0, t1] where ``active``; ``u``: the jitter offsets (1 without jitter)."""
+
+    def __init__(self, o, w, t0, t1, active, u):
+        self.o, self.w, self.t0, self.t1, self.active, self.u = o, w, t0, t1, active, u
+
+    def at(self, t):
+        return self.o + t * self.w
+
+
+def box_segment(vol, ray, active, t_max=None):
+    """(o, w, t0, t1, active, inside): world rays in the volume's unit cube and the part of
+    them inside its box (up to ``t_max``), guarded so that nothing wild reaches the lookups.
+    A non-finite ray (from a sensor other than the checked camera) is a miss, and a ray that
+    misses the box gets [0, 0]: its t1 may be -inf, and a position o + t w with 0 * inf = NaN
+    would index the grid and the tables through NaN (Dr.Jit's min/max propagate NaN, so a
+    clip does not catch it): a wild read."""
+    ray_l = vol.local_ray(ray)
+    finite = dr.all(dr.isfinite(ray_l.o) & dr.isfinite(ray_l.d))
+    o = dr.select(finite, ray_l.o, 0.0)
+    w = dr.select(finite, ray_l.d, mi.Vector3f(0, 0, 1))
+    active = mi.Bool(active) & finite
+    t0, t1 = unit_box_interval(o, w)
+    t0 = dr.maximum(t0, 0.0)
+    if t_max is not None:
+        t1 = dr.minimum(t1, t_max)
+    inside = active & (t1 > t0)
+    return o, w, dr.select(inside, t0, 0.0), dr.select(inside, t1, 0.0), active, inside
+
+
+class SampledState:
+    """A march state between sampled segment ends: the front (s_f at t) and the pending
+    segment's front (s_p at t_p); ``i``: the index of the segment whose front is t (even)."""
+    DRJIT_STRUCT = {"i": mi.UInt32, "t": mi.Float, "s_f": object, "t_p": mi.Float, "s_p": object}
+
+    def __init__(self, i=None, t=None, s_f=None, t_p=None, s_p=None):
+        self.i, self.t, self.s_f, self.t_p, self.s_p = i, t, s_f, t_p, s_p
+
+
+class SampledSegments:
+    """What the kinds that sample the classifier at segment ends share: the pending segment
+    [s_p, s_f], composited with its recomputation for a derivative pass."""
+    #: the segments between samples are whole (length d: the tables' own, no rescaling)
+    whole = False
+
+    def __init__(self, cls, wf, ray):
+        self.cls, self.wf, self.ray = cls, wf, ray
+        self.d, self.grid = cls.d, wf.grid
+
+    def fetch(self, t):
+        return self.cls.fetch(self.wf, self.ray.at(t), t)
+
+    def first(self, i, t, s_f):
+        """The state at the front t whose sample is s_f, nothing pending."""
+        s_p = copy.copy(s_f) if isinstance(s_f, tuple) or hasattr(s_f, "DRJIT_STRUCT") else type(s_f)(s_f)
+        return SampledState(i, t, s_f, mi.Float(t), s_p)
+
+    def add(self, acc, st):
+        return self.composite(acc, st.s_p, st.t_p, st.s_f, st.t, None if self.whole else st.t - st.t_p)
+
+    def composite(self, acc, s_f, t_f, s_b, t_b, dt):
+        """acc with the segment [s_f at t_f, s_b at t_b] of length dt (None: a whole one)."""
+        cls, wf, ray = self.cls, self.wf, self.ray
+        C_i, alpha_i = cls.segment(s_f, s_b, dt, wf)
+        return acc.add(C_i, alpha_i, lambda: cls.segment(cls.again(s_f, ray.at(t_f)), cls.again(s_b, ray.at(t_b)),
+                                                         dt, wf))
+
+    def finish(self, st, acc, fetches):
+        return acc, fetches
+
+
+class EvenSegments(SampledSegments):
+    """Segments of length d from the ray's entry: lambda_0 = t0, lambda_k = t0 + (k + u - 1) d
+    (u = 1 without jitter).  Whole segments run in the loop (tables hold exactly them); a
+    jittered ray's first segment and every ray's last one are partial and rescaled.  With
+    a macro grid, a front sample in an empty cell jumps to the last sample position inside
+    the largest empty cube of cells that starts there and grows the ray's way
+    (``MacroGrid.cell``), so every sample taken lies where it would lie without skipping,
+    only zeros are skipped, and a run of empty space costs one iteration or a few."""
+    name = "even"
+    whole = True
+
+    def __init__(self, cls, wf, ray):
+        SampledSegments.__init__(self, cls, wf, ray)
+        if self.grid is not None:
+            self.ray_g = self.grid.ray(ray.o, ray.w)
+            self.inv_d = 1.0 / self.d
+            self.k_off = 1.0 - ray.u - ray.t0 * self.inv_d      # lambda_k <= t  <=>  k <= t / d + k_off
+
+    def lam(self, k):
+        return self.ray.t0 + (mi.Float(k) + self.ray.u - 1.0) * self.d     # no drift from t += d
+
+    @dr.syntax
+    def start(self, acc):
+        ray, d = self.ray, self.d
+        t0, t1 = ray.t0, ray.t1
+        i = mi.UInt32(0)
+        t = mi.Float(t0)
+        s_f = self.fetch(t)
+        fetches = mi.UInt32(1)
+        if dr.hint(self.wf.jitter, mode="scalar"):   # first, partial segment [t0, t0 + u d]
+            t_b = dr.minimum(t0 + ray.u * d, t1)
+            s_b = self.fetch(t_b)
+            if ray.active:
+                acc = self.composite(acc, s_f, t0, s_b, t_b, t_b - t0)
+            t, s_f, i = t_b, s_b, mi.UInt32(1)
+            fetches = mi.UInt32(2)
+        return self.first(i, t, s_f), acc, fetches
+
+    def more(self, st):
+        return self.lam(st.i + 1) <= self.ray.t1
+
+    def advance(self, st):
+        t_next = self.lam(st.i + 1)
+        i_next = st.i + 1
+        skip = mi.Bool(False)
+        if self.grid is not None:
+            empty, t_exit = self.grid.cell(self.ray_g, st.t)
+            # the last sample inside: the largest k with lambda_k <= t_exit (not past the
+            # ray's end: a nearly parallel ray's t_exit can be ~1e30, whose k would
+            # overflow the UInt32 index into a wild read)
+            i_skip_f = dr.floor(dr.fma(dr.minimum(t_exit, self.ray.t1), self.inv_d, self.k_off))
+            skip = empty & (i_skip_f > mi.Float(st.i))
+            i_skip = mi.UInt32(dr.maximum(i_skip_f, 0.0))
+            t_next = dr.select(skip, self.lam(i_skip), t_next)
+            i_next = dr.select(skip, i_skip, i_next)
+        return SampledState(i_next, t_next, self.fetch(t_next), st.t, st.s_f), skip
+
+    @dr.syntax
+    def finish(self, st, acc, fetches):
+        ray = self.ray
+        last = ray.active & (st.t < ray.t1) & (acc.T >= self.wf.ert)       # last, partial segment [t, t1]
+        if last:
+            s_b = self.fetch(ray.t1)
+            fetches += 1
+            acc = self.composite(acc, st.s_f, st.t, s_b, ray.t1, ray.t1 - st.t)
+        return acc, fetches
+
+
+def dual_grid_ray(vol, o, w):
+    """(x0, wn, forward, backward, 1 / wn): the ray o + t w in texel-centre coordinates
+    x = p n - 1/2 (voxel centres at integers, the dual grid's faces at integer planes)."""
+    nz, ny, nx = vol.scalar.shape
+    x0 = dr.fma(o, mi.Vector3f(nx, ny, nz), -0.5)
+    wn = w * mi.Vector3f(nx, ny, nz)
+    forward, backward = wn > 0.0, wn < 0.0
+    return x0, wn, forward, backward, dr.select(forward | backward, dr.rcp(wn), 0.0)
+
+
+def next_piece(dda, t, t1, d, grid, ray_g):
+    """(t_next, skip): the end of the piece that starts at t -- the cell's far face (found
+    afresh from the position, so nothing drifts), or an equal part of a cell longer than
+    d -- or, with a macro grid, the far side of the empty cube around the piece."""
+    x0, wn, forward, backward, inv_wn = dda
+    x = dr.fma(wn, t, x0)
+    face = dr.select(forward, dr.floor(x + FACE_EPS) + 1.0, dr.ceil(x - FACE_EPS) - 1.0)
+    t_face = dr.select(forward | backward, (face - x0) * inv_wn, dr.inf)
+    t_exit = dr.minimum(dr.min(t_face), t1)                    # this cell's far face
+    pieces = dr.maximum(dr.ceil((t_exit - t) / d - 1e-4), 1.0)
+    t_next = dr.select(pieces > 1.0, t + (t_exit - t) / pieces, t_exit)
+    t_next = dr.maximum(t_next, dr.fma(dr.abs(t), 1e-6, t))    # float safety: always advance
+    skip = mi.Bool(False)
+    if grid is not None:
+        empty, t_far = grid.cell(ray_g, 0.5 * (t + t_exit))
+        skip = empty & (t_far > t)
+        t_next = dr.select(skip, dr.minimum(dr.maximum(t_far, t_next), t1), t_next)
+    return t_next, skip
+
+
+class CellSegments(SampledSegments):
+    """Segments that end where the ray crosses a face of the dual grid (texel-centre
+    coordinates x = p n - 1/2, voxel centres at integers): the trilinear scalar is a cubic
+    in t inside each cell and kinks at its faces, so no segment straddles a kink; a cell
+    piece longer than d splits into equal pieces, so none exceeds d.  Segments are shorter
+    than d: the tables are rescaled to their length (exact for the integral-function modes).
+    With a macro grid, a piece whose midpoint lies in an empty cell jumps to the far side of
+    the largest empty cube there (macro cells are bounded by dual faces, so the piece and
+    the jump lie inside it)."""
+    name = "cells"
+
+    def __init__(self, cls, wf, ray):
+        SampledSegments.__init__(self, cls, wf, ray)
+        self.dda = dual_grid_ray(cls.medium, ray.o, ray.w)
+        self.ray_g = self.grid.ray(ray.o, ray.w) if self.grid is not None else None
+
+    def start(self, acc):
+        t = mi.Float(self.ray.t0)
+        return self.first(mi.UInt32(0), t, self.fetch(t)), acc, mi.UInt32(1)
+
+    def more(self, st):
+        return st.t < self.ray.t1
+
+    def advance(self, st):
+        t_next, skip = next_piece(self.dda, st.t, self.ray.t1, self.d, self.grid, self.ray_g)
+        return SampledState(st.i, t_next, self.fetch(t_next), st.t, st.s_f), skip
+
+
+class CubicState:
+    """A march state of cubic pieces: the front t, the pending piece's cubic and length."""
+    DRJIT_STRUCT = {"t": mi.Float, "cubic": object, "dt_p": mi.Float}
+
+    def __init__(self, t=None, cubic=None, dt_p=None):
+        self.t, self.cubic, self.dt_p = t, cubic, dt_p
+
+
+class CubicSegments:
+    """The pieces of ``CellSegments``, each from the exact s(t) inside its cell: a cubic in
+    t fixed by the cell's 8 voxels, whose one fetch (``eval_fetch``, the texels one
+    trilinear lookup reads) at the piece's midpoint gives its coefficients (``piece_cubic``).
+    The piece is pre-integrated as ``cubic_parts`` linear parts of that cubic
+    (``Classifier.piece``: table lookups, no further fetches), so a segment's linear-s
+    assumption holds to second order in the part instead of the piece.  Unlit only; ``pre``
+    reads the 8 voxels of its classified volume.  The tables are built for the parts,
+    d = step / cubic_parts."""
+    name = "cubic"
+
+    def __init__(self, cls, wf, ray):
+        self.cls, self.wf, self.ray = cls, wf, ray
+        self.K = wf.cubic_parts
+        self.d = cls.d * self.K                            # the step (the tables are for its parts)
+        self.grid = wf.grid
+        self.dda = dual_grid_ray(cls.medium, ray.o, ray.w)
+        self.ray_g = self.grid.ray(ray.o, ray.w) if self.grid is not None else None
+
+    def start(self, acc):
+        t = mi.Float(self.ray.t0)
+        return CubicState(t, self.piece_cubic(t, t), mi.Float(0.0)), acc, mi.UInt32(0)
+
+    def more(self, st):
+        return st.t < self.ray.t1
+
+    def advance(self, st):
+        t_next, skip = next_piece(self.dda, st.t, self.ray.t1, self.d, self.grid, self.ray_g)
+        return CubicState(t_next, self.piece_cubic(st.t, t_next), t_next - st.t), skip
+
+    def add(self, acc, st):
+        C_i, alpha_i = self.cls.piece(st.cubic, st.dt_p, self.K)
+        return acc.add(C_i, alpha_i)
+
+    def finish(self, st, acc, fetches):
+        return acc, fetches
+
+    def piece_cubic(self, t_a, t_b):
+        """(p_0, p_1, p_2, p_3): what a sample stores (s, or pre's (kappa, kappa c)) on the
+        piece [t_a, t_b] inside one cell as the cubic sum_k p_k u^k, u in [0, 1]: the
+        trilinear interpolant of the cell's 8 voxels, fetched once at the piece's midpoint,
+        along the line x = a + u e.  The interpolant is multilinear (no x^2 terms), so its
+        Taylor expansion at a ends at the mixed third derivative."""
+        x0, wn = self.dda[0], self.dda[1]
+        m = 0.5 * (t_a + t_b)
+        c = self.cls.corners(self.ray.at(m))
+        a = dr.fma(wn, t_a, x0) - dr.floor(dr.fma(wn, m, x0))      # the piece's start in the cell
+        e = wn * (t_b - t_a)                                        # and its extent
+        # s = c0 + B x + C y + D z + E xy + F xz + G yz + H xyz; its derivatives at a
+        B, C, D = c[1] - c[0], c[2] - c[0], c[4] - c[0]
+        E, F, G = c[3] - c[2] - B, c[5] - c[4] - B, c[6] - c[4] - C
+        H = c[7] - c[6] - c[5] + c[4] - c[3] + c[2] + B
+        s_xy, s_xz, s_yz = E + H * a.z, F + H * a.y, G + H * a.x
+        s_x = B + E * a.y + s_xz * a.z
+        s_y = C + E * a.x + s_yz * a.z
+        s_z = D + F * a.x + s_yz * a.y
+        p0 = c[0] + s_x * a.x + (C + G * a.z) * a.y + D * a.z
+        p1 = s_x * e.x + s_y * e.y + s_z * e.z
+        p2 = s_xy * (e.x * e.y) + s_xz * (e.x * e.z) + s_yz * (e.y * e.z)
+        p3 = H * (e.x * e.y * e.z)
+        return p0, p1, p2, p3
+
+
+#: The registry: a segment kind's name -> its class.
+SEGMENTS = {kind.name: kind for kind in (EvenSegments, CellSegments, CubicSegments)}

@@ -1,0 +1,179 @@
+"""The ``preint`` integrator's settings: every property read and checked once, frozen.
+
+A render reads its settings and never writes them; what changes per render (the shader,
+the lights, skipping's grid) travels in a ``march.Wavefront`` instead.
+"""
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+import mitsuba as mi
+import numpy as np
+
+from . import scattering, shading, tables
+from .classify import MODES
+from .errors import PreintError
+from .props import get_bool, get_float, get_int, get_string
+from .segments import SEGMENTS
+from .volume import MAX_DIMENSION
+
+#: Smallest step in voxels: below it float32 compositing of ~1e-5 opacities drifts
+#: (a constant volume came out 0.5 % brighter than light allows at 1e-4).
+MIN_STEP = 1.0 / 256
+#: Isosurfaces a render may hold (each costs a test per segment)
+MAX_ISO_VALUES = 16
+#: segments="cubic": every cell piece is pre-integrated as this many linear parts of the
+#: exact cubic s(t) that the cell's 8 voxels give along the ray (one fetch a piece).  A
+#: part's error falls as 1 / K^2 and its cost is a table lookup: at 8 (parts of 1/8 voxel
+#: at one voxel's step) preint_1d's error on the comb TF is 0.0002-0.0005 on the CT head
+#: and the walnut in perspective, a frame 1.5x that at 4 (scripts/bench.py --only quality)
+CUBIC_PARTS = 8
+MAX_CUBIC_PARTS = 64
+
+
+@dataclass(frozen=True)
+class Iso:
+    """Isosurfaces: normalised scalar values, their opacity, and the bisection steps that
+    find a hit to 1e-3 voxel within a segment."""
+    values: Tuple[float, ...]
+    opacity: float
+    steps: int
+
+
+@dataclass(frozen=True)
+class Settings:
+    mode: str                       # classification name (classify.MODES)
+    step_size: float                # voxel lengths
+    table_size: Optional[int]       # None: automatic per TF (tables.auto_size)
+    max_table_bytes: int
+    ert_threshold: float
+    emission: bool
+    skipping: Optional[bool]        # None: decided per volume and TF
+    macro_cell: Optional[int]       # None: automatic
+    jitter: bool
+    segments: str                   # segments.SEGMENTS
+    cubic_parts: int
+    shading: str
+    phong: Optional[tuple]          # the volume's (ka, kd, ks, p), None when unlit
+    surface_phong: tuple            # the isosurfaces' coefficients
+    iso: Optional[Iso]
+    scattering: str
+    shadows: str
+
+    @property
+    def classification(self):
+        """The mode's class (its registry entry)."""
+        return MODES[self.mode]
+
+    @classmethod
+    def from_props(cls, props):
+        """Read and check every property, in the order the messages have always come."""
+        mode = get_string(props, "classification", "preint")
+        if mode not in MODES:
+            raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
+        step_size = _step_size(props)
+        max_table_bytes, table_size, ert = _table_properties(props)
+        emission = get_bool(props, "emission", True)
+        skipping, macro_cell = _skipping_properties(props)
+        segments, jitter, cubic_parts = _segment_properties(props)
+        shading_model = shading.check(get_string(props, "shading", "none"))
+        coefficients = shading.read_properties(props) \
+            if shading_model == "phong" or "iso_values" in props else tuple(shading.DEFAULTS.values())
+        iso = _iso_properties(props, step_size)
+        scatter = get_string(props, "scattering", "none")
+        if scatter not in scattering.SCATTERING:
+            raise PreintError(f"scattering: unknown model '{scatter}' (one of {', '.join(scattering.SCATTERING)})")
+        shadows = get_string(props, "shadows", "grid") if scatter == "single" else "grid"
+        if shadows not in scattering.SHADOWS:
+            raise PreintError(f"shadows: unknown value '{shadows}' (one of {', '.join(scattering.SHADOWS)})")
+        if segments == "cubic" and (shading_model != "none" or iso is not None or scatter != "none"):
+            raise PreintError("segments: 'cubic' renders the unlit volume (no shading, iso_values or "
+                              "scattering); use 'cells'")
+        _check_table_budget(MODES[mode].table_kind, table_size, max_table_bytes)
+        if not (mi.is_rgb or mi.is_monochromatic) or mi.is_polarized:
+            raise PreintError(f"preint: variant '{mi.variant()}' is not supported (use an RGB or mono variant)")
+        return cls(mode=mode, step_size=step_size, table_size=table_size, max_table_bytes=max_table_bytes,
+                   ert_threshold=ert, emission=emission, skipping=skipping, macro_cell=macro_cell,
+                   jitter=jitter, segments=segments, cubic_parts=cubic_parts, shading=shading_model,
+                   phong=coefficients if shading_model == "phong" else None, surface_phong=coefficients,
+                   iso=iso, scattering=scatter, shadows=shadows)
+
+
+def _step_size(props):
+    if "step_size" in props:
+        step = get_float(props, "step_size", 1.0)
+        if not step > 0:   # the historical message, kept: tests and users grep for it
+            raise PreintError(f"step_size: must be > 0 (in voxel lengths), got {step:g}")
+    return get_float(props, "step_size", 1.0, lo=MIN_STEP)
+
+
+def _table_properties(props):
+    """(max_table_bytes, table_size or None: automatic, ert_threshold)."""
+    max_table_bytes = int(get_float(props, "max_table_mib", tables.DEFAULT_MAX_TABLE_BYTES / 2**20,
+                                    lo=0.0, hi=2**20, lo_open=True) * 2**20)
+    table_size = get_int(props, "table_size", 256, hi=tables.MAX_TABLE_SIZE) if "table_size" in props else None
+    if table_size is not None and table_size < 2:
+        raise PreintError(f"table_size: needs at least 2 entries, got {table_size}")
+    ert = get_float(props, "ert_threshold", 1e-3)
+    if not 0 <= ert < 1:
+        raise PreintError(f"ert_threshold: must lie in [0, 1), got {ert:g}")
+    return max_table_bytes, table_size, ert
+
+
+def _skipping_properties(props):
+    """(empty_space_skipping or None: automatic, macro_cell or None: automatic)."""
+    skipping = get_bool(props, "empty_space_skipping", True) if "empty_space_skipping" in props else None
+    macro_cell = get_int(props, "macro_cell", 0) if "macro_cell" in props else None
+    if macro_cell is not None and macro_cell < 1:
+        raise PreintError(f"macro_cell: must be >= 1 voxel, got {macro_cell}")
+    if macro_cell is not None and macro_cell > MAX_DIMENSION:
+        raise PreintError(f"macro_cell: must be <= {MAX_DIMENSION} voxels, got {macro_cell}")
+    return skipping, macro_cell
+
+
+def _segment_properties(props):
+    """(segments, jitter, cubic_parts)."""
+    jitter = get_bool(props, "jitter", False)
+    segments = get_string(props, "segments", "even")
+    if segments not in SEGMENTS:
+        raise PreintError(f"segments: unknown value '{segments}' (one of {', '.join(SEGMENTS)})")
+    if segments != "even" and jitter:
+        raise PreintError("jitter: only with segments = 'even' (cell-aligned segments end at the "
+                          "dual grid's faces, not at offsets a jitter could move)")
+    parts = get_int(props, "cubic_parts", CUBIC_PARTS, lo=1, hi=MAX_CUBIC_PARTS)
+    return segments, jitter, parts
+
+
+def _check_table_budget(kind, table_size, max_table_bytes):
+    """Refuse a table over budget before any work starts."""
+    n = table_size or 2
+    need = tables.table_bytes(kind, n)
+    if need > max_table_bytes:
+        full = kind == "full2d"
+        raise PreintError(
+            f"table_size: {'the full 2-D table at %d^2' % n if full else 'a table of %d entries' % n} "
+            f"needs {need / 2**20:.0f} MiB, over max_table_mib = {max_table_bytes / 2**20:.0f}; "
+            f"lower table_size{' or use classification preint_1d or preint_nosa' if full else ''}")
+
+
+def _iso_properties(props, step_size):
+    """An ``Iso`` from iso_values / iso_opacity, or None."""
+    if "iso_values" not in props:
+        if "iso_opacity" in props:
+            get_float(props, "iso_opacity", 1.0)          # referenced, and checked
+            raise PreintError("iso_opacity: given without iso_values")
+        return None
+    text = get_string(props, "iso_values", "")
+    try:
+        values = [float(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        raise PreintError(f"iso_values: expected numbers in [0, 1], got '{text[:60]}'")
+    if not 1 <= len(values) <= MAX_ISO_VALUES:
+        raise PreintError(f"iso_values: needs 1 to {MAX_ISO_VALUES} values, got {len(values)}")
+    if not all(np.isfinite(v) and 0.0 <= v <= 1.0 for v in values):
+        raise PreintError(f"iso_values: each must lie in [0, 1] (normalised scalar), got '{text[:60]}'")
+    if any(b <= a for a, b in zip(values, values[1:])):
+        raise PreintError(f"iso_values: must be strictly increasing, got '{text[:60]}'")
+    opacity = get_float(props, "iso_opacity", 1.0, lo=0.0, hi=1.0)
+    # bisection to 1e-3 voxel over a segment of at most step_size voxels
+    steps = max(1, int(np.ceil(np.log2(max(step_size, 1e-3) / 1e-3))) + 1)
+    return Iso(tuple(values), opacity, steps)
