@@ -83,7 +83,7 @@ def write_tf(path, points, color, extinction):
     return TransferFunction(points, color, extinction).save(path)
 
 
-def make_scene(volume, tf, integrator, res, sensor="ortho", medium=None, box=None):
+def make_scene(volume, tf, integrator, res, sensor="ortho", medium=None, box=None, emitters=None):
     if sensor == "ortho":   # looking down -z, covering the unit square exactly
         sensor = {"type": "orthographic",
                   "to_world": T4().look_at(origin=[0.5, 0.5, 3], target=[0.5, 0.5, 0], up=[0, 1, 0])
@@ -95,7 +95,8 @@ def make_scene(volume, tf, integrator, res, sensor="ortho", medium=None, box=Non
     cube = UNIT_CUBE if box is None else T4().scale(list(box)) @ UNIT_CUBE
     return mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor,
                          "env": {"type": "constant", "radiance": {"type": "rgb", "value": [0.3, 0.3, 0.3]}},
-                         "cube": {"type": "cube", "to_world": cube, "bsdf": {"type": "null"}, "interior": med}})
+                         "cube": {"type": "cube", "to_world": cube, "bsdf": {"type": "null"}, "interior": med},
+                         **(emitters or {})})
 
 
 def render(sc, **kw):
@@ -363,20 +364,17 @@ def case_quality(ctx):
 
 def case_cubic_parts(ctx):
     """segments="cubic": error and frame time of preint_1d at one voxel against the number of
-    linear parts a cell piece is pre-integrated as (the integrator's ``cubic_parts``), walnut
+    linear parts a cell piece is pre-integrated as (the integrator's ``cubic_parts`` property), walnut
     in perspective, comb TF, early ray termination off; the frames interleaved."""
     from preint.integrator import CUBIC_PARTS
     tf = os.path.join(ROOT, "scenes", "tf", "comb.json")
     res = ctx["quality_res"] // 2
     ref = references.fine_step_image(walnut_scene(tf, preint_int("post"), res), tol=2e-4, h_max=1 / 128)
-    integ = preint_int("preint_1d", 1.0, table_size=4096, segments="cubic", ert_threshold=0.0)
     rows, timed_scenes = {}, {}
     for K in (2, 4, 8, 16):
-        sc = walnut_scene(tf, integ, res)
-        sc.integrator().cubic_parts = K          # before the first render: the tables follow
-        rows[str(K)] = {"rel_rmse": metrics.rel_rmse(render(sc), ref.image)}
+        integ = preint_int("preint_1d", 1.0, table_size=4096, segments="cubic", ert_threshold=0.0, cubic_parts=K)
+        rows[str(K)] = {"rel_rmse": metrics.rel_rmse(render(walnut_scene(tf, integ, res)), ref.image)}
         timed_scenes[str(K)] = walnut_scene(tf, integ, ctx["res"])
-        timed_scenes[str(K)].integrator().cubic_parts = K
     st = interleaved({k: (lambda sc: (lambda: mi.render(sc)))(sc) for k, sc in timed_scenes.items()}, ctx["reps"])
     for k in rows:
         rows[k].update(seconds=st[k]["median_s"], timings=st[k])
@@ -495,6 +493,72 @@ def case_ess_auto(ctx):
     checks = {"dense: default <= 1.03x skipping off": dense["default_over_off"] <= 1.03,
               "bone-only head: default >= 3x skipping off": head["off_over_default"] >= 3.0}
     return {"runs": runs, "checks": checks, "pass": all(checks.values())}
+
+
+def load_base(tree):
+    """The package of another checkout (``--base TREE``), imported as ``preint_base`` beside
+    this one.  Importing it registers its plugins: scenes loaded then are its own."""
+    import importlib.util
+    pkg = os.path.join(os.path.abspath(tree), "plugins", "preint")
+    if not os.path.isfile(os.path.join(pkg, "__init__.py")):
+        raise SystemExit(f"--base: no package at {pkg}")
+    spec = importlib.util.spec_from_file_location("preint_base", os.path.join(pkg, "__init__.py"),
+                                                  submodule_search_locations=[pkg])
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["preint_base"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def register_this_tree():
+    from preint import integrator, medium
+    mi.register_integrator("preint", lambda props: integrator.PreintIntegrator(props))
+    mi.register_medium("tfmedium", lambda props: medium.TFMedium(props))
+
+
+def case_against_base(ctx):
+    """This tree's integrator against another commit's (``--base TREE``, e.g. a
+    ``git worktree`` of it), both in this process, frames interleaved: the scenes of
+    ``throughput`` and ``ess_auto`` (and a cells, a cubic and a lit one), each ratio
+    this / base of median frame times, and whether the two images are the same bits."""
+    if not ctx.get("base"):
+        return {"skipped": "give --base TREE (a checkout of the commit to compare with)"}
+    res = ctx["res"]
+    rng = np.random.default_rng(0)
+    blocks = os.path.join(ctx["tmp"], "blocks128.npy")      # as ess_auto's
+    np.save(blocks, (0.3 + 0.4 * np.kron(rng.random((32, 32, 32)), np.ones((4, 4, 4)))).astype(np.float32))
+    bone = write_tf(os.path.join(ctx["tmp"], "bone.json"), [0, 0.4, 0.5, 1], [[1, 0.95, 0.85]] * 4, [0, 0, 30, 40])
+    ml, smooth = ctx["ml_path"], ctx["tf_smooth"]
+    plain = dict(ert_threshold=0.0, empty_space_skipping=False)
+    sun = {"type": "directional", "direction": [0.3, 0.5, -0.8], "irradiance": {"type": "rgb", "value": [2.0] * 3}}
+    builders = {
+        "throughput post": lambda: make_scene(ml, smooth, preint_int("post", 1.0, **plain), res),
+        "throughput preint": lambda: make_scene(ml, smooth, preint_int("preint", 1.0, **plain), res),
+        "ess_auto dense, default": lambda: make_scene(blocks, smooth, preint_int("preint", 1.0), 384),
+        "cells preint": lambda: make_scene(ml, smooth, preint_int("preint", 1.0, segments="cells", **plain), res),
+        "cubic preint_1d": lambda: make_scene(ml, smooth, preint_int("preint_1d", 1.0, segments="cubic", **plain), res),
+        "lit preint": lambda: make_scene(ml, smooth, preint_int("preint", 1.0, shading="phong", **plain), res,
+                                         emitters={"sun": sun}),
+    }
+    if os.path.isfile(os.path.join(SHARED, "headsq.nrrd")):
+        builders["ess_auto bone-only head, default"] = lambda: head_scene(bone, preint_int("preint", 1.0), res)
+    this = {k: b() for k, b in builders.items()}
+    load_base(ctx["base"])
+    base = {k: b() for k, b in builders.items()}
+    register_this_tree()
+    rows = {}
+    for k in builders:
+        same = bool(np.array_equal(render(this[k]), render(base[k])))
+        st = interleaved({"this": lambda sc=this[k]: mi.render(sc), "base": lambda sc=base[k]: mi.render(sc)},
+                         2 * ctx["reps"])
+        rows[k] = {"this_s": st["this"]["median_s"], "base_s": st["base"]["median_s"],
+                   "ratio": st["this"]["median_s"] / st["base"]["median_s"], "same_bits": same, "timings": st}
+        log(f"  against base: {k}: {rows[k]['ratio']:.3f}x, same bits {same}")
+    timed_rows = [k for k in rows if k.startswith(("throughput", "ess_auto"))]
+    checks = {"throughput and ess_auto within 3 %": all(abs(rows[k]["ratio"] - 1.0) <= 0.03 for k in timed_rows),
+              "every image the same bits": all(r["same_bits"] for r in rows.values())}
+    return {"base": os.path.abspath(ctx["base"]), "pixels": f"{res}x{res} (dense: 384x384)", "rows": rows,
+            "checks": checks, "pass": all(checks.values())}
 
 
 def case_big_volumes(ctx):
@@ -634,7 +698,7 @@ def case_tf_edit(ctx):
         params.update()
         mi.render(sc)
     mi.render(sc)
-    positive = sc.integrator()._classifier[1].positive_bins
+    positive = sc.integrator().classifiers.current[1].positive_bins
 
     def grid_build():      # min/max per cell, then its empty cubes for the TF
         MacroGrid(med.scalar, block).classify(positive)
@@ -830,7 +894,7 @@ CASES = {"throughput": case_throughput, "quality": case_quality, "cubic_parts": 
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
          "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto,
          "big_volumes": case_big_volumes, "turntable": case_turntable, "vtk": case_vtk,
-         "scattering": case_scattering, "gradients": case_gradients}
+         "scattering": case_scattering, "gradients": case_gradients, "against_base": case_against_base}
 
 
 # -- report ---------------------------------------------------------------------------
@@ -917,6 +981,11 @@ def summary(results, meta, readme=True):
                      f"{t['preint_' + m]['Msamples_per_s']:.0f} M samples/s vs baseline "
                      f"{t['baseline_' + m]['Msamples_per_s']:.0f}: {r['throughput_ratio_vs_baseline'][m]:.2f}x | "
                      f">= 0.9x | {yes(r['throughput_ratio_vs_baseline'][m] >= 0.9)} |")
+    r = results.get("against_base", {})
+    if r.get("rows"):
+        ratios = ", ".join(f"{k} {v['ratio']:.3f}x" for k, v in r["rows"].items())
+        L.append(f"| this tree against `--base` ({os.path.basename(r['base'])}), frame time this / base | {ratios} | "
+                 f"throughput, ess_auto within 3 %; same bits | {yes(r['pass'])} |")
     if "vtk" in results:
         r = results["vtk"]
         if "skipped" in r:
@@ -1078,6 +1147,7 @@ def main(argv=None):
                          "so results/ and the README keep the real numbers")
     ap.add_argument("--only", nargs="+", choices=list(CASES))
     ap.add_argument("--report", action="store_true", help="only rebuild the summary from the JSON files")
+    ap.add_argument("--base", metavar="TREE", help="case against_base: the checkout to compare with")
     args = ap.parse_args(argv)
     if args.report:
         args.only = []
@@ -1098,7 +1168,7 @@ def main(argv=None):
     ctx = {"ml_paths": ml_paths, "ml_n": sizes[-1], "ml_path": ml_paths[sizes[-1]],
            "res": 128 if args.quick else 512, "quality_res": 48 if args.quick else 128,
            "reps": 3 if args.quick else 5, "tmp": tmp,
-           "tf_smooth": write_tf(os.path.join(tmp, "smooth.json"), **SMOOTH)}
+           "tf_smooth": write_tf(os.path.join(tmp, "smooth.json"), **SMOOTH), "base": args.base}
     if args.quick:
         ctx["ml_paths"][128] = ml_paths[sizes[-1]]
     results = {}

@@ -71,8 +71,10 @@ def check_integrator(settings, scene):
                           "iso_values)")
     if settings.scattering != "none":
         raise PreintError("scattering: gradients are available without single scattering only")
-    if settings.segments == "cubic":
-        raise PreintError("segments: gradients are available with 'even' and 'cells' segments")
+    from .segments import SEGMENTS
+    if not SEGMENTS[settings.segments].differentiable:
+        kinds = [k for k, v in SEGMENTS.items() if v.differentiable]
+        raise PreintError(f"segments: gradients are available with {' and '.join(repr(k) for k in kinds)} segments")
     if surfaces.opaque_surfaces(scene):
         raise PreintError("gradients: the scene has opaque surfaces (their shadow rays are not "
                           "differentiated); render the volume alone")

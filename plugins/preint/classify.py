@@ -6,9 +6,8 @@ A classifier answers, for the march:
   the scalar s, or for pre-classification the interpolated (kappa, kappa c); in a lit
   wavefront ``wf`` a ``shading.LitSample`` with the lighting there;
 * ``segment(f, b, dt, wf)``: (C, alpha) of the segment of length dt (default: a whole
-  one, d) between the front sample ``f`` and the back sample ``b`` (the formulas of the
-  README's "Classification modes" section, after Engel, Kraus & Ertl 2001 and Lum, Wilson &
-  Ma 2004);
+  one, d) between the front sample ``f`` and the back sample ``b`` (full pre-integration
+  after Engel, Kraus & Ertl 2001, integral functions after Lum, Wilson & Ma 2004);
 * ``piece(cubic, dt, K)``: (C, alpha) of a cell piece whose value is a cubic in the ray
   parameter (``segments="cubic"``), as K linear parts.
 
@@ -27,6 +26,7 @@ import numpy as np
 from . import iso as isosurfaces, tables
 from .errors import PreintError
 from .scattering import ScatterSample, warn_once
+from .segments import SEGMENTS
 from .shading import LitSample
 
 #: Largest full 2-D table whose near-diagonal segments are integrated exactly (see segment)
@@ -545,8 +545,7 @@ class ClassifierCache:
     def layout(settings, medium):
         """(N, d): the table size (automatic per TF unless set) and the length the tables
         are built for (segments="cubic": the parts of a step)."""
-        parts = settings.cubic_parts if settings.segments == "cubic" else 1
-        d = settings.step_size * medium.voxel_size / parts
+        d = settings.step_size * medium.voxel_size / SEGMENTS[settings.segments].parts(settings.cubic_parts)
         n = settings.table_size or tables.auto_size(medium.tf, MODES[settings.mode].table_kind,
                                                     settings.max_table_bytes)
         return n, d
@@ -559,7 +558,7 @@ class ClassifierCache:
         if settings.scattering == "single" and not scatter:
             warn_once(("albedo", medium.tf.key), "scattering: the TF's albedo is zero everywhere; "
                       "single scattering adds nothing (give the TF an 'albedo')")
-        cubic = settings.segments == "cubic"
+        cubic = SEGMENTS[settings.segments].cubic
         key = (medium.tf.key, settings.mode, n, d, lit, settings.iso, scatter, cubic,
                medium.data_key if mode.classifies_voxels else None)
         if self.current is None or self.current[0] != key:

@@ -142,7 +142,7 @@ class PreintIntegrator(FilmIntegrator):
     (one per scene), where L_bg is what the scene's emitters show behind the volume
     (``null``-BSDF surfaces are passed through; a ``constant`` emitter gives T L_bg).
     Samples lie at lambda_0 + i d from the ray's entry into the volume box; the last,
-    partial segment is rescaled (the README's "Classification modes").  The march stops at the first
+    partial segment is rescaled (the README's "``preint`` properties").  The march stops at the first
     opaque (non-null) surface, which adds its emission and one emitter sample of direct
     light through its BSDF, the shadow ray attenuated by the volume (``surfaces.py``);
     surfaces get direct light only.

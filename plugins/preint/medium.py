@@ -1,5 +1,6 @@
 """The ``tfmedium`` plugin: a scalar volume with a transfer function, as a Mitsuba medium."""
 import hashlib
+from types import SimpleNamespace
 
 import drjit as dr
 import mitsuba as mi
@@ -124,8 +125,9 @@ class TFMedium(mi.Medium):
     what they feed, and a bad value raises, naming the key, with the scene left as it was.
 
     The interior medium of a ``cube`` (``null`` BSDF) that covers the same box.  For Mitsuba's
-    own integrators it is a pure absorber, sigma_t = kappa(s(x)), sigma_s = 0, so ``volpath``
-    renders its transmittance; the ``preint`` integrator reads its volume and TF directly.
+    own integrators sigma_t = kappa(s(x)) and sigma_s = albedo(s) sigma_t: without a TF albedo
+    a pure absorber, whose transmittance ``volpath`` renders; the ``preint`` integrator reads
+    its volume and TF directly.
     s(x) is the trilinear interpolation of the voxels, centres at (i + 0.5) / n, clamped.
 
     .. tabs::
@@ -155,55 +157,79 @@ class TFMedium(mi.Medium):
         mi.Medium.__init__(self, props)
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
+        p = self._read_properties(props)          # every one checked before any file is read
+        s, spacing, to_s = self._read_volume(props, p)
+        self._place(s.shape, spacing, p.honor_spacing, p.to_world)
+        tf = self._read_tf(props, p, s, to_s)
+        self.tf_source = tf.source
+        # checked here too, before _derive, to name the file rather than the tensor
+        scale_ok = self._optical_depth(tf.max_extinction, s.shape) <= self.MAX_OPTICAL_DEPTH
+        self._check_optical_depth(tf.max_extinction * p.scale, s.shape, "extinction_scale" if scale_ok else
+                                  (p.tf_path and f"transfer_function {p.tf_path}" or "tf_extinction"))
 
-        # -- properties, every one checked before any file is read ----------
-        bits = get_int(props, "bits", 0, lo=1, hi=32) if "bits" in props else None
-        value_range = get_numbers(props, "range", 2)
-        raw = None
+        # -- published parameters (Dr.Jit), then everything derived from them --
+        self.data = mi.TensorXf(s[..., None])
+        self.tf_points = mi.TensorXf(tf.points.astype(np.float32))
+        self.tf_color = mi.TensorXf(tf.color.astype(np.float32))
+        self.tf_extinction = mi.TensorXf(tf.extinction.astype(np.float32))
+        self.tf_albedo = mi.TensorXf(tf.albedo.astype(np.float32))
+        self.extinction_scale = mi.Float(p.scale)
+        self._committed = {}
+        self._derive(set(self.PARAMETERS), checked_data=True)   # normalise() checked s
+
+    def _read_properties(self, props):
+        """The properties, each checked, as a namespace (files are not read yet)."""
+        p = SimpleNamespace()
+        p.bits = get_int(props, "bits", 0, lo=1, hi=32) if "bits" in props else None
+        p.value_range = get_numbers(props, "range", 2)
+        p.raw = None
         if "dimensions" in props:
-            raw = RawLayout(get_numbers(props, "dimensions", 3, int), get_string(props, "dtype", "uint8"),
-                            get_string(props, "byte_order", "little"), get_int(props, "header_bytes", 0))
-        spacing_prop = get_numbers(props, "spacing", 3)
-        if spacing_prop is not None:
-            for v in spacing_prop:
+            p.raw = RawLayout(get_numbers(props, "dimensions", 3, int), get_string(props, "dtype", "uint8"),
+                              get_string(props, "byte_order", "little"), get_int(props, "header_bytes", 0))
+        p.spacing = get_numbers(props, "spacing", 3)
+        if p.spacing is not None:
+            for v in p.spacing:
                 check_range("spacing", v, 1e-30, 1e30, lo_open=True)
-        scale = get_float(props, "extinction_scale", 1.0, lo=0.0)
-        honor_spacing = get_bool(props, "honor_spacing", True)
-        to_world = get_transform(props, "to_world")
-        preset = get_string(props, "tf_preset", "") or None
-        tf_range = get_numbers(props, "tf_range", 2)
-        unit_distance = (get_float(props, "opacity_unit_distance", 0.0, lo=0.0, lo_open=True)
-                         if "opacity_unit_distance" in props else None)
-        budget = get_float(props, "max_volume_gib", default_budget_gib(), lo=0.0, lo_open=True)
-        self.budget_gib = budget
-        tf_color_space = get_string(props, "tf_color_space", "") or None
-        if tf_color_space not in (None, "srgb", "linear"):
-            raise PreintError(f"tf_color_space: expected 'srgb' or 'linear', got '{tf_color_space}'")
-        volume_src = self._one_of(props, "filename", "data")
-        if "transfer_function" not in props and not any(k in props for k in self.TF_KEYS) and preset:
+        p.scale = get_float(props, "extinction_scale", 1.0, lo=0.0)
+        p.honor_spacing = get_bool(props, "honor_spacing", True)
+        p.to_world = get_transform(props, "to_world")
+        p.preset = get_string(props, "tf_preset", "") or None
+        p.tf_range = get_numbers(props, "tf_range", 2)
+        p.unit_distance = (get_float(props, "opacity_unit_distance", 0.0, lo=0.0, lo_open=True)
+                           if "opacity_unit_distance" in props else None)
+        self.budget_gib = get_float(props, "max_volume_gib", default_budget_gib(), lo=0.0, lo_open=True)
+        p.tf_color_space = get_string(props, "tf_color_space", "") or None
+        if p.tf_color_space not in (None, "srgb", "linear"):
+            raise PreintError(f"tf_color_space: expected 'srgb' or 'linear', got '{p.tf_color_space}'")
+        p.volume_src = self._one_of(props, "filename", "data")
+        if "transfer_function" not in props and not any(k in props for k in self.TF_KEYS) and p.preset:
             from .paraview import find_preset      # a library preset by name, no file
-            tf_path = find_preset(preset)
+            p.tf_path = find_preset(p.preset)
         else:
             tf_src = self._one_of(props, "transfer_function", *self.TF_KEYS)
-            tf_path = resolve_path(get_string(props, "transfer_function"), "transfer_function") \
+            p.tf_path = resolve_path(get_string(props, "transfer_function"), "transfer_function") \
                 if tf_src == "transfer_function" else None
+        return p
 
-        # -- the volume: a file, or a tensor in memory ----------------------
-        if volume_src == "filename":
+    def _read_volume(self, props, p):
+        """(s, spacing or None, raw value of s): the volume, a file or a tensor in memory."""
+        if p.volume_src == "filename":
             self.filename = resolve_path(get_string(props, "filename"), "filename")
-            s, spacing, to_s = load_volume(self.filename, bits, value_range, raw, budget)
+            s, spacing, to_s = load_volume(self.filename, p.bits, p.value_range, p.raw, self.budget_gib)
         else:
-            if raw is not None:
+            if p.raw is not None:
                 raise PreintError("dimensions: describes a raw file, but the volume is given as 'data'")
             self.filename = "<data>"
-            s, to_s = normalise(tensor_prop(props, "data"), bits, value_range, "'data'", "data")
+            s, to_s = normalise(tensor_prop(props, "data"), p.bits, p.value_range, "'data'", "data")
             spacing = None
-        if spacing_prop is not None:
-            spacing = np.asarray(spacing_prop, dtype=np.float64)
+        if p.spacing is not None:
+            spacing = np.asarray(p.spacing, dtype=np.float64)
+        return s, spacing, to_s
 
-        # Box proportions: physical extent (x, y, z) normalised so the largest axis is 1.
-        # The box stays fixed afterwards; a new resolution through ``data`` fills it.
-        nz, ny, nx = s.shape
+    def _place(self, shape, spacing, honor_spacing, to_world):
+        """The box: the physical extent (x, y, z) normalised so that the largest axis is 1.
+        It stays fixed afterwards; a new resolution through ``data`` fills it."""
+        nz, ny, nx = shape
         extent = np.array([nx, ny, nz], dtype=np.float64)
         if honor_spacing and spacing is not None:
             extent = extent * spacing
@@ -222,44 +248,30 @@ class TFMedium(mi.Medium):
         for c in corners[1:]:
             self.bbox.expand(c)
 
-        # -- the TF: a file or preset, or three tensors ------------------------
-        if tf_path is not None:
-            # a ParaView preset is mapped onto the data's range (or tf_range, raw values),
-            # its opacity per unit distance (default: one voxel) made extinction
-            if tf_range is not None:
-                s_range = tuple(float(v) for v in to_s(np.asarray(tf_range)))
-                if not s_range[1] > s_range[0]:
-                    raise PreintError(f"tf_range: needs lo < hi, got {tf_range[0]:g} {tf_range[1]:g}")
-            else:
-                s_range = (float(s.min()), float(s.max()))
-            if unit_distance is None:
-                unit_distance = min(voxel_edges(self.to_world, s.shape))
-            s0, s1 = (float(v) for v in to_s(np.array([0.0, 1.0])))
-            tf = TransferFunction.from_json(tf_path, preset, s_range, unit_distance,
-                                            raw_of_s=lambda v: (np.asarray(v) - s0) / (s1 - s0),
-                                            color_space=tf_color_space)
-        else:
+    def _read_tf(self, props, p, s, to_s):
+        """The TF: a file or preset, or three tensors.  A ParaView preset is mapped onto the
+        data's range (or tf_range, raw values), its opacity per unit distance (default: one
+        voxel) made extinction."""
+        if p.tf_path is None:
             for name in ("tf_preset", "tf_range", "opacity_unit_distance", "tf_color_space"):
                 if name in props:
                     raise PreintError(f"{name}: applies to a ParaView preset file, but the TF is given "
                                       f"as tf_points / tf_color / tf_extinction")
-            tf = TransferFunction.from_tensors(*(tensor_prop(props, k) for k in self.TF_KEYS),
-                                               albedo=tensor_prop(props, "tf_albedo") if "tf_albedo" in props else None)
-        self.tf_source = tf.source
-        # checked here too, before _derive, to name the file rather than the tensor
-        scale_ok = self._optical_depth(tf.max_extinction, s.shape) <= self.MAX_OPTICAL_DEPTH
-        self._check_optical_depth(tf.max_extinction * scale, s.shape, "extinction_scale" if scale_ok else
-                                  (tf_path and f"transfer_function {tf_path}" or "tf_extinction"))
-
-        # -- published parameters (Dr.Jit), then everything derived from them --
-        self.data = mi.TensorXf(s[..., None])
-        self.tf_points = mi.TensorXf(tf.points.astype(np.float32))
-        self.tf_color = mi.TensorXf(tf.color.astype(np.float32))
-        self.tf_extinction = mi.TensorXf(tf.extinction.astype(np.float32))
-        self.tf_albedo = mi.TensorXf(tf.albedo.astype(np.float32))
-        self.extinction_scale = mi.Float(scale)
-        self._committed = {}
-        self._derive(set(self.PARAMETERS), checked_data=True)   # normalise() checked s
+            return TransferFunction.from_tensors(*(tensor_prop(props, k) for k in self.TF_KEYS),
+                                                 albedo=tensor_prop(props, "tf_albedo") if "tf_albedo" in props else None)
+        if p.tf_range is not None:
+            s_range = tuple(float(v) for v in to_s(np.asarray(p.tf_range)))
+            if not s_range[1] > s_range[0]:
+                raise PreintError(f"tf_range: needs lo < hi, got {p.tf_range[0]:g} {p.tf_range[1]:g}")
+        else:
+            s_range = (float(s.min()), float(s.max()))
+        unit_distance = p.unit_distance
+        if unit_distance is None:
+            unit_distance = min(voxel_edges(self.to_world, s.shape))
+        s0, s1 = (float(v) for v in to_s(np.array([0.0, 1.0])))
+        return TransferFunction.from_json(p.tf_path, p.preset, s_range, unit_distance,
+                                          raw_of_s=lambda v: (np.asarray(v) - s0) / (s1 - s0),
+                                          color_space=p.tf_color_space)
 
     @staticmethod
     def _one_of(props, first, *others):

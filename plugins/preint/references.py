@@ -3,7 +3,8 @@
 A deliberately separate, simple code path (no Dr.Jit, no tables, the exact TF):
 the ground truth that the production modes are compared against.  Each step of
 length h takes s at its midpoint and composites c (1 - e^{-kappa h}); the sum
-converges to I of the design page, section 1, at second order in h.
+converges to the emission-absorption integral I = int kappa c T + T L_bg (Max 1995,
+"Optical models for direct volume rendering") at second order in h.
 """
 from collections import namedtuple
 
@@ -167,7 +168,7 @@ def scene_lighting(scene):
     lights read from the emitters' own parameters (directional: to_world's z axis and
     irradiance; point: position and intensity) for ``phong``; spot lights are not modelled."""
     import mitsuba as mi
-    coefficients = getattr(scene.integrator(), "phong", None)
+    coefficients = getattr(getattr(scene.integrator(), "settings", None), "phong", None)
     if coefficients is None:
         return None
     lights = []

@@ -68,7 +68,20 @@ class SampledState:
         self.i, self.t, self.s_f, self.t_p, self.s_p = i, t, s_f, t_p, s_p
 
 
-class SampledSegments:
+class Segments:
+    """What a kind says of itself (class attributes), for the checks made before a render."""
+    jitters = False          # the first segment can be jittered
+    lit = True               # lighting, isosurfaces and scattering work with it
+    differentiable = True    # the derivative passes replay it
+    cubic = False            # pieces of the cells' cubic s(t): tables for its parts
+
+    @staticmethod
+    def parts(cubic_parts):
+        """Parts a step's segment is integrated as (the tables hold one part)."""
+        return 1
+
+
+class SampledSegments(Segments):
     """What the kinds that sample the classifier at segment ends share: the pending segment
     [s_p, s_f], composited with its recomputation for a derivative pass."""
     #: the segments between samples are whole (length d: the tables' own, no rescaling)
@@ -110,6 +123,7 @@ class EvenSegments(SampledSegments):
     only zeros are skipped, and a run of empty space costs one iteration or a few."""
     name = "even"
     whole = True
+    jitters = True
 
     def __init__(self, cls, wf, ray):
         SampledSegments.__init__(self, cls, wf, ray)
@@ -234,7 +248,7 @@ class CubicState:
         self.t, self.cubic, self.dt_p = t, cubic, dt_p
 
 
-class CubicSegments:
+class CubicSegments(Segments):
     """The pieces of ``CellSegments``, each from the exact s(t) inside its cell: a cubic in
     t fixed by the cell's 8 voxels, whose one fetch (``eval_fetch``, the texels one
     trilinear lookup reads) at the piece's midpoint gives its coefficients (``piece_cubic``).
@@ -244,6 +258,13 @@ class CubicSegments:
     reads the 8 voxels of its classified volume.  The tables are built for the parts,
     d = step / cubic_parts."""
     name = "cubic"
+    lit = False              # records carry lighting from a per-sample fetch
+    differentiable = False
+    cubic = True
+
+    @staticmethod
+    def parts(cubic_parts):
+        return cubic_parts
 
     def __init__(self, cls, wf, ray):
         self.cls, self.wf, self.ray = cls, wf, ray

@@ -85,9 +85,9 @@ class Settings:
         shadows = get_string(props, "shadows", "grid") if scatter == "single" else "grid"
         if shadows not in scattering.SHADOWS:
             raise PreintError(f"shadows: unknown value '{shadows}' (one of {', '.join(scattering.SHADOWS)})")
-        if segments == "cubic" and (shading_model != "none" or iso is not None or scatter != "none"):
-            raise PreintError("segments: 'cubic' renders the unlit volume (no shading, iso_values or "
-                              "scattering); use 'cells'")
+        if not SEGMENTS[segments].lit and (shading_model != "none" or iso is not None or scatter != "none"):
+            raise PreintError(f"segments: '{segments}' renders the unlit volume (no shading, iso_values or "
+                              f"scattering); use 'cells'")
         _check_table_budget(MODES[mode].table_kind, table_size, max_table_bytes)
         if not (mi.is_rgb or mi.is_monochromatic) or mi.is_polarized:
             raise PreintError(f"preint: variant '{mi.variant()}' is not supported (use an RGB or mono variant)")
@@ -136,9 +136,9 @@ def _segment_properties(props):
     segments = get_string(props, "segments", "even")
     if segments not in SEGMENTS:
         raise PreintError(f"segments: unknown value '{segments}' (one of {', '.join(SEGMENTS)})")
-    if segments != "even" and jitter:
-        raise PreintError("jitter: only with segments = 'even' (cell-aligned segments end at the "
-                          "dual grid's faces, not at offsets a jitter could move)")
+    if jitter and not SEGMENTS[segments].jitters:
+        raise PreintError(f"jitter: only with segments = 'even' ('{segments}' segments end at the "
+                          f"dual grid's faces, not at offsets a jitter could move)")
     parts = get_int(props, "cubic_parts", CUBIC_PARTS, lo=1, hi=MAX_CUBIC_PARTS)
     return segments, jitter, parts
 

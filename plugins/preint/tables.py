@@ -9,9 +9,9 @@ Kinds (channels last, float32):
 
 * ``tf``      (N, 4): [kappa, c_r, c_g, c_b]                      post, limits
 * ``nosa``    (N, 4): [T, K_r, K_g, K_b], T = int kappa, K = int kappa c
-* ``mean1d``  (N, 4): [A, G_r, G_g, G_b], A = int (1 - exp(-kappa d)) = s - E with the
-  design page's E = int exp(-kappa d) (stored as A: 1 - dE/ds would cancel where kappa
-  is small), G = int c (1 - exp(-kappa d))
+* ``mean1d``  (N, 4): [A, G_r, G_g, G_b], A = int (1 - exp(-kappa d)) = s - E with
+  E = int exp(-kappa d), the slides' integral of the transparency (stored as A: 1 - dE/ds
+  would cancel where kappa is small), G = int c (1 - exp(-kappa d))
 * ``nosa_piece``, ``mean1d_piece`` (N, 8): ``nosa`` / ``mean1d`` with their integrands
   at the entries ([kappa, kappa c] / [1 - exp(-kappa d), c (1 - exp(-kappa d))]): a cubic
   cell piece (``segments="cubic"``) reads both at each of its points in one lookup
@@ -20,6 +20,10 @@ Kinds (channels last, float32):
 * ``full2d``  (N, N, 4): [C_r, C_g, C_b, alpha] of a whole segment of length d.
   **Axis order: table[i_front, i_back]**, i.e. rows are s_f and columns s_b, so
   a 2-D texture over it is evaluated at (x, y) = (s_b, s_f).
+* ``full2d_back`` (N, N, 8): ``full2d`` and beside it the back-weighted part of the
+  segment's emission [C_b, A_b] (interpolated lighting, ``shading.py``).
+* ``nosa_moment``, ``mean1d_moment`` (N, 4): the first moments int s f of ``nosa``'s and
+  ``mean1d``'s integrands (the back-weighted means of lighting).
 """
 from collections import OrderedDict
 

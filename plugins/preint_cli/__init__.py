@@ -302,9 +302,8 @@ def tf_sweep(paths, frames):
     return tf
 
 
-def cmd_animate(args):
-    """Many frames from one loaded scene: the camera (or the TF) changes through
-    mi.traverse + params.update()."""
+def check_animate(args):
+    """Every animate argument checked before anything is loaded or written."""
     if not os.path.isfile(args.scene):
         raise UsageError(f"scene: file not found: {args.scene}")
     first = frame_path(args.output, 0)
@@ -341,6 +340,12 @@ def cmd_animate(args):
         raise UsageError(f"--workers: must lie in [1, 256], got {args.workers}")
     if args.workers is not None and args.scheduler:
         raise UsageError("--workers and --scheduler: give one (a local cluster, or a running one)")
+
+
+def cmd_animate(args):
+    """Many frames from one loaded scene: the camera (or the TF) changes through
+    mi.traverse + params.update()."""
+    check_animate(args)
     poses = camera_path(args.camera_path) if args.camera_path else None
     mi = load_variant(args.variant)
     from tqdm import tqdm
