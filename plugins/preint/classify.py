@@ -106,6 +106,8 @@ class Classifier:
         tf = tf or medium.tf
         self.table = ad.table if ad is not None else tables.get_table
         self.refetch = ad is not None and (self.classifies_voxels or "data" in ad.wrt)
+        #: the 1-D modes' means take their derivative in s in closed form (_linearised_means)
+        self.linearised = ad is not None and "data" in ad.wrt
         self.tf_table = tables.get_table("tf", tf, n)
         _warn_under_resolution(tf, self.n)
         self.tf_tex = _texture1d(self.table("tf", tf, n))
@@ -414,10 +416,33 @@ class IntegralFunctions(Classifier):
         near = dr.abs(ds) < 1.0 / (self.n - 1)
         inv_ds = dr.rcp(dr.select(near, 1.0, ds))
         u_f, u_b = self._u(s_f), self._u(s_b)
+        if self.linearised:
+            return (near, inv_ds, (u_f, u_b), None, None, self._linearised_means(s_f, s_b, inv_ds)) + \
+                self._tf(0.5 * (s_f + s_b), near)
         F_f, F_b = self.int_tex.eval(u_f), self.int_tex.eval(u_b)
         q = [(b - f) * inv_ds for f, b in zip(F_f, F_b)]
         kappa_m, c_m = self._tf(0.5 * (s_f + s_b), near)          # the limit, only where taken
         return near, inv_ds, (u_f, u_b), F_f, F_b, q, kappa_m, c_m
+
+    def _linearised_means(self, s_f, s_b, inv_ds):
+        """The means q for a derivative pass with respect to the voxels: the same values, with
+        their derivatives in s given once, dq/ds_b = (f(s_b) - q) / ds and dq/ds_f =
+        (q - f(s_f)) / ds (f: the slope of F's bin), instead of through the quotient, whose
+        derivative cancels two terms of O(f / ds): forward and reverse mode summed those
+        cancellations differently (1e-5 apart a voxel, measured) and now share one number."""
+        s_f0, s_b0, inv0 = dr.detach(s_f), dr.detach(s_b), dr.detach(inv_ds)
+        u_f, u_b = self._u(s_f0), self._u(s_b0)
+        F_f, F_b = self.int_tex.eval(u_f), self.int_tex.eval(u_b)        # their links to the tables stay
+        q = [(b - f) * inv0 for f, b in zip(F_f, F_b)]
+        with dr.suspend_grad():
+            (lo_f, hi_f), (lo_b, hi_b) = self.int_tex.eval_fetch(u_f), self.int_tex.eval_fetch(u_b)
+        out = []
+        for k in range(4):
+            q0 = dr.detach(q[k])
+            a_b = (dr.detach(hi_b[k] - lo_b[k]) * (self.n - 1) - q0) * inv0
+            a_f = (q0 - dr.detach(hi_f[k] - lo_f[k]) * (self.n - 1)) * inv0
+            out.append(q[k] + a_b * (s_b - s_b0) + a_f * (s_f - s_f0))      # + 0 in value: the same bits
+        return out
 
     def _segment(self, s_f, s_b, dt=None):
         near, _, _, _, _, q, kappa_m, c_m = self._means(s_f, s_b)
