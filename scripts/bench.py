@@ -516,13 +516,8 @@ def register_this_tree():
     mi.register_medium("tfmedium", lambda props: medium.TFMedium(props))
 
 
-def case_against_base(ctx):
-    """This tree's integrator against another commit's (``--base TREE``, e.g. a
-    ``git worktree`` of it), both in this process, frames interleaved: the scenes of
-    ``throughput`` and ``ess_auto`` (and a cells, a cubic and a lit one), each ratio
-    this / base of median frame times, and whether the two images are the same bits."""
-    if not ctx.get("base"):
-        return {"skipped": "give --base TREE (a checkout of the commit to compare with)"}
+def against_base_once(ctx, tree):
+    """One process's rows of ``against_base``: {scene: {this_s, base_s, ratio, same_bits}}."""
     res = ctx["res"]
     rng = np.random.default_rng(0)
     blocks = os.path.join(ctx["tmp"], "blocks128.npy")      # as ess_auto's
@@ -543,7 +538,7 @@ def case_against_base(ctx):
     if os.path.isfile(os.path.join(SHARED, "headsq.nrrd")):
         builders["ess_auto bone-only head, default"] = lambda: head_scene(bone, preint_int("preint", 1.0), res)
     this = {k: b() for k, b in builders.items()}
-    load_base(ctx["base"])
+    load_base(tree)
     base = {k: b() for k, b in builders.items()}
     register_this_tree()
     rows = {}
@@ -552,13 +547,50 @@ def case_against_base(ctx):
         st = interleaved({"this": lambda sc=this[k]: mi.render(sc), "base": lambda sc=base[k]: mi.render(sc)},
                          2 * ctx["reps"])
         rows[k] = {"this_s": st["this"]["median_s"], "base_s": st["base"]["median_s"],
-                   "ratio": st["this"]["median_s"] / st["base"]["median_s"], "same_bits": same, "timings": st}
-        log(f"  against base: {k}: {rows[k]['ratio']:.3f}x, same bits {same}")
+                   "ratio": st["this"]["median_s"] / st["base"]["median_s"], "same_bits": same}
+    return rows
+
+
+#: Processes of against_base: a frame's time here depends on where its volume landed in
+#: memory by up to +-20 % for post (measured: this tree against itself 0.94x and 1.00x in two
+#: processes), so each ratio is the median over processes, each of interleaved frames
+AGAINST_BASE_PROCESSES = 5
+
+
+def case_against_base(ctx):
+    """This tree's integrator against another commit's (``--base TREE``, e.g. a ``git
+    worktree`` of it), both in one process, frames interleaved: the scenes of
+    ``throughput`` and ``ess_auto`` (and a cells, a cubic and a lit one); per scene the
+    median over AGAINST_BASE_PROCESSES processes of the ratio this / base of median frame
+    times, and whether the two images are the same bits."""
+    import subprocess
+    if not ctx.get("base"):
+        return {"skipped": "give --base TREE (a checkout of the commit to compare with)"}
+    runs = []
+    for _ in range(AGAINST_BASE_PROCESSES):
+        cmd = [sys.executable, os.path.abspath(__file__), "--against-once", ctx["base"]] + \
+            (["--quick"] if ctx["res"] < 512 else [])
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
+        if r.returncode:
+            raise SystemExit(f"against_base: {r.stderr.strip().splitlines()[-1:]}")
+        runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    rows = {}
+    for k in runs[0]:
+        ratios = [run[k]["ratio"] for run in runs]
+        rows[k] = {"ratio": statistics.median(ratios), "ratios": ratios,
+                   "same_bits": all(run[k]["same_bits"] for run in runs),
+                   "this_s": statistics.median(run[k]["this_s"] for run in runs),
+                   "base_s": statistics.median(run[k]["base_s"] for run in runs)}
+        log(f"  against base: {k}: {rows[k]['ratio']:.3f}x (processes {', '.join(f'{x:.3f}' for x in ratios)}), "
+            f"same bits {rows[k]['same_bits']}")
     timed_rows = [k for k in rows if k.startswith(("throughput", "ess_auto"))]
     checks = {"throughput and ess_auto within 3 %": all(abs(rows[k]["ratio"] - 1.0) <= 0.03 for k in timed_rows),
               "every image the same bits": all(r["same_bits"] for r in rows.values())}
-    return {"base": os.path.abspath(ctx["base"]), "pixels": f"{res}x{res} (dense: 384x384)", "rows": rows,
-            "checks": checks, "pass": all(checks.values())}
+    commit = subprocess.run(["git", "-C", ctx["base"], "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip() or "?"
+    return {"base": os.path.abspath(ctx["base"]), "base_commit": commit,
+            "pixels": f"{ctx['res']}x{ctx['res']} (dense: 384x384)",
+            "processes": AGAINST_BASE_PROCESSES, "rows": rows, "checks": checks, "pass": all(checks.values())}
 
 
 def case_big_volumes(ctx):
@@ -983,9 +1015,11 @@ def summary(results, meta, readme=True):
                      f">= 0.9x | {yes(r['throughput_ratio_vs_baseline'][m] >= 0.9)} |")
     r = results.get("against_base", {})
     if r.get("rows"):
-        ratios = ", ".join(f"{k} {v['ratio']:.3f}x" for k, v in r["rows"].items())
-        L.append(f"| this tree against `--base` ({os.path.basename(r['base'])}), frame time this / base | {ratios} | "
-                 f"throughput, ess_auto within 3 %; same bits | {yes(r['pass'])} |")
+        ratios = ", ".join(f"{k} {v['ratio']:.3f}x ({min(v['ratios']):.2f}-{max(v['ratios']):.2f})"
+                           for k, v in r["rows"].items())
+        L.append(f"| this tree against commit {r.get('base_commit', '?')} (`--only against_base --base TREE`), "
+                 f"frame time this / base, median of {r['processes']} processes (their range) | {ratios} | "
+                 f"throughput, ess_auto within 3 %; every image the same bits | {yes(r['pass'])} |")
     if "vtk" in results:
         r = results["vtk"]
         if "skipped" in r:
@@ -1148,6 +1182,7 @@ def main(argv=None):
     ap.add_argument("--only", nargs="+", choices=list(CASES))
     ap.add_argument("--report", action="store_true", help="only rebuild the summary from the JSON files")
     ap.add_argument("--base", metavar="TREE", help="case against_base: the checkout to compare with")
+    ap.add_argument("--against-once", metavar="TREE", help=argparse.SUPPRESS)   # one process of against_base
     args = ap.parse_args(argv)
     if args.report:
         args.only = []
@@ -1171,6 +1206,9 @@ def main(argv=None):
            "tf_smooth": write_tf(os.path.join(tmp, "smooth.json"), **SMOOTH), "base": args.base}
     if args.quick:
         ctx["ml_paths"][128] = ml_paths[sizes[-1]]
+    if args.against_once:
+        print(json.dumps(against_base_once(ctx, args.against_once)))
+        return 0
     results = {}
     for name in (args.only if args.only is not None else CASES):
         log(f"[bench] {name} ...")

@@ -61,11 +61,20 @@ def box_segment(vol, ray, active, t_max=None):
 
 class SampledState:
     """A march state between sampled segment ends: the front (s_f at t) and the pending
-    segment's front (s_p at t_p); ``i``: the index of the segment whose front is t (even)."""
-    DRJIT_STRUCT = {"i": mi.UInt32, "t": mi.Float, "s_f": object, "t_p": mi.Float, "s_p": object}
+    segment's front (s_p at t_p)."""
+    DRJIT_STRUCT = {"t": mi.Float, "s_f": object, "t_p": mi.Float, "s_p": object}
 
-    def __init__(self, i=None, t=None, s_f=None, t_p=None, s_p=None):
-        self.i, self.t, self.s_f, self.t_p, self.s_p = i, t, s_f, t_p, s_p
+    def __init__(self, t=None, s_f=None, t_p=None, s_p=None):
+        self.t, self.s_f, self.t_p, self.s_p = t, s_f, t_p, s_p
+
+
+class EvenState(SampledState):
+    """SampledState with ``i``, the index of the segment whose front is t."""
+    DRJIT_STRUCT = dict(SampledState.DRJIT_STRUCT, i=mi.UInt32)
+
+    def __init__(self, t=None, s_f=None, t_p=None, s_p=None, i=None):
+        SampledState.__init__(self, t, s_f, t_p, s_p)
+        self.i = i
 
 
 class Segments:
@@ -94,10 +103,11 @@ class SampledSegments(Segments):
     def fetch(self, t):
         return self.cls.fetch(self.wf, self.ray.at(t), t)
 
-    def first(self, i, t, s_f):
-        """The state at the front t whose sample is s_f, nothing pending."""
+    @staticmethod
+    def first(t, s_f):
+        """(t, s_f, t_p, s_p): a state at the front t whose sample is s_f, nothing pending."""
         s_p = copy.copy(s_f) if isinstance(s_f, tuple) or hasattr(s_f, "DRJIT_STRUCT") else type(s_f)(s_f)
-        return SampledState(i, t, s_f, mi.Float(t), s_p)
+        return t, s_f, mi.Float(t), s_p
 
     def add(self, acc, st):
         return self.composite(acc, st.s_p, st.t_p, st.s_f, st.t, None if self.whole else st.t - st.t_p)
@@ -150,7 +160,7 @@ class EvenSegments(SampledSegments):
                 acc = self.composite(acc, s_f, t0, s_b, t_b, t_b - t0)
             t, s_f, i = t_b, s_b, mi.UInt32(1)
             fetches = mi.UInt32(2)
-        return self.first(i, t, s_f), acc, fetches
+        return EvenState(*self.first(t, s_f), i=i), acc, fetches
 
     def more(self, st):
         return self.lam(st.i + 1) <= self.ray.t1
@@ -169,7 +179,7 @@ class EvenSegments(SampledSegments):
             i_skip = mi.UInt32(dr.maximum(i_skip_f, 0.0))
             t_next = dr.select(skip, self.lam(i_skip), t_next)
             i_next = dr.select(skip, i_skip, i_next)
-        return SampledState(i_next, t_next, self.fetch(t_next), st.t, st.s_f), skip
+        return EvenState(t_next, self.fetch(t_next), st.t, st.s_f, i=i_next), skip
 
     @dr.syntax
     def finish(self, st, acc, fetches):
@@ -230,14 +240,14 @@ class CellSegments(SampledSegments):
 
     def start(self, acc):
         t = mi.Float(self.ray.t0)
-        return self.first(mi.UInt32(0), t, self.fetch(t)), acc, mi.UInt32(1)
+        return SampledState(*self.first(t, self.fetch(t))), acc, mi.UInt32(1)
 
     def more(self, st):
         return st.t < self.ray.t1
 
     def advance(self, st):
         t_next, skip = next_piece(self.dda, st.t, self.ray.t1, self.d, self.grid, self.ray_g)
-        return SampledState(st.i, t_next, self.fetch(t_next), st.t, st.s_f), skip
+        return SampledState(t_next, self.fetch(t_next), st.t, st.s_f), skip
 
 
 class CubicState:
