@@ -275,6 +275,12 @@ class PreintIntegrator(FilmIntegrator):
         if self.settings.phong is None:
             return False, 1.0
         ka, kd, ks, _ = self.settings.phong
+        if not shading.delta_emitters(scene):
+            others = sorted({e.class_name() for e in scene.emitters()})
+            scattering.warn_once(("unlit", id(scene)), "shading: 'phong' lights the volume by the scene's delta "
+                                 "emitters (directional, point, spot) and the scene has none (it has: "
+                                 f"{', '.join(others) or 'no emitter'}): the volume is shaded by the ambient "
+                                 f"term {ka:g} alone")
         lit = (kd > 0 or ks > 0) and bool(shading.delta_emitters(scene))
         return lit, (1.0 if lit else ka)
 

@@ -162,11 +162,16 @@ def _iso_properties(props, step_size):
             get_float(props, "iso_opacity", 1.0)          # referenced, and checked
             raise PreintError("iso_opacity: given without iso_values")
         return None
-    text = get_string(props, "iso_values", "")
+    raw = props["iso_values"]
+    if isinstance(raw, (int, float)) and not isinstance(raw, bool):     # one value, from Python
+        text = repr(float(raw))
+    else:
+        text = get_string(props, "iso_values", "")
     try:
         values = [float(v) for v in text.replace(",", " ").split()]
     except ValueError:
-        raise PreintError(f"iso_values: expected numbers in [0, 1], got '{text[:60]}'")
+        raise PreintError(f"iso_values: expected numbers in [0, 1] (a string 'v1 v2 ...' or one number), "
+                          f"got '{text[:60]}'")
     if not 1 <= len(values) <= MAX_ISO_VALUES:
         raise PreintError(f"iso_values: needs 1 to {MAX_ISO_VALUES} values, got {len(values)}")
     if not all(np.isfinite(v) and 0.0 <= v <= 1.0 for v in values):

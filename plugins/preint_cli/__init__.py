@@ -1,6 +1,10 @@
-"""``preint`` command line: render a scene, compare two images.
+"""``preint`` command line: render a scene or a volume, compare two images.
 
     preint render SCENE.xml -o OUT.exr|OUT.png [--spp N] [-D name=value ...] [--variant V]
+    preint render VOLUME -o OUT.png [--preset NAME | --tf FILE.json] [--range LO HI] [--size WxH]
+                  [--azimuth DEG] [--elevation DEG] [--zoom F] [--ortho] [--background R,G,B]
+                  [--classification M] [--step S] [--spp N] [--shading phong] [--light AZ,EL]
+                  [--save-scene S.xml]
     preint compare TEST REFERENCE [--json OUT.json] [--heatmap OUT.png]
     preint animate SCENE.xml (--turntable N | --camera-path PATH.json) -o frames/frame_%04d.png
                    [--video OUT.mp4] [--fps F] [--spp N] [-D name=value ...]
@@ -19,6 +23,8 @@ import tempfile
 import threading
 
 import numpy as np
+
+from . import volume_scene
 
 MARK = "PreintError: "  # how Mitsuba's XML-loader wrapper shows our exception
 
@@ -111,26 +117,69 @@ def load_variant(variant):
     return mi
 
 
-def check_output(opt, path, exts, noun=""):
-    """A file to write: one of the suffixes ``exts``, into a folder that exists."""
+def check_output(opt, path, exts, noun="", create=False):
+    """A file to write: one of the suffixes ``exts``, into a folder that exists (``create``:
+    or that can be made, under a writable folder)."""
     if os.path.splitext(path)[1].lower() not in exts:
         listed = exts[0] if len(exts) == 1 else ", ".join(exts[:-1]) + " or " + exts[-1]
         raise UsageError(f"{opt}: {noun + ' ' if noun else ''}must end in {listed}, got '{path}'")
     folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
+    if os.path.isdir(folder):
+        return
+    if not create:
         raise UsageError(f"{opt}: folder does not exist: {folder}")
+    parent = folder
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent) or not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{opt}: cannot make the folder {folder} ({parent} is not a writable folder)")
+
+
+def check_scene(args):
+    """The scene file or volume and its flags, checked before anything is loaded."""
+    if not os.path.isfile(args.scene):
+        what = "volume" if volume_scene.is_volume(args.scene) else "scene"
+        raise UsageError(f"{what}: file not found: {os.path.abspath(args.scene)}")
+    try:
+        volume_scene.check_flags(args)
+    except volume_scene.FlagError as e:
+        raise UsageError(str(e))
+    if getattr(args, "save_scene", None):
+        check_output("--save-scene", args.save_scene, (".xml",))
+
+
+def load_scene(args, mi):
+    """(scene, source): the scene of a scene file (with -D defaults) or the one made from a
+    volume and its flags (written to --save-scene when asked); ``source`` loads it again
+    elsewhere (a Dask worker): ("file", path, defines) or ("xml", text, {})."""
+    if not volume_scene.is_volume(args.scene):
+        source = ("file", os.path.abspath(args.scene), parse_defines(args.define))
+    else:
+        try:
+            text = volume_scene.scene_xml(args, mi)
+        except volume_scene.FlagError as e:
+            raise UsageError(str(e))
+        source = ("xml", text, {})
+    scene = load_source(mi, source)
+    if source[0] == "xml" and args.save_scene:
+        write_atomic(args.save_scene, lambda tmp: open(tmp, "w").write(source[1]))
+    return scene, source
+
+
+def load_source(mi, source):
+    kind, value, defines = source
+    return mi.load_file(value, **defines) if kind == "file" else mi.load_string(value)
 
 
 def cmd_render(args):
     # Every check that needs no rendering comes first: a failed run writes nothing.
-    if not os.path.isfile(args.scene):
-        raise UsageError(f"scene: file not found: {args.scene}")
+    check_scene(args)
     check_output("-o", args.output, (".exr", ".png"), "output")
     if args.spp is not None and args.spp < 1:
         raise UsageError(f"--spp: must be >= 1, got {args.spp}")
-    params = parse_defines(args.define)
+    parse_defines(args.define)
     mi = load_variant(args.variant)
-    scene = mi.load_file(args.scene, **params)
+    scene, _ = load_scene(args, mi)
     bar = ProgressBar(scene.integrator())
     img = mi.render(scene, spp=args.spp or 0)
     bar.close()
@@ -304,12 +353,11 @@ def tf_sweep(paths, frames):
 
 def check_animate(args):
     """Every animate argument checked before anything is loaded or written."""
-    if not os.path.isfile(args.scene):
-        raise UsageError(f"scene: file not found: {args.scene}")
+    check_scene(args)
     first = frame_path(args.output, 0)
     if frame_path(args.output, 1) == first:
         raise UsageError(f"-o: '{args.output}' needs one integer field such as %04d for the frame number")
-    check_output("-o", first, (".exr", ".png"), "frames")
+    check_output("-o", first, (".exr", ".png"), "frames", create=True)
     if sum(x is not None for x in (args.turntable, args.camera_path, args.tf_sweep)) != 1:
         raise UsageError("animate: give one of --turntable N, --camera-path PATH.json or --tf-sweep A.json B.json ...")
     if args.turntable is not None and not 1 <= args.turntable <= MAX_FRAMES:
@@ -350,7 +398,7 @@ def cmd_animate(args):
     mi = load_variant(args.variant)
     from tqdm import tqdm
     tf_of = tf_sweep(args.tf_sweep, args.frames) if args.tf_sweep else None   # files read before loading
-    scene = mi.load_file(args.scene, **parse_defines(args.define))
+    scene, source = load_scene(args, mi)
     sensor = scene.sensors()[0]
     params = mi.traverse(sensor)
     if "to_world" not in params:
@@ -376,12 +424,13 @@ def cmd_animate(args):
         return np.array(T.matrix, dtype=np.float64).tolist()
 
     change = (lambda k: {"tf": tf_of(k)}) if tf_of else (lambda k: {"to_world": pose(k)})
+    os.makedirs(os.path.dirname(os.path.abspath(frame_path(args.output, 0))), exist_ok=True)   # checked above
     todo = [k for k in range(n) if not os.path.exists(frame_path(args.output, k))]   # resume
     failed = []
     bar = tqdm(total=n, initial=n - len(todo), desc="animate", unit="frame", file=sys.stderr, disable=None)
     if args.workers or args.scheduler:
         changes = {k: change(k) for k in todo}
-        for k, message in render_on_dask(args, todo, changes):
+        for k, message in render_on_dask(args, source, todo, changes):
             if message:
                 failed.append(f"frame {k}: {message}")
                 bar.write(f"preint: error: {failed[-1]}", file=sys.stderr)
@@ -435,14 +484,15 @@ def as_transform(matrix):
 _worker_scenes = {}        # per Dask worker process: the scene it loaded, by what defines it
 
 
-def render_frame(scene_path, defines, variant, spp, k, change, out):
+def render_frame(source, variant, spp, k, change, out):
     """A Dask task: frame k with ``change`` applied (FrameParams.apply), written to ``out``;
-    the worker loads the scene once and keeps it.  Returns (k, None) or (k, the one-line message)."""
+    the worker loads the scene (``load_scene``'s source) once and keeps it.  Returns (k,
+    None) or (k, the one-line message)."""
     try:
-        key = (scene_path, tuple(sorted(defines.items())), variant)
+        key = (source[0], source[1], tuple(sorted(source[2].items())), variant)
         if key not in _worker_scenes:
             mi = load_variant(variant)
-            scene = mi.load_file(scene_path, **defines)
+            scene = load_source(mi, source)
             _worker_scenes[key] = (scene, FrameParams(scene))
         import mitsuba as mi
         scene, frame_params = _worker_scenes[key]
@@ -453,7 +503,7 @@ def render_frame(scene_path, defines, variant, spp, k, change, out):
         return k, error_message(e)
 
 
-def render_on_dask(args, todo, changes):
+def render_on_dask(args, source, todo, changes):
     """(k, message) per frame as they finish, on a local cluster of --workers processes or the
     cluster at --scheduler; a lost worker's frames are rerun by Dask (tasks are idempotent)."""
     try:
@@ -471,8 +521,7 @@ def render_on_dask(args, todo, changes):
             cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
                                    host="127.0.0.1", dashboard_address=None, silence_logs=50)
             client = Client(cluster)
-        scene_path, defines = os.path.abspath(args.scene), parse_defines(args.define)
-        futures = [client.submit(render_frame, scene_path, defines, args.variant, args.spp, k, changes[k],
+        futures = [client.submit(render_frame, source, args.variant, args.spp, k, changes[k],
                                  os.path.abspath(frame_path(args.output, k)), pure=False, retries=2)
                    for k in todo]
         for future in as_completed(futures):
@@ -514,16 +563,27 @@ def cmd_presets(args):
         print(f"{name:<16} {p.get('ColorSpace', 'RGB'):<13} {len(p['RGBPoints']) // 4:>7}  {p.get('Source', '')}")
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with its errors as one line (``preint: error: ...``, exit 2), not a usage block."""
+
+    def error(self, message):
+        sys.stderr.write(f"preint: error: {message.splitlines()[0] if message else 'bad arguments'} "
+                         f"(see {self.prog} --help)\n")
+        sys.exit(2)
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="preint", description="Pre-integrated volume rendering with Mitsuba 3")
+    ap = Parser(prog="preint", description="Pre-integrated volume rendering with Mitsuba 3")
     sub = ap.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("render", help="render a Mitsuba scene to EXR (linear) or PNG (sRGB)")
-    r.add_argument("scene")
+    r = sub.add_parser("render", help="render a Mitsuba scene, or a volume file with ParaView's camera, "
+                                      "to EXR (linear) or PNG (sRGB)")
+    r.add_argument("scene", help="SCENE.xml, or a volume (.nrrd, .nhdr, .npy, .vol, .raw)")
     r.add_argument("-o", "--output", required=True)
     r.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
     r.add_argument("-D", dest="define", action="append", metavar="name=value",
                    help="fill an XML $name default (repeatable)")
     r.add_argument("--variant", default="llvm_ad_rgb")
+    volume_scene.add_flags(r)
     r.set_defaults(func=cmd_render)
     c = sub.add_parser("compare", help="error metrics of TEST against REFERENCE (EXR or PNG)")
     c.add_argument("test")
@@ -547,6 +607,7 @@ def main(argv=None):
     a.add_argument("--workers", type=int, help="spread the frames over a local Dask cluster of K processes")
     a.add_argument("--scheduler", help="address of a running Dask scheduler to use instead")
     a.add_argument("--variant", default="llvm_ad_rgb")
+    volume_scene.add_flags(a)
     a.set_defaults(func=cmd_animate)
     p = sub.add_parser("presets", help="list the ParaView presets shipped with the package (tf_preset names)")
     p.add_argument("--variant", default="llvm_ad_rgb")
@@ -602,7 +663,9 @@ def run_interruptible(work):
     if isinstance(e, MemoryError):
         print("preint: error: out of memory", file=sys.stderr)
     else:
-        print(f"preint: error: {error_message(e)}", file=sys.stderr)
+        message = error_message(e)       # the integrator's own "preint: ..." is the program's name here
+        print(f"preint: error: {message[len('preint: '):] if message.startswith('preint: ') else message}",
+              file=sys.stderr)
     return 2
 
 

@@ -1,0 +1,230 @@
+"""``preint render VOLUME``: a scene made from a volume file and flags, ParaView's way.
+
+The camera follows ParaView's (VTK's) conventions: it starts on +z of the volume's centre
+looking down -z with +y up, at the distance where the box's bounding sphere fills a 30
+degree vertical view angle (``vtkRenderer::ResetCamera``); ``--azimuth`` rotates it about
+the view-up axis through the centre, then ``--elevation`` about its right axis
+(``vtkCamera::Azimuth``, ``Elevation``; positive elevation moves the camera up);
+``--zoom`` divides the view angle (or, with ``--ortho``, the parallel scale) as
+``vtkCamera::Zoom`` does.  The scene is written as Mitsuba XML (``--save-scene``) and the
+render loads that very text, so the saved scene renders the same image.
+"""
+import math
+import os
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+#: What ``tfmedium`` reads; anything else is taken for a scene file
+VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".npy", ".vol", ".raw")
+#: ParaView's defaults: the view angle, the background, the colour map
+VIEW_ANGLE = 30.0
+BACKGROUND = (0.32, 0.34, 0.43)
+DEFAULT_PRESET = "Cool to Warm"
+MAX_SIZE = 16384
+CLASSIFICATIONS = ("post", "pre", "preint", "preint_nosa", "preint_1d")
+
+
+class FlagError(ValueError):
+    """A bad flag, found before anything is loaded (the CLI prints it as one line)."""
+
+
+def add_flags(p):
+    """The volume flags of ``render`` and ``animate``."""
+    g = p.add_argument_group("a volume file instead of a scene (.nrrd, .nhdr, .npy, .vol, .raw)")
+    tf = g.add_mutually_exclusive_group()
+    tf.add_argument("--preset", help=f"a library preset by name (`preint presets`; default '{DEFAULT_PRESET}')")
+    tf.add_argument("--tf", metavar="FILE.json", help="a TF file (points/color/extinction or a ParaView preset)")
+    g.add_argument("--range", nargs=2, type=float, metavar=("LO", "HI"),
+                   help="the preset's range in the data's raw values (default: the data's range)")
+    g.add_argument("--size", default="512x512", metavar="WxH", help="image size (default 512x512)")
+    g.add_argument("--azimuth", type=float, default=0.0, metavar="DEG")
+    g.add_argument("--elevation", type=float, default=0.0, metavar="DEG")
+    g.add_argument("--zoom", type=float, default=1.0, metavar="F")
+    g.add_argument("--ortho", action="store_true", help="an orthographic camera")
+    g.add_argument("--background", default=",".join(f"{v:g}" for v in BACKGROUND), metavar="R,G,B",
+                   help="linear RGB (default ParaView's)")
+    g.add_argument("--classification", default="preint", choices=CLASSIFICATIONS)
+    g.add_argument("--step", type=float, default=1.0, metavar="S", help="step in voxels (default 1)")
+    g.add_argument("--shading", choices=("none", "phong"), default="none")
+    g.add_argument("--light", metavar="AZ,EL", help="with --shading phong: a directional light at these angles "
+                   "from the view direction, degrees (default: a headlight)")
+    g.add_argument("--bits", type=int, help="significant bits of integer data (e.g. 12)")
+    g.add_argument("--dimensions", nargs=3, type=int, metavar=("X", "Y", "Z"), help="a raw file's voxels")
+    g.add_argument("--dtype", help="a raw file's voxel type (uint8, uint16, float32, ...)")
+    g.add_argument("--byte-order", choices=("little", "big"), help="a raw file's byte order")
+    g.add_argument("--header-bytes", type=int, help="bytes before a raw file's voxels")
+    g.add_argument("--save-scene", metavar="S.xml", help="also write the scene as Mitsuba XML")
+
+
+#: (flag, argparse attribute, default): flags that only mean something with a volume file
+VOLUME_ONLY = [("--preset", "preset", None), ("--tf", "tf", None), ("--range", "range", None),
+               ("--size", "size", "512x512"), ("--azimuth", "azimuth", 0.0), ("--elevation", "elevation", 0.0),
+               ("--zoom", "zoom", 1.0), ("--ortho", "ortho", False),
+               ("--background", "background", ",".join(f"{v:g}" for v in BACKGROUND)),
+               ("--classification", "classification", "preint"), ("--step", "step", 1.0),
+               ("--shading", "shading", "none"), ("--light", "light", None), ("--bits", "bits", None),
+               ("--dimensions", "dimensions", None), ("--dtype", "dtype", None),
+               ("--byte-order", "byte_order", None), ("--header-bytes", "header_bytes", None),
+               ("--save-scene", "save_scene", None)]
+
+
+def is_volume(path):
+    return os.path.splitext(path)[1].lower() in VOLUME_SUFFIXES
+
+
+def check_flags(args):
+    """Every volume flag checked (one line naming it), before anything is read.  A scene
+    file takes none of them."""
+    if not is_volume(args.scene):
+        given = [flag for flag, name, default in VOLUME_ONLY if getattr(args, name) != default]
+        if given:
+            raise FlagError(f"{given[0]}: applies to a volume file ({', '.join(VOLUME_SUFFIXES)}), "
+                            f"not to the scene {args.scene}")
+        return
+    if args.define:
+        raise FlagError("-D: fills a scene file's $defaults; a volume takes flags (--size, --preset, ...)")
+    finite = lambda name, v: v if math.isfinite(v) else _fail(f"{name}: must be a finite number, got {v}")
+    for name in ("azimuth", "elevation"):
+        finite("--" + name, getattr(args, name))
+    if not (math.isfinite(args.zoom) and 1e-3 <= args.zoom <= 1e3):
+        raise FlagError(f"--zoom: must lie in [0.001, 1000], got {args.zoom:g}")
+    if not (math.isfinite(args.step) and args.step > 0):
+        raise FlagError(f"--step: must be > 0 (voxels), got {args.step:g}")
+    args.size_wh = parse_size(args.size)
+    args.background_rgb = parse_numbers("--background", args.background, 3, lo=0.0)
+    args.light_angles = parse_numbers("--light", args.light, 2) if args.light else None
+    if args.light and args.shading != "phong":
+        raise FlagError("--light: lights the volume only with --shading phong")
+    if args.range is not None and not (all(math.isfinite(v) for v in args.range) and args.range[0] < args.range[1]):
+        raise FlagError(f"--range: needs finite LO < HI, got {args.range[0]:g} {args.range[1]:g}")
+    if args.tf is not None and not os.path.isfile(args.tf):
+        raise FlagError(f"--tf: file not found: {os.path.abspath(args.tf)}")
+    raw = (args.dimensions, args.dtype, args.byte_order, args.header_bytes)
+    if any(v is not None for v in raw[1:]) and args.dimensions is None:
+        raise FlagError("--dtype, --byte-order and --header-bytes: describe a raw file; give --dimensions too")
+    if os.path.splitext(args.scene)[1].lower() == ".raw" and args.dimensions is None:
+        raise FlagError(f"--dimensions: a raw file needs its voxels X Y Z ({args.scene})")
+    if args.save_scene and os.path.splitext(args.save_scene)[1].lower() != ".xml":
+        raise FlagError(f"--save-scene: must end in .xml, got '{args.save_scene}'")
+
+
+def _fail(message):
+    raise FlagError(message)
+
+
+def parse_size(text):
+    parts = text.lower().split("x")
+    try:
+        w, h = (int(v) for v in parts)
+    except ValueError:
+        raise FlagError(f"--size: expected WxH (e.g. 800x600), got '{text}'")
+    if not (1 <= w <= MAX_SIZE and 1 <= h <= MAX_SIZE):
+        raise FlagError(f"--size: width and height must lie in [1, {MAX_SIZE}], got '{text}'")
+    return w, h
+
+
+def parse_numbers(flag, text, count, lo=None):
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != count or not all(math.isfinite(x) for x in v) or (lo is not None and min(v) < lo):
+        bound = f", each >= {lo:g}" if lo is not None else ""
+        raise FlagError(f"{flag}: expected {count} comma-separated finite numbers{bound}, got '{text}'")
+    return v
+
+
+def rotation(axis, degrees):
+    """3x3 right-handed rotation about ``axis`` (vtkTransform::RotateWXYZ)."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    t = math.radians(degrees)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(t) * K + (1 - math.cos(t)) * K @ K
+
+
+def camera(box_min, box_max, azimuth=0.0, elevation=0.0, zoom=1.0, ortho=False):
+    """(origin, target, up, view angle in degrees or parallel scale) of ParaView's camera
+    reset onto the box, turned by azimuth then elevation, zoomed."""
+    lo, hi = np.asarray(box_min, np.float64), np.asarray(box_max, np.float64)
+    focal = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    distance = radius / math.sin(math.radians(VIEW_ANGLE) / 2)
+    offset, up = np.array([0.0, 0.0, distance]), np.array([0.0, 1.0, 0.0])
+    R = rotation(up, azimuth)                    # about the view up, through the focal point
+    offset, up = R @ offset, R @ up
+    right = np.cross(-offset, up)                # the direction of projection x view up
+    R = rotation(-right, elevation)              # vtkCamera::Elevation: about -(camera x axis)
+    offset, up = R @ offset, R @ up
+    scale = radius / zoom if ortho else VIEW_ANGLE / zoom
+    return focal + offset, focal, up / np.linalg.norm(up), scale
+
+
+def medium_xml(args, path):
+    """The tfmedium's properties as XML lines."""
+    lines = [f'<string name="filename" value={quoteattr(path)}/>']
+    if args.tf:
+        lines.append(f'<string name="transfer_function" value={quoteattr(os.path.abspath(args.tf))}/>')
+    if args.preset or not args.tf:
+        lines.append(f'<string name="tf_preset" value={quoteattr(args.preset or DEFAULT_PRESET)}/>')
+    if args.range is not None:
+        lines.append(f'<string name="tf_range" value="{args.range[0]!r} {args.range[1]!r}"/>')
+    if args.bits is not None:
+        lines.append(f'<integer name="bits" value="{args.bits}"/>')
+    if args.dimensions is not None:
+        lines.append(f'<string name="dimensions" value="{" ".join(str(v) for v in args.dimensions)}"/>')
+        for name, value in (("dtype", args.dtype), ("byte_order", args.byte_order)):
+            if value is not None:
+                lines.append(f'<string name="{name}" value={quoteattr(value)}/>')
+        if args.header_bytes is not None:
+            lines.append(f'<integer name="header_bytes" value="{args.header_bytes}"/>')
+    return lines
+
+
+def scene_xml(args, mi):
+    """The scene of the volume ``args.scene`` and the flags, as Mitsuba XML text (the
+    volume is read once here to learn its box from its spacing)."""
+    path = os.path.abspath(args.scene)
+    if not os.path.isfile(path):
+        raise FlagError(f"volume: file not found: {path}")
+    med = medium_xml(args, path)
+    medium = mi.load_string('<medium version="3.0.0" type="tfmedium">' + "".join(med) + "</medium>")
+    ext = [float(v) for v in medium.extent]
+    origin, target, up, scale = camera([0, 0, 0], ext, args.azimuth, args.elevation, args.zoom, args.ortho)
+    w, h = args.size_wh
+    vec = lambda v: ", ".join(repr(float(x)) for x in v)
+    if args.ortho:   # Mitsuba's orthographic film spans x in [-1, 1]: scale by the half-width
+        half_w = scale * w / h
+        sensor = ['<sensor type="orthographic">', '<transform name="to_world">',
+                  f'<scale value="{half_w!r}, {half_w!r}, 1"/>',
+                  f'<lookat origin="{vec(origin)}" target="{vec(target)}" up="{vec(up)}"/>', '</transform>']
+    else:
+        sensor = ['<sensor type="perspective">', f'<float name="fov" value="{scale!r}"/>',
+                  '<string name="fov_axis" value="y"/>', '<transform name="to_world">',
+                  f'<lookat origin="{vec(origin)}" target="{vec(target)}" up="{vec(up)}"/>', '</transform>']
+    spp = args.spp or 1
+    sensor += ['<sampler type="stratified">', f'<integer name="sample_count" value="{spp}"/>',
+               f'<boolean name="jitter" value="{"true" if spp > 1 else "false"}"/>', '</sampler>',
+               '<film type="hdrfilm">', f'<integer name="width" value="{w}"/>', f'<integer name="height" value="{h}"/>',
+               '<rfilter type="box"/>', '</film>', '</sensor>']
+    integrator = ['<integrator type="preint">', f'<string name="classification" value="{args.classification}"/>',
+                  f'<float name="step_size" value="{args.step!r}"/>',
+                  f'<string name="shading" value="{args.shading}"/>', '</integrator>']
+    lights = []
+    if args.shading == "phong":     # a headlight unless --light: angles from the view direction
+        az, el = args.light_angles or (0.0, 0.0)
+        view = (target - origin) / np.linalg.norm(target - origin)
+        R = rotation(up, az)
+        d = R @ view
+        d = rotation(np.cross(d, R @ up), el) @ d
+        lights = ['<emitter type="directional">', f'<vector name="direction" value="{vec(d)}"/>',
+                  '<rgb name="irradiance" value="1, 1, 1"/>', '</emitter>']
+    bg = vec(args.background_rgb)
+    box = ['<shape type="cube">', '<transform name="to_world">', '<scale value="0.5"/>',
+           '<translate value="0.5, 0.5, 0.5"/>', f'<scale value="{vec(ext)}"/>', '</transform>',
+           '<bsdf type="null"/>', '<medium type="tfmedium" name="interior">'] + med + ['</medium>', '</shape>']
+    body = integrator + sensor + [f'<emitter type="constant"><rgb name="radiance" value="{bg}"/></emitter>'] \
+        + lights + box
+    comment = f"<!-- written by preint render {os.path.basename(path)}: ParaView's camera, see preint_cli/volume_scene.py -->"
+    return "\n".join([comment, '<scene version="3.0.0">'] + ["    " + line for line in body] + ["</scene>"]) + "\n"

@@ -1,0 +1,167 @@
+"""`preint render VOLUME`: a volume rendered in one line with ParaView's camera, the saved
+scene rendering the same image, and bad flags refused in one line before any work."""
+import math
+import os
+import subprocess
+import sys
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from helpers import write_tf
+from preint_cli import volume_scene
+
+KAPPA, COLOR, BG = 2.0, [0.8, 0.4, 0.2], 0.25
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "preint_cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd)
+
+
+@pytest.fixture
+def homogeneous(tmp_path):
+    np.save(tmp_path / "c.npy", np.full((8, 8, 8), 0.5, np.float32))
+    tf = write_tf(tmp_path / "tf.json", [0, 1], [COLOR] * 2, [KAPPA] * 2)
+    return tmp_path / "c.npy", tf
+
+
+@pytest.mark.parametrize("view", [[], ["--ortho"], ["--azimuth", "90"], ["--elevation", "-90", "--zoom", "0.7"]])
+def test_centre_pixel_is_the_closed_form(homogeneous, tmp_path, view):
+    """The camera is aimed at the box's centre from outside it, so the centre pixel's ray
+    crosses one unit of the unit cube along an axis: c (1 - e^-kappa) + e^-kappa L_bg."""
+    vol, tf = homogeneous
+    out = tmp_path / "x.exr"
+    r = run("render", vol, "--tf", tf, "--size", "33x33", "--background", f"{BG},{BG},{BG}", "-o", out, *view)
+    assert r.returncode == 0, r.stderr
+    img = np.array(mi.Bitmap(str(out)))
+    expected = np.array(COLOR) * (1 - math.exp(-KAPPA)) + math.exp(-KAPPA) * BG
+    np.testing.assert_allclose(img[16, 16, :3], expected, rtol=2e-3)
+    assert np.allclose(img[0, 0, :3], BG, atol=1e-6)          # a corner sees the background
+
+
+def test_saved_scene_renders_the_same_image(tmp_path):
+    rng = np.random.default_rng(4)
+    np.save(tmp_path / "r.npy", rng.random((9, 10, 11)).astype(np.float32))
+    a, b, xml = tmp_path / "a.exr", tmp_path / "b.exr", tmp_path / "s.xml"
+    r = run("render", tmp_path / "r.npy", "--preset", "Cool to Warm", "--size", "40x30", "--azimuth", "30",
+            "--elevation", "20", "--shading", "phong", "--save-scene", xml, "-o", a)
+    assert r.returncode == 0, r.stderr
+    r = run("render", xml, "-o", b, cwd="/")                  # from elsewhere: the paths are absolute
+    assert r.returncode == 0, r.stderr
+    A, B = np.array(mi.Bitmap(str(a))), np.array(mi.Bitmap(str(b)))
+    assert np.ptp(A) > 0.05 and np.max(np.abs(A - B)) <= 1e-6
+
+
+def test_camera_follows_vtk():
+    """Against vtkCamera itself: reset onto the box, Azimuth, Elevation (then ParaView's
+    OrthogonalizeViewUp), Zoom."""
+    vtk = pytest.importorskip("vtk")
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([1.0, 0.8, 0.6])
+    for az, el, zoom in ((0, 0, 1), (35, 0, 1), (0, 25, 1), (-120, 40, 2.5), (200, -70, 0.5)):
+        ren = vtk.vtkRenderer()
+        cam = ren.GetActiveCamera()
+        ren.ResetCamera(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+        cam.Azimuth(az)
+        cam.Elevation(el)
+        cam.OrthogonalizeViewUp()
+        cam.Zoom(zoom)
+        origin, target, up, fov = volume_scene.camera(lo, hi, az, el, zoom)
+        np.testing.assert_allclose(origin, cam.GetPosition(), atol=1e-9)
+        np.testing.assert_allclose(target, cam.GetFocalPoint(), atol=1e-9)
+        np.testing.assert_allclose(up, cam.GetViewUp(), atol=1e-9)
+        assert fov == pytest.approx(cam.GetViewAngle())
+
+
+def test_camera_conventions_in_closed_form():
+    """ParaView's: from +z with +y up, at radius / sin(15 deg); azimuth 90 looks from +x,
+    elevation 90 from above (+y)."""
+    d = math.sqrt(3) / 2 / math.sin(math.radians(15))
+    origin, target, up, fov = volume_scene.camera([0, 0, 0], [1, 1, 1])
+    np.testing.assert_allclose(origin, [0.5, 0.5, 0.5 + d])
+    np.testing.assert_allclose(up, [0, 1, 0], atol=1e-12)
+    assert fov == 30
+    origin, *_ = volume_scene.camera([0, 0, 0], [1, 1, 1], azimuth=90)
+    np.testing.assert_allclose(origin, [0.5 + d, 0.5, 0.5], atol=1e-12)
+    origin, _, up, _ = volume_scene.camera([0, 0, 0], [1, 1, 1], elevation=90)
+    np.testing.assert_allclose(origin, [0.5, 0.5 + d, 0.5], atol=1e-12)
+    np.testing.assert_allclose(up, [0, 0, -1], atol=1e-12)
+    *_, scale = volume_scene.camera([0, 0, 0], [1, 1, 1], zoom=2, ortho=True)
+    assert scale == pytest.approx(math.sqrt(3) / 4)
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--size", "800"], "--size: expected WxH"),
+    (["--size", "0x10"], "--size: width and height must lie in"),
+    (["--zoom", "0"], "--zoom: must lie in"),
+    (["--azimuth", "nan"], "--azimuth: must be a finite number"),
+    (["--background", "1,2"], "--background: expected 3 comma-separated"),
+    (["--background=-1,0,0"], "--background: expected 3 comma-separated finite numbers, each >= 0"),
+    (["--light", "10,20"], "--light: lights the volume only with --shading phong"),
+    (["--range", "5", "1"], "--range: needs finite LO < HI"),
+    (["--step", "0"], "--step: must be > 0"),
+    (["--tf", "missing.json"], "--tf: file not found"),
+    (["--dtype", "uint8"], "--dtype, --byte-order and --header-bytes: describe a raw file"),
+    (["--save-scene", "s.txt"], "--save-scene: must end in .xml"),
+    (["-D", "res=8"], "-D: fills a scene file's $defaults"),
+    (["--zoom", "abc"], "argument --zoom: invalid float value: 'abc'"),          # argparse's, in one line
+    (["--classification", "fast"], "argument --classification: invalid choice: 'fast'"),
+])
+def test_bad_flags_one_line_nothing_written(homogeneous, tmp_path, args, message):
+    vol, _ = homogeneous
+    out = tmp_path / "x.png"
+    r = run("render", vol, "-o", out, *args, cwd=tmp_path)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("preint: error: "), r.stderr
+    assert message in lines[0]
+    assert not out.exists()
+
+
+def test_volume_flags_refused_with_a_scene_file(tmp_path):
+    (tmp_path / "s.xml").write_text('<scene version="3.0.0"/>')
+    r = run("render", tmp_path / "s.xml", "-o", tmp_path / "x.png", "--azimuth", "10")
+    assert r.returncode == 2 and "--azimuth: applies to a volume file" in r.stderr
+
+
+def test_missing_volume_names_its_absolute_path(tmp_path):
+    r = run("render", "nothere.nrrd", "-o", tmp_path / "x.png", cwd=tmp_path)
+    assert r.returncode == 2 and f"volume: file not found: {tmp_path / 'nothere.nrrd'}" in r.stderr
+
+
+def test_a_raw_file_with_its_flags(tmp_path):
+    v = np.full((4, 5, 6), 128, np.uint8)           # (z, y, x)
+    v.tofile(tmp_path / "v.raw")
+    tf = write_tf(tmp_path / "tf.json", [0, 1], [COLOR] * 2, [KAPPA] * 2)
+    out = tmp_path / "x.exr"
+    r = run("render", tmp_path / "v.raw", "--dimensions", 6, 5, 4, "--dtype", "uint8", "--tf", tf,
+            "--size", "9x9", "--save-scene", tmp_path / "s.xml", "-o", out)
+    assert r.returncode == 0, r.stderr
+    assert '<string name="dimensions" value="6 5 4"/>' in (tmp_path / "s.xml").read_text()
+    bg = np.array(volume_scene.BACKGROUND)          # ParaView's, the default
+    expected = np.array(COLOR) * (1 - math.exp(-KAPPA)) + math.exp(-KAPPA) * bg
+    np.testing.assert_allclose(np.array(mi.Bitmap(str(out)))[4, 4, :3], expected, rtol=2e-3)
+
+
+def test_animate_makes_the_frames_folder(homogeneous, tmp_path):
+    vol, tf = homogeneous
+    r = run("animate", vol, "--tf", tf, "--size", "8x8", "--turntable", 2, "-o", tmp_path / "new" / "sub" / "f_%02d.png")
+    assert r.returncode == 0, r.stderr
+    assert sorted(os.listdir(tmp_path / "new" / "sub")) == ["f_00.png", "f_01.png"]
+    (tmp_path / "a_file").write_text("")
+    r = run("animate", vol, "--tf", tf, "--turntable", 2, "-o", tmp_path / "a_file" / "sub" / "f_%02d.png")
+    assert r.returncode == 2 and f"-o: cannot make the folder {tmp_path / 'a_file' / 'sub'}" in r.stderr
+
+
+def test_the_integrators_messages_are_not_prefixed_twice(tmp_path):
+    (tmp_path / "s.xml").write_text('<scene version="3.0.0"><integrator type="preint"/>'
+                                    '<sensor type="perspective"><film type="hdrfilm"><integer name="width" value="4"/>'
+                                    '<integer name="height" value="4"/></film></sensor></scene>')
+    r = run("render", tmp_path / "s.xml", "-o", tmp_path / "x.png")
+    assert r.returncode == 2 and r.stderr.startswith("preint: error: the scene needs exactly one tfmedium"), r.stderr
+
+
+def test_iso_values_as_one_number_from_python():
+    a = mi.load_dict({"type": "preint", "iso_values": 0.5})
+    b = mi.load_dict({"type": "preint", "iso_values": "0.5"})
+    assert a.settings.iso == b.settings.iso and a.settings.iso.values == (0.5,)
