@@ -159,7 +159,7 @@ def case_throughput(ctx):
     ratios = {m: st["baseline_" + m]["median_s"] / st["preint_" + m]["median_s"] for m in ("post", "preint")}
     return {"volume": f"Marschner-Lobb {n_vox}^3", "pixels": f"{res}x{res}", "step_voxels": 1,
             "samples_per_frame": samples, "timings": st, "throughput_ratio_vs_baseline": ratios,
-            "target": ">= 0.7 x the baseline", "pass": all(r >= 0.7 for r in ratios.values())}
+            "target": ">= 0.9 x the baseline", "pass": all(r >= 0.9 for r in ratios.values())}
 
 
 def case_vtk(ctx):
