@@ -3,7 +3,7 @@
 PY      := .venv/bin/python
 STAMP   := .venv/.installed
 
-.PHONY: demo test fuzz setup clean
+.PHONY: demo test fuzz figures setup clean
 
 setup: $(STAMP)
 	@bash scripts/check_llvm.sh $(PY)
@@ -19,6 +19,15 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -q tests
+
+# every figure under results/fig_*/ (needs ../shared/data for the CT head's; installs the
+# figures extra, matplotlib)
+figures: setup .venv/.figures
+	$(PY) scripts/make_figures.py
+
+.venv/.figures: $(STAMP)
+	$(PY) -m pip install -q -e '.[figures]'
+	@touch $@
 
 # the property-based fuzz suite with many examples per input kind (make test runs a few)
 fuzz: setup

@@ -1,9 +1,10 @@
 """Benchmarks: throughput, VTK, equal quality, tables, volpath, ERT, ESS and scaling.
 
-    python scripts/bench.py [--quick] [--only CASE ...]
+    python scripts/bench.py [--quick] [--only CASE ...] [--write]
 
-Writes one JSON per case under results/bench/, plots, and the summary table
-results/bench/README.md.  Every ratio is measured in this one run on this machine:
+Writes one JSON per case, plots and the summary table into a temporary folder, or with
+``--write`` into results/bench/ and the README's performance block (each case's target is
+stated once, in its JSON and the summary).  Every ratio is measured in this one run on this machine:
 cases that are compared are interleaved (A B A B ...), timed with dr.sync_thread()
 around the measured call after one warm-up call, and reported as medians.  JIT
 compile time is taken from Dr.Jit's kernel history (codegen + backend) and reported
@@ -1180,15 +1181,22 @@ def main(argv=None):
                     help="smaller volumes and images: a smoke run, written to a temporary folder "
                          "so results/ and the README keep the real numbers")
     ap.add_argument("--only", nargs="+", choices=list(CASES))
-    ap.add_argument("--report", action="store_true", help="only rebuild the summary from the JSON files")
+    ap.add_argument("--write", action="store_true",
+                    help="write results/bench/ and the README's performance block (else a temporary folder)")
+    ap.add_argument("--report", action="store_true",
+                    help="only rebuild results/bench/README.md and the README's block from results/bench/*.json")
     ap.add_argument("--base", metavar="TREE", help="case against_base: the checkout to compare with")
     ap.add_argument("--against-once", metavar="TREE", help=argparse.SUPPRESS)   # one process of against_base
     args = ap.parse_args(argv)
     if args.report:
         args.only = []
+    if args.quick and args.write:
+        ap.error("--write: a --quick run's numbers are not the results (written to a temporary folder)")
+    write = (args.write or args.report) and not args.quick
     global OUT
-    if args.quick:
-        OUT = tempfile.mkdtemp(prefix="preint-bench-quick-")
+    kept = OUT                       # the last written results, kept in the summary of --only
+    if not write:
+        OUT = tempfile.mkdtemp(prefix="preint-bench-quick-" if args.quick else "preint-bench-")
     os.makedirs(OUT, exist_ok=True)
     gen = os.path.join(ROOT, "scenes", "generated")
     os.makedirs(gen, exist_ok=True)
@@ -1220,14 +1228,14 @@ def main(argv=None):
         log(f"[bench] {name}: {json.dumps({k: v for k, v in results[name].items() if k in ('pass', 'speedup', 'throughput_ratio_vs_baseline', 'preint_speedup_over_vtk', 'fetch_ratio', 'time_ratio', 'checks', 'preint_speedup')})}")
     if args.only is not None:  # keep the other cases' last results in the summary
         for name in CASES:
-            p = os.path.join(OUT, f"{name}.json")
+            p = os.path.join(kept, f"{name}.json")
             if name not in results and os.path.isfile(p):
                 with open(p) as f:
                     results[name] = json.load(f)
     meta = {"machine": platform.processor() or platform.machine(), "cores": os.cpu_count(),
             "date": time.strftime("%Y-%m-%d"), "plots": plots(results)}
-    summary(results, meta, readme=not args.quick)
-    log(f"[bench] wrote {OUT}/README.md")
+    summary(results, meta, readme=write)
+    log(f"[bench] wrote {OUT}/README.md" + ("" if write else " (pass --write to update results/bench and README.md)"))
     return 0
 
 

@@ -28,11 +28,10 @@ def at_error(rows, target):
 
 
 def main():
-    out = F.out_dir("cost")
     src = os.path.join(F.RESULTS, "bench", "quality.json")
     if not os.path.isfile(src):
-        F.log("[fig_cost] run scripts/bench.py first (it writes results/bench/quality.json)")
-        return 1
+        F.fail(f"needs {src}: run python scripts/bench.py --only quality --write first; nothing written")
+    out = F.out_dir("cost")
     with open(src) as f:
         subjects = json.load(f)["subjects"]
     table, md = [], []

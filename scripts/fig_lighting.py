@@ -43,6 +43,8 @@ def ml_scene(vol, tf, mode, step, shading):
 
 def main():
     from preint import metrics, references, synthetic
+    head = os.path.join(F.SHARED, "headsq.nrrd")
+    F.require(head)                                   # three of the four panels are the CT head
     out = F.out_dir("lighting")
     import tempfile
     tmp = tempfile.mkdtemp(prefix="preint-fig-lighting-")
@@ -58,18 +60,16 @@ def main():
     numbers = {"steps_voxels": STEPS, "rel_rmse_vs_shaded_reference": curves,
                "volume": "Marschner-Lobb 48^3, 64x64, a directional and a point light, VTK's coefficients"}
     fig, ax = F.plt.subplots(1, 4, figsize=(17, 4.2))
-    head = os.path.join(F.SHARED, "headsq.nrrd")
-    if os.path.isfile(head):
-        scene = os.path.join(F.ROOT, "scenes", "headsq_lit.xml")
-        iso = os.path.join(tmp, "headsq_iso.xml")
-        with open(scene) as f, open(iso, "w") as g:
-            g.write(f.read().replace('<integrator type="preint">',
-                                     '<integrator type="preint"><string name="iso_values" value="0.3"/>'))
-        tf_path = os.path.join(F.ROOT, "scenes", "tf", "ct_skin_bone.json")
-        for a, (path, shading, title) in zip(ax[:3], ((scene, "none", "shading=none"), (scene, "phong", "shading=phong"),
-                                                     (iso, "none", "iso_values=0.3 in the unlit skin"))):
-            sc = F.mi.load_file(path, volume=head, res="384", shading=shading, tf=tf_path)
-            F.show(a, np.array(F.mi.render(sc)), f"CT head, preint, 1 voxel, {title}")
+    scene = os.path.join(F.ROOT, "scenes", "headsq_lit.xml")
+    iso = os.path.join(tmp, "headsq_iso.xml")
+    with open(scene) as f, open(iso, "w") as g:
+        g.write(f.read().replace('<integrator type="preint">',
+                                 '<integrator type="preint"><string name="iso_values" value="0.3"/>'))
+    tf_path = os.path.join(F.ROOT, "scenes", "tf", "ct_skin_bone.json")
+    for a, (path, shading, title) in zip(ax[:3], ((scene, "none", "shading=none"), (scene, "phong", "shading=phong"),
+                                                 (iso, "none", "iso_values=0.3 in the unlit skin"))):
+        sc = F.mi.load_file(path, volume=head, res="384", shading=shading, tf=tf_path)
+        F.show(a, np.array(F.mi.render(sc)), f"CT head, preint, 1 voxel, {title}")
     for m, e in curves.items():
         ax[3].loglog(STEPS, e, "o-", label=m)
     ax[3].invert_xaxis()

@@ -18,9 +18,7 @@ INTEGRATOR = {"type": "preint", "classification": "preint"}
 
 
 def main():
-    if not os.path.isfile(os.path.join(F.SHARED, "headsq.nrrd")):
-        F.log("fig_presets: needs ../shared/data/headsq.nrrd")
-        return 1
+    F.require(os.path.join(F.SHARED, "headsq.nrrd"))
     from preint import paraview
     out = F.out_dir("presets")
     names = list(paraview.library())

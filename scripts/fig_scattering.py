@@ -38,9 +38,7 @@ def scene(shadows="grid"):
 
 
 def main():
-    if not os.path.isfile(os.path.join(F.SHARED, "headsq.nrrd")):
-        F.log("fig_scattering: needs ../shared/data/headsq.nrrd")
-        return 1
+    F.require(os.path.join(F.SHARED, "headsq.nrrd"))
     out = F.out_dir("scattering")
     pre, vp, se, lit, chi2, mean_z = F.against_volpath(scene(), SPP, seed=2, lit_min=0.01)
     numbers = {"pixels": f"{RES}x{RES}", "volpath_spp": SPP, "lit_pixels": int(lit.sum()),

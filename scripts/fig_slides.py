@@ -6,6 +6,7 @@ CT head (../shared/data/headsq.nrrd, a sharp skin/bone TF) and on Marschner-Lobb
 each beside its ꟻLIP error map against the fine-step reference, with PSNR and ꟻLIP.
 Writes results/fig_slides/.
 """
+import os
 import sys
 
 import numpy as np
@@ -18,6 +19,7 @@ CONFIGS = [("pre", 128), ("post", 128), ("post", 284), ("preint", 128)]
 
 
 def main(res=160):
+    F.require(os.path.join(F.SHARED, "headsq.nrrd"))        # the first case is the CT head
     out = F.out_dir("slides")
     results = {}
     fig, axes = F.plt.subplots(2 * len(CASES), len(CONFIGS), figsize=(3.0 * len(CONFIGS), 5.6 * len(CASES)))

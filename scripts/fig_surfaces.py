@@ -37,9 +37,7 @@ def scene(emission):
 
 
 def main():
-    if not os.path.isfile(os.path.join(F.SHARED, "headsq.nrrd")):
-        F.log("fig_surfaces: needs ../shared/data/headsq.nrrd")
-        return 1
+    F.require(os.path.join(F.SHARED, "headsq.nrrd"))
     mi = F.mi
     out = F.out_dir("surfaces")
     sc = scene(False)

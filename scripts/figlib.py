@@ -1,12 +1,18 @@
-"""Shared pieces of the figure scripts: scenes viewed along an axis, references, errors."""
+"""Shared pieces of the figure scripts: scenes viewed along an axis, references, errors.
+
+A figure is never drawn without its inputs: ``require`` exits 2 with one line, naming the
+file, before any work (matplotlib, the figures extra, is imported only when a figure is
+drawn, and a missing one is one line too)."""
 import json
 import os
+import sys
 import time
 
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
+#: the real CT volumes (not in a clone); PREINT_SHARED_DATA points elsewhere
+SHARED = os.environ.get("PREINT_SHARED_DATA") or os.path.join(os.path.dirname(ROOT), "shared", "data")
 RESULTS = os.path.join(ROOT, "results")
 
 import mitsuba as mi  # noqa: E402
@@ -16,10 +22,34 @@ import preint  # noqa: E402,F401  (registers the plugins)
 from preint import metrics, references, synthetic  # noqa: E402
 from preint.tf import TransferFunction  # noqa: E402
 
-import matplotlib  # noqa: E402
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402,F401
+
+def __getattr__(name):
+    """``figlib.plt``: matplotlib's pyplot, imported when a figure is first drawn."""
+    if name != "plt":
+        raise AttributeError(name)
+    try:
+        import matplotlib
+    except ImportError:
+        fail("needs matplotlib, the figures extra: pip install -e '.[figures]' (or: make figures)")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    globals()["plt"] = plt
+    return plt
+
+
+def fail(message):
+    """One line on stderr, exit 2: nothing is written."""
+    sys.stderr.write(f"{os.path.basename(sys.argv[0]) or 'figure'}: {message}\n")
+    raise SystemExit(2)
+
+
+def require(*paths):
+    """Every input file there, or one line naming the first missing one and exit 2."""
+    for path in paths:
+        if not os.path.isfile(path):
+            fail(f"needs {os.path.abspath(path)}, which this checkout does not have (the real CT volumes "
+                 f"are in ../shared/data, or set PREINT_SHARED_DATA); nothing written")
 
 T4 = mi.ScalarTransform4f
 UNIT_CUBE = T4().translate([0.5, 0.5, 0.5]) @ T4().scale(0.5)
@@ -46,6 +76,7 @@ def write_tf(path, points, color, extinction):
 def volume(name):
     """Path of a volume: 'headsq' (real CT, read from ../shared/data) or generated ones."""
     if name == "headsq":
+        require(os.path.join(SHARED, "headsq.nrrd"))
         return os.path.join(SHARED, "headsq.nrrd"), {"bits": 12}, (1.0, 1.0, 93 * 1.5 / (64 * 3.2))
     gen = os.path.join(ROOT, "scenes", "generated")
     os.makedirs(gen, exist_ok=True)

@@ -1,6 +1,6 @@
 """Regenerate every figure under results/fig_*/ (python scripts/make_figures.py).
 
-fig_cost reads results/bench/quality.json: run scripts/bench.py first (or --bench)."""
+fig_cost reads results/bench/quality.json: run scripts/bench.py --only quality --write first (or --bench)."""
 import argparse
 import importlib
 import os
@@ -19,20 +19,25 @@ def main(argv=None):
     ap.add_argument("--only", nargs="+", choices=FIGURES)
     args = ap.parse_args(argv)
     if args.bench:
-        subprocess.run([sys.executable, os.path.join(HERE, "bench.py"), "--only", "quality"], check=True)
+        subprocess.run([sys.executable, os.path.join(HERE, "bench.py"), "--only", "quality", "--write"], check=True)
     sys.path.insert(0, HERE)
     failed = []
     for name in args.only or FIGURES:
         if name == "fig_cost" and not os.path.isfile(os.path.join(HERE, "..", "results", "bench", "quality.json")):
-            subprocess.run([sys.executable, os.path.join(HERE, "bench.py"), "--only", "quality"], check=True)
+            subprocess.run([sys.executable, os.path.join(HERE, "bench.py"), "--only", "quality", "--write"], check=True)
         t = time.perf_counter()
         print(f"== {name}", flush=True)
-        rc = importlib.import_module(name).main()
+        try:
+            rc = importlib.import_module(name).main()
+        except SystemExit as e:           # figlib.require / fail: its one line is printed
+            rc = e.code
         print(f"== {name}: {'ok' if not rc else 'FAILED'} in {time.perf_counter() - t:.0f} s", flush=True)
         if rc:
-            failed.append(name)
+            failed.append((name, rc))
     report()
-    return 1 if failed else 0
+    if failed:
+        print(f"make_figures: not regenerated: {', '.join(n for n, _ in failed)}", file=sys.stderr)
+    return 2 if any(rc == 2 for _, rc in failed) else 1 if failed else 0
 
 
 def load(name):

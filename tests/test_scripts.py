@@ -47,3 +47,31 @@ def test_fit_tf_refuses_bad_arguments(tmp_path):
                         "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and r.stderr.strip() == "fit_tf: --iters must be in [1, 100000], got 0"
     assert not os.listdir(tmp_path)
+
+
+def test_figure_scripts_refuse_a_missing_input(tmp_path):
+    """Without the CT volume a figure script writes nothing: exit 2, one line naming the file
+    (it used to overwrite the committed figure with empty panels)."""
+    env = dict(os.environ, PREINT_SHARED_DATA=str(tmp_path / "nothing"))
+    for name in ("fig_lighting", "fig_presets", "fig_slides"):
+        figure = os.path.join(ROOT, "results", name, "figure.png")
+        before = os.stat(figure).st_mtime_ns if os.path.exists(figure) else None
+        r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", f"{name}.py")], capture_output=True,
+                           text=True, timeout=600, env=env)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, (name, r.stderr[-2000:])
+        assert f"needs {tmp_path / 'nothing' / 'headsq.nrrd'}" in lines[0]
+        assert (os.stat(figure).st_mtime_ns if os.path.exists(figure) else None) == before
+
+
+def test_bench_writes_results_only_when_asked(tmp_path):
+    """Without --write the bench leaves results/ and the README alone."""
+    readme = os.path.join(ROOT, "README.md")
+    before = open(readme).read()
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "bench.py"), "--only", "against_base"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "pass --write to update results/bench" in r.stdout and open(readme).read() == before
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "bench.py"), "--quick", "--write"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and "--write: a --quick run's numbers are not the results" in r.stderr
