@@ -552,6 +552,44 @@ def against_base_once(ctx, tree):
     return rows
 
 
+WARM_FRAMES = """
+import sys, time
+import mitsuba as mi
+mi.set_variant("llvm_ad_rgb")
+import drjit as dr
+t = time.perf_counter()
+import preint
+sys.path.insert(0, sys.argv[1])
+import bench
+sc = bench.make_scene(sys.argv[2], sys.argv[3], bench.preint_int("preint"), 512)
+times = [time.perf_counter() - t]
+for _ in range(3):
+    t = time.perf_counter()
+    mi.render(sc)
+    dr.sync_thread()
+    times.append(time.perf_counter() - t)
+print(" ".join(repr(x) for x in times))
+"""
+
+
+def case_warm_frames(ctx):
+    """What "warm" means: the first frames of a process compile their kernels (Dr.Jit keeps
+    them in its disk cache, so a later process compiles less).  Two fresh processes one after
+    the other, each loading the scene and rendering three frames (ML 256^3, 512^2, defaults)."""
+    import subprocess
+    runs = []
+    for _ in range(2):
+        r = subprocess.run([sys.executable, "-c", WARM_FRAMES, os.path.dirname(os.path.abspath(__file__)),
+                            ctx["ml_path"], ctx["tf_smooth"]], capture_output=True, text=True, timeout=1800)
+        if r.returncode:
+            raise SystemExit(f"warm_frames: {r.stderr.strip().splitlines()[-1:]}")
+        load, *frames = (float(x) for x in r.stdout.strip().splitlines()[-1].split())
+        runs.append({"load_s": load, "frames_s": frames})
+        log(f"  warm frames: load {load:.2f} s, frames {', '.join(f'{x:.3f}' for x in frames)} s")
+    return {"scene": f"Marschner-Lobb {ctx['ml_n']}^3, {ctx['res']}x{ctx['res']}, preint defaults",
+            "first_process": runs[0], "second_process": runs[1]}
+
+
 #: Processes of against_base: a frame's time here depends on where its volume landed in
 #: memory by up to +-20 % for post (measured: this tree against itself 0.94x and 1.00x in two
 #: processes), so each ratio is the median over processes, each of interleaved frames
@@ -927,7 +965,8 @@ CASES = {"throughput": case_throughput, "quality": case_quality, "cubic_parts": 
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
          "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto,
          "big_volumes": case_big_volumes, "turntable": case_turntable, "vtk": case_vtk,
-         "scattering": case_scattering, "gradients": case_gradients, "against_base": case_against_base}
+         "scattering": case_scattering, "gradients": case_gradients, "against_base": case_against_base,
+         "warm_frames": case_warm_frames}
 
 
 # -- report ---------------------------------------------------------------------------
@@ -1014,6 +1053,11 @@ def summary(results, meta, readme=True):
                      f"{t['preint_' + m]['Msamples_per_s']:.0f} M samples/s vs baseline "
                      f"{t['baseline_' + m]['Msamples_per_s']:.0f}: {r['throughput_ratio_vs_baseline'][m]:.2f}x | "
                      f">= 0.9x | {yes(r['throughput_ratio_vs_baseline'][m] >= 0.9)} |")
+    r = results.get("warm_frames", {})
+    if r.get("first_process"):
+        fmt = lambda run: ", ".join(f"{x:.2f}" for x in run["frames_s"])
+        L.append(f"| first frames of a process ({r['scene']}): seconds of frames 1, 2, 3 | first process {fmt(r['first_process'])}; "
+                 f"the next process {fmt(r['second_process'])} (kernels from the disk cache) | - | - |")
     r = results.get("against_base", {})
     if r.get("rows"):
         ratios = ", ".join(f"{k} {v['ratio']:.3f}x ({min(v['ratios']):.2f}-{max(v['ratios']):.2f})"

@@ -156,6 +156,21 @@ CASES = [
     ("scatter-env-only", "(only delta emitters scatter: said once)", medium_scene("se.xml", tf="albedo_ok.json",
                                                                                   integrator='<string name="scattering" value="single"/>'),
      [], 0, r"scattering: the scene has no delta emitter"),
+    ("phong-env-only", "(darkened without a word)", medium_scene("pe.xml", integrator='<string name="shading" value="phong"/>'),
+     [], 0, r"shading 'phong': the volume is lit by the scene's delta emitters .* has none \(it has: "
+            r"ConstantBackgroundEmitter\): only the ambient term shades it"),
+    ("iso-env-only", "(isosurfaces unlit without a word)", medium_scene("ie.xml", integrator='<string name="iso_values" value="0.5"/>'),
+     [], 0, r"iso_values: the volume is lit by the scene's delta emitters"),
+    ("area-light-lit", "(an area light ignored without a word)",
+     medium_scene("al2.xml", integrator='<string name="shading" value="phong"/>',
+                  emitter='<rgb name="radiance" value="0.5"/></emitter><shape type="rectangle"><transform name="to_world">'
+                          '<translate value="0.5, 0.5, 4"/></transform><emitter type="area"><rgb name="radiance" value="1"/>'
+                          '</emitter></shape><emitter type="directional"><vector name="direction" value="0, 0, -1"/>'),
+     [], 0, r"shading 'phong': an area light does not light the volume"),
+    ("cuda-without-gpu", "Dr.Jit's raw 'CUDA backend hasn't been initialized'", "scene.xml", ["--variant", "cuda_ad_rgb"],
+     2, r"--variant: 'cuda_ad_rgb' needs a CUDA GPU and its driver"),
+    ("spectral-variant", "(not supported, said late)", "scene.xml", ["--variant", "llvm_ad_spectral"],
+     2, r"--variant: 'llvm_ad_spectral' is not supported"),
     ("scatter-no-albedo", "(a TF without albedo scatters nothing: said)", medium_scene("sa.xml", integrator='<string name="scattering" value="single"/>'),
      [], 0, r"scattering: the TF's albedo is zero everywhere"),
     ("phase-unknown", "(a nested phase of an unknown type)", medium_scene("ph.xml", '<phase type="nope"/>'),
@@ -229,6 +244,15 @@ CASES = [
      ("cam.xml", scene_xml().replace('up="0, 1, 0"', 'up="0, 0, 1"')), [], 2,
      r"cam.xml \(line \d+, col \d+\): invalid lookat transformation"),
 ]
+
+
+def _has_cuda():
+    import drjit as dr
+    return dr.has_backend(dr.JitBackend.CUDA)
+
+
+if _has_cuda():      # the case is a machine without a GPU (CI's): there the variant works
+    CASES = [c for c in CASES if c[0] != "cuda-without-gpu"]
 CASES[[c[0] for c in CASES].index("table-16M-1d")] = (
     "table-16M-1d", "3.1 GB peak", medium_scene("t16.xml", integrator='<integer name="table_size" value="16777216"/>'),
     ["-D", "mode=preint_1d"], 2, r"table_size: must be <= 65536, got 16777216")

@@ -272,17 +272,30 @@ class PreintIntegrator(FilmIntegrator):
         """(lit, ambient): whether the volume is shaded with the gradient -- only with
         diffuse or specular light from a delta emitter; otherwise shading is the ambient
         factor alone (the same image, scaled) -- and that factor."""
+        self.warn_about_lights(scene)
         if self.settings.phong is None:
             return False, 1.0
         ka, kd, ks, _ = self.settings.phong
-        if not shading.delta_emitters(scene):
-            others = sorted({e.class_name() for e in scene.emitters()})
-            scattering.warn_once(("unlit", id(scene)), "shading: 'phong' lights the volume by the scene's delta "
-                                 "emitters (directional, point, spot) and the scene has none (it has: "
-                                 f"{', '.join(others) or 'no emitter'}): the volume is shaded by the ambient "
-                                 f"term {ka:g} alone")
         lit = (kd > 0 or ks > 0) and bool(shading.delta_emitters(scene))
         return lit, (1.0 if lit else ka)
+
+    def warn_about_lights(self, scene):
+        """Say so (once per scene) when lighting is asked for and no delta emitter gives it,
+        or when an area light is in a scene whose volume is lit: only delta emitters light
+        the volume (area lights light opaque surfaces, and show behind the volume)."""
+        st = self.settings
+        what = [name for name, on in (("shading 'phong'", st.phong is not None), ("iso_values", st.iso is not None),
+                                      ("scattering 'single'", st.scattering == "single")) if on]
+        if not what:
+            return
+        kinds = sorted({e.class_name() for e in scene.emitters()})
+        if not shading.delta_emitters(scene):
+            scattering.warn_once(("unlit", id(scene)), f"{what[0]}: the volume is lit by the scene's delta emitters "
+                                 f"(directional, point, spot) and the scene has none (it has: "
+                                 f"{', '.join(kinds) or 'no emitter'}): only the ambient term shades it")
+        if any(e.get_shape() is not None for e in scene.emitters()):
+            scattering.warn_once(("area", id(scene)), f"{what[0]}: an area light does not light the volume (only "
+                                 f"delta emitters do); it lights opaque surfaces and shows behind the volume")
 
     def wavefront(self, scene, vol, cls, grid, ray, o_l, w_l, lit, ambient):
         """The Wavefront of the camera rays ``ray``: the shader when the volume is lit, has

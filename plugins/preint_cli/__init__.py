@@ -111,6 +111,14 @@ def load_variant(variant):
     import mitsuba as mi
     if variant not in mi.variants():
         raise UsageError(f"--variant: '{variant}' is not available (have: {', '.join(mi.variants())})")
+    if variant.startswith("cuda"):
+        import drjit as dr
+        if not dr.has_backend(dr.JitBackend.CUDA):
+            raise UsageError(f"--variant: '{variant}' needs a CUDA GPU and its driver, which this machine does "
+                             f"not have; use llvm_ad_rgb or llvm_ad_mono")
+    if "spectral" in variant or "polarized" in variant or variant.startswith("scalar"):
+        raise UsageError(f"--variant: '{variant}' is not supported; use an RGB or mono LLVM (or CUDA) variant, "
+                         f"e.g. llvm_ad_rgb")
     mi.set_variant(variant)
     import preint
     preint.register()
