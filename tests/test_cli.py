@@ -137,9 +137,9 @@ def bad_inputs(tmp_path):
 
 
 @pytest.mark.parametrize("xml,defines,match", [
-    ("scene.xml", ["volume=missing.npy"], "filename: file not found: missing.npy"),
+    ("scene.xml", ["volume=missing.npy"], "filename: file not found: BAD/missing.npy (given as 'missing.npy')"),
     ("scene.xml", ["volume=junk.npy"], "filename: cannot read volume"),
-    ("scene.xml", ["tf=missing.json"], "transfer_function: file not found: missing.json"),
+    ("scene.xml", ["tf=missing.json"], "transfer_function: file not found: BAD/missing.json (given as 'missing.json')"),
     ("scene.xml", ["tf=malformed.json"], "transfer_function: malformed JSON in"),
     ("scene.xml", ["volume=flat.npy"], "is not a 3-D volume (shape [4, 4])"),
     ("scene.xml", ["volume=nan.npy"], "nan.npy has 1 NaN or infinite voxel(s)"),
@@ -160,7 +160,7 @@ def test_bad_input_through_the_cli(bad_inputs, xml, defines, match):
         args += ["-D", d]
     r = run(*args)
     assert r.returncode == 2, r.stderr
-    assert match in r.stderr, r.stderr
+    assert match.replace("BAD", str(bad_inputs)) in r.stderr, r.stderr      # missing files: the resolved path
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
     assert not [p for p in os.listdir(bad_inputs) if p.startswith(".preint-")]

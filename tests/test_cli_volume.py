@@ -165,3 +165,31 @@ def test_iso_values_as_one_number_from_python():
     a = mi.load_dict({"type": "preint", "iso_values": 0.5})
     b = mi.load_dict({"type": "preint", "iso_values": "0.5"})
     assert a.settings.iso == b.settings.iso and a.settings.iso.values == (0.5,)
+
+
+def test_a_shipped_scene_without_its_volume_says_how_to_get_one(tmp_path):
+    """A clone has no CT head and no generated volumes yet: the message names the resolved
+    path and the way out (preint example for a generated one, -D volume=... otherwise)."""
+    scenes = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scenes")
+    r = run("render", os.path.join(scenes, "phantom.xml"), "-o", tmp_path / "x.png", "-D", "volume=nothere/phantom.npy")
+    missing = os.path.join(scenes, "nothere", "phantom.npy")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert f"filename: file not found: {missing}" in r.stderr
+    assert f"write it with: preint example phantom -o {missing}" in r.stderr
+    r = run("render", os.path.join(scenes, "headsq.xml"), "-o", tmp_path / "x.png", "-D", "volume=nothere.nrrd")
+    assert r.returncode == 2 and "point the scene at your volume with -D volume=/path/to/volume" in r.stderr
+
+
+def test_example_volumes(tmp_path):
+    """preint example writes the package's phantom: 12-bit, zero outside its outer ellipsoid,
+    the skull (intensity 1) at 4095; then it renders from the command line."""
+    out = tmp_path / "phantom.npy"
+    r = run("example", "phantom", "-o", out)
+    assert r.returncode == 0, r.stderr
+    v = np.load(out)
+    assert v.shape == (128, 128, 128) and v.dtype == np.uint16
+    assert v[0, 0, 0] == 0 and v.max() == 4095
+    r = run("render", out, "--bits", 12, "--size", "16x16", "-o", tmp_path / "p.png")
+    assert r.returncode == 0, r.stderr
+    r = run("example", "bunny", "-o", out)
+    assert r.returncode == 2 and "example: unknown name 'bunny' (one of phantom, marschner_lobb)" in r.stderr

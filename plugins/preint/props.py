@@ -108,7 +108,10 @@ def get_transform(props, name):
 
 def resolve_path(path, name):
     """Resolve relative to the scene file (Mitsuba's file resolver), as built-in plugins do."""
-    resolved = str(mi.file_resolver().resolve(path))
+    resolver = mi.file_resolver()
+    resolved = str(resolver.resolve(path))
     if not os.path.isfile(resolved):
-        raise PreintError(f"{name}: file not found: {path}")
+        # where it was looked for: the resolver's first folder (while a scene loads, its own)
+        full = os.path.normpath(os.path.join(str(resolver[0]) if len(resolver) else os.getcwd(), resolved))
+        raise PreintError(f"{name}: file not found: {full}" + (f" (given as '{path}')" if path != full else ""))
     return resolved

@@ -9,6 +9,7 @@
     preint animate SCENE.xml (--turntable N | --camera-path PATH.json) -o frames/frame_%04d.png
                    [--video OUT.mp4] [--fps F] [--spp N] [-D name=value ...]
                    [--workers K | --scheduler ADDRESS]
+    preint example NAME -o OUT.npy
     preint presets
 
 A package of its own because ``import preint`` needs a Mitsuba variant already
@@ -168,10 +169,45 @@ def load_scene(args, mi):
         except volume_scene.FlagError as e:
             raise UsageError(str(e))
         source = ("xml", text, {})
-    scene = load_source(mi, source)
+    try:
+        scene = load_source(mi, source)
+    except Exception as e:                  # a missing volume: say how to give one
+        message = error_message(e)
+        if "filename: file not found: " not in message:
+            raise
+        raise UsageError(message + missing_volume_hint(args.scene, message)) from e
     if source[0] == "xml" and args.save_scene:
         write_atomic(args.save_scene, lambda tmp: open(tmp, "w").write(source[1]))
     return scene, source
+
+
+def missing_volume_hint(scene, message):
+    """How to get the volume a scene misses: the example volumes the package generates, or
+    -D volume=... for a scene that declares that default (the shipped ones do)."""
+    from preint import synthetic
+    path = message.split("filename: file not found: ", 1)[1].split(" (given as")[0]
+    name = os.path.basename(path)
+    if name in synthetic.GENERATED:
+        return f"; write it with: preint example {os.path.splitext(name)[0]} -o {path}"
+    try:
+        with open(scene) as f:
+            declares = '<default name="volume"' in f.read()
+    except OSError:
+        declares = False
+    return "; point the scene at your volume with -D volume=/path/to/volume" if declares else ""
+
+
+def cmd_example(args):
+    """Write one of the package's generated volumes (no data needed: they are made in code)."""
+    load_variant(args.variant)
+    from preint import synthetic
+    names = {os.path.splitext(k)[0]: k for k in synthetic.GENERATED}
+    if args.name not in names:
+        raise UsageError(f"example: unknown name '{args.name}' (one of {', '.join(names)})")
+    check_output("-o", args.output, (".npy",), "the volume")
+    volume = synthetic.GENERATED[names[args.name]]()
+    write_atomic(args.output, lambda tmp: np.save(tmp, volume))
+    print(f"preint: wrote {args.output} ({' x '.join(str(n) for n in volume.shape[::-1])} voxels, {volume.dtype})")
 
 
 def load_source(mi, source):
@@ -617,6 +653,11 @@ def main(argv=None):
     a.add_argument("--variant", default="llvm_ad_rgb")
     volume_scene.add_flags(a)
     a.set_defaults(func=cmd_animate)
+    e = sub.add_parser("example", help="write an example volume made in code (phantom, marschner_lobb)")
+    e.add_argument("name")
+    e.add_argument("-o", "--output", required=True, help="the volume, .npy")
+    e.add_argument("--variant", default="llvm_ad_rgb")
+    e.set_defaults(func=cmd_example)
     p = sub.add_parser("presets", help="list the ParaView presets shipped with the package (tf_preset names)")
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.set_defaults(func=cmd_presets)
