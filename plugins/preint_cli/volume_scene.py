@@ -55,18 +55,8 @@ def add_flags(p):
     g.add_argument("--byte-order", choices=("little", "big"), help="a raw file's byte order")
     g.add_argument("--header-bytes", type=int, help="bytes before a raw file's voxels")
     g.add_argument("--save-scene", metavar="S.xml", help="also write the scene as Mitsuba XML")
-
-
-#: (flag, argparse attribute, default): flags that only mean something with a volume file
-VOLUME_ONLY = [("--preset", "preset", None), ("--tf", "tf", None), ("--range", "range", None),
-               ("--size", "size", "512x512"), ("--azimuth", "azimuth", 0.0), ("--elevation", "elevation", 0.0),
-               ("--zoom", "zoom", 1.0), ("--ortho", "ortho", False),
-               ("--background", "background", ",".join(f"{v:g}" for v in BACKGROUND)),
-               ("--classification", "classification", "preint"), ("--step", "step", 1.0),
-               ("--shading", "shading", "none"), ("--light", "light", None), ("--bits", "bits", None),
-               ("--dimensions", "dimensions", None), ("--dtype", "dtype", None),
-               ("--byte-order", "byte_order", None), ("--header-bytes", "header_bytes", None),
-               ("--save-scene", "save_scene", None)]
+    # (flag, attribute, default) of each: a scene file takes none of them
+    p.set_defaults(volume_flags=[(a.option_strings[0], a.dest, a.default) for a in g._group_actions])
 
 
 def is_volume(path):
@@ -77,16 +67,16 @@ def check_flags(args):
     """Every volume flag checked (one line naming it), before anything is read.  A scene
     file takes none of them."""
     if not is_volume(args.scene):
-        given = [flag for flag, name, default in VOLUME_ONLY if getattr(args, name) != default]
+        given = [flag for flag, name, default in args.volume_flags if getattr(args, name) != default]
         if given:
             raise FlagError(f"{given[0]}: applies to a volume file ({', '.join(VOLUME_SUFFIXES)}), "
                             f"not to the scene {args.scene}")
         return
     if args.define:
         raise FlagError("-D: fills a scene file's $defaults; a volume takes flags (--size, --preset, ...)")
-    finite = lambda name, v: v if math.isfinite(v) else _fail(f"{name}: must be a finite number, got {v}")
     for name in ("azimuth", "elevation"):
-        finite("--" + name, getattr(args, name))
+        if not math.isfinite(getattr(args, name)):
+            raise FlagError(f"--{name}: must be a finite number, got {getattr(args, name)}")
     if not (math.isfinite(args.zoom) and 1e-3 <= args.zoom <= 1e3):
         raise FlagError(f"--zoom: must lie in [0.001, 1000], got {args.zoom:g}")
     if not (math.isfinite(args.step) and args.step > 0):
@@ -107,10 +97,6 @@ def check_flags(args):
         raise FlagError(f"--dimensions: a raw file needs its voxels X Y Z ({args.scene})")
     if args.save_scene and os.path.splitext(args.save_scene)[1].lower() != ".xml":
         raise FlagError(f"--save-scene: must end in .xml, got '{args.save_scene}'")
-
-
-def _fail(message):
-    raise FlagError(message)
 
 
 def parse_size(text):
