@@ -193,3 +193,35 @@ def test_example_volumes(tmp_path):
     assert r.returncode == 0, r.stderr
     r = run("example", "bunny", "-o", out)
     assert r.returncode == 2 and "example: unknown name 'bunny' (one of phantom, marschner_lobb)" in r.stderr
+
+
+@pytest.mark.parametrize("pattern", ["f_%c.png", "f_%s.png", "f_%d_%d.png", "f_%x.png", "f\x01_%d.png", "f.png"])
+def test_frame_patterns_take_one_integer_field(homogeneous, tmp_path, pattern):
+    """Issue 28: '-o f_%c.png' was accepted (a control character in a file name)."""
+    vol, tf = homogeneous
+    r = run("animate", vol, "--tf", tf, "--turntable", 2, "-o", tmp_path / pattern)
+    assert r.returncode == 2 and "needs one integer field such as %04d" in r.stderr, r.stderr
+    assert sorted(os.listdir(tmp_path)) == ["c.npy", "tf.json"]
+    r = run("animate", vol, "--tf", tf, "--size", "4x4", "--turntable", 1, "-o", tmp_path / "g_100%%_%03d.png")
+    assert r.returncode == 0 and os.path.isfile(tmp_path / "g_100%_000.png"), r.stderr
+
+
+def test_compare_refuses_a_reference_without_signal(tmp_path):
+    """Issue 28: an all-zero reference gave relative RMSE 5.75e29 and PSNR -595 dB, exit 0."""
+    zero, one = tmp_path / "zero.exr", tmp_path / "one.exr"
+    mi.Bitmap(np.zeros((4, 4, 3), np.float32)).write(str(zero))
+    mi.Bitmap(np.full((4, 4, 3), 0.5, np.float32)).write(str(one))
+    r = run("compare", one, zero)
+    assert r.returncode == 2 and "compare: the reference image" in r.stderr and "is zero everywhere" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert run("compare", zero, one).returncode == 0          # a black test image against a real one is fine
+
+
+def test_unknown_tf_keys_are_refused(homogeneous, tmp_path):
+    """Issue 28: an unknown key ("opacity") was ignored."""
+    vol, _ = homogeneous
+    (tmp_path / "bad.json").write_text('{"points": [0, 1], "color": [[1, 1, 1], [1, 1, 1]], "extinction": [1, 1], '
+                                       '"opacity": [0, 1]}')
+    r = run("render", vol, "--tf", tmp_path / "bad.json", "-o", tmp_path / "x.png")
+    assert r.returncode == 2 and "unknown key(s) 'opacity' (known: points, color, extinction, albedo, description)" \
+        in r.stderr, r.stderr

@@ -58,6 +58,8 @@ def json_numbers(v, what):
 FILE_KEYS = {"points": "points", "color": "color", "extinction": "extinction", "albedo": "albedo"}
 PROPERTY_KEYS = {"points": "tf_points", "color": "tf_color", "extinction": "tf_extinction", "albedo": "tf_albedo"}
 MAX_POINTS = 1 << 20           # control points (a dense preset has ~4k)
+#: The keys of the project's TF JSON ("description": free text, not read)
+JSON_KEYS = ("points", "color", "extinction", "albedo", "description")
 
 
 class TransferFunction:
@@ -146,6 +148,10 @@ class TransferFunction:
         missing = [k for k in ("points", "color", "extinction") if k not in d]
         if missing:
             raise PreintError(f"{source}: missing key(s) {', '.join(repr(m) for m in missing)}")
+        unknown = [k for k in d if k not in JSON_KEYS]
+        if unknown:       # a misspelt or foreign key would be dropped without a word
+            raise PreintError(f"{source}: unknown key(s) {', '.join(repr(str(k)[:40]) for k in unknown[:5])} "
+                              f"(known: {', '.join(JSON_KEYS)})")
         albedo = json_numbers(d["albedo"], f"{source}: 'albedo'") if "albedo" in d else None
         return cls(*(json_numbers(d[k], f"{source}: '{k}'") for k in ("points", "color", "extinction")),
                    source=source, albedo=albedo)

@@ -328,6 +328,9 @@ def cmd_compare(args):
                    "test": os.path.abspath(args.test), "reference": os.path.abspath(args.reference)}
             write_atomic(args.json, lambda tmp: open(tmp, "w").write(json.dumps(doc, indent=2, allow_nan=False) + "\n"))
         raise UsageError(f"compare: {msg}")
+    if not np.any(ref):    # relative RMSE and PSNR are relative to the reference's signal
+        raise UsageError(f"compare: the reference image {args.reference} is zero everywhere: relative RMSE and "
+                         f"PSNR have no scale (compare against a reference with signal)")
     result = metrics.compare(test, ref, with_flip=False)
     result["flip"], flip_map = metrics.flip(test, ref)
     result = {k: (v if np.isfinite(v) else None) if isinstance(v, float) else v for k, v in result.items()}
@@ -373,11 +376,17 @@ def camera_path(path):
     return out
 
 
+#: A frame pattern: exactly one integer field, %d or %0Nd ("%%" a literal percent sign)
+FRAME_FIELD = re.compile(r"%(0\d{1,2})?d")
+
+
 def frame_path(pattern, k):
-    try:
-        return pattern % k
-    except (TypeError, ValueError):
-        raise UsageError(f"-o: '{pattern}' needs one integer field such as %04d for the frame number")
+    fields = FRAME_FIELD.findall(pattern.replace("%%", ""))
+    if len(fields) != 1 or "%" in FRAME_FIELD.sub("", pattern.replace("%%", "")) or \
+            any(ord(ch) < 32 for ch in pattern):
+        raise UsageError(f"-o: '{pattern}' needs one integer field such as %04d for the frame number "
+                         f"(and no other % field or control character)")
+    return pattern % k
 
 
 def tf_sweep(paths, frames):
@@ -399,8 +408,6 @@ def check_animate(args):
     """Every animate argument checked before anything is loaded or written."""
     check_scene(args)
     first = frame_path(args.output, 0)
-    if frame_path(args.output, 1) == first:
-        raise UsageError(f"-o: '{args.output}' needs one integer field such as %04d for the frame number")
     check_output("-o", first, (".exr", ".png"), "frames", create=True)
     if sum(x is not None for x in (args.turntable, args.camera_path, args.tf_sweep)) != 1:
         raise UsageError("animate: give one of --turntable N, --camera-path PATH.json or --tf-sweep A.json B.json ...")
