@@ -225,3 +225,29 @@ def test_unknown_tf_keys_are_refused(homogeneous, tmp_path):
     r = run("render", vol, "--tf", tmp_path / "bad.json", "-o", tmp_path / "x.png")
     assert r.returncode == 2 and "unknown key(s) 'opacity' (known: points, color, extinction, albedo, description)" \
         in r.stderr, r.stderr
+
+
+def test_negative_light_is_refused(homogeneous):
+    """Issue 28: negative emitter radiance rendered into negative pixels, from XML and after
+    params.update()."""
+    from helpers import ortho_z, preint_integrator, scene
+
+    def message(render):
+        with pytest.raises(Exception) as e:
+            render()
+        chain, x = [], e.value
+        while x is not None:            # mi.render's dr.custom wraps ours: it is the cause
+            chain.append(str(x))
+            x = x.__cause__ or x.__context__
+        return " | ".join(chain)
+    vol, tf = homogeneous
+    sc = scene(vol, tf, preint_integrator("preint"), sensor=ortho_z(4), bg=-0.5)
+    assert "env: radiance.value must be finite and >= 0 (light is not negative), got -0.5" in message(
+        lambda: mi.render(sc))
+    sc = scene(vol, tf, preint_integrator("preint"), sensor=ortho_z(4), bg=0.5)
+    params = mi.traverse(sc)
+    assert np.all(np.array(mi.render(sc)) > 0)
+    params["env.radiance.value"] = mi.Color3f(0.5, -1.0, 0.5)
+    params.update()
+    assert "env: radiance.value must be finite and >= 0 (light is not negative), got -1" in message(
+        lambda: mi.render(sc))

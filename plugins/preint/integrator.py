@@ -32,6 +32,25 @@ MAX_SHADOW_STEPS = float(1 << 28)
 MAX_LIGHT_GRIDS = 8
 
 
+#: An emitter's published values that must be finite and >= 0 (light is not negative)
+EMITTER_VALUES = ("radiance.value", "irradiance.value", "intensity.value", "scale", "data")
+
+
+def check_emitters(scene):
+    """Refuse, naming the emitter and the value, light that is negative or not finite: it
+    would render into negative pixels (from XML or after params.update()).  Every render."""
+    for e in scene.emitters():
+        params = mi.traverse(e)
+        for key in params.keys():
+            if not key.endswith(EMITTER_VALUES) or key.endswith("sampling_weight"):
+                continue
+            v = np.asarray(params[key], dtype=np.float64).ravel()
+            if v.size and not (np.all(np.isfinite(v)) and v.min() >= 0.0):
+                bad = v[~np.isfinite(v) | (v < 0)][0]
+                who = e.id() or e.class_name()
+                raise PreintError(f"{who}: {key} must be finite and >= 0 (light is not negative), got {bad:g}")
+
+
 class PreintIntegrator(FilmIntegrator):
     r"""
     .. _integrator-preint:
@@ -240,6 +259,7 @@ class PreintIntegrator(FilmIntegrator):
             raise PreintError(f"shadows: 'rays' marches a shadow ray at each of {diag:.3g} samples along the "
                               f"volume's diagonal, {diag * diag:.3g} steps a ray, over {MAX_SHADOW_STEPS:.3g}; "
                               f"use shadows 'grid' or a larger step_size")
+        check_emitters(scene)
         if surfaces.opaque_surfaces(scene):
             return vol, spp, tuple(range(8))       # shadow rays go every way
         return vol, spp, self.ray_octants(sensor, d)
