@@ -106,7 +106,7 @@ def test_camera_conventions_in_closed_form():
     (["--save-scene", "s.txt"], "--save-scene: must end in .xml"),
     (["-D", "res=8"], "-D: fills a scene file's $defaults"),
     (["--zoom", "abc"], "argument --zoom: invalid float value: 'abc'"),          # argparse's, in one line
-    (["--classification", "fast"], "argument --classification: invalid choice: 'fast'"),
+    (["--classification", "fast"], "classification: unknown mode 'fast' (one of post, pre, preint"),
 ])
 def test_bad_flags_one_line_nothing_written(homogeneous, tmp_path, args, message):
     vol, _ = homogeneous

@@ -250,10 +250,9 @@ class Post(Classifier):
 
     def parts(self, s_f, s_b, dt=None):
         """Per-sample shading: everything at the front."""
-        kappa, c = self._tf(s_f)
-        alpha = 1.0 - dr.exp(-kappa * (self.d if dt is None else dt))
+        C, alpha = self._segment(s_f, s_b, dt)
         zero = mi.Color3f(0.0)
-        return c * alpha, zero, mi.Color3f(alpha), zero, alpha
+        return C, zero, mi.Color3f(alpha), zero, alpha
 
 
 class Pre(Classifier):

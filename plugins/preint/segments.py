@@ -89,6 +89,20 @@ class Segments:
         """Parts a step's segment is integrated as (the tables hold one part)."""
         return 1
 
+    def more(self, st):
+        """The march goes on while the front lies before the ray's end."""
+        return st.t < self.ray.t1
+
+    def finish(self, st, acc, fetches):
+        """Nothing follows the loop (even segments: a last, partial one)."""
+        return acc, fetches
+
+    def walk_cells(self):
+        """The DDA over the dual grid's cells and the ray in macro-grid coordinates, for the
+        kinds whose pieces end at the cells' faces."""
+        self.dda = dual_grid_ray(self.cls.medium, self.ray.o, self.ray.w)
+        self.ray_g = self.grid.ray(self.ray.o, self.ray.w) if self.grid is not None else None
+
 
 class SampledSegments(Segments):
     """What the kinds that sample the classifier at segment ends share: the pending segment
@@ -118,9 +132,6 @@ class SampledSegments(Segments):
         C_i, alpha_i = cls.segment(s_f, s_b, dt, wf)
         return acc.add(C_i, alpha_i, lambda: cls.segment(cls.again(s_f, ray.at(t_f)), cls.again(s_b, ray.at(t_b)),
                                                          dt, wf))
-
-    def finish(self, st, acc, fetches):
-        return acc, fetches
 
 
 class EvenSegments(SampledSegments):
@@ -235,15 +246,11 @@ class CellSegments(SampledSegments):
 
     def __init__(self, cls, wf, ray):
         SampledSegments.__init__(self, cls, wf, ray)
-        self.dda = dual_grid_ray(cls.medium, ray.o, ray.w)
-        self.ray_g = self.grid.ray(ray.o, ray.w) if self.grid is not None else None
+        self.walk_cells()
 
     def start(self, acc):
         t = mi.Float(self.ray.t0)
         return SampledState(*self.first(t, self.fetch(t))), acc, mi.UInt32(1)
-
-    def more(self, st):
-        return st.t < self.ray.t1
 
     def advance(self, st):
         t_next, skip = next_piece(self.dda, st.t, self.ray.t1, self.d, self.grid, self.ray_g)
@@ -281,15 +288,11 @@ class CubicSegments(Segments):
         self.K = wf.cubic_parts
         self.d = cls.d * self.K                            # the step (the tables are for its parts)
         self.grid = wf.grid
-        self.dda = dual_grid_ray(cls.medium, ray.o, ray.w)
-        self.ray_g = self.grid.ray(ray.o, ray.w) if self.grid is not None else None
+        self.walk_cells()
 
     def start(self, acc):
         t = mi.Float(self.ray.t0)
         return CubicState(t, self.piece_cubic(t, t), mi.Float(0.0)), acc, mi.UInt32(0)
-
-    def more(self, st):
-        return st.t < self.ray.t1
 
     def advance(self, st):
         t_next, skip = next_piece(self.dda, st.t, self.ray.t1, self.d, self.grid, self.ray_g)
@@ -298,9 +301,6 @@ class CubicSegments(Segments):
     def add(self, acc, st):
         C_i, alpha_i = self.cls.piece(st.cubic, st.dt_p, self.K)
         return acc.add(C_i, alpha_i)
-
-    def finish(self, st, acc, fetches):
-        return acc, fetches
 
     def piece_cubic(self, t_a, t_b):
         """(p_0, p_1, p_2, p_3): what a sample stores (s, or pre's (kappa, kappa c)) on the

@@ -22,7 +22,6 @@ VIEW_ANGLE = 30.0
 BACKGROUND = (0.32, 0.34, 0.43)
 DEFAULT_PRESET = "Cool to Warm"
 MAX_SIZE = 16384
-CLASSIFICATIONS = ("post", "pre", "preint", "preint_nosa", "preint_1d")
 
 
 class FlagError(ValueError):
@@ -44,7 +43,8 @@ def add_flags(p):
     g.add_argument("--ortho", action="store_true", help="an orthographic camera")
     g.add_argument("--background", default=",".join(f"{v:g}" for v in BACKGROUND), metavar="R,G,B",
                    help="linear RGB (default ParaView's)")
-    g.add_argument("--classification", default="preint", choices=CLASSIFICATIONS)
+    g.add_argument("--classification", default="preint",
+                   help="post, pre, preint, preint_nosa, preint_1d (checked by the integrator)")
     g.add_argument("--step", type=float, default=1.0, metavar="S", help="step in voxels (default 1)")
     g.add_argument("--shading", choices=("none", "phong"), default="none")
     g.add_argument("--light", metavar="AZ,EL", help="with --shading phong: a directional light at these angles "
@@ -174,6 +174,10 @@ def scene_xml(args, mi):
     path = os.path.abspath(args.scene)
     if not os.path.isfile(path):
         raise FlagError(f"volume: file not found: {path}")
+    integrator = ['<integrator type="preint">', f'<string name="classification" value={quoteattr(args.classification)}/>',
+                  f'<float name="step_size" value="{args.step!r}"/>',
+                  f'<string name="shading" value="{args.shading}"/>', '</integrator>']
+    mi.load_string(f'<integrator version="3.0.0" type="preint">{"".join(integrator[1:-1])}</integrator>')   # checked first
     med = medium_xml(args, path)
     medium = mi.load_string('<medium version="3.0.0" type="tfmedium">' + "".join(med) + "</medium>")
     ext = [float(v) for v in medium.extent]
@@ -194,9 +198,6 @@ def scene_xml(args, mi):
                f'<boolean name="jitter" value="{"true" if spp > 1 else "false"}"/>', '</sampler>',
                '<film type="hdrfilm">', f'<integer name="width" value="{w}"/>', f'<integer name="height" value="{h}"/>',
                '<rfilter type="box"/>', '</film>', '</sensor>']
-    integrator = ['<integrator type="preint">', f'<string name="classification" value="{args.classification}"/>',
-                  f'<float name="step_size" value="{args.step!r}"/>',
-                  f'<string name="shading" value="{args.shading}"/>', '</integrator>']
     lights = []
     if args.shading == "phong":     # a headlight unless --light: angles from the view direction
         az, el = args.light_angles or (0.0, 0.0)
