@@ -720,9 +720,16 @@ def case_tf_edit(ctx):
     base = TF.from_json(tf_path)
     key = "cube.interior_medium."
     rows = []
-    for n in (256, 1024):
+    built = []                       # (kind, bytes) of every table built during the edits
+    real_get = tables.get_table
+
+    def counting_get(kind, *a, **kw):
+        t = real_get(kind, *a, **kw)
+        built.append((kind, int(np.asarray(t).nbytes)))
+        return t
+    for n in (None, 256, 1024):      # None: the exact TF (the default), no table
         for mode in ("post", "pre", "preint", "preint_nosa", "preint_1d"):
-            sc = head_scene(tf_path, preint_int(mode, 1.0, table_size=n), res)
+            sc = head_scene(tf_path, preint_int(mode, 1.0, **({} if n is None else {"table_size": n})), res)
             params = mi.traverse(sc)
             frame = [0]
 
@@ -739,11 +746,19 @@ def case_tf_edit(ctx):
                     params[key + "tf_color"] = mi.TensorXf((base.color * (1 - shift)).astype(np.float32))
                 params.update()
                 mi.render(sc)
-            st = interleaved({"frame": lambda: mi.render(sc), "peaks": lambda: edit("peaks"),
-                              "colour": lambda: edit("colour")}, 2 * ctx["reps"])
+            mi.render(sc)
+            del built[:]
+            tables.get_table = counting_get
+            try:
+                st = interleaved({"frame": lambda: mi.render(sc), "peaks": lambda: edit("peaks"),
+                                  "colour": lambda: edit("colour")}, 2 * ctx["reps"])
+            finally:
+                tables.get_table = real_get
+            largest = max([b for _, b in built], default=0) if n is None else None
             for kind in ("peaks", "colour"):
-                rows.append({"mode": mode, "table_size": n, "edit": kind, "frame_s": st["frame"]["median_s"],
-                             "edit_s": st[kind]["median_s"], "ratio": st[kind]["median_s"] / st["frame"]["median_s"]})
+                rows.append({"mode": mode, "table_size": n or "exact", "edit": kind, "frame_s": st["frame"]["median_s"],
+                             "edit_s": st[kind]["median_s"], "ratio": st[kind]["median_s"] / st["frame"]["median_s"],
+                             "largest_table_built_bytes": largest})
     # the largest full table: rebuilt after a TF change
     times = []
     for k in range(3):
@@ -777,13 +792,117 @@ def case_tf_edit(ctx):
                       "grid_build": grid_build}, ctx["reps"])
     vol_ratio = st["new_volume"]["median_s"] / (2 * st["frame"]["median_s"] + st["grid_build"]["median_s"])
     get = lambda n: max(r["ratio"] for r in rows if r["table_size"] == n)
-    checks = {"TF edit <= 1.3x a frame at table 256 (every mode, both edits)": get(256) <= 1.3,
+    exact_built = max(r["largest_table_built_bytes"] for r in rows if r["table_size"] == "exact")
+    checks = {"TF edit <= 1.05x a frame with the exact TF, the default (every mode, both edits)": get("exact") <= 1.05,
+              "no table over 1 MiB built per edit with the exact TF": exact_built <= 2**20,
+              "TF edit <= 1.3x a frame at table 256 (every mode, both edits)": get(256) <= 1.3,
               "TF edit <= 2x a frame at table 1024 (every mode, both edits)": get(1024) <= 2.0,
               "4096^2 full table rebuilt <= 0.6 s": t4096 <= 0.6,
               "new volume <= 2x a frame + the grid build": vol_ratio <= 1.0}
     return {"pixels": f"{res}x{res}", "rows": rows, "full2d_4096_rebuild_s": t4096,
             "new_volume": {"timings": st, "ratio_to_2_frames_plus_grid": vol_ratio},
             "checks": checks, "pass": all(checks.values())}
+
+
+#: The narrow-peak TF of the defaults case: five hat peaks 0.004-0.005 wide whose control
+#: points lie off any power-of-two grid (seeded), zero extinction between them
+def narrow_peaks_tf(path, seed=24):
+    rng = np.random.default_rng(seed)
+    pts, col, ext = [0.0], [[0, 0, 0]], [0.0]
+    centres = np.sort(rng.uniform(0.12, 0.6, 5))
+    for i, c in enumerate(centres):
+        w = rng.uniform(0.004, 0.005)
+        pts += [c - w / 2, c, c + w / 2]
+        col += [[0, 0, 0], list(rng.uniform(0.2, 1.0, 3)), [0, 0, 0]]
+        ext += [0.0, 60.0, 0.0]
+    pts += [1.0]
+    col += [[0, 0, 0]]
+    ext += [0.0]
+    return write_tf(path, pts, col, ext)
+
+
+#: post's steps in the defaults case (down to 1/64 voxel, the issue's bound)
+DEFAULTS_POST_STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625)
+#: today's default before issue 24 (the full 2-D table, automatic size, even segments)
+OLD_DEFAULT = {"tf_eval": "table", "segments": "even"}
+
+
+def case_defaults(ctx):
+    """Issue 24: what a user who sets nothing gets (``{"type": "preint"}``: the exact TF, full
+    pre-integration, cubic cell pieces at one voxel), against post-classification (exact TF)
+    down to 1/64 voxel and against the old default (2-D table, even segments): error against
+    a fine-step reference, fetches per ray, and paired frame times; the narrow-peak TF at one
+    and a quarter voxel; frame times on a dense volume, unlit and lit."""
+    res, res_t = ctx["quality_res"], ctx["res"]
+    comb = os.path.join(ROOT, "scenes", "tf", "comb.json")
+    peaks = narrow_peaks_tf(os.path.join(ctx["tmp"], "narrow_peaks.json"))
+    defaults = lambda **kw: dict({"type": "preint"}, **kw)
+    out = {"subjects": {}, "peaks": {}}
+    for subject in QUALITY_SUBJECTS:
+        for view in QUALITY_VIEWS[subject]:
+            build = lambda tf, integ, r: QUALITY_SUBJECTS[subject](tf, integ, r, sensor=QUALITY_VIEWS[subject][view])
+            name = f"{subject}, {view}"
+            log(f"  defaults, {name}: references ...")
+            ref = references.fine_step_image(build(comb, preint_int("post"), res), tol=2e-4, h_max=1 / 128)
+            err = lambda integ, tf=comb, r=ref: metrics.rel_rmse(render(build(tf, integ, res)), r.image)
+            row = {"reference": f"voxel/{1 / ref.h_voxels:.0f}, last halving {ref.change:.1e}"}
+            # ERT off for the comparison (its cut at T < 1e-3 floors every mode near 4e-4 on the
+            # walnut); the defaults' own error with it on is reported beside
+            d_int = defaults(ert_threshold=0.0)
+            row["default"] = {"rel_rmse": err(d_int), "rel_rmse_with_ert": err(defaults()),
+                              "fetches_per_ray": fetches_per_ray(build(comb, d_int, res))}
+            row["old_default"] = {"rel_rmse": err(defaults(ert_threshold=0.0, **OLD_DEFAULT))}
+            post = []
+            for st in DEFAULTS_POST_STEPS:
+                integ = preint_int("post", st, segments="even", ert_threshold=0.0)
+                post.append({"step": st, "rel_rmse": err(integ), "fetches_per_ray": fetches_per_ray(build(comb, integ, res))})
+            row["post"] = post
+            target = row["default"]["rel_rmse"]
+            step = loglog_at(post, "step", "rel_rmse", target)
+            reached = step is not None
+            step = step if reached else DEFAULTS_POST_STEPS[-1]
+            fetch = loglog_at(post, "fetches_per_ray", "rel_rmse", target) if reached else post[-1]["fetches_per_ray"]
+            pair = interleaved({
+                "post": (lambda sc: (lambda: mi.render(sc)))(build(comb, preint_int("post", step, segments="even",
+                                                                                  ert_threshold=0.0), res_t)),
+                "default": (lambda sc: (lambda: mi.render(sc)))(build(comb, d_int, res_t)),
+                "old_default": (lambda sc: (lambda: mi.render(sc)))(build(comb, defaults(ert_threshold=0.0, **OLD_DEFAULT), res_t))},
+                ctx["reps"])
+            row.update(post_reaches=reached, post_step=step,
+                       post_error_at_step=(target if reached else post[-1]["rel_rmse"]),
+                       sample_ratio=fetch / row["default"]["fetches_per_ray"],
+                       time_ratio=pair["post"]["median_s"] / pair["default"]["median_s"],
+                       default_over_old_time=pair["default"]["median_s"] / pair["old_default"]["median_s"],
+                       paired_timings=pair)
+            row["pass"] = row["sample_ratio"] >= 8 and row["time_ratio"] >= 3
+            out["subjects"][name] = row
+            log(f"  defaults, {name}: default {target:.1e}, post {'reaches it at step %.3g' % step if reached else 'at 1/64: %.1e' % post[-1]['rel_rmse']}, "
+                f"samples {row['sample_ratio']:.1f}x, time {row['time_ratio']:.2f}x")
+            # the narrow peaks at one and a quarter voxel, against their own fine reference
+            ref_p = references.fine_step_image(build(peaks, preint_int("post"), res), tol=2e-4, h_max=1 / 128)
+            out["peaks"][name] = {
+                "reference": f"voxel/{1 / ref_p.h_voxels:.0f}, last halving {ref_p.change:.1e}",
+                "default_1": err(d_int, peaks, ref_p), "default_quarter": err(defaults(ert_threshold=0.0, step_size=0.25), peaks, ref_p),
+                "old_default_1": err(defaults(ert_threshold=0.0, **OLD_DEFAULT), peaks, ref_p),
+                "post_quarter": err(preint_int("post", 0.25, segments="even", ert_threshold=0.0), peaks, ref_p)}
+    # frame time on a dense volume (Marschner-Lobb, smooth TF: nothing to skip), unlit and lit
+    sun = {"sun": {"type": "directional", "direction": [0.3, 0.4, -1.0], "irradiance": {"type": "rgb", "value": [2.0] * 3}}}
+    dense = {}
+    for lit in (False, True):
+        kw = {"shading": "phong"} if lit else {}
+        mk = lambda integ: make_scene(ctx["ml_path"], ctx["tf_smooth"], integ, res_t, sensor=HEAD_CAM, emitters=sun if lit else None)
+        st = interleaved({"default": (lambda sc: (lambda: mi.render(sc)))(mk(defaults(**kw))),
+                          "old_default": (lambda sc: (lambda: mi.render(sc)))(mk(defaults(**OLD_DEFAULT, **kw)))}, ctx["reps"])
+        dense["lit" if lit else "unlit"] = {"default_s": st["default"]["median_s"], "old_default_s": st["old_default"]["median_s"],
+                                            "ratio": st["default"]["median_s"] / st["old_default"]["median_s"]}
+    out["dense"] = {"scene": f"Marschner-Lobb {ctx['ml_n']}^3, smooth TF, {res_t}^2", **dense}
+    out["pass"] = all(r["pass"] for r in out["subjects"].values()) and \
+        all(p["default_1"] <= 1e-3 and p["default_quarter"] <= 3e-4 for p in out["peaks"].values())
+    out["pixels"] = f"{res_t}x{res_t}"
+    out["targets"] = ("post needs >= 8x the samples and >= 3x the time of the defaults (comb TF, ERT off; post "
+                      "down to 1/64 voxel, the bound where it never gets there); narrow peaks <= 1e-3 at one voxel "
+                      "and <= 3e-4 at a quarter")
+    return out
 
 
 def case_colormaps(ctx):
@@ -960,7 +1079,7 @@ def case_gradients(ctx):
             "pass": all(checks.values())}
 
 
-CASES = {"throughput": case_throughput, "quality": case_quality, "cubic_parts": case_cubic_parts,
+CASES = {"throughput": case_throughput, "defaults": case_defaults, "quality": case_quality, "cubic_parts": case_cubic_parts,
          "tables": case_tables,
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
          "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto,
@@ -1188,8 +1307,34 @@ def summary(results, meta, readme=True):
             L.append(f"| ParaView colour spaces vs VTK {r['vtk_version']} vtkColorTransferFunction (4 maps, linear and "
                      f"log scale) | max colour difference " + ", ".join(f"{k} {v:.1e}" for k, v in by.items())
                      + f" | <= 1e-3 | {yes(r['pass'])} |")
+    if "defaults" in results:
+        r = results["defaults"]
+        for name, x in r.get("subjects", {}).items():
+            post = (f"post reaches it at step {x['post_step']:.3g}" if x["post_reaches"] else
+                    f"post never does: at 1/64 voxel {x['post_error_at_step']:.1e} (a bound)")
+            L.append(f"| defaults ({{\"type\": \"preint\"}}) against post, {name}, comb TF, ERT off | default "
+                     f"{x['default']['rel_rmse']:.1e} (old default {x['old_default']['rel_rmse']:.1e}); {post}: "
+                     f"{x['sample_ratio']:.1f}x the fetches, {x['time_ratio']:.2f}x the time (paired, {r.get('pixels', '512x512')}); "
+                     f"a default frame {x['default_over_old_time']:.1f}x the old default's | >= 8x, >= 3x | {yes(x['pass'])} |")
+        for name, x in r.get("peaks", {}).items():
+            ok = x["default_1"] <= 1e-3 and x["default_quarter"] <= 3e-4
+            L.append(f"| narrow peaks (5, width 0.004-0.005, off-grid), {name}: defaults at 1 and 1/4 voxel | "
+                     f"{x['default_1']:.1e}, {x['default_quarter']:.1e} (old default at 1: {x['old_default_1']:.1e}; post at 1/4: "
+                     f"{x['post_quarter']:.1e}) | <= 1e-3, <= 3e-4 | {yes(ok)} |")
+        dn = r.get("dense")
+        if dn:
+            L.append(f"| a default frame on a dense volume ({dn['scene']}) against the old default | unlit "
+                     f"{dn['unlit']['default_s'] * 1e3:.0f} ms vs {dn['unlit']['old_default_s'] * 1e3:.0f} ms "
+                     f"({dn['unlit']['ratio']:.1f}x), lit {dn['lit']['default_s'] * 1e3:.0f} ms vs "
+                     f"{dn['lit']['old_default_s'] * 1e3:.0f} ms ({dn['lit']['ratio']:.1f}x) | report | - |")
     if "tf_edit" in results:
         r = results["tf_edit"]
+        exact_rows = [x for x in r["rows"] if x["table_size"] == "exact"]
+        if exact_rows:
+            L.append(f"| TF edit (peaks moved, colour changed) + params.update() + frame over a frame, exact TF (the "
+                     f"default), CT head {r['pixels']} | " + ", ".join(f"{x['mode']} {x['edit']} {x['ratio']:.2f}x" for x in exact_rows)
+                     + f"; largest table built per edit {max(x['largest_table_built_bytes'] for x in exact_rows)} bytes | "
+                     f"<= 1.05x, no table > 1 MiB | {yes(max(x['ratio'] for x in exact_rows) <= 1.05)} |")
         for n, limit in ((256, 1.3), (1024, 2.0)):
             for kind, what in (("peaks", "peaks moved"), ("colour", "colour changed")):
                 rs = [x for x in r["rows"] if x["table_size"] == n and x.get("edit", "peaks") == kind]

@@ -51,7 +51,10 @@ def scene(tf, mode, step, res, points=POINTS):
     import mitsuba as mi
     T = mi.ScalarTransform4f
     cube = T().scale(list(HEAD_BOX)) @ T().translate([0.5, 0.5, 0.5]) @ T().scale(0.5)
-    d = {"type": "scene", "integrator": {"type": "preint", "classification": mode, "step_size": float(step)},
+    # the N-entry tables and even segments, as when results/fit_tf was made (the exact TF's
+    # derivative pass unrolls a walk step per control point: slower for a fit's many gradients)
+    d = {"type": "scene", "integrator": {"type": "preint", "classification": mode, "step_size": float(step),
+                                         "tf_eval": "table", "segments": "even"},
          "env": {"type": "constant", "radiance": {"type": "rgb", "value": [0.3, 0.3, 0.3]}},
          "cube": {"type": "cube", "to_world": cube, "bsdf": {"type": "null"},
                   "interior": {"type": "tfmedium", "filename": HEAD, "bits": 12,

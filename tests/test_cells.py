@@ -130,7 +130,7 @@ def test_cubic_pieces_beat_linear_ones_in_perspective(ml, ml_reference, mode):
     reference than the piece taken as linear, at one and two voxels."""
     for step in (1.0, 2.0):
         cells = rel_rmse(render(ml_scene(ml, mode, step, "cells")), ml_reference)
-        cubic = rel_rmse(render(ml_scene(ml, mode, step, "cubic")), ml_reference)
+        cubic = rel_rmse(render(ml_scene(ml, mode, step, "cubic", cubic_parts=8)), ml_reference)
         assert cubic < cells / 3, (mode, step, cells, cubic)
 
 
@@ -148,20 +148,10 @@ def test_cubic_with_skipping_gives_the_same_image_and_counts_a_fetch_a_piece(ml)
                                   np.where(np.array(c.integrator().last_fetches) > 0, np.array(c.integrator().last_fetches), 1))
 
 
-def test_cubic_refuses_lighting_and_gradients(ml):
+def test_cubic_refuses_lighting(ml):
+    """Cubic pieces carry no per-sample lighting; their gradients are issue 24's (test_exact)."""
     with pytest.raises(Exception, match="segments: 'cubic' renders the unlit volume"):
         ml_scene(ml, "preint", 1.0, "cubic", shading="phong")
-    import drjit as dr
-    import mitsuba as mi
-    from preint_cli import error_message
-    sc = ml_scene(ml, "preint", 1.0, "cubic")
-    params = mi.traverse(sc)
-    key = [k for k in params.keys() if k.endswith("tf_color")][0]
-    dr.enable_grad(params[key])
-    params.update()
-    with pytest.raises(Exception) as e:
-        mi.render(sc, params)
-    assert error_message(e.value).startswith("segments: gradients are available with 'even' and 'cells'")
 
 
 def test_pre_cubic_converges_to_the_preclassified_model(ml):

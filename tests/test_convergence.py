@@ -49,7 +49,8 @@ def test_converges_to_fine_step_reference(ml, references, mode):
     steps = (0.5, 0.125, 0.03125) if mode == "preint_nosa" else (2.0, 0.5, 0.125)
     err = [rel_rmse(render(ml_scene(ml, mode, st)), ref) for st in steps]
     assert err[2] < 0.01, err
-    assert err[2] < err[0], err
+    # (the default, the exact TF on cubic pieces, is at float32's floor from the largest step)
+    assert err[2] < err[0] or max(err) < 1e-5, err
 
 
 def test_same_image_for_a_tf_linear_in_s(tmp_path):

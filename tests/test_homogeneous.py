@@ -47,7 +47,7 @@ def test_nosa_colour_is_its_own_closed_form(files, step, variant):
     n_seg = int(round(1.0 / d))
     expected = sum(np.exp(-KAPPA * i * d) * KAPPA * COLOR * d for i in range(n_seg)) \
         + np.exp(-KAPPA) * BG
-    img = render(scene(vol, tf, preint_integrator("preint_nosa", step, ert_threshold=0.0), bg=BG))
+    img = render(scene(vol, tf, preint_integrator("preint_nosa", step, ert_threshold=0.0, segments="even"), bg=BG))
     np.testing.assert_allclose(img, np.broadcast_to(to_variant(expected, img), img.shape), rtol=5e-3)
     # and it is not the exact answer: the approximation is visible at these steps
     assert abs(img.mean() / to_variant(expect(1.0), img).mean() - 1) > 0.02
@@ -112,7 +112,7 @@ def test_early_ray_termination_cuts_after_the_first_segment_below(tmp_path, mode
     k = 1.5 * N                                   # optical depth 1.5 per voxel
     tf = write_tf(tmp_path / "dense.json", [0, 1], [COLOR, COLOR], [k, k])
     for thr, n in ((0.3, 1), (0.05, 2), (0.01, 4)):   # e^{-1.5 n}: 0.22, 0.0498, 0.0025
-        img = render(scene(vol, tf, preint_integrator(mode, 1.0, ert_threshold=thr), bg=BG))
+        img = render(scene(vol, tf, preint_integrator(mode, 1.0, ert_threshold=thr, segments="even"), bg=BG))
         T_n = np.exp(-1.5 * n)
         emitted = 1.5 * sum(np.exp(-1.5 * i) for i in range(n)) if mode == "preint_nosa" else 1 - T_n
         np.testing.assert_allclose(img[4, 4], COLOR * emitted + T_n * BG, rtol=2e-3)

@@ -139,7 +139,8 @@ def test_no_holes_on_a_one_voxel_shell_at_four_voxels(folder):
     params[med] = mi.TensorXf(np.load(folder / "shell.npy")[..., None])
     params.update()
     iso = render(sc)
-    peak = mi.load_dict({"type": "scene", "integrator": {"type": "preint", "classification": "post", "step_size": 4.0},
+    peak = mi.load_dict({"type": "scene", "integrator": {"type": "preint", "classification": "post", "step_size": 4.0,
+                                                         "segments": "even"},
                          "sensor": sc.sensors()[0],
                          "cube": {"type": "cube", "to_world": T4().translate([0.5] * 3) @ T4().scale(0.5),
                                   "bsdf": {"type": "null"},

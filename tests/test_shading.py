@@ -27,6 +27,7 @@ def ortho(res=6):
 
 
 def ramp_scene(folder, mode, step, tf="tf.json", light=True, **kw):
+    kw.setdefault("segments", "cells")      # the same segments lit and unlit (the defaults differ)
     return scene(folder / "ramp.npy", folder / tf, preint_integrator(mode, step, ert_threshold=0.0, **kw),
                  sensor=ortho(), bg=BG, emitters=sun(LIGHT, E) if light else None)
 

@@ -78,9 +78,23 @@ def check_integrator(settings, scene):
     if surfaces.opaque_surfaces(scene):
         raise PreintError("gradients: the scene has opaque surfaces (their shadow rays are not "
                           "differentiated); render the volume alone")
+    from .exact import MAX_GRAD_POINTS
+    medium = _medium_of(scene)
+    if settings.exact and medium is not None and len(medium.tf.points) > MAX_GRAD_POINTS:
+        raise PreintError(f"tf_points: gradients with the exact TF take at most {MAX_GRAD_POINTS} control points "
+                          f"(the derivative pass unrolls a step per point), got {len(medium.tf.points)}; "
+                          f"use tf_eval = 'table'")
     if settings.classification.table_kind == "full2d" and (settings.table_size or 0) > MAX_FULL2D_SIZE:
         raise PreintError(f"table_size: the full 2-D table is differentiated up to {MAX_FULL2D_SIZE}, got "
                           f"{settings.table_size}")
+
+
+def _medium_of(scene):
+    from .scene import find_tfmedium
+    try:
+        return find_tfmedium(scene, "gradients")
+    except PreintError:
+        return None
 
 
 def _array(a, T=None):
@@ -100,9 +114,11 @@ class Entries:
     c_j = sum_k W_jk col_k, W the hat weights of np.interp at s_j (the points fixed); its
     tangent (``jvp``) and adjoint (``vjp``), in numpy (N and the points are small)."""
 
-    def __init__(self, vol, n):
+    def __init__(self, vol, n, s=None):
+        """``s``: where the entries are (default N evenly spaced; the exact TF's entries are
+        its own control points, W the identity)."""
         points = np.asarray(vol.tf_points, dtype=np.float64).ravel()
-        s = np.linspace(0.0, 1.0, n)
+        s = np.linspace(0.0, 1.0, n) if s is None else np.asarray(s, dtype=np.float64)
         P = len(points)
         self.j0 = np.clip(np.searchsorted(points, s, side="right") - 1, 0, max(P - 2, 0))
         self.j1 = np.minimum(self.j0 + 1, P - 1)
@@ -322,24 +338,35 @@ class Classified:
     in numpy: one bincount per channel instead of a scatter-add from every voxel into N
     entries (measured 300 ms at 93 x 64 x 64 in Dr.Jit)."""
 
-    def __init__(self, s, kappa, color):
+    def __init__(self, s, kappa, color, points=None):
+        """``points``: where kappa and color are given (default N evenly spaced entries; the
+        exact TF: its control points, the end values held outside them)."""
         n = len(kappa)
-        x = np.clip(s.astype(np.float64).ravel(), 0.0, 1.0) * (n - 1)
-        self.j = np.minimum(np.floor(x), n - 2).astype(np.int64)
-        self.f = x - self.j
-        self.inside = (s.ravel() > 0.0) & (s.ravel() < 1.0)      # the clamp's derivative is 0 outside
+        s = s.astype(np.float64).ravel()
+        if points is None:
+            points = np.linspace(0.0, 1.0, n)
+        if n == 1:
+            points, kappa, color = np.array([0.0, 1.0]), np.repeat(kappa, 2), np.repeat(color, 2, axis=0)
+        m = len(points)
+        self.j = np.clip(np.searchsorted(points, s, side="right") - 1, 0, m - 2)
+        width = points[self.j + 1] - points[self.j]
+        self.f = np.clip((s - points[self.j]) / width, 0.0, 1.0)
+        # the clamps' derivative is 0 outside (the held ends, and [0, 1])
+        self.inside = (s > max(points[0], 0.0)) & (s < min(points[-1], 1.0))
         self.n, self.kappa, self.color = n, kappa, color
         lerp = lambda a: (1.0 - self.f)[:, None] * a[self.j] + self.f[:, None] * a[self.j + 1]
         self.k_s = lerp(kappa[:, None])[:, 0]
         self.c_s = lerp(color)
-        self.dk_ds = (kappa[self.j + 1] - kappa[self.j]) * (n - 1) * self.inside
-        self.dc_ds = (color[self.j + 1] - color[self.j]) * ((n - 1) * self.inside)[:, None]
+        self.dk_ds = (kappa[self.j + 1] - kappa[self.j]) / width * self.inside
+        self.dc_ds = (color[self.j + 1] - color[self.j]) * (self.inside / width)[:, None]
+        self.j1 = np.minimum(self.j + 1, n - 1)     # one control point: both entries are it
+        self.j = np.minimum(self.j, n - 1)
 
     def vjp(self, g):
         """(g_kappa, g_color, g_s) of the gradient g (voxels, 4)."""
         g_ks = g[:, 0] + np.sum(g[:, 1:] * self.c_s, axis=1)
         g_cs = g[:, 1:] * self.k_s[:, None]
-        spread = lambda v: np.bincount(self.j, (1.0 - self.f) * v, self.n) + np.bincount(self.j + 1, self.f * v, self.n)
+        spread = lambda v: np.bincount(self.j, (1.0 - self.f) * v, self.n) + np.bincount(self.j1, self.f * v, self.n)
         g_k = spread(g_ks)
         g_c = np.stack([spread(g_cs[:, c]) for c in range(3)], axis=1)
         g_s = g_ks * self.dk_ds + np.sum(g_cs * self.dc_ds, axis=1)
@@ -347,7 +374,7 @@ class Classified:
 
     def jvp(self, dk, dc, ds):
         """The tangent (voxels, 4) for entry tangents (dk, dc) and voxel tangents ds."""
-        lerp = lambda a: (1.0 - self.f)[:, None] * a[self.j] + self.f[:, None] * a[self.j + 1]
+        lerp = lambda a: (1.0 - self.f)[:, None] * a[self.j] + self.f[:, None] * a[self.j1]
         dks = lerp(dk[:, None])[:, 0] + self.dk_ds * ds
         dcs = lerp(dc) + self.dc_ds * ds[:, None]
         return np.concatenate([dks[:, None], dks[:, None] * self.c_s + self.k_s[:, None] * dcs], axis=1)
@@ -364,6 +391,7 @@ class DiffTables:
         self.vol, self.wrt = vol, set(wrt)
         self.pre_mode = mode.classifies_voxels
         self.leaves = {}          # kind -> (leaf TensorXf, n, d)
+        self.linear = None        # the exact TF's leaves (kappa, [c_r, c_g, c_b]) per control point
         self.pre = None           # the leaf of pre's classified volume
         self.data_leaf = None
         self._s_tex = None
@@ -376,6 +404,28 @@ class DiffTables:
             dr.enable_grad(leaf)
         self.leaves[kind] = (leaf, n, d)
         return leaf
+
+    def linear_tf(self, tf):
+        """The exact TF (exact.LinearTF) whose control values are leaves (unrolled walks)."""
+        from .exact import LinearTF
+        with dr.resume_grad():
+            kappa = _array(tf.extinction.astype(np.float32))
+            color = [_array(tf.color[:, i].astype(np.float32)) for i in range(3)]
+            for x in [kappa] + color:
+                dr.enable_grad(x)
+            self.linear = (kappa, color)
+        # the walks meet the scalar's values only (trilinear interpolation stays inside them)
+        s = np.asarray(self.vol.scalar)
+        return LinearTF(tf, kappa, mi.Color3f(*color), unrolled=True, s_range=(float(s.min()), float(s.max())))
+
+    def _entries(self):
+        """(Entries, kappa, color, points): what the leaves' gradients are per entry of."""
+        tf = self.vol.tf
+        if self.linear is not None:
+            return Entries(self.vol, None, s=tf.points), tf.extinction, tf.color, tf.points
+        n = self.leaves["tf"][1]            # every table of a classifier has its N entries
+        kappa, color = tf.sample(n)
+        return Entries(self.vol, n), kappa, color, None
 
     def classified(self, vox):
         """pre: the classified volume as a leaf (chained by ``Classified``)."""
@@ -413,13 +463,16 @@ class DiffTables:
         from there in one traversal (as Mitsuba's render_backward does: they may depend on
         the user's own variables)."""
         dr.eval()                           # the march's scatter-adds into the leaves
-        n = self.leaves["tf"][1]            # every table of a classifier has its N entries
-        kappa, color = self.vol.tf.sample(n)
+        entries, kappa, color, points = self._entries()
+        n = len(kappa)
         with dr.resume_grad():
             g_k, g_c, g_s = np.zeros(n), np.zeros((n, 3)), None
             if self.pre is not None:        # pre's volume -> the N-entry TF and the voxels
-                g_k, g_c, g_s = Classified(self.vol.scalar, kappa, color).vjp(
+                g_k, g_c, g_s = Classified(self.vol.scalar, kappa, color, points).vjp(
                     np.asarray(dr.grad(self.pre), dtype=np.float64).reshape(-1, 4))
+            if self.linear is not None:     # the exact TF's control values themselves
+                g_k = g_k + np.asarray(dr.grad(self.linear[0]), dtype=np.float64)
+                g_c = g_c + np.stack([np.asarray(dr.grad(x), dtype=np.float64) for x in self.linear[1]], axis=1)
             for kind, (leaf, _, d) in self.leaves.items():
                 g = np.asarray(dr.grad(leaf), dtype=np.float64)
                 if not np.any(g):
@@ -429,7 +482,7 @@ class DiffTables:
                 g_k, g_c = g_k + gk, g_c + gc
             seeds = []
             if np.any(g_k) or np.any(g_c):
-                g_ext, g_col, g_scale = Entries(self.vol, n).vjp(g_k, g_c)
+                g_ext, g_col, g_scale = entries.vjp(g_k, g_c)
                 for name, g in zip(self.PARAMS, (g_ext, g_col, np.array([g_scale]))):
                     x = getattr(self.vol, name)
                     if dr.grad_enabled(x):
@@ -446,8 +499,7 @@ class DiffTables:
 
     def forward(self):
         """Set the leaves' gradients to the tangents the parameters' tangents give them."""
-        n = self.leaves["tf"][1]
-        kappa, color = self.vol.tf.sample(n)
+        entries, kappa, color, points = self._entries()
         with dr.resume_grad():
             def tangent(name):
                 x = getattr(self.vol, name)
@@ -455,8 +507,11 @@ class DiffTables:
                     return np.zeros(dr.width(x))
                 return np.asarray(dr.forward_to(x, flags=dr.ADFlag.ClearNone | dr.ADFlag.AllowNoGrad),
                                   dtype=np.float64).ravel() * np.ones(dr.width(x))
-            dk, dc = Entries(self.vol, n).jvp(tangent("tf_extinction"), tangent("tf_color"),
-                                              tangent("extinction_scale")[0])
+            dk, dc = entries.jvp(tangent("tf_extinction"), tangent("tf_color"), tangent("extinction_scale")[0])
+            if self.linear is not None:
+                dr.set_grad(self.linear[0], _array(dk.astype(np.float32)))
+                for i, x in enumerate(self.linear[1]):
+                    dr.set_grad(x, _array(dc[:, i].astype(np.float32)))
             for kind, (leaf, _, d) in self.leaves.items():
                 t = full2d_forward(kappa, color, d, dk, dc) if kind == "full2d" else \
                     table_jvp(kind, kappa, color, d, dk, dc)
@@ -466,5 +521,5 @@ class DiffTables:
             if self.data_leaf is not None:
                 dr.set_grad(self.data_leaf, mi.TensorXf(_array(ds.astype(np.float32)), shape=self.data_leaf.shape))
             if self.pre is not None:
-                t = Classified(self.vol.scalar, kappa, color).jvp(dk, dc, ds)
+                t = Classified(self.vol.scalar, kappa, color, points).jvp(dk, dc, ds)
                 dr.set_grad(self.pre, _array(t.astype(np.float32).ravel()))

@@ -23,7 +23,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import iso as isosurfaces, tables
+from . import exact as exact_tf, iso as isosurfaces, tables
 from .errors import PreintError
 from .scattering import ScatterSample, warn_once
 from .segments import SEGMENTS
@@ -87,25 +87,40 @@ class Classifier:
     classifies_voxels = False
     #: the tables hold segments of length d: shorter ones are rescaled
     tables_for_d = False
+    #: exact TF: (C, alpha) of a part on which kappa and c are linear (exact.py); a cell
+    #: piece is then cut at its cubic's control-point crossings.  None: K equal parts.
+    linear_part = None
+    #: ... and of a part of a cubic piece, given its exact profile (exact.Curve); None: linear
+    curved_part = None
 
     def __init__(self, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False,
-                 iso=None, scatter=False, tf=None, ad=None, cubic=False):
+                 iso=None, scatter=False, tf=None, ad=None, cubic=False, exact=False):
         """``lit``: the back-weighted tables exist (lighting, isosurfaces, scattering).
         ``iso``: a ``settings.Iso`` or None.  ``scatter``: single scattering's twin on the TF
         with the albedo as its colour, lit by the in-scattered light (an emission of colour
         albedo kappa, interpolated along the segment like the lighting).  ``cubic``: pieces
         of the exact cubic s(t) are asked for (``piece``).  ``ad``: an
         ``adjoint.DiffTables`` for a derivative pass: the tables (and pre's classified
-        volume) are then its leaves, read through textures (differentiable)."""
+        volume) are then its leaves, read through textures (differentiable).  ``exact``: the
+        TF integrated as the piecewise-linear function it is (``exact.py``), no N-entry table;
+        N is then only the resolution of skipping's bins."""
         self.n, self.d = int(n), float(d)
         self.medium = medium
         self.lit = lit or scatter
         self.iso = iso
-        self.scatter = type(self)(medium, n, d, max_table_bytes, lit=True, tf=medium.tf.albedo_tf()) \
-            if scatter else None
+        self.scatter = type(self)(medium, n, d, max_table_bytes, lit=True, tf=medium.tf.albedo_tf(),
+                                  exact=exact) if scatter else None
         tf = tf or medium.tf
         self.table = ad.table if ad is not None else tables.get_table
         self.refetch = ad is not None and (self.classifies_voxels or "data" in ad.wrt)
+        if exact:
+            #: the TF's control points (exact.LinearTF); None: the N-entry tables
+            self.ltf = ad.linear_tf(tf) if ad is not None else exact_tf.LinearTF(tf)
+            self.tables_for_d = False        # every length is taken exactly
+            self.linearised = False
+            self.build_exact(tf, ad)
+            return
+        self.ltf = None
         #: the 1-D modes' means take their derivative in s in closed form (_linearised_means)
         self.linearised = ad is not None and "data" in ad.wrt
         self.tf_table = tables.get_table("tf", tf, n)
@@ -115,6 +130,10 @@ class Classifier:
 
     def build(self, tf, max_table_bytes, ad, cubic):
         """The mode's own tables (none: post reads the TF)."""
+
+    def build_exact(self, tf, ad):
+        """What the mode needs beside the control points when exact (nothing but pre's
+        classified voxels)."""
 
     # -- per sample ----------------------------------------------------------
     def fetch(self, wf, p, t=None):
@@ -156,18 +175,24 @@ class Classifier:
 
     def _tf(self, s, active=True):
         """(kappa, c) of the N-entry TF at s (zero where not ``active``: no memory traffic
-        there, and no scatter in a derivative pass)."""
+        there, and no scatter in a derivative pass); of the TF itself when exact."""
+        if self.ltf is not None:
+            return self.ltf(s)
         v = self.tf_tex.eval(self._u(s), active)
         return v[0], mi.Color3f(v[1], v[2], v[3])
 
     @property
     def positive_bins(self):
         """Per table bin [s_j, s_j+1]: does the N-entry kappa that every mode reads exceed
-        zero anywhere on it (kappa is linear between entries)?  Empty-space skipping."""
-        kappa = self.tf_table[:, 0]
-        positive = (kappa[:-1] > 0) | (kappa[1:] > 0)
+        zero anywhere on it (kappa is linear between entries)?  Empty-space skipping.  Exact:
+        the TF's own kappa on N - 1 bins (control points inside a bin counted)."""
+        if self.ltf is not None:
+            positive = self.ltf.positive_bins(self.n - 1)
+        else:
+            kappa = self.tf_table[:, 0]
+            positive = (kappa[:-1] > 0) | (kappa[1:] > 0)
         if self.iso is not None:   # a cell whose range holds an iso value holds a surface
-            edges = np.linspace(0.0, 1.0, self.n)
+            edges = np.linspace(0.0, 1.0, len(positive) + 1)
             for v in self.iso.values:
                 positive |= (edges[:-1] <= v) & (v <= edges[1:])
         return positive
@@ -201,6 +226,8 @@ class Classifier:
         between its values at u = j / K and composited front to back.  The table modes'
         parts are read for length d and the piece rescaled once (its parts share one
         length); the others take the length exactly."""
+        if self.ltf is not None and self.linear_part is not None:
+            return exact_tf.piece(self.ltf, cubic, dt, K, type(self).linear_part, type(self).curved_part)
         p0, p1, p2, p3 = cubic
         value = lambda j: ((p3 * (j / K) + p2) * (j / K) + p1) * (j / K) + p0
         C, T = mi.Color3f(0.0), mi.Float(1.0)
@@ -280,6 +307,9 @@ class Pre(Classifier):
         self.vol_tex = mi.Texture3f(mi.TensorXf(vox, shape=(nz, ny, nx, 4)), filter_mode=dr.FilterMode.Linear,
                                     wrap_mode=dr.WrapMode.Clamp)
 
+    def build_exact(self, tf, ad):
+        self.build(tf, None, ad, False)        # the voxels through the exact TF
+
     def stored(self, p):
         v = self.vol_tex.eval(p)
         return mi.Vector4f(v[0], v[1], v[2], v[3])
@@ -308,6 +338,8 @@ class Preint(Classifier):
     name = "preint"
     table_kind = "full2d"
     tables_for_d = True
+    linear_part = staticmethod(exact_tf.full_part)
+    curved_part = staticmethod(exact_tf.full_curved_part)
 
     def build(self, tf, max_table_bytes, ad, cubic):
         n, d = self.n, self.d
@@ -332,6 +364,8 @@ class Preint(Classifier):
                                      wrap_mode=dr.WrapMode.Clamp)
 
     def _segment(self, s_f, s_b, dt=None):
+        if self.ltf is not None:
+            return exact_tf.full(self.ltf, s_f, s_b, self.d if dt is None else dt)
         v = self._table2d(s_f, s_b)
         C, alpha = mi.Color3f(v[0], v[1], v[2]), v[3]
         # Within one bin of the diagonal the bilinear lookup mixes the diagonal's
@@ -349,6 +383,8 @@ class Preint(Classifier):
     def parts(self, s_f, s_b, dt=None):
         """The back-weighted table [C_b, A_b] beside the table; near the diagonal of a small
         table split evenly (the thin limit), as in _segment."""
+        if self.ltf is not None:
+            return exact_tf.full_parts(self.ltf, s_f, s_b, self.d if dt is None else dt)
         v = self._table2d(s_f, s_b)
         C, alpha = mi.Color3f(v[0], v[1], v[2]), v[3]
         w = self.back_tex.eval(mi.Point2f(tables.coord(s_b, self.n), tables.coord(s_f, self.n)))
@@ -404,7 +440,8 @@ class IntegralFunctions(Classifier):
         # cubic cell pieces: the integral function and its integrand in one lookup
         # (entry j with entry j + 1 in one record of 16 floats: a lookup is one packet
         # gather, not a gather per channel and neighbour)
-        self.piece_pairs = neighbour_pairs(tables.get_table(self.int_kind + "_piece", tf, n, d)) if cubic else None
+        self.piece_pairs = neighbour_pairs(tables.get_table(self.int_kind + "_piece", tf, n, d)) \
+            if cubic and ad is None else None      # (a derivative pass reads the leaves)
         # lighting: the back-weighted moments of the integral functions (shading.py)
         if self.lit:
             self.moment_tex = _texture1d(tables.get_table(self.int_kind + "_moment", tf, n, d))
@@ -443,14 +480,23 @@ class IntegralFunctions(Classifier):
             out.append(q[k] + a_b * (s_b - s_b0) + a_f * (s_f - s_f0))      # + 0 in value: the same bits
         return out
 
+    #: exact.py's closed-form means over a linear part of the TF (exact mode)
+    exact_means = None
+
     def _segment(self, s_f, s_b, dt=None):
+        if self.ltf is not None:
+            q, _ = type(self).exact_means(self.ltf, s_f, s_b, self.d if dt is None else dt)
+            return self._from_means(mi.Bool(False), q, 0.0, 0.0, self._exact_dt(dt))
         near, _, _, _, _, q, kappa_m, c_m = self._means(s_f, s_b)
         return self._from_means(near, q, kappa_m, c_m, dt)
 
     def parts(self, s_f, s_b, dt=None):
         """The means and the back-weighted means (the moments M of u f, u = (s - s_f) /
         (s_b - s_f)): half the mean where the two are less than a bin apart (the limit),
-        clipped to [0, mean]."""
+        clipped to [0, mean].  Exact: the folded means and moments of exact.py."""
+        if self.ltf is not None:
+            mean, back = type(self).exact_means(self.ltf, s_f, s_b, self.d if dt is None else dt)
+            return self._parts_from_means(mi.Bool(False), mean, back, 0.0, mi.Color3f(0.0), self._exact_dt(dt))
         near, inv_ds, (u_f, u_b), F_f, F_b, mean, kappa_m, c_m = self._means(s_f, s_b)
         M_f, M_b = self.moment_tex.eval(u_f), self.moment_tex.eval(u_b)
         back = [dr.clip(((mb - mf) - s_f * (b - f)) * inv_ds * inv_ds, dr.minimum(q, 0.0), dr.maximum(q, 0.0))
@@ -461,7 +507,7 @@ class IntegralFunctions(Classifier):
         """As Classifier.piece, reading F and its integrand once per point (K + 1 lookups,
         not 3 K: a part's back is the next one's front); a part less than a bin long in s
         takes the mean of the integrand at its ends (f is linear there)."""
-        if self.piece_pairs is None:
+        if self.ltf is not None or self.piece_pairs is None:
             return Classifier.piece(self, cubic, dt, K)
         p0, p1, p2, p3 = cubic
         value = lambda j: ((p3 * (j / K) + p2) * (j / K) + p1) * (j / K) + p0
@@ -496,6 +542,12 @@ class PreintNosa(IntegralFunctions):
     """Integral functions of kappa and kappa c, no self-attenuation: exact in the length."""
     name = "preint_nosa"
     int_kind = "nosa"
+    exact_means = staticmethod(exact_tf.nosa_means)
+    linear_part = staticmethod(exact_tf.nosa_part)
+
+    def _exact_dt(self, dt):
+        """The length the means are multiplied by (they are of kappa and kappa c)."""
+        return self.d if dt is None else dt
 
     def _from_means(self, near, q, kappa_m, c_m, dt):
         length = self.d if dt is None else dt
@@ -525,6 +577,13 @@ class Preint1D(IntegralFunctions):
     name = "preint_1d"
     int_kind = "mean1d"
     tables_for_d = True
+    exact_means = staticmethod(exact_tf.mean1d_means)
+    linear_part = staticmethod(exact_tf.mean1d_part)
+
+    @staticmethod
+    def _exact_dt(dt):
+        """None: exact means are for the segment's own length already (no rescaling)."""
+        return None
 
     def _from_means(self, near, q, kappa_m, c_m, dt):
         alpha_m = 1.0 - dr.exp(-kappa_m * self.d)
@@ -568,8 +627,11 @@ class ClassifierCache:
     @staticmethod
     def layout(settings, medium):
         """(N, d): the table size (automatic per TF unless set) and the length the tables
-        are built for (segments="cubic": the parts of a step)."""
+        are built for (segments="cubic": the parts of a step).  With the exact TF, N is the
+        number of skipping's bins plus one (no table is built)."""
         d = settings.step_size * medium.voxel_size / SEGMENTS[settings.segments].parts(settings.cubic_parts)
+        if settings.exact:
+            return exact_tf.SKIP_BINS + 1, d
         n = settings.table_size or tables.auto_size(medium.tf, MODES[settings.mode].table_kind,
                                                     settings.max_table_bytes)
         return n, d
@@ -583,15 +645,15 @@ class ClassifierCache:
             warn_once(("albedo", medium.tf.key), "scattering: the TF's albedo is zero everywhere; "
                       "single scattering adds nothing (give the TF an 'albedo')")
         cubic = SEGMENTS[settings.segments].cubic
-        key = (medium.tf.key, settings.mode, n, d, lit, settings.iso, scatter, cubic,
+        key = (medium.tf.key, settings.mode, n, d, lit, settings.iso, scatter, cubic, settings.exact,
                medium.data_key if mode.classifies_voxels else None)
         if self.current is None or self.current[0] != key:
             self.current = (key, mode(medium, n, d, settings.max_table_bytes, lit=lit or settings.iso is not None,
-                                      iso=settings.iso, scatter=scatter, cubic=cubic))
+                                      iso=settings.iso, scatter=scatter, cubic=cubic, exact=settings.exact))
         return self.current[1], key
 
     def differentiable(self, settings, medium, ad):
         """A classifier of the leaves of ``ad`` (an ``adjoint.DiffTables``) for a derivative
         pass: built afresh, not kept."""
         n, d = self.layout(settings, medium)
-        return MODES[settings.mode](medium, n, d, settings.max_table_bytes, ad=ad)
+        return MODES[settings.mode](medium, n, d, settings.max_table_bytes, ad=ad, exact=settings.exact)

@@ -276,7 +276,6 @@ class CubicSegments(Segments):
     d = step / cubic_parts."""
     name = "cubic"
     lit = False              # records carry lighting from a per-sample fetch
-    differentiable = False
     cubic = True
 
     @staticmethod
@@ -299,8 +298,12 @@ class CubicSegments(Segments):
         return CubicState(t_next, self.piece_cubic(st.t, t_next), t_next - st.t), skip
 
     def add(self, acc, st):
-        C_i, alpha_i = self.cls.piece(st.cubic, st.dt_p, self.K)
-        return acc.add(C_i, alpha_i)
+        cls, K = self.cls, self.K
+        C_i, alpha_i = cls.piece(st.cubic, st.dt_p, K)
+        # a derivative pass's recomputation: the cubic fetched afresh when it depends on what
+        # is differentiated (the voxels, pre's classified volume)
+        again = lambda: cls.piece(self.piece_cubic(st.t - st.dt_p, st.t) if cls.refetch else st.cubic, st.dt_p, K)
+        return acc.add(C_i, alpha_i, again)
 
     def piece_cubic(self, t_a, t_b):
         """(p_0, p_1, p_2, p_3): what a sample stores (s, or pre's (kappa, kappa c)) on the

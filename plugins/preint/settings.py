@@ -25,7 +25,8 @@ MAX_ISO_VALUES = 16
 #: exact cubic s(t) that the cell's 8 voxels give along the ray (one fetch a piece).  A
 #: part's error falls as 1 / K^2 and its cost is a table lookup: at 8 (parts of 1/8 voxel
 #: at one voxel's step) preint_1d's error on the comb TF is 0.0002-0.0005 on the CT head
-#: and the walnut in perspective, a frame 1.5x that at 4 (scripts/bench.py --only quality)
+#: and the walnut in perspective, a frame 1.5x that at 4 (scripts/bench.py --only quality).
+#: That is the tables' default; with the exact TF (tf_eval="exact") the default is 1.
 CUBIC_PARTS = 8
 MAX_CUBIC_PARTS = 64
 
@@ -44,6 +45,7 @@ class Settings:
     mode: str                       # classification name (classify.MODES)
     step_size: float                # voxel lengths
     table_size: Optional[int]       # None: automatic per TF (tables.auto_size)
+    tf_eval: str                    # "exact" (the piecewise-linear TF, exact.py) or "table"
     max_table_bytes: int
     ert_threshold: float
     emission: bool
@@ -60,6 +62,10 @@ class Settings:
     shadows: str
 
     @property
+    def exact(self):
+        return self.tf_eval == "exact"
+
+    @property
     def classification(self):
         """The mode's class (its registry entry)."""
         return MODES[self.mode]
@@ -72,9 +78,10 @@ class Settings:
             raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
         step_size = _step_size(props)
         max_table_bytes, table_size, ert = _table_properties(props)
+        tf_eval = _tf_eval(props, table_size)
         emission = get_bool(props, "emission", True)
         skipping, macro_cell = _skipping_properties(props)
-        segments, jitter, cubic_parts = _segment_properties(props)
+        segments, jitter, cubic_parts = _segment_properties(props, tf_eval)
         shading_model = shading.check(get_string(props, "shading", "none"))
         coefficients = shading.read_properties(props) \
             if shading_model == "phong" or "iso_values" in props else tuple(shading.DEFAULTS.values())
@@ -83,15 +90,20 @@ class Settings:
         if scatter not in scattering.SCATTERING:
             raise PreintError(f"scattering: unknown model '{scatter}' (one of {', '.join(scattering.SCATTERING)})")
         shadows = get_string(props, "shadows", "grid") if scatter == "single" else "grid"
+        if segments is None:           # the default: see DEFAULT_SEGMENTS
+            lit = shading_model != "none" or iso is not None or scatter != "none"
+            segments = "even" if jitter or tf_eval == "table" else ("cells" if lit else "cubic")
         if shadows not in scattering.SHADOWS:
             raise PreintError(f"shadows: unknown value '{shadows}' (one of {', '.join(scattering.SHADOWS)})")
         if not SEGMENTS[segments].lit and (shading_model != "none" or iso is not None or scatter != "none"):
             raise PreintError(f"segments: '{segments}' renders the unlit volume (no shading, iso_values or "
                               f"scattering); use 'cells'")
-        _check_table_budget(MODES[mode].table_kind, table_size, max_table_bytes)
+        if tf_eval == "table":
+            _check_table_budget(MODES[mode].table_kind, table_size, max_table_bytes)
         if not (mi.is_rgb or mi.is_monochromatic) or mi.is_polarized:
             raise PreintError(f"preint: variant '{mi.variant()}' is not supported (use an RGB or mono variant)")
-        return cls(mode=mode, step_size=step_size, table_size=table_size, max_table_bytes=max_table_bytes,
+        return cls(mode=mode, step_size=step_size, table_size=table_size, tf_eval=tf_eval,
+                   max_table_bytes=max_table_bytes,
                    ert_threshold=ert, emission=emission, skipping=skipping, macro_cell=macro_cell,
                    jitter=jitter, segments=segments, cubic_parts=cubic_parts, shading=shading_model,
                    phong=coefficients if shading_model == "phong" else None, surface_phong=coefficients,
@@ -119,6 +131,23 @@ def _table_properties(props):
     return max_table_bytes, table_size, ert
 
 
+#: How the TF is integrated: as the piecewise-linear function it is, or through N-entry tables
+TF_EVAL = ("exact", "table")
+
+
+def _tf_eval(props, table_size):
+    """'exact' unless a table is asked for: ``tf_eval="table"``, or a ``table_size`` given
+    (a size means a table; it is not ignored)."""
+    default = "table" if table_size is not None else "exact"
+    v = get_string(props, "tf_eval", default)
+    if v not in TF_EVAL:
+        raise PreintError(f"tf_eval: unknown value '{v}' (one of {', '.join(TF_EVAL)})")
+    if v == "exact" and table_size is not None:
+        raise PreintError(f"table_size: {table_size} given with tf_eval = 'exact', which builds no table "
+                          f"(use tf_eval = 'table', or leave table_size out)")
+    return v
+
+
 def _skipping_properties(props):
     """(empty_space_skipping or None: automatic, macro_cell or None: automatic)."""
     skipping = get_bool(props, "empty_space_skipping", True) if "empty_space_skipping" in props else None
@@ -130,16 +159,28 @@ def _skipping_properties(props):
     return skipping, macro_cell
 
 
-def _segment_properties(props):
-    """(segments, jitter, cubic_parts)."""
+#: The default segment kind, measured (README, "Defaults"; scripts/bench.py --only defaults):
+#: with the exact TF, the cells' exact cubic s(t) cut at its control-point crossings
+#: ("cubic") for an unlit render, cell-aligned segments ("cells") where lighting,
+#: isosurfaces or scattering need per-sample records; "even" with jitter (only even
+#: segments have a phase to jitter) and with the N-entry tables (the slides' setting).
+DEFAULT_SEGMENTS = "cubic / cells / even"
+
+
+def _segment_properties(props, tf_eval):
+    """(segments or None: the default, decided once the lighting is known; jitter, cubic_parts)."""
     jitter = get_bool(props, "jitter", False)
+    # with the exact TF a cubic piece is exact where thin (its parts cut at the crossings and
+    # integrated over the cubic itself): more parts change nothing measurable
+    parts = get_int(props, "cubic_parts", 1 if tf_eval == "exact" else CUBIC_PARTS, lo=1, hi=MAX_CUBIC_PARTS)
+    if "segments" not in props:
+        return None, jitter, parts
     segments = get_string(props, "segments", "even")
     if segments not in SEGMENTS:
         raise PreintError(f"segments: unknown value '{segments}' (one of {', '.join(SEGMENTS)})")
     if jitter and not SEGMENTS[segments].jitters:
         raise PreintError(f"jitter: only with segments = 'even' ('{segments}' segments end at the "
                           f"dual grid's faces, not at offsets a jitter could move)")
-    parts = get_int(props, "cubic_parts", CUBIC_PARTS, lo=1, hi=MAX_CUBIC_PARTS)
     return segments, jitter, parts
 
 

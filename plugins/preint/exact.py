@@ -1,0 +1,565 @@
+"""Exact integration of a piecewise-linear TF (design section 6): no table of the TF.
+
+A TF given by control points p_k is linear in s between them.  A segment on which s is
+linear in t (from s_f to s_b over a length D) is cut at the control points it crosses,
+t_k = D (p_k - s_f) / (s_b - s_f); on each part kappa and c are linear in the part's
+parameter u, and with tau_f = kappa_f D_i, tau_b = kappa_b D_i
+
+    zeta = exp(-(tau_f + tau_b) / 2),   alpha = 1 - zeta,
+    C    = c_f (1 - psi) + c_b (psi - zeta),   psi = int_0^1 exp(-tau_f u - (tau_b - tau_f) u^2 / 2) du
+
+(Moreland & Angel 2004, partial pre-integration).  ``psi`` depends on the two optical depths
+only, never on the TF, so one table serves every TF and a TF edit rebuilds nothing but the
+control-point arrays.  The table holds the *front weight* R = (1 - psi) / alpha in [0, 1]
+(C = alpha (c_b + R (c_f - c_b))) over sigma = tau_f + tau_b and r = tau_f / sigma: R is
+smooth there, with the limit (1 + r) / 3 at sigma -> 0, where 1 - psi itself would lose
+every digit to float32.  Lighting needs the second moment M = int u^2 dA / alpha beside it
+(dA = Lambda' exp(-Lambda) du): the back-weighted emission of a part.
+
+The 1-D modes use the same walk: the mean of their integrands over [s_f, s_b] is the
+length-weighted sum of closed-form means over the linear parts.
+"""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+#: Grid of the front-weight table over x = sqrt(tau) / (1 + sqrt(tau)) per end (R ~ 1 - c (1 - x)
+#: at large depths, linear in x): 257^2 x 2 floats, 0.5 MiB, built once per process.
+WEIGHT_SIZE = 257
+#: Below this total optical depth sigma a part's weights come from Gauss-Legendre quadrature
+#: (the integrands are smooth there, and the table's corner at sigma = 0 is direction-dependent)
+QUADRATURE_DEPTH = 4.0
+#: Safeguarded Newton steps that find a control-point crossing on a monotone cubic part
+ROOT_STEPS = 8
+#: Largest TF differentiated with the exact forms: a derivative pass unrolls the walk over
+#: the parts (reverse-mode AD does not cross a symbolic loop), one part per control point.
+MAX_GRAD_POINTS = 64
+#: Bins of the skipping test: a bin is non-empty when kappa > 0 anywhere on it.
+SKIP_BINS = 4096
+#: Largest index from s to the control-point interval (uint32 entries, 256 KiB): with the
+#: points at least two bins apart a lookup is two reads; closer points take a binary search.
+MAX_INDEX_BINS = 1 << 16
+
+
+# -- the TF-independent table ------------------------------------------------------------
+def _gauss_panels():
+    """Nodes and weights on [0, 1]: Gauss-Legendre on geometric panels towards u = 0, where
+    exp(-Lambda) concentrates for large optical depths."""
+    x, w = np.polynomial.legendre.leggauss(10)
+    # the table's largest finite depth is 255^2: exp(-Lambda) lives on u > 1e-6 there
+    edges = np.concatenate([[0.0], 2.0 ** -np.arange(22, -1, -1.0)])
+    nodes, weights = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        nodes.append(a + (b - a) * (x + 1) / 2)
+        weights.append((b - a) / 2 * w)
+    return np.concatenate(nodes), np.concatenate(weights)
+
+
+def moments(tau_f, tau_b):
+    """(psi, psi_1) = int_0^1 u^k exp(-Lambda(u)) du, k = 0, 1, in float64 (numpy): the
+    reference the table is built from."""
+    u, w = _gauss_panels()
+    tau_f, tau_b = np.asarray(tau_f, np.float64)[..., None], np.asarray(tau_b, np.float64)[..., None]
+    e = np.exp(-(tau_f * u + (tau_b - tau_f) * u * u / 2)) * w
+    return e.sum(-1), (e * u).sum(-1)
+
+
+def weights(tau_f, tau_b):
+    """(R, M) = ((1 - psi) / alpha, int u^2 dA / alpha) of a part with end depths tau_f, tau_b
+    (numpy, float64; M from int u^2 Lambda' e^-Lambda = 2 psi_1 - zeta)."""
+    tau_f, tau_b = np.broadcast_arrays(np.asarray(tau_f, np.float64), np.asarray(tau_b, np.float64))
+    sigma = tau_f + tau_b
+    psi, psi1 = moments(tau_f, tau_b)
+    alpha = -np.expm1(-sigma / 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        R, M = (1 - psi) / alpha, (2 * psi1 - (1 - alpha)) / alpha
+    small = sigma < 1e-6          # the limits of a transparent part
+    r = np.where(sigma > 0, tau_f / np.maximum(sigma, 1e-300), 0.5)
+    R, M = np.where(small, (1 + r) / 3, R), np.where(small, r / 6 + (1 - r) / 2, M)
+    return np.clip(R, 0, 1), np.clip(M, 0, 1)
+
+
+_weight_table = None
+
+
+def _depth(x):
+    """tau at table coordinate x = sqrt(tau) / (1 + sqrt(tau)) (x = 1: infinite)."""
+    with np.errstate(divide="ignore", over="ignore"):
+        return np.where(x < 1, (x / np.maximum(1 - x, 1e-300)) ** 2, np.inf)
+
+
+def weight_table():
+    """(G, G, 2) [R, M], rows the front's x, columns the back's; R = 1, M = 0 where either end
+    is opaque (all the emission at the part's front)."""
+    global _weight_table
+    if _weight_table is None:
+        g = np.linspace(0.0, 1.0, WEIGHT_SIZE)
+        tau_f, tau_b = np.meshgrid(_depth(g), _depth(g), indexing="ij")
+        finite = np.isfinite(tau_f) & np.isfinite(tau_b)
+        R, M = weights(np.where(finite, tau_f, 1.0), np.where(finite, tau_b, 1.0))
+        t = np.stack([np.where(finite, R, 1.0), np.where(finite, M, 0.0)], axis=-1).astype(np.float32)
+        _weight_table = mi.Texture2f(mi.TensorXf(t), filter_mode=dr.FilterMode.Linear,
+                                     wrap_mode=dr.WrapMode.Clamp)
+    return _weight_table
+
+
+#: Gauss-Legendre nodes and weights on [0, 1] for thin parts
+_GL6 = tuple((float(u), float(w)) for u, w in zip((np.polynomial.legendre.leggauss(6)[0] + 1) / 2,
+                                                  np.polynomial.legendre.leggauss(6)[1] / 2))
+
+
+def one_minus_exp(x):
+    """1 - exp(-x) for x >= 0 without float32's cancellation at small x (series below 0.1,
+    truncated at x^5 / 720 relative: 1e-8; above, 1 - exp(-x) loses at most 6e-7)."""
+    series = x * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0)))))
+    return dr.select(x < 0.1, series, 1.0 - dr.exp(-x))
+
+
+def part(kappa_f, kappa_b, D, thin=True):
+    """(alpha, zeta, R, M) of a part of length D with kappa linear from kappa_f to kappa_b;
+    ``thin=False``: the table's R and M only (a caller that integrates thin parts itself)."""
+    tau_f, tau_b = kappa_f * D, kappa_b * D
+    sigma = tau_f + tau_b
+    alpha = one_minus_exp(0.5 * sigma)
+    h = (WEIGHT_SIZE - 1) / WEIGHT_SIZE
+    # (clamped: sqrt's derivative is infinite at 0, and an empty part's tangent must stay 0)
+    x = lambda tau: (dr.sqrt(dr.maximum(tau, 1e-20)) / (1.0 + dr.sqrt(dr.maximum(tau, 1e-20)))) * h + 0.5 / WEIGHT_SIZE
+    w = weight_table().eval(mi.Point2f(x(tau_b), x(tau_f)))
+    if not thin:
+        return alpha, 1.0 - alpha, w[0], w[1]
+    # thin: A = 1 - psi = int (1 - e^-Lambda) and int u^2 dA by quadrature (no cancellation)
+    A, U2 = mi.Float(0.0), mi.Float(0.0)
+    for u, wq in _GL6:
+        lam = u * (tau_f + 0.5 * u * (tau_b - tau_f))
+        A += wq * one_minus_exp(lam)
+        U2 += (wq * u * u) * (tau_f + u * (tau_b - tau_f)) * dr.exp(-lam)
+    inv = dr.rcp(dr.maximum(alpha, 1e-30))
+    r = dr.select(sigma > 0.0, tau_f / dr.maximum(sigma, 1e-30), 0.5)
+    R_q = dr.select(sigma > 1e-7, A * inv, (1.0 + r) / 3.0)
+    M_q = dr.select(sigma > 1e-7, U2 * inv, r / 6.0 + 0.5 * (1.0 - r))
+    thin = sigma < QUADRATURE_DEPTH
+    return alpha, 1.0 - alpha, dr.select(thin, R_q, w[0]), dr.select(thin, M_q, w[1])
+
+
+# -- closed-form means over a linear part (the 1-D modes) -----------------------------------
+def _phi(k_f, k_b):
+    """(int_0^1 e^{-k(w)} dw, int_0^1 w e^{-k(w)} dw) for k linear from k_f to k_b; series
+    in delta = k_b - k_f where the closed forms cancel."""
+    delta = k_b - k_f
+    e_f = dr.exp(-k_f)
+    small = dr.abs(delta) < 0.35
+    dd = dr.select(small, 1.0, delta)
+    e_b = dr.exp(-k_b)
+    p0 = (e_f - e_b) / dd
+    p1 = (e_f - e_b * (1.0 + dd)) / (dd * dd)
+    # e^{-k_f} sum (-delta)^n / (n! (n + 1)) and sum (-delta)^n / (n! (n + 2))
+    s0 = 1.0 - delta * (1 / 2 - delta * (1 / 6 - delta * (1 / 24 - delta * (1 / 120 - delta * (1 / 720)))))
+    s1 = 0.5 - delta * (1 / 3 - delta * (1 / 8 - delta * (1 / 30 - delta * (1 / 144 - delta * (1 / 840)))))
+    return dr.select(small, e_f * s0, p0), dr.select(small, e_f * s1, p1)
+
+
+class LinearTF:
+    """The TF's control points on the device, and the walk over the linear parts of a
+    segment.  ``kappa`` / ``color`` (Dr.Jit arrays) replace the TF's values when given:
+    a derivative pass's leaves."""
+
+    def __init__(self, tf, kappa=None, color=None, unrolled=False, s_range=None):
+        """``s_range``: (lo, hi) of the scalar the walks meet (the data's): with ``unrolled``
+        (a derivative pass) a walk takes one step per control point strictly inside it, not
+        per point of the TF."""
+        points = np.asarray(tf.points, np.float64)
+        k, c = np.asarray(tf.extinction, np.float64), np.asarray(tf.color, np.float64)
+        if len(points) == 1:      # a constant TF: one part everywhere
+            points, k, c = np.array([0.0, 1.0]), np.repeat(k, 2), np.repeat(c, 2, axis=0)
+            with dr.resume_grad():
+                kappa = None if kappa is None else dr.gather(mi.Float, kappa, mi.UInt32([0, 0]))
+                color = None if color is None else dr.gather(mi.Color3f, color, mi.UInt32([0, 0]))
+        self.P = len(points)
+        self.host = (points, k, c)
+        self.X = mi.Float(points.astype(np.float32))
+        self.kappa = kappa if kappa is not None else mi.Float(k.astype(np.float32))
+        self.color = color if color is not None else mi.Color3f(*(c[:, i].astype(np.float32) for i in range(3)))
+        self.unrolled = unrolled
+        lo, hi = s_range if s_range is not None else (-1.0, 2.0)
+        #: the control points a walk can cross (those strictly inside the scalar's range)
+        self.crossable = int(np.count_nonzero((points > lo) & (points < hi)))
+        dr.make_opaque(self.X)
+        # s -> interval in O(1): bin m of M holds at most one point; first[m] is the interval of m / M
+        gap = float(np.diff(points).min())
+        M = 1 << int(np.ceil(np.log2(max(2.0 / gap, 1.0)))) if gap > 0 else MAX_INDEX_BINS * 2
+        self.M = M if M <= MAX_INDEX_BINS else None
+        if self.M:
+            first = np.searchsorted(points, np.arange(self.M) / self.M, side="right") - 1
+            self.first = mi.UInt32(np.clip(first, 0, self.P - 2).astype(np.uint32))
+        # the primal's records: point j and j + 1 side by side [p, kappa, c] x 2, one gather
+        self.records = None
+        if kappa is None:
+            r = np.concatenate([points[:, None], k[:, None], c], axis=1)
+            r2 = np.concatenate([r, r[np.minimum(np.arange(self.P) + 1, self.P - 1)]], axis=1)
+            self.records = mi.Float(r2.astype(np.float32).ravel())
+
+    # -- evaluation ------------------------------------------------------------------
+    def interval(self, s):
+        """j in [0, P - 2] with p_j <= s < p_j+1 (clamped at the ends)."""
+        X, P = self.X, self.P
+        if P == 2:
+            return mi.UInt32(0)
+        if self.M:
+            m = mi.UInt32(dr.clip(s * self.M, 0.0, self.M - 1))
+            j = dr.gather(mi.UInt32, self.first, m)
+            nxt = dr.minimum(j + 1, P - 2)
+            return dr.select(dr.gather(mi.Float, X, nxt) <= s, nxt, j)
+        return mi.UInt32(dr.binary_search(0, P - 2, lambda i: dr.gather(mi.Float, X, i + 1) <= s))
+
+    def at(self, j, s):
+        """(kappa, c) at s in interval j (the end values held outside the points)."""
+        if self.records is not None:
+            r = dr.gather(mi.ArrayXf, self.records, j, shape=(10, dr.width(j)))
+            w = dr.clip((s - r[0]) / (r[5] - r[0]), 0.0, 1.0)
+            return dr.lerp(r[1], r[6], w), mi.Color3f(dr.lerp(r[2], r[7], w), dr.lerp(r[3], r[8], w),
+                                                      dr.lerp(r[4], r[9], w))
+        x0, x1 = dr.gather(mi.Float, self.X, j), dr.gather(mi.Float, self.X, j + 1)
+        w = dr.clip((s - x0) / (x1 - x0), 0.0, 1.0)
+        k0, k1 = dr.gather(mi.Float, self.kappa, j), dr.gather(mi.Float, self.kappa, j + 1)
+        c0, c1 = dr.gather(mi.Color3f, self.color, j), dr.gather(mi.Color3f, self.color, j + 1)
+        return dr.lerp(k0, k1, w), dr.lerp(c0, c1, w)
+
+    def __call__(self, s):
+        """(kappa, c) at s, exactly."""
+        return self.at(self.interval(s), s)
+
+    def positive_bins(self, n=SKIP_BINS):
+        """Per bin [j, j + 1] / n of s: is kappa > 0 anywhere on it (edges or a control point
+        inside)?  Conservative where the TF touches zero at a point: skipping stays exact."""
+        points, k, _ = self.host
+        edges = np.linspace(0.0, 1.0, n + 1)
+        ke = np.interp(edges, points, k)
+        positive = (ke[:-1] > 0) | (ke[1:] > 0)
+        inside = np.clip(np.floor(points * n).astype(np.int64), 0, n - 1)
+        np.logical_or.at(positive, inside[k > 0], True)
+        return positive
+
+    def beyond(self, j, s, up):
+        """The index of the first control point strictly beyond s (in interval j) upwards
+        (P if none) or downwards (-1 if none)."""
+        x_j, x_j1 = dr.gather(mi.Float, self.X, j), dr.gather(mi.Float, self.X, j + 1)
+        j = mi.Int32(j)
+        k_up = dr.select(s < x_j, j, dr.select(x_j1 > s, j + 1, self.P))
+        k_dn = dr.select(s > x_j1, j + 1, dr.select(x_j < s, j, j - 1))
+        return dr.select(up, k_up, k_dn)
+
+    def point(self, k):
+        """(p_k, kappa_k, c_k) of control point k (clamped to the points), and whether k is one."""
+        kk = mi.UInt32(dr.clip(k, 0, self.P - 1))
+        if self.records is not None:
+            r = dr.gather(mi.ArrayXf, self.records, kk, shape=(10, dr.width(kk)))
+            return r[0], r[1], mi.Color3f(r[2], r[3], r[4]), (k >= 0) & (k < self.P)
+        return (dr.gather(mi.Float, self.X, kk), dr.gather(mi.Float, self.kappa, kk),
+                dr.gather(mi.Color3f, self.color, kk), (k >= 0) & (k < self.P))
+
+    # -- the walk --------------------------------------------------------------------
+    def walk(self, s_f, s_b, D, add, state):
+        """Fold ``add(state, (kappa_a, c_a), (kappa_b, c_b), D_i, u_a, u_b)`` over the linear
+        parts of a segment whose s runs linearly from s_f to s_b over length D (u_a, u_b:
+        the part's ends as fractions of the segment), front to back."""
+        up = s_b > s_f
+        j_f = self.interval(s_f)
+        X = self.X
+        k = self.beyond(j_f, s_f, up)
+        step = dr.select(up, mi.Int32(1), mi.Int32(-1))
+        ds = s_b - s_f
+        inv = dr.select(ds != 0.0, dr.rcp(dr.select(ds != 0.0, ds, 1.0)), 0.0)
+        kf, cf = self.at(j_f, s_f)
+        kb, cb = self(s_b)
+        P = self.P
+
+        def body(k, a, ka, ca, u_a, active, state):
+            x, k_x, c_x, valid = self.point(k)
+            cross = valid & dr.select(up, x < s_b, x > s_b)
+            b = dr.select(cross, x, s_b)
+            k_b = dr.select(cross, k_x, kb)
+            c_b = dr.select(cross, c_x, cb)
+            u_b = dr.select(cross, (b - s_f) * inv, 1.0)
+            new = add(state, (ka, ca), (k_b, c_b), D * (u_b - u_a), u_a, u_b)
+            state = tuple(dr.select(active, n_, o_) for n_, o_ in zip(new, state))
+            return k + step, b, k_b, c_b, u_b, active & cross, state
+
+        loop = (k, s_f, kf, cf, mi.Float(0.0), dr.full(mi.Bool, True, dr.width(s_f)), tuple(state))
+        return self._loop(loop, body, self.crossable + 1, "exact TF parts")
+
+    def _loop(self, loop, body, bound, label):
+        """Run ``body`` while loop[-2] (active): a symbolic loop, or in a derivative pass
+        ``bound`` predicated iterations (reverse-mode AD does not cross a symbolic loop)."""
+        if self.unrolled:
+            for _ in range(bound):
+                loop = body(*loop)
+            return loop[-1]
+        return dr.while_loop(loop, lambda *l: l[-2], lambda *l: body(*l), label=label)[-1]
+
+    def walk_cubic(self, p, D, K, add, state):
+        """``walk`` along a cell piece whose s is the cubic p(u) = sum p_k u^k, u in [0, 1],
+        over length D: cut at the cubic's extrema (each part monotone), at u = j / K, and at
+        the control points it crosses -- found on the cubic itself (safeguarded Newton), so
+        that a narrow TF peak lands where the cubic puts it; s is taken linear only between
+        these cuts."""
+        p0, p1, p2, p3 = p
+        value, slope = _cubic(p)
+        e_lo, e_hi = _extrema(p)
+
+        def next_break(u):
+            grid = (dr.floor(u * K + 1e-4) + 1.0) / K
+            ext = dr.select(e_lo > u + 1e-6, e_lo, dr.select(e_hi > u + 1e-6, e_hi, 2.0))
+            return dr.minimum(dr.minimum(grid, ext), 1.0)
+
+        def piece_end(u):
+            # (u_e, s_e, its interval, kappa, c) of the monotone part's end
+            u_e = next_break(u)
+            s_e = value(u_e)
+            j = self.interval(s_e)
+            k_e, c_e = self.at(j, s_e)
+            return u_e, s_e, j, k_e, c_e
+
+        s0 = p0
+        j0 = self.interval(s0)
+        k0, c0 = self.at(j0, s0)
+        u_e, s_e, j_e, k_e, c_e = piece_end(mi.Float(0.0))
+        up = s_e > s0
+        k = self.beyond(j0, s0, up)
+
+        def body(u_a, s_a, ka, ca, u_e, s_e, j_e, k_e, c_e, k, active, state):
+            up = s_e > s_a
+            x, k_x, c_x, valid = self.point(k)
+            cross = valid & dr.select(up, (x > s_a) & (x < s_e), (x < s_a) & (x > s_e))
+            u_x = _root(value, slope, x, u_a, u_e, s_a, s_e)
+            u_b = dr.select(cross, u_x, u_e)
+            s_b, k_b, c_b = dr.select(cross, x, s_e), dr.select(cross, k_x, k_e), dr.select(cross, c_x, c_e)
+            # kappa is linear in s, s is not linear in u: the part's mean kappa is the chord's
+            # plus (dkappa/ds) (mean s - chord's mean), and mean s - chord's mean is
+            # -q2 / 6 - q3 / 4 for the cubic's Taylor terms at u_a; the part's kappa profile is
+            # scaled to that mean (a scale keeps it >= 0 where a peak's foot is 0): its
+            # optical depth is then exact
+            du = u_b - u_a
+            q2 = (p2 + 3.0 * p3 * u_a) * du * du
+            dev = -q2 / 6.0 - (p3 * du * du * du) / 4.0
+            ds = s_b - s_a
+            g = dr.select(dr.abs(ds) > 1e-7, (k_b - ka) / dr.select(dr.abs(ds) > 1e-7, ds, 1.0), 0.0)
+            mean = 0.5 * (ka + k_b)
+            f = dr.select(mean > 0.0, dr.maximum(1.0 + g * dev / dr.maximum(mean, 1e-30), 0.0), 1.0)
+            # the part's exact profile: s - s_a = q1 v + q2 v^2 + q3 v^3 on v in [0, 1], kappa and
+            # c linear in s (a mode may integrate it itself: ``Curve``)
+            curve = Curve(slope(u_a) * du, q2, p3 * du * du * du, ka, g,
+                          ca, dr.select(dr.abs(ds) > 1e-7, (c_b - ca) / dr.select(dr.abs(ds) > 1e-7, ds, 1.0), 0.0))
+            new = add(state, (ka * f, ca), (k_b * f, c_b), D * du, u_a, u_b, curve)
+            state = tuple(dr.select(active, n_, o_) for n_, o_ in zip(new, state))
+            # past the part's end: the next monotone part, its first crossing from s_e
+            n_e, n_s, n_j, n_k, n_c = piece_end(u_e)
+            k_next = self.beyond(j_e, s_e, n_s > s_e)
+            more = cross | (u_e < 1.0)
+            step = dr.select(up, mi.Int32(1), mi.Int32(-1))
+            return (u_b, s_b, k_b, c_b,
+                    dr.select(cross, u_e, n_e), dr.select(cross, s_e, n_s), dr.select(cross, j_e, n_j),
+                    dr.select(cross, k_e, n_k), dr.select(cross, c_e, n_c),
+                    dr.select(cross, k + step, k_next), active & more, state)
+
+        loop = (mi.Float(0.0), s0, k0, c0, u_e, s_e, j_e, k_e, c_e, k,
+                dr.full(mi.Bool, True, dr.width(s0)), tuple(state))
+        # bound: every crossable point up to three times (three monotone parts), K grid cuts
+        return self._loop(loop, body, 3 * self.crossable + K + 3, "exact TF cubic parts")
+
+
+# -- what each mode folds over the parts -----------------------------------------------------
+def full(ltf, s_f, s_b, L):
+    """(C, alpha) of full pre-integration (self-attenuation), exact: the parts composited
+    front to back."""
+    def add(state, f, b, D, u_a, u_b):
+        C, T = state
+        alpha, zeta, R, _ = part(f[0], b[0], D)
+        return C + T * (alpha * (b[1] + R * (f[1] - b[1]))), T * zeta
+    C, T = ltf.walk(s_f, s_b, L, add, (mi.Color3f(0.0), mi.Float(1.0)))
+    return C, 1.0 - T
+
+
+def full_parts(ltf, s_f, s_b, L):
+    """(C_f, C_b, A_f, A_b, alpha): the emission split by the weights 1 - u and u along the
+    segment (interpolated lighting), of the TF's colour (C) and of white (A).  A part from u_a
+    to u_b has the back weight u_a + (u_b - u_a) v, and int v c dA = alpha (c_a (1 - R - M) + c_b M)."""
+    def add(state, f, b, D, u_a, u_b):
+        C, C_b, A, A_b, T = state
+        alpha, zeta, R, M = part(f[0], b[0], D)
+        C_i = alpha * (b[1] + R * (f[1] - b[1]))
+        Cv_i = alpha * (f[1] * (1.0 - R - M) + b[1] * M)
+        w = u_b - u_a
+        return (C + T * C_i, C_b + T * (u_a * C_i + w * Cv_i), A + T * alpha,
+                A_b + T * (alpha * (u_a + w * (1.0 - R))), T * zeta)
+    z = mi.Color3f(0.0)
+    C, C_b, A, A_b, T = ltf.walk(s_f, s_b, L, add, (z, z, mi.Float(0.0), mi.Float(0.0), mi.Float(1.0)))
+    return C - C_b, C_b, mi.Color3f(A - A_b), mi.Color3f(A_b), 1.0 - T
+
+
+def full_part(f, b, D):
+    """(C, alpha) of one linear part, self-attenuating (full pre-integration)."""
+    alpha, _, R, _ = part(f[0], b[0], D)
+    return alpha * (b[1] + R * (f[1] - b[1])), alpha
+
+
+def nosa_part(f, b, D):
+    """(C, alpha) of one linear part without self-attenuation: alpha exact, C = D mean kappa c."""
+    m, _ = _nosa_part(f, b, D)
+    return mi.Color3f(m[1], m[2], m[3]) * D, one_minus_exp(m[0] * D)
+
+
+def mean1d_part(f, b, D):
+    """(C, alpha) of one linear part: the means of 1 - exp(-kappa D) and c (1 - exp(-kappa D))."""
+    m, _ = _mean1d_part(f, b, D)
+    return mi.Color3f(m[1], m[2], m[3]), m[0]
+
+
+def _cubic(p):
+    """(value, slope) of the cubic sum p_k u^k as functions of u."""
+    p0, p1, p2, p3 = p
+    return (lambda u: ((p3 * u + p2) * u + p1) * u + p0), (lambda u: (3.0 * p3 * u + 2.0 * p2) * u + p1)
+
+
+def _extrema(p):
+    """(e_lo, e_hi): the cubic's extrema in (0, 1), roots of 3 p3 u^2 + 2 p2 u + p1 (2: none),
+    by the cancellation-free form of the quadratic's roots."""
+    _, p1, p2, p3 = p
+    a, b, c = 3.0 * p3, 2.0 * p2, p1
+    disc = b * b - 4.0 * a * c
+    sq = dr.sqrt(dr.maximum(disc, 0.0))
+    q = -0.5 * (b + dr.copysign(sq, b))
+    quad = dr.abs(a) > 1e-12 * (dr.abs(b) + dr.abs(c))
+    r1 = dr.select(quad, q / dr.select(a != 0.0, a, 1.0), dr.select(b != 0.0, -c / dr.select(b != 0.0, b, 1.0), 2.0))
+    r2 = dr.select(quad & (q != 0.0), c / dr.select(q != 0.0, q, 1.0), 2.0)
+    ok = lambda r: (disc >= 0.0) & (r > 1e-6) & (r < 1.0 - 1e-6)
+    r1, r2 = dr.select(ok(r1), r1, 2.0), dr.select(ok(r2), r2, 2.0)
+    return dr.minimum(r1, r2), dr.maximum(r1, r2)
+
+
+def _root(value, slope, x, lo, hi, s_lo, s_hi):
+    """u in [lo, hi] with value(u) = x, the cubic monotone there from s_lo to s_hi: Newton from
+    the chord's guess, kept inside the shrinking bracket (a step outside it bisects)."""
+    u = lo + (hi - lo) * dr.clip((x - s_lo) / dr.select(s_hi != s_lo, s_hi - s_lo, 1.0), 0.0, 1.0)
+    rising = s_hi > s_lo
+    for _ in range(ROOT_STEPS):
+        f = value(u) - x
+        below = dr.select(rising, f < 0.0, f > 0.0)
+        lo, hi = dr.select(below, u, lo), dr.select(below, hi, u)
+        fp = slope(u)
+        n = u - f / dr.select(fp != 0.0, fp, 1.0)
+        u = dr.select((fp != 0.0) & (n >= lo) & (n <= hi), n, 0.5 * (lo + hi))
+    return u
+
+
+class Curve:
+    """A part of a cubic piece as it is: s - s_a = q1 v + q2 v^2 + q3 v^3 for v in [0, 1],
+    kappa = kappa_a + g (s - s_a), c = c_a + g_c (s - s_a)."""
+
+    def __init__(self, q1, q2, q3, kappa_a, g, c_a, g_c):
+        self.q1, self.q2, self.q3, self.kappa_a, self.g, self.c_a, self.g_c = q1, q2, q3, kappa_a, g, c_a, g_c
+
+    def ds(self, v):
+        return ((self.q3 * v + self.q2) * v + self.q1) * v
+
+    def depth(self, v):
+        """int_0^v kappa dv' (per unit of the part's length): exact, a quartic."""
+        return v * (self.kappa_a + self.g * v * (self.q1 / 2.0 + v * (self.q2 / 3.0 + v * (self.q3 / 4.0))))
+
+
+#: Gauss-Legendre on [0, 1], 5 nodes: a thin curved part's emission integrand is smooth
+_GL5 = tuple((float(u), float(w)) for u, w in zip((np.polynomial.legendre.leggauss(5)[0] + 1) / 2,
+                                                  np.polynomial.legendre.leggauss(5)[1] / 2))
+
+
+def full_curved_part(f, b, D, curve):
+    """(C, alpha) of a part of a cubic piece, self-attenuating: alpha from the exact optical
+    depth; C by quadrature of c kappa e^-tau over the part's exact profile where the part is thin
+    (sigma < QUADRATURE_DEPTH: near an extremum of s(t), s is quadratic in t at every scale, and
+    no linear profile holds the colour's distribution), else the linear profile's closed form
+    (an opaque part's colour is its front's)."""
+    alpha, _, R, _ = part(f[0], b[0], D, thin=False)
+    C_lin = alpha * (b[1] + R * (f[1] - b[1]))
+    tau1 = D * curve.depth(1.0)
+    # the emission's weights kappa e^-tau at the nodes, normalised to the exact alpha: C is
+    # alpha times their weighted mean colour (exact for a constant c at any depth)
+    C_q, W = mi.Color3f(0.0), mi.Float(0.0)
+    for v, w in _GL5:
+        ds = curve.ds(v)
+        weight = w * dr.maximum(curve.kappa_a + curve.g * ds, 0.0) * dr.exp(-D * curve.depth(v))
+        C_q += weight * (curve.c_a + curve.g_c * ds)
+        W += weight
+    C_q *= alpha / dr.maximum(W, 1e-30)
+    thin = (tau1 < QUADRATURE_DEPTH) & (W > 0.0)
+    return dr.select(thin, C_q, C_lin), alpha
+
+
+def piece(ltf, cubic, D, K, linear_part, curved_part=None):
+    """(C, alpha) of a cell piece (s the cubic ``cubic`` over length D): its parts between the
+    cubic's extrema, u = j / K and its control-point crossings composited front to back, each
+    by ``curved_part(f, b, D_i, curve)`` or else ``linear_part(f, b, D_i)``."""
+    def add(state, f, b, D_i, u_a, u_b, curve):
+        C, T = state
+        C_i, alpha_i = curved_part(f, b, D_i, curve) if curved_part is not None else linear_part(f, b, D_i)
+        return C + T * C_i, T * (1.0 - alpha_i)
+    C, T = ltf.walk_cubic(cubic, D, K, add, (mi.Color3f(0.0), mi.Float(1.0)))
+    return C, 1.0 - T
+
+
+def _fold_means(ltf, s_f, s_b, L, part_means):
+    """([mean], [back]) over [s_f, s_b] of the 4 integrands whose closed-form means over a
+    linear part ``part_means(f, b)`` gives as ([int f], [int v f]): the length-weighted sum,
+    the back moments int u f du with u = u_a + w v."""
+    def add(state, f, b, D, u_a, u_b):
+        m, v = part_means(f, b, L)
+        w = u_b - u_a
+        return tuple(x + w * y for x, y in zip(state[:4], m)) + \
+            tuple(x + w * (u_a * y + w * z) for x, y, z in zip(state[4:], m, v))
+    out = ltf.walk(s_f, s_b, L, add, tuple(mi.Float(0.0) for _ in range(8)))
+    return list(out[:4]), list(out[4:])
+
+
+def _nosa_part(f, b, L):
+    (ka, ca), (kb, cb) = f, b
+    kc = (ka * ca + kb * cb) / 3.0 + (ka * cb + kb * ca) / 6.0
+    kc_v = (ka * ca + (ka * cb + kb * ca)) / 12.0 + kb * cb / 4.0
+    return [0.5 * (ka + kb), kc.x, kc.y, kc.z], [ka / 6.0 + kb / 3.0, kc_v.x, kc_v.y, kc_v.z]
+
+
+#: 3-point Gauss-Legendre on [0, 1]: exact for the degree-5 polynomials of a thin part
+_GL3 = ((0.5 - 0.5 * 0.6 ** 0.5, 5 / 18), (0.5, 8 / 18), (0.5 + 0.5 * 0.6 ** 0.5, 5 / 18))
+
+
+def _mean1d_part(f, b, L):
+    """Means of 1 - exp(-kappa L) and c (1 - exp(-kappa L)) over a linear part, and their back
+    moments: closed forms (phi), or Gauss-Legendre where the part is thin (k < 0.03, where the
+    closed forms cancel and the integrands are polynomials to float32 precision)."""
+    (ka, ca), (kb, cb) = f, b
+    k_a, k_b = ka * L, kb * L
+    p0, p1 = _phi(k_a, k_b)
+    delta = k_b - k_a
+    small_d = dr.abs(delta) < 0.35
+    dd = dr.select(small_d, 1.0, delta)
+    e_a, e_b = dr.exp(-k_a), dr.exp(-k_b)
+    s2 = 1 / 3 - delta * (1 / 4 - delta * (1 / 10 - delta * (1 / 36 - delta * (1 / 168 - delta * (1 / 960)))))
+    p2 = dr.select(small_d, e_a * s2, (2.0 * e_a - e_b * (dd * dd + 2.0 * dd + 2.0)) / (dd * dd * dd))
+    dc = cb - ca
+    A, A_v = 1.0 - p0, 0.5 - p1
+    G = 0.5 * (ca + cb) - (ca * p0 + dc * p1)
+    G_v = ca / 6.0 + cb / 3.0 - (ca * p1 + dc * p2)
+    thin = dr.maximum(k_a, k_b) < 0.03
+    qa, qv, qg, qgv = mi.Float(0.0), mi.Float(0.0), mi.Color3f(0.0), mi.Color3f(0.0)
+    for x, w in _GL3:
+        g = one_minus_exp(dr.lerp(k_a, k_b, x))
+        c = dr.lerp(ca, cb, x)
+        qa, qv, qg, qgv = qa + w * g, qv + w * x * g, qg + w * c * g, qgv + w * x * c * g
+    A, A_v = dr.select(thin, qa, A), dr.select(thin, qv, A_v)
+    G, G_v = dr.select(thin, qg, G), dr.select(thin, qgv, G_v)
+    return [A, G.x, G.y, G.z], [A_v, G_v.x, G_v.y, G_v.z]
+
+
+def nosa_means(ltf, s_f, s_b, L):
+    return _fold_means(ltf, s_f, s_b, L, _nosa_part)
+
+
+def mean1d_means(ltf, s_f, s_b, L):
+    return _fold_means(ltf, s_f, s_b, L, _mean1d_part)
