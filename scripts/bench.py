@@ -833,7 +833,8 @@ def case_defaults(ctx):
     down to 1/64 voxel and against the old default (2-D table, even segments): error against
     a fine-step reference, fetches per ray, and paired frame times; the narrow-peak TF at one
     and a quarter voxel; frame times on a dense volume, unlit and lit."""
-    res, res_t = ctx["quality_res"], ctx["res"]
+    # errors at 64^2 (eight fine-step references, ~1 min each here), times at the bench's 512^2
+    res, res_t = min(ctx["quality_res"], 64), ctx["res"]
     comb = os.path.join(ROOT, "scenes", "tf", "comb.json")
     peaks = narrow_peaks_tf(os.path.join(ctx["tmp"], "narrow_peaks.json"))
     defaults = lambda **kw: dict({"type": "preint"}, **kw)

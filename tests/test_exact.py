@@ -317,3 +317,21 @@ def test_a_tf_of_2_to_the_20_points_renders_as_its_few_point_twin(tmp_path):
                                   "tf_extinction": mi.TensorXf(tf.extinction.astype(np.float32))}}})
     imgs = [render(tf_scene(tf)) for tf in (few, many)]
     np.testing.assert_allclose(imgs[1], imgs[0], rtol=2e-5, atol=2e-6)
+
+
+def test_gradients_of_a_tf_beyond_the_unrolled_bound_are_refused():
+    """The derivative pass unrolls the walk a step per control point: more than 64 is refused
+    in one line, before any work, naming tf_points and the way out."""
+    from preint_cli import error_message
+    sc = grad.make_scene("preint", table_size=None, segments="even")
+    params = mi.traverse(sc)
+    n = exact.MAX_GRAD_POINTS + 1
+    params[grad.KEY + "tf_points"] = mi.TensorXf(np.linspace(0, 1, n).astype(np.float32))
+    params[grad.KEY + "tf_color"] = mi.TensorXf(np.full((n, 3), 0.5, np.float32))
+    params[grad.KEY + "tf_extinction"] = mi.TensorXf(np.full(n, 2.0, np.float32))
+    params.update()
+    dr.enable_grad(params[grad.KEY + "tf_color"])
+    params.update()
+    with pytest.raises(Exception) as e:
+        mi.render(sc, params)
+    assert error_message(e.value).startswith("tf_points: gradients with the exact TF take at most 64 control points")
