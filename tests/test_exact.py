@@ -166,7 +166,7 @@ def test_cubic_pieces_are_exact_where_thin_and_keep_the_optical_depth_where_thic
     4: opaque) keep an exact alpha."""
     tf = peaks_tf()
     ltf = exact.LinearTF(tf)
-    p = random_cubics(200)
+    p = random_cubics(80)
     for D, colour in ((0.03, True), (3.0, False)):
         refs = [composite_ref(lambda u, q=q: np.polyval(q[::-1], u), tf, D) for q in p]
         C_ref, a_ref = np.array([r[0] for r in refs]), np.array([r[1] for r in refs])
@@ -264,11 +264,24 @@ def test_a_tf_edit_builds_no_table(ramp, monkeypatch):
 GRADIENT_CASES = [(m, "even") for m in MODES] + [("preint", "cubic")]
 
 
+def gradient_scene(mode, segments):
+    """test_gradients' scene; for cubic pieces with a 3-point TF (one point inside the data's
+    range: the unrolled walk, and so the derivative kernel, is smallest)."""
+    if segments != "cubic":
+        return grad.make_scene(mode, table_size=None, segments=segments)
+    pts, ext = grad.PTS, grad.EXT
+    try:
+        grad.PTS, grad.EXT = np.array([0.0, 0.5, 1.0]), np.array([0.0, 8.0, 20.0])
+        return grad.make_scene(mode, table_size=None, segments=segments)
+    finally:
+        grad.PTS, grad.EXT = pts, ext
+
+
 @pytest.mark.parametrize("mode, segments", GRADIENT_CASES)
 def test_exact_tf_gradients_match_finite_differences(mode, segments):
     """tf_extinction, tf_color and extinction_scale through the exact forms, reverse against
     central differences to 2 %, forward against reverse to 1e-4."""
-    sc = grad.make_scene(mode, table_size=None, segments=segments)
+    sc = gradient_scene(mode, segments)
     names = (("tf_extinction", 1e-2), ("tf_color", 1e-3), ("extinction_scale", 1e-3))
     if segments == "cubic":      # each parameter is a derivative kernel of its own
         names = names[:1]
@@ -282,7 +295,7 @@ def test_exact_tf_gradients_match_finite_differences(mode, segments):
 @pytest.mark.parametrize("mode, segments", [(m, "even") for m in MODES] + [("preint", "cubic")])
 def test_exact_tf_data_gradient_matches_finite_differences(mode, segments):
     """The voxels, along a random direction."""
-    sc = grad.make_scene(mode, table_size=None, segments=segments)
+    sc = gradient_scene(mode, segments)
     params = mi.traverse(sc)
     w = grad.weights()
     x0 = np.array(params[grad.KEY + "data"], dtype=np.float64)

@@ -22,7 +22,7 @@ def make_scene(mode, seed=1, table_size=32, film=None, **kw):
     sensor["film"].update(film or {})
     vol = (0.05 + 0.9 * rng.random((10, 11, 12))).astype(np.float32)
     vol[:, :, :8] *= 0.2                        # a block of low values: empty macro cells
-    col = rng.uniform(0.1, 0.9, (5, 3))
+    col = rng.uniform(0.1, 0.9, (len(PTS), 3))
     integrator = dict(dict(type="preint", classification=mode, step_size=1.0, empty_space_skipping=True), **kw)
     if table_size is not None:          # None: the exact TF (no table)
         integrator["table_size"] = table_size
