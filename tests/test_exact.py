@@ -348,3 +348,14 @@ def test_gradients_of_a_tf_beyond_the_unrolled_bound_are_refused():
     with pytest.raises(Exception) as e:
         mi.render(sc, params)
     assert error_message(e.value).startswith("tf_points: gradients with the exact TF take at most 64 control points")
+
+
+def test_a_budget_that_caps_the_automatic_table_says_so(ramp, capfd):
+    """max_table_mib = 0.001 leaves the full 2-D table 8 entries: the automatic size then loses
+    the TF's peaks, and a warning names the budget, the size and the loss (issue 28)."""
+    vol, tf_path, _ = ramp
+    sc = scene(vol, tf_path, {"type": "preint", "tf_eval": "table", "max_table_mib": 0.001}, sensor=ortho_z(4))
+    render(sc)
+    out = capfd.readouterr()
+    text = out.out + out.err
+    assert "max_table_mib: 0.001 MiB caps the automatic table_size at 8 entries" in text, text[-500:]

@@ -88,6 +88,13 @@ def _auto_size(tf, kind, max_bytes):
     n = min(AUTO_MIN_SIZE, cap)
     while n < cap and under_resolution(tf, n)[0] > AUTO_TOLERANCE:
         n *= 2
+    err = under_resolution(tf, n)[0]
+    if err > AUTO_TOLERANCE and cap < MAX_TABLE_SIZE:
+        # the budget, not the TF, chose the size: say so (once per TF, kind and budget)
+        import mitsuba as mi
+        mi.Log(mi.LogLevel.Warn, f"max_table_mib: {max_bytes / 2**20:.2g} MiB caps the automatic table_size at {n} "
+               f"entries, which lose {100 * err:.1f} % of the TF's extinction integral ({tf.source}); raise "
+               f"max_table_mib, or leave the tables (tf_eval = 'exact', no table)")
     return n
 
 
