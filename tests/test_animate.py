@@ -217,3 +217,26 @@ def test_progress_in_chunks_leaves_the_image_unchanged(tmp_path, rfilter):
         np.testing.assert_array_equal(chunked, one)
     else:
         np.testing.assert_allclose(chunked, one, rtol=2e-6, atol=1e-7)
+
+
+def test_camera_paths_that_block_or_lie_are_refused(tmp_path):
+    """Issue 28: a FIFO (it would block), coordinates given as strings, nesting deeper than
+    Python's recursion, a coordinate beyond float32's range: one line each, naming the
+    flag and the pose."""
+    from preint_cli import UsageError, camera_path
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    pose = {"origin": [2, 0, 0], "target": [0, 0, 0], "up": [0, 0, 1]}
+    cases = {"fifo": (fifo, "--camera-path: {} is not a regular file".format(fifo)),
+             "strings": ([dict(pose, origin=["2", "0", "0"])], "--camera-path: pose 0: 'origin' must hold numbers"),
+             "deep": ("[" * 100000 + "]" * 100000, "is nested too deeply"),
+             "huge": ([dict(pose, origin=[1e39, 0, 0])], "--camera-path: pose 0 is not a camera")}
+    for name, (content, message) in cases.items():
+        path = content if name == "fifo" else tmp_path / f"{name}.json"
+        if name != "fifo":
+            path.write_text(content if isinstance(content, str) else json.dumps(content))
+        with pytest.raises(UsageError) as e:
+            camera_path(str(path))
+        assert message in str(e.value), (name, str(e.value))
+    (tmp_path / "ok.json").write_text(json.dumps([pose]))
+    assert len(camera_path(str(tmp_path / "ok.json"))) == 1

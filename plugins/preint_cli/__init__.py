@@ -350,14 +350,28 @@ def cmd_compare(args):
 
 
 MAX_FRAMES = 100000
+#: Largest camera coordinate: the sensor is float32 (3.4e38), and its transforms multiply
+MAX_COORDINATE = 1e30
+#: Largest camera-path file (a path of MAX_FRAMES poses is ~10 MiB)
+MAX_PATH_BYTES = 64 * 2**20
 
 
 def camera_path(path):
     """Camera poses from JSON: a list of {"origin": [x, y, z], "target": [...], "up": [...]}."""
     import json
+    import os
+    # a FIFO or a device (/dev/zero) would block or fill memory: a regular file, of a bounded size
+    if not os.path.isfile(path):
+        raise UsageError(f"--camera-path: {path} is not a regular file" if os.path.exists(path) else
+                         f"--camera-path: file not found: {path}")
+    if os.path.getsize(path) > MAX_PATH_BYTES:
+        raise UsageError(f"--camera-path: {path} has {os.path.getsize(path)} bytes, over the "
+                         f"{MAX_PATH_BYTES >> 20} MiB a camera path may have")
     try:
         with open(path) as f:
             poses = json.load(f)
+    except RecursionError:
+        raise UsageError(f"--camera-path: {path} is nested too deeply to be a camera path")
     except (OSError, ValueError) as e:
         raise UsageError(f"--camera-path: cannot read {path}: {e}")
     if not isinstance(poses, list) or not 1 <= len(poses) <= MAX_FRAMES:
@@ -365,13 +379,19 @@ def camera_path(path):
     out = []
     for k, p in enumerate(poses):
         try:
+            for key in ("origin", "target", "up"):      # a string or a boolean is not a coordinate
+                if not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p[key]):
+                    raise UsageError(f"--camera-path: pose {k}: '{key}' must hold numbers, found "
+                                     f"{json.dumps(p[key])[:40]}")
             v = [np.asarray(p[key], dtype=np.float64) for key in ("origin", "target", "up")]
-        except (TypeError, KeyError, ValueError):
+        except (TypeError, KeyError, ValueError, OverflowError) as e:
+            if isinstance(e, UsageError):
+                raise
             raise UsageError(f"--camera-path: pose {k} needs 'origin', 'target' and 'up', each three numbers")
-        if any(a.shape != (3,) or not np.all(np.isfinite(a)) for a in v) or \
+        if any(a.shape != (3,) or not np.all(np.isfinite(a)) or np.abs(a).max() > MAX_COORDINATE for a in v) or \
                 np.linalg.norm(np.cross(v[1] - v[0], v[2])) < 1e-9 * max(np.linalg.norm(v[1] - v[0]), 1e-30):
-            raise UsageError(f"--camera-path: pose {k} is not a camera (three finite numbers each, "
-                             f"up not parallel to the view)")
+            raise UsageError(f"--camera-path: pose {k} is not a camera (three finite numbers each, at most "
+                             f"{MAX_COORDINATE:g} in magnitude, up not parallel to the view)")
         out.append(v)
     return out
 
