@@ -164,3 +164,35 @@ def test_float_data_outside_unit_range_is_clipped_with_a_warning(tmp_path, capfd
     _, m2 = render_file(tmp_path / "hu.npy", tf, range="-1000 3000")
     np.testing.assert_allclose([m2.scalar.min(), m2.scalar.max()], [0.0, 1.0], atol=1e-6)
     assert 0.2 < float(np.median(m2.scalar)) < 0.8
+
+
+@pytest.mark.parametrize("header, message", [
+    ({"spacings": [1.0, float("nan"), 1.0]}, "NRRD 'spacings' give the voxel spacing 1 nan 1"),
+    ({"spacings": [1.0, 0.0, 1.0]}, "NRRD 'spacings' give the voxel spacing 1 0 1"),
+    ({"spacings": [1.0, -2.0, 1.0]}, "NRRD 'spacings'"),
+    ({"space directions": [[0.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]}, "NRRD 'space directions'"),
+    ({"space directions": [[float("inf"), 0, 0], [0, 1.0, 0], [0, 0, 1.0]]}, "NRRD 'space directions'")])
+def test_a_file_spacing_is_checked_like_the_property(tmp_path, header, message):
+    """Issue 28: a header's spacing that is NaN, infinite, 0 or negative is refused naming the
+    file and the field (it was silently ignored); the spacing property, which overrides it,
+    or honor_spacing false, still render the file."""
+    v = np.random.default_rng(2).random((5, 5, 5)).astype(np.float32)     # a cube: spacing 1 1 1 fills the unit box
+    path = str(tmp_path / "bad.nrrd")
+    nrrd.write(path, v, dict(header, encoding="raw"), index_order="C")
+    with pytest.raises(Exception, match=f"filename: {path}: its {message}"):
+        scene(path, TF_PATH(tmp_path), preint_integrator("post", 1.0))
+    for fix in ({"spacing": "1 1 1"}, {"honor_spacing": False}):
+        assert np.isfinite(render(scene(path, TF_PATH(tmp_path), preint_integrator("post", 1.0), medium=fix))).all()
+
+
+def test_a_vol_bounding_box_is_checked_like_the_property(tmp_path):
+    from preint.volume import write_vol
+    v = np.random.default_rng(2).random((4, 5, 6)).astype(np.float32)
+    path = str(tmp_path / "bad.vol")
+    write_vol(path, v, bbox=((0, 0, 0), (1, -1, 1)))
+    with pytest.raises(Exception, match=r"filename: .*bad.vol: its .vol bounding box 0 0 0 1 -1 1"):
+        scene(path, TF_PATH(tmp_path), preint_integrator("post", 1.0))
+
+
+def TF_PATH(tmp_path):
+    return write_tf(tmp_path / "tf.json", [0, 1], [[1, 1, 1], [1, 1, 1]], [1, 1])

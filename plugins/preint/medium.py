@@ -215,7 +215,8 @@ class TFMedium(mi.Medium):
         """(s, spacing or None, raw value of s): the volume, a file or a tensor in memory."""
         if p.volume_src == "filename":
             self.filename = resolve_path(get_string(props, "filename"), "filename")
-            s, spacing, to_s = load_volume(self.filename, p.bits, p.value_range, p.raw, self.budget_gib)
+            s, spacing, to_s = load_volume(self.filename, p.bits, p.value_range, p.raw, self.budget_gib,
+                                           need_spacing=p.spacing is None and p.honor_spacing)
         else:
             if p.raw is not None:
                 raise PreintError("dimensions: describes a raw file, but the volume is given as 'data'")

@@ -108,9 +108,11 @@ def _peek(path, ext, raw):
     return None
 
 
-def read_array(path, raw=None, budget_gib=None):
+def read_array(path, raw=None, budget_gib=None, need_spacing=True):
     """Raw array (z, y, x) and voxel spacing (x, y, z), or None when the file has none.
-    The header is read first: a volume over ``budget_gib`` is refused before its data."""
+    The header is read first: a volume over ``budget_gib`` is refused before its data.
+    ``need_spacing``: the file's spacing will be used (no ``spacing`` property overrides it):
+    one that is not finite and > 0 is then refused, as the property's would be."""
     if not os.path.isfile(path):
         raise PreintError(f"filename: volume file not found: {path}")
     if not os.access(path, os.R_OK):
@@ -133,9 +135,9 @@ def read_array(path, raw=None, budget_gib=None):
         if ext in (".nrrd", ".nhdr"):
             import nrrd
             data, header = nrrd.read(path, index_order="C")
-            return data, _nrrd_spacing(header)
+            return data, _nrrd_spacing(header, path, need_spacing)
         if ext == ".vol":
-            return read_vol(path)
+            return read_vol(path, need_spacing)
     except PreintError:
         raise
     except Exception as e:  # pynrrd / numpy raise many types for a bad file
@@ -161,22 +163,36 @@ def _read_raw(path, raw):
                      shape=(dims[2], dims[1], dims[0]))
 
 
-def _nrrd_spacing(header):
+def _bad_spacing(path, field, sp, need):
+    """Refuse a file's spacing that is not finite and > 0 (when it would be used)."""
+    if need:
+        raise PreintError(f"filename: {path}: its {field} give the voxel spacing "
+                          f"{' '.join(f'{v:g}' for v in np.ravel(sp))}, not finite and > 0; fix the header, "
+                          f"or give the 'spacing' property (it overrides the file's) or honor_spacing false")
+    return None
+
+
+def _nrrd_spacing(header, path="", need=True):
     if "spacings" in header:
+        field = "NRRD 'spacings'"
         sp = np.asarray(header["spacings"], dtype=np.float64)
     elif header.get("space directions") is not None:
+        field = "NRRD 'space directions'"
         dirs = np.asarray(header["space directions"], dtype=np.float64)
-        sp = np.linalg.norm(np.nan_to_num(dirs), axis=1)  # non-spatial axes are NaN rows
+        rows = [r for r in np.atleast_2d(dirs) if not np.all(np.isnan(r))]     # non-spatial axes are NaN rows
+        sp = np.linalg.norm(np.array(rows), axis=1) if rows else np.zeros(0)
     else:
         return None
-    sp = sp[-3:] if sp.size >= 3 else None  # pynrrd lists axes x fastest: (x, y, z)
-    if sp is None or not np.all(np.isfinite(sp)) or np.any(sp <= 0):
+    if sp.size < 3:
         return None
+    sp = sp[-3:]                            # pynrrd lists axes x fastest: (x, y, z)
+    if not np.all(np.isfinite(sp)) or np.any(sp <= 0) or np.any(sp > 1e30):
+        return _bad_spacing(path, field, sp, need)
     return sp
 
 
 # -- Mitsuba's .vol grid (format 3, float32) ---------------------------------------
-def read_vol(path):
+def read_vol(path, need_spacing=True):
     with open(path, "rb") as f:
         head = f.read(48)
         if len(head) < 48 or head[:3] != b"VOL" or head[3] != 3:
@@ -191,8 +207,10 @@ def read_vol(path):
     if data.size != xr * yr * zr:
         raise PreintError(f"filename: {path} holds {data.size} values, its header says {xr} x {yr} x {zr}")
     extent = bbox[3:] - bbox[:3]
-    spacing = extent / np.array([xr, yr, zr]) if np.all(extent > 0) else None
-    return data.reshape(zr, yr, xr), spacing
+    if not np.all(np.isfinite(bbox)) or np.any(extent <= 0):
+        return data.reshape(zr, yr, xr), _bad_spacing(path, f".vol bounding box {' '.join(f'{v:g}' for v in bbox)}",
+                                                      extent / np.array([xr, yr, zr]), need_spacing)
+    return data.reshape(zr, yr, xr), extent / np.array([xr, yr, zr])
 
 
 def write_vol(path, data, bbox=((0, 0, 0), (1, 1, 1))):
@@ -288,9 +306,9 @@ def normalise(data, bits=None, value_range=None, source="volume", name="filename
     return s, to_s
 
 
-def load_volume(path, bits=None, value_range=None, raw=None, budget_gib=None):
+def load_volume(path, bits=None, value_range=None, raw=None, budget_gib=None, need_spacing=True):
     """(s, spacing, to_s): normalised float32 volume (z, y, x), voxel spacing (x, y, z)
     or None, and the raw-value -> s map."""
-    data, spacing = read_array(path, raw, budget_gib)
+    data, spacing = read_array(path, raw, budget_gib, need_spacing)
     s, to_s = normalise(data, bits, value_range, source=path)
     return s, spacing, to_s
