@@ -10,11 +10,12 @@ parameter u, and with tau_f = kappa_f D_i, tau_b = kappa_b D_i
 
 (Moreland & Angel 2004, partial pre-integration).  ``psi`` depends on the two optical depths
 only, never on the TF, so one table serves every TF and a TF edit rebuilds nothing but the
-control-point arrays.  The table holds the *front weight* R = (1 - psi) / alpha in [0, 1]
-(C = alpha (c_b + R (c_f - c_b))) over sigma = tau_f + tau_b and r = tau_f / sigma: R is
-smooth there, with the limit (1 + r) / 3 at sigma -> 0, where 1 - psi itself would lose
-every digit to float32.  Lighting needs the second moment M = int u^2 dA / alpha beside it
-(dA = Lambda' exp(-Lambda) du): the back-weighted emission of a part.
+control-point arrays.  A part uses the *front weight* R = (1 - psi) / alpha in [0, 1]
+(C = alpha (c_b + R (c_f - c_b))): by Gauss-Legendre quadrature of 1 - exp(-Lambda) for a
+thin part (where 1 - psi itself would lose every digit to float32), from a table over
+x = sqrt(tau) / (1 + sqrt(tau)) of each end for a thick one.  Lighting needs the second
+moment M = int u^2 dA / alpha beside it (dA = Lambda' exp(-Lambda) du): the back-weighted
+emission of a part.
 
 The 1-D modes use the same walk: the mean of their integrands over [s_f, s_b] is the
 length-weighted sum of closed-form means over the linear parts.
@@ -42,6 +43,12 @@ MAX_INDEX_BINS = 1 << 16
 
 
 # -- the TF-independent table ------------------------------------------------------------
+def _gauss_legendre(n):
+    """n-point Gauss-Legendre rule on [0, 1]: ((node, weight), ...) as Python floats."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    return tuple((float(u), float(v)) for u, v in zip((x + 1) / 2, w / 2))
+
+
 def _gauss_panels():
     """Nodes and weights on [0, 1]: Gauss-Legendre on geometric panels towards u = 0, where
     exp(-Lambda) concentrates for large optical depths."""
@@ -104,8 +111,7 @@ def weight_table():
 
 
 #: Gauss-Legendre nodes and weights on [0, 1] for thin parts
-_GL6 = tuple((float(u), float(w)) for u, w in zip((np.polynomial.legendre.leggauss(6)[0] + 1) / 2,
-                                                  np.polynomial.legendre.leggauss(6)[1] / 2))
+_GL6 = _gauss_legendre(6)
 
 
 def one_minus_exp(x):
@@ -143,8 +149,8 @@ def part(kappa_f, kappa_b, D, thin=True):
 
 # -- closed-form means over a linear part (the 1-D modes) -----------------------------------
 def _phi(k_f, k_b):
-    """(int_0^1 e^{-k(w)} dw, int_0^1 w e^{-k(w)} dw) for k linear from k_f to k_b; series
-    in delta = k_b - k_f where the closed forms cancel."""
+    """int_0^1 w^m e^{-k(w)} dw for m = 0, 1, 2, k linear from k_f to k_b; series in
+    delta = k_b - k_f where the closed forms cancel."""
     delta = k_b - k_f
     e_f = dr.exp(-k_f)
     small = dr.abs(delta) < 0.35
@@ -152,10 +158,12 @@ def _phi(k_f, k_b):
     e_b = dr.exp(-k_b)
     p0 = (e_f - e_b) / dd
     p1 = (e_f - e_b * (1.0 + dd)) / (dd * dd)
-    # e^{-k_f} sum (-delta)^n / (n! (n + 1)) and sum (-delta)^n / (n! (n + 2))
+    p2 = (2.0 * e_f - e_b * (dd * dd + 2.0 * dd + 2.0)) / (dd * dd * dd)
+    # e^{-k_f} sum (-delta)^n / (n! (n + 1 + m)), m = 0, 1, 2
     s0 = 1.0 - delta * (1 / 2 - delta * (1 / 6 - delta * (1 / 24 - delta * (1 / 120 - delta * (1 / 720)))))
     s1 = 0.5 - delta * (1 / 3 - delta * (1 / 8 - delta * (1 / 30 - delta * (1 / 144 - delta * (1 / 840)))))
-    return dr.select(small, e_f * s0, p0), dr.select(small, e_f * s1, p1)
+    s2 = 1 / 3 - delta * (1 / 4 - delta * (1 / 10 - delta * (1 / 36 - delta * (1 / 168 - delta * (1 / 960)))))
+    return dr.select(small, e_f * s0, p0), dr.select(small, e_f * s1, p1), dr.select(small, e_f * s2, p2)
 
 
 class LinearTF:
@@ -264,14 +272,12 @@ class LinearTF:
         the part's ends as fractions of the segment), front to back."""
         up = s_b > s_f
         j_f = self.interval(s_f)
-        X = self.X
         k = self.beyond(j_f, s_f, up)
         step = dr.select(up, mi.Int32(1), mi.Int32(-1))
         ds = s_b - s_f
         inv = dr.select(ds != 0.0, dr.rcp(dr.select(ds != 0.0, ds, 1.0)), 0.0)
         kf, cf = self.at(j_f, s_f)
         kb, cb = self(s_b)
-        P = self.P
 
         def body(k, a, ka, ca, u_a, active, state):
             x, k_x, c_x, valid = self.point(k)
@@ -342,13 +348,14 @@ class LinearTF:
             q2 = (p2 + 3.0 * p3 * u_a) * du * du
             dev = -q2 / 6.0 - (p3 * du * du * du) / 4.0
             ds = s_b - s_a
-            g = dr.select(dr.abs(ds) > 1e-7, (k_b - ka) / dr.select(dr.abs(ds) > 1e-7, ds, 1.0), 0.0)
+            flat = dr.abs(ds) <= 1e-7
+            per_ds = lambda x: dr.select(flat, 0.0, x / dr.select(flat, 1.0, ds))     # d(x)/ds of the part
+            g = per_ds(k_b - ka)
             mean = 0.5 * (ka + k_b)
             f = dr.select(mean > 0.0, dr.maximum(1.0 + g * dev / dr.maximum(mean, 1e-30), 0.0), 1.0)
             # the part's exact profile: s - s_a = q1 v + q2 v^2 + q3 v^3 on v in [0, 1], kappa and
             # c linear in s (a mode may integrate it itself: ``Curve``)
-            curve = Curve(slope(u_a) * du, q2, p3 * du * du * du, ka, g,
-                          ca, dr.select(dr.abs(ds) > 1e-7, (c_b - ca) / dr.select(dr.abs(ds) > 1e-7, ds, 1.0), 0.0))
+            curve = Curve(slope(u_a) * du, q2, p3 * du * du * du, ka, g, ca, per_ds(c_b - ca))
             new = add(state, (ka * f, ca), (k_b * f, c_b), D * du, u_a, u_b, curve)
             state = tuple(dr.select(active, n_, o_) for n_, o_ in zip(new, state))
             # past the part's end: the next monotone part, its first crossing from s_e
@@ -368,14 +375,17 @@ class LinearTF:
 
 
 # -- what each mode folds over the parts -----------------------------------------------------
+def _over(state, C_i, alpha_i):
+    """Front-to-back compositing of a part into (C, T)."""
+    C, T = state
+    return C + T * C_i, T * (1.0 - alpha_i)
+
+
 def full(ltf, s_f, s_b, L):
     """(C, alpha) of full pre-integration (self-attenuation), exact: the parts composited
     front to back."""
-    def add(state, f, b, D, u_a, u_b):
-        C, T = state
-        alpha, zeta, R, _ = part(f[0], b[0], D)
-        return C + T * (alpha * (b[1] + R * (f[1] - b[1]))), T * zeta
-    C, T = ltf.walk(s_f, s_b, L, add, (mi.Color3f(0.0), mi.Float(1.0)))
+    C, T = ltf.walk(s_f, s_b, L, lambda state, f, b, D, u_a, u_b: _over(state, *full_part(f, b, D)),
+                    (mi.Color3f(0.0), mi.Float(1.0)))
     return C, 1.0 - T
 
 
@@ -467,14 +477,13 @@ class Curve:
 
 
 #: Gauss-Legendre on [0, 1], 5 nodes: a thin curved part's emission integrand is smooth
-_GL5 = tuple((float(u), float(w)) for u, w in zip((np.polynomial.legendre.leggauss(5)[0] + 1) / 2,
-                                                  np.polynomial.legendre.leggauss(5)[1] / 2))
+_GL5 = _gauss_legendre(5)
 
 
 def full_curved_part(f, b, D, curve):
     """(C, alpha) of a part of a cubic piece, self-attenuating: alpha from the exact optical
     depth; C by quadrature of c kappa e^-tau over the part's exact profile where the part is thin
-    (sigma < QUADRATURE_DEPTH: near an extremum of s(t), s is quadratic in t at every scale, and
+    (optical depth < QUADRATURE_DEPTH: near an extremum of s(t), s is quadratic in t at every scale, and
     no linear profile holds the colour's distribution), else the linear profile's closed form
     (an opaque part's colour is its front's)."""
     alpha, _, R, _ = part(f[0], b[0], D, thin=False)
@@ -498,9 +507,7 @@ def piece(ltf, cubic, D, K, linear_part, curved_part=None):
     cubic's extrema, u = j / K and its control-point crossings composited front to back, each
     by ``curved_part(f, b, D_i, curve)`` or else ``linear_part(f, b, D_i)``."""
     def add(state, f, b, D_i, u_a, u_b, curve):
-        C, T = state
-        C_i, alpha_i = curved_part(f, b, D_i, curve) if curved_part is not None else linear_part(f, b, D_i)
-        return C + T * C_i, T * (1.0 - alpha_i)
+        return _over(state, *(curved_part(f, b, D_i, curve) if curved_part is not None else linear_part(f, b, D_i)))
     C, T = ltf.walk_cubic(cubic, D, K, add, (mi.Color3f(0.0), mi.Float(1.0)))
     return C, 1.0 - T
 
@@ -526,7 +533,7 @@ def _nosa_part(f, b, L):
 
 
 #: 3-point Gauss-Legendre on [0, 1]: exact for the degree-5 polynomials of a thin part
-_GL3 = ((0.5 - 0.5 * 0.6 ** 0.5, 5 / 18), (0.5, 8 / 18), (0.5 + 0.5 * 0.6 ** 0.5, 5 / 18))
+_GL3 = _gauss_legendre(3)
 
 
 def _mean1d_part(f, b, L):
@@ -535,13 +542,7 @@ def _mean1d_part(f, b, L):
     closed forms cancel and the integrands are polynomials to float32 precision)."""
     (ka, ca), (kb, cb) = f, b
     k_a, k_b = ka * L, kb * L
-    p0, p1 = _phi(k_a, k_b)
-    delta = k_b - k_a
-    small_d = dr.abs(delta) < 0.35
-    dd = dr.select(small_d, 1.0, delta)
-    e_a, e_b = dr.exp(-k_a), dr.exp(-k_b)
-    s2 = 1 / 3 - delta * (1 / 4 - delta * (1 / 10 - delta * (1 / 36 - delta * (1 / 168 - delta * (1 / 960)))))
-    p2 = dr.select(small_d, e_a * s2, (2.0 * e_a - e_b * (dd * dd + 2.0 * dd + 2.0)) / (dd * dd * dd))
+    p0, p1, p2 = _phi(k_a, k_b)
     dc = cb - ca
     A, A_v = 1.0 - p0, 0.5 - p1
     G = 0.5 * (ca + cb) - (ca * p0 + dc * p1)
