@@ -165,6 +165,12 @@ def test_iso_values_as_one_number_from_python():
     a = mi.load_dict({"type": "preint", "iso_values": 0.5})
     b = mi.load_dict({"type": "preint", "iso_values": "0.5"})
     assert a.settings.iso == b.settings.iso and a.settings.iso.values == (0.5,)
+    # several, as a Dr.Jit array (load_dict refuses a plain list before the plugin sees it)
+    for values in (mi.Float([0.25, 0.5]), mi.TensorXf([0.25, 0.5])):
+        c = mi.load_dict({"type": "preint", "iso_values": values})
+        assert c.settings.iso.values == (0.25, 0.5)
+    with pytest.raises(Exception, match="iso_values: must be strictly increasing"):
+        mi.load_dict({"type": "preint", "iso_values": mi.Float([0.5, 0.25])})
 
 
 def test_a_shipped_scene_without_its_volume_says_how_to_get_one(tmp_path):

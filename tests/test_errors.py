@@ -88,6 +88,29 @@ def test_missing_tf_file(good, tmp_path):
     raises(r"transfer_function: file not found", vol, tmp_path / "nope.json")
 
 
+def test_preint_check_raises_outside_the_custom_op():
+    """Issue 25: mi.render(scene, params) wraps our errors in Dr.Jit's custom op; preint.check
+    raises the same one line itself, and names two tfmedium cubes that Mitsuba merged."""
+    import preint
+    from helpers import UNIT_CUBE, ortho_z
+    T = mi.ScalarTransform4f
+    med = {"type": "tfmedium", "data": mi.TensorXf(np.full((4, 4, 4), 0.5, np.float32)),
+           "tf_points": mi.TensorXf([0.0, 1.0]), "tf_color": mi.TensorXf(np.ones((2, 3), np.float32)),
+           "tf_extinction": mi.TensorXf([1.0, 1.0])}
+    cube = lambda at: {"type": "cube", "to_world": T().translate(at) @ UNIT_CUBE, "bsdf": {"type": "null"},
+                       "interior": dict(med)}
+    sc = mi.load_dict({"type": "scene", "integrator": {"type": "preint"}, "sensor": ortho_z(),
+                       "a": cube([0, 0, 0])})
+    preint.check(sc, mi.traverse(sc))
+    with pytest.raises(preint.PreintError, match=r"^spp: 2097152 samples per pixel, over 1048576$"):
+        preint.check(sc, spp=1 << 21)
+    two = mi.load_dict({"type": "scene", "integrator": {"type": "preint"}, "sensor": ortho_z(),
+                        "a": cube([0, 0, 0]), "b": cube([3, 0, 0])})
+    with pytest.raises(preint.PreintError, match=r"needs exactly one tfmedium \(found 2 cubes holding tfmediums "
+                                                  r"of the same properties, which Mitsuba merged into one mesh\)"):
+        preint.check(two)
+
+
 def test_scene_without_tfmedium():
     sc = mi.load_dict({"type": "scene", "integrator": {"type": "preint"},
                        "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 2, "height": 2}}})

@@ -188,12 +188,31 @@ def _error_of(fn):
 @pytest.mark.parametrize("name, start", [("tf_points", "tf_points: the control points' positions are not differentiable"),
                                          ("tf_albedo", "tf_albedo: gradients through single scattering are not available")])
 def test_a_parameter_that_cannot_be_differentiated_is_named(name, start):
+    """Refused at params.update(), as a PreintError of its own (inside mi.render Dr.Jit's
+    custom op would re-raise it in its words); the medium keeps its last valid state."""
+    from preint import PreintError
     sc = make_scene("post")
     params = mi.traverse(sc)
+    before = np.array(mi.render(sc, spp=1))
     dr.enable_grad(params[KEY + name])
+    with pytest.raises(PreintError) as e:
+        params.update()
+    assert str(e.value).startswith(start), str(e.value)
+    assert np.array_equal(np.array(mi.render(sc, spp=1)), before)
+
+
+@pytest.mark.parametrize("key", ["sensor.x_fov", "env.radiance.value"])
+def test_a_scene_parameter_the_integrator_does_not_differentiate_is_named(key):
+    """Issue 28: gradients with respect to the camera or the background were silently 0
+    (central finite differences say otherwise)."""
+    sc = make_scene("preint")
+    params = mi.traverse(sc)
+    dr.enable_grad(params[key])
     params.update()
-    msg = _error_of(lambda: mi.render(sc, params, spp=1))
-    assert msg.startswith(start), msg
+    img = mi.render(sc, params, spp=1)
+    msg = _error_of(lambda: dr.backward(dr.sum(img, axis=None)))
+    assert msg.startswith(f"{key}: the preint integrator differentiates the tfmedium's data, tf_color, "
+                          f"tf_extinction and extinction_scale only"), msg
 
 
 def test_gradients_of_a_lit_render_are_refused():

@@ -10,7 +10,7 @@ import mitsuba as mi
 
 from .errors import PreintError
 
-__all__ = ["PreintError", "register"]
+__all__ = ["PreintError", "check", "register"]
 
 __version__ = "0.1.0"
 #: in import order: a module is reloaded after those it binds variant types from
@@ -38,6 +38,30 @@ def register():
         mod._variant = variant
     global _registered_variant
     _registered_variant = variant
+
+
+def check(scene, params=None, sensor=0, spp=0):
+    """Raise, as a :class:`PreintError` of one line, what a render of ``scene`` (and, with
+    ``params``, its derivative pass) would refuse: the cube/medium pairing, the film, spp,
+    the step, the emitters, and the parameters whose gradients are enabled.
+
+    ``mi.render(scene, params)`` runs the integrator inside Dr.Jit's custom op, which
+    re-raises any error as "error while performing a custom differentiable operation"
+    with ours as its cause; Mitsuba calls nothing of a plugin's before that op, nor when
+    it loads a scene.  This is the same check, outside it."""
+    from . import adjoint
+    from .scene import find_tfmedium
+    integrator = scene.integrator()
+    if not getattr(integrator, "is_preint", False):
+        find_tfmedium(scene, "check")
+        return
+    if isinstance(sensor, int):
+        sensor = scene.sensors()[sensor]
+    vol, _, _ = integrator.check_render(scene, sensor, spp)
+    if params is not None:
+        adjoint.check_parameters(params)
+        if adjoint.wanted(vol):
+            adjoint.check_integrator(integrator.settings, scene)
 
 
 _registered_variant = None

@@ -63,6 +63,27 @@ def wanted(vol):
     return on
 
 
+def check_parameters(params):
+    """Refuse a gradient-enabled parameter of ``params`` (mi.SceneParameters) that is not
+    one of the tfmedium's differentiable ones: the camera's, an emitter's, a BSDF's would
+    get a derivative of 0 without a word (the march differentiates the medium only)."""
+    if params is None or not hasattr(params, "properties"):
+        return
+    with dr.resume_grad():
+        for key, entry in params.properties.items():
+            node = entry[2]
+            if getattr(node, "is_tfmedium", False) and key.rsplit(".", 1)[-1] in DIFFERENTIABLE:
+                continue
+            try:
+                on = dr.grad_enabled(params[key])
+            except Exception:           # a value Mitsuba cannot hand out is not differentiated
+                continue
+            if on:
+                raise PreintError(f"{key}: the preint integrator differentiates the tfmedium's "
+                                  f"{', '.join(DIFFERENTIABLE[:-1])} and {DIFFERENTIABLE[-1]} only; "
+                                  f"this parameter's gradient would be 0 (disable it)")
+
+
 def check_integrator(settings, scene):
     """Refuse, in one line, what the adjoint does not cover (``settings``: the integrator's)."""
     from . import surfaces

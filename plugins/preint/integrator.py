@@ -174,6 +174,7 @@ class PreintIntegrator(FilmIntegrator):
                 <float name="step_size" value="1"/>
             </integrator>
     """
+    is_preint = True    # duck-typed by preint.check (classes are rebuilt per variant)
 
     def __init__(self, props):
         FilmIntegrator.__init__(self, props)

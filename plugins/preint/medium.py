@@ -299,6 +299,10 @@ class TFMedium(mi.Medium):
         parameter goes back to its last valid value (the next render is the previous one)."""
         keys = set(keys or self.PARAMETERS) & set(self.PARAMETERS)
         try:
+            # a gradient that cannot be taken is refused here, at params.update(): inside
+            # mi.render, Dr.Jit's custom op would re-raise it in its own words
+            from .adjoint import wanted
+            wanted(self)
             self._derive(keys)
         except PreintError:
             for name, value in self._committed.items():

@@ -134,11 +134,12 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
             self.progress(start + share * (j + 1) / chunks)
         return L, T
 
-    def derivative_rays(self, scene, sensor, seed, spp):
+    def derivative_rays(self, scene, params, sensor, seed, spp):
         """What a derivative pass needs, checked before it starts, and its samples:
         (sensor, film, sampler, spp, rays, weights, film positions)."""
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
+        adjoint.check_parameters(params)
         vol, spp_checked, _ = self.check_render(scene, sensor, spp)
         adjoint.check_integrator(self.settings, scene)
         pixels = int(dr.prod(sensor.film().crop_size()))
@@ -154,7 +155,7 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
         """The image's tangent (RBIntegrator.render_forward, checked first, the primal
         radiance taken from the render just before when it is the same one)."""
         with dr.suspend_grad():
-            sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, sensor, seed, spp)
+            sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, params, sensor, seed, spp)
             L = self.primal_radiance(scene, sensor, seed, spp, sampler, ray)
             δL, valid, _, _ = self.sample(dr.ADMode.Forward, scene, sampler, ray, state_in=L)
             return self.develop(film, pos, ray, δL * weight, dr.select(valid, 1.0, 0.0),
@@ -164,7 +165,7 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
         """Gradients into the parameters (RBIntegrator.render_backward, checked first, the
         primal radiance taken from the render just before when it is the same one)."""
         with dr.suspend_grad():
-            sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, sensor, seed, spp)
+            sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, params, sensor, seed, spp)
             if spp == 1 and mi.is_rgb and self.one_pixel_a_sample(film):
                 # each sample is its pixel: δL is the image gradient there (develop divides
                 # by the weight 1; the alpha channel is not differentiated, as below)

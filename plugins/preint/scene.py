@@ -24,6 +24,10 @@ def find_tfmedium(scene, who):
                           f"make it the interior medium of a cube with a null BSDF")
     shape, m = found[0]
     kind = shape.class_name() if hasattr(shape, "class_name") else type(shape).__name__
+    if kind == "Mesh" and shape.vertex_count() > 24 and shape.vertex_count() % 24 == 0:
+        # Mitsuba merges cubes of equal properties into one mesh at load
+        raise PreintError(f"{who}: the scene needs exactly one tfmedium (found {shape.vertex_count() // 24} "
+                          f"cubes holding tfmediums of the same properties, which Mitsuba merged into one mesh)")
     if kind != "Cube":
         raise PreintError(f"{who}: the tfmedium is held by a {kind.lower()}; it must be the interior "
                           f"medium of a cube (the ray marcher reads the cube's box)")

@@ -206,6 +206,15 @@ def _iso_properties(props, step_size):
     raw = props["iso_values"]
     if isinstance(raw, (int, float)) and not isinstance(raw, bool):     # one value, from Python
         text = repr(float(raw))
+    elif not isinstance(raw, str):
+        # from Python, values as a Dr.Jit array (mi.Float, a tensor, a vector: load_dict
+        # refuses a plain list before the plugin sees it)
+        try:
+            v = np.asarray(raw, dtype=np.float64).ravel()
+        except (TypeError, ValueError):
+            raise PreintError(f"iso_values: expected numbers in [0, 1] (a string 'v1 v2 ...', a number or an "
+                              f"array of numbers), got {type(raw).__name__}")
+        text = " ".join(repr(float(x)) for x in v[:MAX_ISO_VALUES + 1])
     else:
         text = get_string(props, "iso_values", "")
     try:

@@ -176,6 +176,8 @@ def load_scene(args, mi):
         if "filename: file not found: " not in message:
             raise
         raise UsageError(message + missing_volume_hint(args.scene, message)) from e
+    import preint
+    preint.check(scene)                     # the cube, film, step, emitters: before any work
     if source[0] == "xml" and args.save_scene:
         write_atomic(args.save_scene, lambda tmp: open(tmp, "w").write(source[1]))
     return scene, source
