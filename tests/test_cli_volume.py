@@ -223,6 +223,26 @@ def test_compare_refuses_a_reference_without_signal(tmp_path):
     assert run("compare", zero, one).returncode == 0          # a black test image against a real one is fine
 
 
+def test_compare_reads_the_size_from_the_header_first(tmp_path):
+    """Issue 28: a PNG whose header claims 100000^2 pixels reached the decoder (bad_alloc)."""
+    import struct
+    import zlib
+    small = tmp_path / "small.png"
+    mi.Bitmap(np.full((4, 5, 3), 0.5, np.float32)).convert(
+        mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True).write(str(small))
+    data = small.read_bytes()
+    ihdr = struct.pack(">IIBBBBB", 100000, 100000, 8, 2, 0, 0, 0)
+    (tmp_path / "huge.png").write_bytes(data[:8] + struct.pack(">I", 13) + b"IHDR" + ihdr
+                                        + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)) + data[33:])
+    r = run("compare", small, tmp_path / "huge.png")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert f"reference image: {tmp_path / 'huge.png'} claims 100000 x 100000 pixels in its header" in r.stderr
+    (tmp_path / "x.tga").write_bytes(b"\0" * 64)
+    r = run("compare", tmp_path / "x.tga", small)
+    assert r.returncode == 2 and "compare reads .exr, .png, .jpg, .jpeg images" in r.stderr
+    assert run("compare", small, small).returncode == 0
+
+
 def test_unknown_tf_keys_are_refused(homogeneous, tmp_path):
     """Issue 28: an unknown key ("opacity") was ignored."""
     vol, _ = homogeneous

@@ -196,3 +196,37 @@ def test_a_vol_bounding_box_is_checked_like_the_property(tmp_path):
 
 def TF_PATH(tmp_path):
     return write_tf(tmp_path / "tf.json", [0, 1], [[1, 1, 1], [1, 1, 1]], [1, 1])
+
+
+def test_nrrd_reading_is_bounded_by_its_header(tmp_path):
+    """Issue 28: every NRRD encoding and a detached 'data file' read as pynrrd reads them
+    (an independent reader), while a stream that inflates beyond the header's sizes, a
+    truncated one, and a 'data file' that is a FIFO or a device are refused in one line,
+    before more than the header's bytes are held (the 32^3 bomb took 2.2 GB through pynrrd)."""
+    import gzip
+    import os
+    from preint import PreintError
+    from preint.volume import read_array
+    v = (np.arange(5 * 6 * 7).reshape(5, 6, 7) * 37 % 4096).astype(np.uint16)
+    for enc in ("raw", "gzip", "bzip2", "ascii"):
+        for detached in (False, True):
+            path = str(tmp_path / f"{enc}{int(detached)}.{'nhdr' if detached else 'nrrd'}")
+            nrrd.write(path, v, {"encoding": enc, "endian": "big"}, detached_header=detached, index_order="C")
+            a, _ = read_array(path)
+            b, _ = nrrd.read(path, index_order="C")
+            assert a.shape == (5, 6, 7) and np.array_equal(a, b) and np.array_equal(a, v), (enc, detached)
+    head = b"NRRD0004\ntype: uint8\ndimension: 3\nsizes: 32 32 32\nencoding: gzip\n"
+    (tmp_path / "bomb.nrrd").write_bytes(head + b"\n" + gzip.compress(bytes(64 << 20)))
+    (tmp_path / "short.nrrd").write_bytes(head + b"\n" + gzip.compress(bytes(1000)))
+    os.mkfifo(tmp_path / "fifo")
+    for target in ("fifo", "/dev/zero"):
+        (tmp_path / f"{os.path.basename(target)}.nhdr").write_bytes(head + f"data file: {target}\n\n".encode())
+    cases = [("bomb.nrrd", "its gzip stream inflates beyond the 32768 bytes that its header's sizes and type need"),
+             ("short.nrrd", "holds 1000 values where its header's sizes give 32768"),
+             ("fifo.nhdr", f"fifo.nhdr's 'data file' {tmp_path / 'fifo'} is a FIFO, not a regular file"),
+             ("zero.nhdr", "zero.nhdr's 'data file' /dev/zero is a device, not a regular file"),
+             ("fifo", f"volume file {tmp_path / 'fifo'} is a FIFO, not a regular file")]
+    for name, message in cases:
+        with pytest.raises(PreintError) as e:
+            read_array(str(tmp_path / name))
+        assert str(e.value).startswith("filename: ") and message in str(e.value), (name, str(e.value))

@@ -5,10 +5,53 @@ largest value) are computed on linear radiance; ꟻLIP in its LDR form on the sR
 encoding of both images clipped to [0, 1], as they would be displayed.
 """
 import os
+import struct
 
 import numpy as np
 
 from .errors import PreintError
+
+
+#: Largest image compared (pixels): 8 K x 4 K; it is held as float64 RGB (800 MiB), twice
+MAX_IMAGE_PIXELS = 1 << 25
+IMAGE_SUFFIXES = (".exr", ".png", ".jpg", ".jpeg")
+
+
+def image_size(path, name="image"):
+    """(width, height) from the file's header alone (EXR dataWindow, PNG IHDR, JPEG SOF),
+    so that a header claiming 100000^2 pixels is refused before its decoder allocates."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 20)
+    bad = PreintError(f"{name}: {path} is not a readable EXR, PNG or JPEG image (its header)")
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        return struct.unpack(">II", head[16:24])
+    if head[:2] == b"\xff\xd8":
+        i = 2
+        while i + 9 < len(head):
+            if head[i] != 0xFF:
+                raise bad
+            marker, length = head[i + 1], struct.unpack(">H", head[i + 2:i + 4])[0]
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                h, w = struct.unpack(">HH", head[i + 5:i + 9])
+                return w, h
+            i += 2 + length
+        raise bad
+    if head[:4] == b"\x76\x2f\x31\x01":
+        i = 8
+        while i < len(head) and head[i] != 0:
+            end = head.find(b"\0", i)
+            kind_end = head.find(b"\0", end + 1)
+            if end < 0 or kind_end < 0 or kind_end + 4 > len(head):
+                raise bad
+            size = struct.unpack("<i", head[kind_end + 1:kind_end + 5])[0]
+            if head[i:end] == b"dataWindow" and size == 16:
+                x0, y0, x1, y1 = struct.unpack("<4i", head[kind_end + 5:kind_end + 21])
+                return x1 - x0 + 1, y1 - y0 + 1
+            if size < 0:
+                raise bad
+            i = kind_end + 5 + size
+        raise bad
+    raise bad
 
 
 def read_image(path, name="image"):
@@ -16,6 +59,12 @@ def read_image(path, name="image"):
     import mitsuba as mi
     if not os.path.isfile(path):
         raise PreintError(f"{name}: file not found: {path}")
+    if os.path.splitext(path)[1].lower() not in IMAGE_SUFFIXES:
+        raise PreintError(f"{name}: {path}: compare reads {', '.join(IMAGE_SUFFIXES)} images")
+    w, h = image_size(path, name)
+    if w < 1 or h < 1 or w * h > MAX_IMAGE_PIXELS:
+        raise PreintError(f"{name}: {path} claims {w} x {h} pixels in its header; compare takes 1 to "
+                          f"{MAX_IMAGE_PIXELS} (2^25) pixels")
     try:
         bmp = mi.Bitmap(path)
         bmp = bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False)

@@ -1,6 +1,7 @@
 """Scalar volumes: read a file, normalise its values to [0, 1], report its voxel spacing.
 
-Formats: ``.npy``; ``.nrrd`` / ``.nhdr`` (raw or gzip, via pynrrd; ``spacings`` or
+Formats: ``.npy``; ``.nrrd`` / ``.nhdr`` (raw, ascii, gzip or bzip2: the header by pynrrd,
+the data read here within what the header's sizes and type need; ``spacings`` or
 ``space directions``); Mitsuba's ``.vol`` grid (its bounding box gives the spacing);
 headerless raw files, given ``RawLayout`` (dimensions, dtype, byte order).
 Arrays are indexed (z, y, x) like Mitsuba's ``VolumeGrid``.
@@ -10,8 +11,11 @@ Integers are normalised by their type (uint8 / 255, uint16 / 65535, or ``bits``:
 (lo, hi) maps [lo, hi] to [0, 1].  The data's own min/max is never used, so a
 constant volume renders as that constant.
 """
+import bz2
 import os
+import stat
 import struct
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -108,15 +112,107 @@ def _peek(path, ext, raw):
     return None
 
 
+def check_regular(path, what="volume file"):
+    """A file that exists, is readable and is a regular file: a FIFO would block and a
+    device (/dev/zero) never end."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise PreintError(f"filename: {what} not found: {path}")
+    except OSError as e:
+        raise PreintError(f"filename: cannot read {what} {path}: {e.strerror or e}")
+    if not stat.S_ISREG(mode):
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) \
+            else "a folder" if stat.S_ISDIR(mode) else "not a regular file"
+        raise PreintError(f"filename: {what} {path} is {kind}, not a regular file")
+    if not os.access(path, os.R_OK):
+        raise PreintError(f"filename: {what} is not readable: {path}")
+
+
+_NRRD_CODECS = {"gzip": "gzip", "gz": "gzip", "bzip2": "bzip2", "bz2": "bzip2"}
+_NRRD_TEXT = ("ascii", "text", "txt")
+
+
+def _read_nrrd(path, need_spacing):
+    """(data (z, y, x), spacing) of a NRRD file: the header by pynrrd, the data here, so
+    that what is read is bounded by the header's sizes and type (pynrrd inflates a
+    compressed stream whole: a 32^3 header over a 2 GiB stream took 2.2 GB before failing)
+    and a detached 'data file' must be a regular file."""
+    import nrrd
+    with open(path, "rb") as fh:
+        header = nrrd.read_header(fh)
+        dtype = np.dtype(nrrd.reader._determine_datatype(header))
+        sizes = tuple(int(v) for v in header["sizes"])
+        count = int(np.prod(sizes, dtype=np.int64))
+        need = count * dtype.itemsize
+        enc = str(header.get("encoding", "raw")).lower()
+        if enc != "raw" and enc not in _NRRD_CODECS and enc not in _NRRD_TEXT:
+            raise PreintError(f"filename: {path}: NRRD encoding '{header.get('encoding')}' is not supported "
+                              f"(raw, ascii, gzip, bzip2)")
+        line_skip = int(header.get("lineskip", header.get("line skip", 0)))
+        byte_skip = int(header.get("byteskip", header.get("byte skip", 0)))
+        if line_skip < 0 or byte_skip < -1:
+            raise PreintError(f"filename: {path}: NRRD line skip {line_skip} / byte skip {byte_skip}: "
+                              f"need >= 0 / >= -1")
+        name = header.get("datafile", header.get("data file"))
+        if name is None:
+            data = _nrrd_data(fh, path, enc, dtype, count, need, line_skip, byte_skip)
+        else:
+            name = str(name)
+            if name.upper().startswith("LIST") or len(name.split()) > 1:
+                raise PreintError(f"filename: {path}: 'data file: {name[:60]}' (several files) is not supported")
+            data_path = name if os.path.isabs(name) else os.path.join(os.path.dirname(path), name)
+            check_regular(data_path, f"{os.path.basename(path)}'s 'data file'")
+            with open(data_path, "rb") as df:
+                data = _nrrd_data(df, data_path, enc, dtype, count, need, line_skip, byte_skip)
+    return data.reshape(sizes[::-1]), _nrrd_spacing(header, path, need_spacing)
+
+
+def _nrrd_data(f, path, enc, dtype, count, need, line_skip, byte_skip):
+    for _ in range(line_skip):
+        f.readline(1 << 20)
+    if enc in _NRRD_CODECS:            # skips count in the inflated stream
+        head = max(byte_skip, 0)
+        raw = _inflate(f, _NRRD_CODECS[enc], head + need, path)
+        raw = raw[-need:] if byte_skip == -1 else raw[head:]
+        data = np.frombuffer(bytes(raw[:need]), dtype)
+    elif enc in _NRRD_TEXT:
+        data = np.fromfile(f, dtype, count=count, sep=" ")
+    else:
+        if byte_skip == -1:
+            f.seek(-need, os.SEEK_END)
+        else:
+            f.seek(byte_skip, os.SEEK_CUR)
+        data = np.fromfile(f, dtype, count=count)
+    if data.size != count:
+        raise PreintError(f"filename: {path} holds {data.size} values where its header's sizes give {count}")
+    return data
+
+
+def _inflate(f, codec, limit, path):
+    """The decompressed stream, refused as soon as it passes ``limit`` bytes."""
+    d = zlib.decompressobj(zlib.MAX_WBITS | 32) if codec == "gzip" else bz2.BZ2Decompressor()
+    out = bytearray()
+    while not d.eof and len(out) <= limit:
+        chunk = f.read(1 << 20)
+        if not chunk:
+            break
+        try:
+            out += d.decompress(chunk, limit + 1 - len(out))
+        except (zlib.error, OSError, EOFError) as e:
+            raise PreintError(f"filename: {path}: corrupt {codec} stream ({e})")
+    if len(out) > limit:
+        raise PreintError(f"filename: {path}: its {codec} stream inflates beyond the {limit} bytes that its "
+                          f"header's sizes and type need")
+    return out
+
+
 def read_array(path, raw=None, budget_gib=None, need_spacing=True):
     """Raw array (z, y, x) and voxel spacing (x, y, z), or None when the file has none.
     The header is read first: a volume over ``budget_gib`` is refused before its data.
     ``need_spacing``: the file's spacing will be used (no ``spacing`` property overrides it):
     one that is not finite and > 0 is then refused, as the property's would be."""
-    if not os.path.isfile(path):
-        raise PreintError(f"filename: volume file not found: {path}")
-    if not os.access(path, os.R_OK):
-        raise PreintError(f"filename: volume file is not readable: {path}")
+    check_regular(path)
     ext = os.path.splitext(path)[1].lower()
     budget_gib = default_budget_gib() if budget_gib is None else budget_gib
     try:
@@ -133,9 +229,7 @@ def read_array(path, raw=None, budget_gib=None, need_spacing=True):
         if ext == ".npy":
             return np.load(path, allow_pickle=False, mmap_mode="r"), None
         if ext in (".nrrd", ".nhdr"):
-            import nrrd
-            data, header = nrrd.read(path, index_order="C")
-            return data, _nrrd_spacing(header, path, need_spacing)
+            return _read_nrrd(path, need_spacing)
         if ext == ".vol":
             return read_vol(path, need_spacing)
     except PreintError:
