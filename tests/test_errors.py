@@ -148,3 +148,43 @@ def test_cube_must_cover_the_medium(good):
     with pytest.raises(Exception) as info:
         mi.render(sc)
     assert "the shape holding the tfmedium spans [-0.25..0.75" in str(info.value.__cause__)
+
+
+NAN = float("nan")
+
+
+@pytest.mark.parametrize("case, message", [
+    (dict(emitters={"sun": {"type": "directional", "direction": [0, 0, NAN]}}),
+     "sun: to_world has NaN or infinite entries (for a light: a zero or NaN direction or position)"),
+    (dict(emitters={"sun": {"type": "directional", "direction": [0, 0, 0]}}),
+     "sun: to_world has NaN or infinite entries"),
+    (dict(emitters={"lamp": {"type": "point", "position": [0, NAN, 0]}}), "lamp: position must be finite, got 0 nan 0"),
+    (dict(sensor="fov"), "sensor: x_fov must lie in (0, 180) degrees, got nan"),
+    (dict(sensor="tiny"), "sensor: to_world scales by 1e-30, outside 1e-15..1e15"),
+    (dict(medium={"phase": {"type": "hg", "g": NAN}}, integrator=dict(scattering="single"),
+          emitters={"sun": {"type": "directional", "direction": [0, 0, -1]}}),
+     "phase: HGPhaseFunction's g must lie in (-1, 1), got nan"),
+    (dict(medium={"to_world": mi.ScalarTransform4f().scale(1e30)}), "(a voxel edge of 1.25e+29 world units: lower the "
+                                                                    "extinction, or to_world's scale)"),
+])
+def test_lights_cameras_and_phases_are_named(tmp_path, case, message):
+    """Issue 28: a NaN or zero light direction, a NaN position, a NaN fov, a 1e-30 camera
+    scale, a NaN HG g were refused by the generic NaN-image guard or blamed on look_at's up
+    vector; a 1e30 medium scale on the TF alone."""
+    import preint
+    from helpers import ortho_z, perspective
+    T = mi.ScalarTransform4f
+    vol, tf = tmp_path / "v.npy", tmp_path / "tf.json"
+    np.save(vol, np.full((8, 8, 8), 0.5, np.float32))
+    write_tf(tf, [0, 1], [[1, 1, 1], [1, 1, 1]], [1, 2])
+    sensor = {"fov": perspective(fov=NAN), None: None}.get(case.get("sensor"))
+    if case.get("sensor") == "tiny":
+        sensor = ortho_z()
+        sensor["to_world"] = sensor["to_world"] @ T().scale(1e-30)
+    from preint_cli import error_message
+    with pytest.raises(Exception) as e:      # at load (the medium's) or at the check
+        sc = scene(vol, tf, preint_integrator("preint", shading="phong" if "emitters" in case and "integrator" not in case
+                                              else "none", **case.get("integrator", {})),
+                   sensor=sensor, emitters=case.get("emitters"), medium=case.get("medium"))
+        preint.check(sc)
+    assert message in error_message(e.value), error_message(e.value)

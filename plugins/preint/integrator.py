@@ -49,6 +49,52 @@ def check_emitters(scene):
                 bad = v[~np.isfinite(v) | (v < 0)][0]
                 who = e.id() or e.class_name()
                 raise PreintError(f"{who}: {key} must be finite and >= 0 (light is not negative), got {bad:g}")
+        for key in params.keys():            # where the light is, and which way it points
+            who = e.id() or e.class_name()
+            if key.endswith("to_world"):
+                why = _transform_problem(params[key])
+                if why:
+                    raise PreintError(f"{who}: {key} {why}")
+            elif key.endswith("position"):
+                v = np.asarray(params[key], dtype=np.float64).ravel()
+                if not np.all(np.isfinite(v)):
+                    raise PreintError(f"{who}: {key} must be finite, got {' '.join(f'{x:g}' for x in v)}")
+
+
+def _transform_problem(t):
+    """Why a transform cannot place a light or a camera, or None."""
+    m = np.array(t.matrix, dtype=np.float64).reshape(4, 4)
+    if not np.all(np.isfinite(m)):
+        return "has NaN or infinite entries (for a light: a zero or NaN direction or position)"
+    scale = float(np.abs(m[:3, :3]).max())
+    if not 1e-15 < scale < 1e15:
+        return f"scales by {scale:.3g}, outside 1e-15..1e15 (float32 rays lose their direction)"
+    return None
+
+
+def check_sensor(sensor):
+    """The camera's own values, named: a NaN field of view or a degenerate to_world gave
+    NaN rays, blamed on look_at's up vector."""
+    params = mi.traverse(sensor)
+    for key in params.keys():
+        if key.endswith("x_fov"):
+            fov = float(np.asarray(params[key], dtype=np.float64).ravel()[0])
+            if not 0.0 < fov < 180.0:
+                raise PreintError(f"sensor: {key} must lie in (0, 180) degrees, got {fov:g}")
+        elif key.endswith("to_world"):
+            why = _transform_problem(params[key])
+            if why:
+                raise PreintError(f"sensor: {key} {why}")
+
+
+def check_phase(phase):
+    """A Henyey-Greenstein g that is not in (-1, 1) (NaN passes Mitsuba's hg) is named."""
+    params = mi.traverse(phase)
+    for key in params.keys():
+        if key == "g" or key.endswith(".g"):
+            g = float(np.asarray(params[key], dtype=np.float64).ravel()[0])
+            if not -1.0 < g < 1.0:
+                raise PreintError(f"phase: {phase.class_name()}'s {key} must lie in (-1, 1), got {g:g}")
 
 
 class PreintIntegrator(FilmIntegrator):
@@ -246,6 +292,7 @@ class PreintIntegrator(FilmIntegrator):
                               f"(2^24) that one pass renders; lower width / height")
         if spp > 1 << 20:
             raise PreintError(f"spp: {spp} samples per pixel, over {1 << 20}")
+        check_sensor(sensor)
         d, o = self.corner_rays(sensor, vol)
         if not (np.all(np.isfinite(d)) and np.all(np.isfinite(o))):
             raise PreintError("sensor: the camera's rays are NaN or infinite (a degenerate to_world, e.g. "
@@ -261,6 +308,8 @@ class PreintIntegrator(FilmIntegrator):
                               f"volume's diagonal, {diag * diag:.3g} steps a ray, over {MAX_SHADOW_STEPS:.3g}; "
                               f"use shadows 'grid' or a larger step_size")
         check_emitters(scene)
+        if st.scattering != "none":
+            check_phase(vol.phase_function())
         if surfaces.opaque_surfaces(scene):
             return vol, spp, tuple(range(8))       # shadow rays go every way
         return vol, spp, self.ray_octants(sensor, d)

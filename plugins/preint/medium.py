@@ -353,8 +353,10 @@ class TFMedium(mi.Medium):
     def _check_optical_depth(self, max_extinction, shape, culprit):
         tau = self._optical_depth(max_extinction, shape)
         if tau > self.MAX_OPTICAL_DEPTH:
+            edge = min(voxel_edges(self.to_world, shape))
             raise PreintError(f"{culprit}: the largest extinction {max_extinction:g} is an optical depth of "
-                              f"{tau:g} per voxel, over {self.MAX_OPTICAL_DEPTH:g} (a voxel is opaque long "
+                              f"{tau:g} per voxel (a voxel edge of {edge:.3g} world units: lower the extinction, "
+                              f"or to_world's scale), over {self.MAX_OPTICAL_DEPTH:g} (a voxel is opaque long "
                               f"before that)")
 
     def _checked_data(self):
