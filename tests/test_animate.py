@@ -192,6 +192,49 @@ def test_bad_cluster_input(scene, tmp_path, args, match):
     assert len(r.stderr.strip().splitlines()) == 1 and not list(tmp_path.glob("f_*"))
 
 
+@pytest.mark.parametrize("speaks, match", [
+    (b"", r"did not answer as a Dask scheduler within 2 s"),                    # accepts, never speaks
+    (b"\xff" * 64, r"is not a Dask scheduler \(it answered \w+\)"),          # garbage
+    ((3 << 30).to_bytes(8, "little"), r"did not answer as a Dask scheduler within 2 s"),   # a 3 GiB frame, stalled
+])
+def test_a_scheduler_that_does_not_speak_dask_fails_in_one_line(scene, tmp_path, speaks, match):
+    """Issue 28: a server that accepts and never speaks kept animate waiting (300 s and more);
+    garbage made Dask read a frame length and run out of memory."""
+    import re
+    import socket
+    import threading
+    import time
+    pytest.importorskip("dask.distributed")
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(4)
+    conns = []
+
+    def serve():
+        while True:
+            try:
+                c, _ = server.accept()
+            except OSError:
+                return
+            conns.append(c)
+            if speaks:
+                c.sendall(speaks)
+    threading.Thread(target=serve, daemon=True).start()
+    address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    start = time.monotonic()
+    r = cli("animate", scene, "--turntable", 2, "-o", tmp_path / "f_%02d.png", "--scheduler", address,
+            "--connect-timeout", 2)
+    took = time.monotonic() - start
+    server.close()
+    for c in conns:
+        c.close()
+    assert r.returncode == 2 and re.search(match, r.stderr), r.stderr[-2000:]
+    assert len(r.stderr.strip().splitlines()) == 1 and not list(tmp_path.glob("f_*"))
+    assert took < 30
+    r = cli("animate", scene, "--turntable", 2, "-o", tmp_path / "f_%02d.png", "--scheduler", "")
+    assert r.returncode == 2 and "--scheduler: empty address" in r.stderr
+
+
 @pytest.mark.parametrize("rfilter", ["box", "gaussian"])
 def test_progress_in_chunks_leaves_the_image_unchanged(tmp_path, rfilter):
     """A long render with a progress callback is marched in lane chunks: the fractions rise

@@ -459,8 +459,12 @@ def check_animate(args):
             raise UsageError("--video: needs imageio-ffmpeg (pip install -e '.[video]')")
     if args.workers is not None and not 1 <= args.workers <= 256:
         raise UsageError(f"--workers: must lie in [1, 256], got {args.workers}")
+    if args.scheduler is not None and not args.scheduler.strip():
+        raise UsageError("--scheduler: empty address (give e.g. tcp://host:8786, or --workers K)")
     if args.workers is not None and args.scheduler:
         raise UsageError("--workers and --scheduler: give one (a local cluster, or a running one)")
+    if not 0 < args.connect_timeout <= 300:
+        raise UsageError(f"--connect-timeout: must lie in (0, 300] seconds, got {args.connect_timeout:g}")
 
 
 def cmd_animate(args):
@@ -576,6 +580,32 @@ def render_frame(source, variant, spp, k, change, out):
         return k, error_message(e)
 
 
+def connect(Client, address, timeout):
+    """A Dask client of the scheduler at ``address``, or one line within ``timeout`` seconds:
+    Client's own timeout covers the TCP connect, not a server that accepts and never
+    speaks, nor one that sends a frame length it never fills (a garbage length is a
+    MemoryError), so the handshake runs in a thread that is waited for, then abandoned."""
+    import threading
+    box = {}
+
+    def handshake():
+        try:
+            box["client"] = Client(address, timeout=timeout)
+        except BaseException as e:          # anything the far end makes Dask raise
+            box["error"] = e
+    t = threading.Thread(target=handshake, daemon=True)
+    t.start()
+    t.join(timeout + 1)
+    if "client" in box:
+        return box["client"]
+    if t.is_alive():
+        raise UsageError(f"--scheduler: {address} did not answer as a Dask scheduler within {timeout:g} s")
+    e = box["error"]
+    if isinstance(e, (OSError, TimeoutError)):
+        raise UsageError(f"--scheduler: cannot reach {address} ({type(e).__name__})")
+    raise UsageError(f"--scheduler: {address} is not a Dask scheduler (it answered {type(e).__name__})")
+
+
 def render_on_dask(args, source, todo, changes):
     """(k, message) per frame as they finish, on a local cluster of --workers processes or the
     cluster at --scheduler; a lost worker's frames are rerun by Dask (tasks are idempotent)."""
@@ -586,10 +616,7 @@ def render_on_dask(args, source, todo, changes):
     cluster = None
     try:
         if args.scheduler:
-            try:
-                client = Client(args.scheduler, timeout=5)
-            except (OSError, TimeoutError, ValueError) as e:
-                raise UsageError(f"--scheduler: cannot reach {args.scheduler} ({type(e).__name__})")
+            client = connect(Client, args.scheduler, args.connect_timeout)
         else:
             cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
                                    host="127.0.0.1", dashboard_address=None, silence_logs=50)
@@ -679,6 +706,8 @@ def main(argv=None):
     a.add_argument("-D", dest="define", action="append", metavar="name=value")
     a.add_argument("--workers", type=int, help="spread the frames over a local Dask cluster of K processes")
     a.add_argument("--scheduler", help="address of a running Dask scheduler to use instead")
+    a.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
+                   help="seconds for --scheduler to answer (default 30)")
     a.add_argument("--variant", default="llvm_ad_rgb")
     volume_scene.add_flags(a)
     a.set_defaults(func=cmd_animate)
