@@ -32,6 +32,10 @@ def cli(*args, cwd=None):
                           timeout=300, cwd=cwd)
 
 
+def png(path):
+    return np.array(mi.Bitmap(str(path)))
+
+
 def exr(path):
     return np.array(mi.Bitmap(str(path)), dtype=np.float64)
 
@@ -80,6 +84,26 @@ def test_resume_renders_only_missing_frames(scene, tmp_path):
     assert os.path.getmtime(tmp_path / "f_00.png") == kept
 
 
+def test_resume_renders_unreadable_frames_again(scene, tmp_path):
+    """Issue 28: on resume a 0-byte or garbage frame counted as done, then --video failed
+    naming neither and left its temporary .mp4 behind."""
+    pattern = tmp_path / "f_%02d.png"
+    assert cli("animate", scene, "--turntable", 3, "-o", pattern).returncode == 0
+    good = {k: png(tmp_path / f"f_{k:02d}.png") for k in range(3)}
+    (tmp_path / "f_01.png").write_bytes(b"")
+    (tmp_path / "f_02.png").write_bytes(b"not a png")
+    r = cli("animate", scene, "--turntable", 3, "-o", pattern, "--video", tmp_path / "t.mp4")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"{tmp_path / 'f_01.png'} is not a readable 32 x 32 image; rendering it again" in r.stderr
+    for k in range(3):
+        np.testing.assert_array_equal(png(tmp_path / f"f_{k:02d}.png"), good[k])
+    import imageio_ffmpeg
+    reader = imageio_ffmpeg.read_frames(str(tmp_path / "t.mp4"))
+    next(reader)
+    assert sum(1 for _ in reader) == 3
+    assert not [n for n in os.listdir(tmp_path) if n.startswith(".preint-")]
+
+
 def test_a_failing_frame_is_reported_and_the_rest_go_on(scene, tmp_path, monkeypatch):
     import preint_cli
     real = preint_cli.write_image
@@ -93,6 +117,33 @@ def test_a_failing_frame_is_reported_and_the_rest_go_on(scene, tmp_path, monkeyp
     assert rc == 2
     assert (tmp_path / "f_00.png").exists() and (tmp_path / "f_02.png").exists()
     assert not (tmp_path / "f_01.png").exists()
+
+
+def test_a_folder_that_cannot_be_written_is_one_line(scene, tmp_path, monkeypatch, capsys):
+    """Issue 28: a read-only or full output folder gave one error line per frame; now up
+    front (tried, not read off the permission bits, which root passes), or at the first
+    frame that fails once the folder stops taking files."""
+    import preint_cli
+    if preint_cli.unwritable("/sys") is None:
+        pytest.skip("/sys is writable here")
+    r = cli("animate", scene, "--turntable", 3, "-o", "/sys/f_%02d.png")
+    assert r.returncode == 2 and r.stderr.startswith("preint: error: -o: cannot write into /sys (")
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    real = preint_cli.write_image
+    full = {}
+
+    def filling(img, path):
+        if path.endswith("f_01.png"):
+            full["now"] = True
+            raise RuntimeError("No space left on device (injected)")
+        real(img, path)
+    monkeypatch.setattr(preint_cli, "write_image", filling)
+    monkeypatch.setattr(preint_cli, "unwritable", lambda folder: "No space left on device" if full else None)
+    rc = preint_cli.main(["animate", str(scene), "--turntable", "4", "-o", str(tmp_path / "f_%02d.png")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "animate: stopped at frame 1: cannot write into the frames' folder (No space left on device)" \
+        in err, err
+    assert (tmp_path / "f_00.png").exists() and not (tmp_path / "f_02.png").exists()
 
 
 def test_camera_path(scene, tmp_path):

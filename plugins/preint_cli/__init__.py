@@ -134,6 +134,9 @@ def check_output(opt, path, exts, noun="", create=False):
         raise UsageError(f"{opt}: {noun + ' ' if noun else ''}must end in {listed}, got '{path}'")
     folder = os.path.dirname(os.path.abspath(path))
     if os.path.isdir(folder):
+        why = unwritable(folder)
+        if why:
+            raise UsageError(f"{opt}: cannot write into {folder} ({why})")
         return
     if not create:
         raise UsageError(f"{opt}: folder does not exist: {folder}")
@@ -142,6 +145,24 @@ def check_output(opt, path, exts, noun="", create=False):
         parent = os.path.dirname(parent)
     if not os.path.isdir(parent) or not os.access(parent, os.W_OK | os.X_OK):
         raise UsageError(f"{opt}: cannot make the folder {folder} ({parent} is not a writable folder)")
+
+
+def unwritable(folder):
+    """Why a file cannot be written into ``folder`` (None if it can): tried, not guessed
+    from the permission bits (root passes those; a read-only mount or a full disk does not)."""
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-", suffix=".probe", dir=folder)
+    except OSError as e:
+        return e.strerror or str(e)
+    try:
+        os.write(fd, bytes(1 << 16))
+        os.fsync(fd)
+    except OSError as e:
+        return e.strerror or str(e)
+    finally:
+        os.close(fd)
+        os.remove(tmp)
+    return None
 
 
 def check_scene(args):
@@ -502,7 +523,8 @@ def cmd_animate(args):
 
     change = (lambda k: {"tf": tf_of(k)}) if tf_of else (lambda k: {"to_world": pose(k)})
     os.makedirs(os.path.dirname(os.path.abspath(frame_path(args.output, 0))), exist_ok=True)   # checked above
-    todo = [k for k in range(n) if not os.path.exists(frame_path(args.output, k))]   # resume
+    size = tuple(int(v) for v in sensor.film().size())
+    todo = [k for k in range(n) if not frame_done(frame_path(args.output, k), size)]   # resume
     failed = []
     bar = tqdm(total=n, initial=n - len(todo), desc="animate", unit="frame", file=sys.stderr, disable=None)
     if args.workers or args.scheduler:
@@ -518,8 +540,13 @@ def cmd_animate(args):
             try:
                 frame_params.apply(change(k))
                 write_image(mi.render(scene, spp=args.spp or 0, seed=k), frame_path(args.output, k))
-            except Exception as e:              # one failing frame is reported, the rest go on
+            except Exception as e:              # one failing frame is reported, the rest go on ...
                 failed.append(f"frame {k}: {error_message(e)}")
+                why = unwritable(os.path.dirname(os.path.abspath(frame_path(args.output, k))))
+                if why:                          # ... unless no frame can be written any more
+                    bar.close()
+                    raise UsageError(f"animate: stopped at frame {k}: cannot write into the frames' folder "
+                                     f"({why})")
                 bar.write(f"preint: error: {failed[-1]}", file=sys.stderr)
             bar.update(1)
     bar.close()
@@ -632,24 +659,54 @@ def render_on_dask(args, source, todo, changes):
             cluster.close()
 
 
-def write_video(frames, path, fps):
-    """The frames (PNG or EXR files) as a video through imageio-ffmpeg, atomically."""
-    import imageio_ffmpeg
+def read_frame(p):
+    """A frame as 8-bit sRGB (H, W, 3); a file that is not a readable image raises."""
     import mitsuba as mi
+    bmp = mi.Bitmap(p)
+    return np.array(bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True))
 
-    def load(p):
-        bmp = mi.Bitmap(p)
-        return np.array(bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True))
+
+def frame_done(p, size):
+    """Does frame file ``p`` hold a readable image of the film's (width, height)?  On resume
+    only those count as done: a 0-byte or garbage file (a full disk, a killed copy) is
+    rendered again, where it counted before and then broke --video."""
+    if not os.path.isfile(p):
+        return False
+    try:
+        img = read_frame(p)
+    except Exception:
+        img = None
+    if img is not None and img.shape[:2] == (size[1], size[0]):
+        return True
+    print(f"preint: {p} is not a readable {size[0]} x {size[1]} image; rendering it again", file=sys.stderr)
+    return False
+
+
+def write_video(frames, path, fps):
+    """The frames (PNG or EXR files) as a video through imageio-ffmpeg, atomically.  Every
+    frame is read before the encoder starts (a bad one is named); the encoder is closed
+    whatever happens (an open one wrote its temporary .mp4 after it was swept)."""
+    import imageio_ffmpeg
+    images = []
+    for p in frames:
+        try:
+            images.append(read_frame(p))
+        except Exception as e:
+            raise UsageError(f"--video: frame {p} is not a readable image ({error_message(e)})")
+        if images[-1].shape != images[0].shape:
+            raise UsageError(f"--video: frame {p} is {images[-1].shape[1]} x {images[-1].shape[0]}, the first "
+                             f"{images[0].shape[1]} x {images[0].shape[0]}")
 
     def write(tmp):
-        first = load(frames[0])
-        h, w = first.shape[:2]
+        h, w = images[0].shape[:2]
         writer = imageio_ffmpeg.write_frames(tmp, (w, h), fps=fps, macro_block_size=1, quality=8,
                                              output_params=["-f", "mp4"] if tmp.endswith(".mp4") else None)
         writer.send(None)
-        for p in frames:
-            writer.send(np.ascontiguousarray(load(p)))
-        writer.close()
+        try:
+            for img in images:
+                writer.send(np.ascontiguousarray(img))
+        finally:
+            writer.close()
     write_atomic(path, write)
 
 
