@@ -1,6 +1,8 @@
 """Gradients of the image (issue 13): reverse and forward mode through mi.render against
 central finite differences of the primal render, every mode and differentiable parameter,
 with empty-space skipping and early ray termination on; the skipping rule; bad input."""
+import os
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -302,3 +304,33 @@ def test_one_sample_a_pixel_derivatives_are_the_splats(monkeypatch, pixel_format
     assert np.abs(direct[0]).max() > 1e-3
     np.testing.assert_allclose(direct[0], splat[0], rtol=1e-5, atol=1e-7 * np.abs(splat[0]).max())
     np.testing.assert_allclose(direct[1], splat[1], rtol=1e-5)
+
+
+def test_a_nearly_opaque_volume_without_early_termination():
+    """Issue 28: on a volume of optical depth ~40 a voxel, where the image depends on the
+    extinction little more than the truncation does, the gradient with ert_threshold=0 is
+    the finite difference of the rendered image to 2 % (with ERT on it was 0.66x: the
+    stopping point moves; README, scripts/ert_gradient.py)."""
+    from helpers import scene as make, write_tf
+    import tempfile
+    rng = np.random.default_rng(3)
+    with tempfile.TemporaryDirectory() as folder:
+        vol, tf = os.path.join(folder, "v.npy"), os.path.join(folder, "tf.json")
+        np.save(vol, (0.3 + 0.7 * rng.random((16, 16, 16))).astype(np.float32))
+        write_tf(tf, [0, 0.5, 1], [[1, 0.2, 0.1], [0.2, 1, 0.3], [0.9, 0.9, 1]], [2, 40, 80])
+        sc = make(vol, tf, dict(type="preint", ert_threshold=0.0, segments="even", table_size=256),
+                  sensor=perspective(res=16))
+        params = mi.traverse(sc)
+        key = "cube.interior_medium.extinction_scale"
+
+        def image_sum(v):
+            params[key] = v
+            params.update()
+            with dr.suspend_grad():
+                return float(np.sum(np.array(mi.render(sc, spp=1), dtype=np.float64)))
+        fd = (image_sum(1.01) - image_sum(0.99)) / 0.02
+        params[key] = mi.Float(1.0)
+        dr.enable_grad(params[key])
+        params.update()
+        dr.backward(dr.sum(mi.render(sc, params, spp=1), axis=None))
+        assert float(dr.grad(params[key])[0]) == pytest.approx(fd, rel=0.02)
