@@ -148,7 +148,7 @@ def bad_inputs(tmp_path):
     ("scene.xml", ["step=0"], "step_size: must be > 0"),
     ("scene.xml", ["step=-2"], "step_size: must be > 0"),
     ("scene.xml", ["tf=unsorted.json"], "unsorted.json: 'points' must be strictly increasing"),
-    ("scene.xml", ["tf=lengths.json"], "lengths.json: 'extinction' has 3 entries but 'points' has 2"),
+    ("scene.xml", ["tf=lengths.json"], "lengths.json: 'extinction' has 3 entries, but 'points' has 2 entries"),
     ("scene.xml", ["tf=negative.json"], "negative.json: 'extinction' must be >= 0"),
     ("scene.xml", ["tf=colour.json"], "colour.json: 'color' must lie in [0, 1]"),
     ("scene.xml", ["table_size=8192"], "table_size: the full 2-D table at 8192^2 needs 1024 MiB"),

@@ -70,7 +70,7 @@ def test_volume_files(good, tmp_path):
      r"'points' must be strictly increasing"),
     (json.dumps({"points": [], "color": [], "extinction": []}), r"non-empty"),
     (json.dumps({"points": [0, 1], "color": [[1, 1, 1]] * 2, "extinction": [1]}),
-     r"'extinction' has 1 entries but 'points' has 2"),
+     r"'extinction' has 1 entries, but 'points' has 2 entries"),
     (json.dumps({"points": [0, 1], "color": [[1, 1, 1]] * 2, "extinction": [1, -2]}),
      r"'extinction' must be >= 0"),
     (json.dumps({"points": [0, 1], "color": [[1, 1, 2], [1, 1, 1]], "extinction": [1, 1]}),
@@ -188,3 +188,26 @@ def test_lights_cameras_and_phases_are_named(tmp_path, case, message):
                    sensor=sensor, emitters=case.get("emitters"), medium=case.get("medium"))
         preint.check(sc)
     assert message in error_message(e.value), error_message(e.value)
+
+
+def test_shapes_and_crops_are_named_as_they_are():
+    """Issue 28: tf_extinction of shape (4, 1) said 'has 4 entries but tf_points has 4';
+    crop_width 0 was reported as the film's size."""
+    import preint
+    from preint_cli import error_message
+    from helpers import ortho_z
+    pts, col = mi.TensorXf(np.array([0, 0.3, 0.6, 1], np.float32)), mi.TensorXf(np.ones((4, 3), np.float32))
+    with pytest.raises(Exception) as e:
+        mi.load_dict({"type": "tfmedium", "data": mi.TensorXf(np.full((4, 4, 4), 0.5, np.float32)), "tf_points": pts,
+                      "tf_color": col, "tf_extinction": mi.TensorXf(np.ones((4, 1), np.float32))})
+    assert error_message(e.value) == ("tf_extinction: has shape [4, 1], but tf_points has 4 entries (one extinction "
+                                      "per point, a flat list)")
+    sensor = ortho_z()
+    sensor["film"]["crop_width"] = 0
+    sc = mi.load_dict({"type": "scene", "integrator": {"type": "preint"}, "sensor": sensor,
+                       "cube": {"type": "cube", "bsdf": {"type": "null"}, "to_world": mi.ScalarTransform4f().translate(
+                           [0.5, 0.5, 0.5]) @ mi.ScalarTransform4f().scale(0.5), "interior": {
+                           "type": "tfmedium", "data": mi.TensorXf(np.full((4, 4, 4), 0.5, np.float32)),
+                           "tf_points": pts, "tf_color": col, "tf_extinction": mi.TensorXf(np.ones(4, np.float32))}}})
+    with pytest.raises(preint.PreintError, match=r"^film: crop_width x crop_height is 0 x 8 pixels; each must be >= 1$"):
+        preint.check(sc)

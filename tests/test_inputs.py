@@ -230,3 +230,14 @@ def test_nrrd_reading_is_bounded_by_its_header(tmp_path):
         with pytest.raises(PreintError) as e:
             read_array(str(tmp_path / name))
         assert str(e.value).startswith("filename: ") and message in str(e.value), (name, str(e.value))
+
+
+def test_a_volume_without_spacing_fills_the_unit_cube(tmp_path):
+    """Issue 28 (the README said spacing defaults to 1): an .npy of 32 x 16 x 8 voxels fills
+    the unit cube; spacing "1 1 1" makes the box follow the voxel counts, largest axis 1."""
+    np.save(tmp_path / "v.npy", np.full((8, 16, 32), 0.5, np.float32))
+    write_tf(tmp_path / "tf.json", [0, 1], [[1, 1, 1], [1, 1, 1]], [1, 1])
+    med = lambda **kw: mi.load_dict(dict({"type": "tfmedium", "filename": str(tmp_path / "v.npy"),
+                                          "transfer_function": str(tmp_path / "tf.json")}, **kw))
+    np.testing.assert_array_equal(med().extent, [1, 1, 1])
+    np.testing.assert_array_equal(med(spacing="1 1 1").extent, [1, 0.5, 0.25])

@@ -121,7 +121,7 @@ def test_stale_state_is_never_used(tmp_path, volumes):
 
 BAD = [
     ("tf_points", mi.TensorXf([0, 0.5, 0.3, 0.7, 1]), r"tf_points: must be strictly increasing"),
-    ("tf_points", mi.TensorXf([0, 0.3, 0.5, 1]), r"tf_extinction: has 5 entries but tf_points has 4"),
+    ("tf_points", mi.TensorXf([0, 0.3, 0.5, 1]), r"tf_extinction: has 5 entries, but tf_points has 4 entries"),
     ("tf_extinction", mi.TensorXf([0, -1, 10, 4, 12]), r"tf_extinction: must be >= 0"),
     ("tf_extinction", mi.TensorXf([0, np.nan, 10, 4, 12]), r"tf_extinction: contains NaN"),
     ("tf_color", mi.TensorXf(np.full((5, 3), 1.5, np.float32)), r"tf_color: must lie in \[0, 1\]"),

@@ -286,6 +286,10 @@ class PreintIntegrator(FilmIntegrator):
         size = film.crop_size()
         pixels = int(size[0]) * int(size[1])
         if pixels < 1:
+            full = film.size()
+            if int(full[0]) * int(full[1]) >= 1:       # the crop, not the film
+                raise PreintError(f"film: crop_width x crop_height is {int(size[0])} x {int(size[1])} pixels; "
+                                  f"each must be >= 1")
             raise PreintError(f"film: {int(size[0])} x {int(size[1])} pixels; width and height must be >= 1")
         if pixels > MAX_LANES:
             raise PreintError(f"film: {int(size[0])} x {int(size[1])} = {pixels} pixels, over {MAX_LANES} "

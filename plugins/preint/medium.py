@@ -71,6 +71,8 @@ class TFMedium(mi.Medium):
      * - spacing
        - |string|
        - ``"sx sy sz"`` voxel spacing, overriding the file's (NRRD spacing, .vol bounding box).
+         A volume without one (.npy, raw, ``data``) fills the unit cube whatever its voxel
+         counts; ``"1 1 1"`` makes the box follow them.
      * - transfer_function
        - |string|
        - JSON file ``{"points": [...], "color": [[r, g, b], ...], "extinction": [...]}``:

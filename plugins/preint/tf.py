@@ -82,7 +82,9 @@ class TransferFunction:
         if s.size > MAX_POINTS:
             raise PreintError(f"{where('points')} has {s.size} control points, over {MAX_POINTS}")
         if k.shape != s.shape:
-            raise PreintError(f"{where('extinction')} has {k.size} entries but {other('points')} has {s.size}")
+            what = f"{k.size} entries" if k.ndim == 1 else f"shape {list(k.shape)}"
+            raise PreintError(f"{where('extinction')} has {what}, but {other('points')} has {s.size} entries "
+                              f"(one extinction per point, a flat list)")
         if c.ndim == 1 and c.size == s.size:  # grey values
             c = np.repeat(c[:, None], 3, axis=1)
         if c.shape != (s.size, 3):
