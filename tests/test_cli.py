@@ -164,3 +164,24 @@ def test_bad_input_through_the_cli(bad_inputs, xml, defines, match):
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
     assert not [p for p in os.listdir(bad_inputs) if p.startswith(".preint-")]
+
+
+def test_a_sample_count_of_zero_is_refused(tmp_path):
+    """Issue 28: a stratified sampler's sample_count 0 was rounded to 1 by Mitsuba (a
+    warning only) and rendered; the plugin never sees the 0, the CLI's load does."""
+    np.save(tmp_path / "v.npy", np.full((4, 4, 4), 0.5, np.float32))
+    write_tf(tmp_path / "tf.json", [0, 1], [[1, 1, 1], [1, 1, 1]], [1, 1])
+    xml = ('<scene version="3.0.0"><integrator type="preint"/><sensor type="orthographic">'
+           '<sampler type="stratified"><integer name="sample_count" value="$spp"/></sampler>'
+           '<film type="hdrfilm"><integer name="width" value="4"/><integer name="height" value="4"/></film></sensor>'
+           '<shape type="cube"><bsdf type="null"/><transform name="to_world"><scale value="0.5"/>'
+           '<translate value="0.5,0.5,0.5"/></transform><medium type="tfmedium" name="interior">'
+           f'<string name="filename" value="{tmp_path / "v.npy"}"/>'
+           f'<string name="transfer_function" value="{tmp_path / "tf.json"}"/></medium></shape></scene>')
+    (tmp_path / "s.xml").write_text(xml)
+    r = run("render", tmp_path / "s.xml", "-o", tmp_path / "x.png", "-D", "spp=0")
+    assert r.returncode == 2 and r.stderr.strip().endswith(
+        "preint: error: sample_count: the StratifiedSampler's sample_count is below 1 (Mitsuba rounded it to 1); "
+        "give 1 or more"), r.stderr
+    assert not (tmp_path / "x.png").exists()
+    assert run("render", tmp_path / "s.xml", "-o", tmp_path / "x.png", "-D", "spp=4").returncode == 0

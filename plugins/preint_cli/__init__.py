@@ -234,8 +234,33 @@ def cmd_example(args):
 
 
 def load_source(mi, source):
+    """The scene; a sampler whose sample_count Mitsuba rounded up from 0 or less (it warns
+    "rounding to 1" only then: 1 is square) is refused, where it rendered 1 spp."""
     kind, value, defines = source
-    return mi.load_file(value, **defines) if kind == "file" else mi.load_string(value)
+
+    class Warnings(mi.Appender):
+        def __init__(self):
+            super().__init__()
+            self.seen = []
+
+        def append(self, level, text):
+            if level == mi.LogLevel.Warn:
+                self.seen.append(text)
+
+        def log_progress(self, *args):
+            pass
+    warnings, logger = Warnings(), mi.logger()
+    logger.add_appender(warnings)
+    try:
+        scene = mi.load_file(value, **defines) if kind == "file" else mi.load_string(value)
+    finally:
+        logger.remove_appender(warnings)
+    for text in warnings.seen:
+        m = re.search(r"\[(\w*Sampler)\] Sample count .*rounding to 1$", text.strip())
+        if m:
+            raise UsageError(f"sample_count: the {m.group(1)}'s sample_count is below 1 (Mitsuba rounded it "
+                             f"to 1); give 1 or more")
+    return scene
 
 
 def cmd_render(args):
