@@ -213,7 +213,7 @@ def test_pattern_needs_a_frame_field(scene, tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps([{"origin": [0, 0, 1], "target": [0, 0, 0], "up": [0, 0, 1]}]))
     r = cli("animate", scene, "--camera-path", bad, "-o", tmp_path / "f_%02d.png")
-    assert r.returncode == 2 and "pose 0 is not a camera" in r.stderr
+    assert r.returncode == 2 and "pose 0: 'up' is zero or parallel to the view direction" in r.stderr
 
 
 def test_frames_on_two_dask_workers_equal_one_process(scene, tmp_path):
@@ -324,7 +324,11 @@ def test_camera_paths_that_block_or_lie_are_refused(tmp_path):
     cases = {"fifo": (fifo, "--camera-path: {} is not a regular file".format(fifo)),
              "strings": ([dict(pose, origin=["2", "0", "0"])], "--camera-path: pose 0: 'origin' must hold numbers"),
              "deep": ("[" * 100000 + "]" * 100000, "is nested too deeply"),
-             "huge": ([dict(pose, origin=[1e39, 0, 0])], "--camera-path: pose 0 is not a camera")}
+             "huge": ([dict(pose, origin=[1e39, 0, 0])],
+                      "--camera-path: pose 0: 'origin' must be three finite numbers, at most 1e+30 in magnitude"),
+             "same": ([dict(pose, target=[2, 0, 0])],
+                      "--camera-path: pose 0: 'origin' and 'target' are the same point (no view direction)"),
+             "up": ([dict(pose, up=[0, 0, 0])], "--camera-path: pose 0: 'up' is zero or parallel to the view")}
     for name, (content, message) in cases.items():
         path = content if name == "fifo" else tmp_path / f"{name}.json"
         if name != "fifo":

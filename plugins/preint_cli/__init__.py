@@ -436,10 +436,15 @@ def camera_path(path):
             if isinstance(e, UsageError):
                 raise
             raise UsageError(f"--camera-path: pose {k} needs 'origin', 'target' and 'up', each three numbers")
-        if any(a.shape != (3,) or not np.all(np.isfinite(a)) or np.abs(a).max() > MAX_COORDINATE for a in v) or \
-                np.linalg.norm(np.cross(v[1] - v[0], v[2])) < 1e-9 * max(np.linalg.norm(v[1] - v[0]), 1e-30):
-            raise UsageError(f"--camera-path: pose {k} is not a camera (three finite numbers each, at most "
-                             f"{MAX_COORDINATE:g} in magnitude, up not parallel to the view)")
+        for key, a in zip(("origin", "target", "up"), v):
+            if a.shape != (3,) or not np.all(np.isfinite(a)) or np.abs(a).max() > MAX_COORDINATE:
+                raise UsageError(f"--camera-path: pose {k}: '{key}' must be three finite numbers, at most "
+                                 f"{MAX_COORDINATE:g} in magnitude")
+        view = v[1] - v[0]
+        if np.linalg.norm(view) <= 1e-9 * max(np.abs(v[0]).max(), 1.0):
+            raise UsageError(f"--camera-path: pose {k}: 'origin' and 'target' are the same point (no view direction)")
+        if np.linalg.norm(np.cross(view, v[2])) < 1e-9 * np.linalg.norm(view) * max(np.linalg.norm(v[2]), 1e-300):
+            raise UsageError(f"--camera-path: pose {k}: 'up' is zero or parallel to the view direction")
         out.append(v)
     return out
 
