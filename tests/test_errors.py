@@ -155,7 +155,7 @@ NAN = float("nan")
 
 @pytest.mark.parametrize("case, message", [
     (dict(emitters={"sun": {"type": "directional", "direction": [0, 0, NAN]}}),
-     "sun: to_world has NaN or infinite entries (for a light: a zero or NaN direction or position)"),
+     "sun: to_world has NaN or infinite entries (a zero or NaN direction or position)"),
     (dict(emitters={"sun": {"type": "directional", "direction": [0, 0, 0]}}),
      "sun: to_world has NaN or infinite entries"),
     (dict(emitters={"lamp": {"type": "point", "position": [0, NAN, 0]}}), "lamp: position must be finite, got 0 nan 0"),

@@ -166,4 +166,4 @@ def test_degenerate_camera_from_python(tmp_path):
     e = info.value
     while e is not None and type(e).__name__ != "PreintError":
         e = e.__cause__ or e.__context__
-    assert e is not None and "sensor: the camera's rays are NaN or infinite" in str(e)
+    assert e is not None and "the camera's rays are NaN or infinite" in str(e) and str(e).startswith("sensor: "), str(e)

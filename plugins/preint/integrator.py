@@ -52,7 +52,7 @@ def check_emitters(scene):
         for key in params.keys():            # where the light is, and which way it points
             who = e.id() or e.class_name()
             if key.endswith("to_world"):
-                why = _transform_problem(params[key])
+                why = _transform_problem(params[key], "a zero or NaN direction or position")
                 if why:
                     raise PreintError(f"{who}: {key} {why}")
             elif key.endswith("position"):
@@ -61,11 +61,11 @@ def check_emitters(scene):
                     raise PreintError(f"{who}: {key} must be finite, got {' '.join(f'{x:g}' for x in v)}")
 
 
-def _transform_problem(t):
+def _transform_problem(t, nan_hint):
     """Why a transform cannot place a light or a camera, or None."""
     m = np.array(t.matrix, dtype=np.float64).reshape(4, 4)
     if not np.all(np.isfinite(m)):
-        return "has NaN or infinite entries (for a light: a zero or NaN direction or position)"
+        return f"has NaN or infinite entries ({nan_hint})"
     scale = float(np.abs(m[:3, :3]).max())
     if not 1e-15 < scale < 1e15:
         return f"scales by {scale:.3g}, outside 1e-15..1e15 (float32 rays lose their direction)"
@@ -82,7 +82,8 @@ def check_sensor(sensor):
             if not 0.0 < fov < 180.0:
                 raise PreintError(f"sensor: {key} must lie in (0, 180) degrees, got {fov:g}")
         elif key.endswith("to_world"):
-            why = _transform_problem(params[key])
+            why = _transform_problem(params[key], "the camera's rays are NaN or infinite: e.g. a look_at whose up is "
+                                                  "parallel to the view direction, or a NaN in it")
             if why:
                 raise PreintError(f"sensor: {key} {why}")
 
@@ -342,14 +343,27 @@ class PreintIntegrator(FilmIntegrator):
         return acc.δL, mi.Bool(active), [], None
 
     # -- per ray -------------------------------------------------------------
-    def lighting(self, scene):
+    def phong(self, vol):
+        """The volume's (ka, kd, ks, p), None when unlit: the integrator's, or -- when it is
+        given none of them -- the medium's preset's (3D Slicer's presets carry them; a preset
+        never switches shading on)."""
+        st = self.settings
+        if st.phong is None:
+            return None
+        if not st.phong_given and getattr(vol, "preset_shading", None):
+            d = vol.preset_shading
+            return d["ambient"], d["diffuse"], d["specular"], d["specular_power"]
+        return st.phong
+
+    def lighting(self, scene, vol):
         """(lit, ambient): whether the volume is shaded with the gradient -- only with
         diffuse or specular light from a delta emitter; otherwise shading is the ambient
         factor alone (the same image, scaled) -- and that factor."""
         self.warn_about_lights(scene)
-        if self.settings.phong is None:
+        phong = self.phong(vol)
+        if phong is None:
             return False, 1.0
-        ka, kd, ks, _ = self.settings.phong
+        ka, kd, ks, _ = phong
         lit = (kd > 0 or ks > 0) and bool(shading.delta_emitters(scene))
         return lit, (1.0 if lit else ka)
 
@@ -381,7 +395,7 @@ class PreintIntegrator(FilmIntegrator):
         scatter = cls.scatter is not None
         if not (lit or st.iso or scatter):
             return wf
-        wf = wf.replace(shader=shading.Shader(scene, vol, st.surface_phong, ray), volume_lit=lit,
+        wf = wf.replace(shader=shading.Shader(scene, vol, self.phong(vol) or st.surface_phong, ray), volume_lit=lit,
                      ambient=1.0 if lit else ambient, ray_local=(o_l, w_l))
         if not scatter:
             return wf
@@ -395,7 +409,7 @@ class PreintIntegrator(FilmIntegrator):
         derives those); ``u``: the jitter offsets, drawn from the sampler when not given.
         A derivative pass gives its (classifier, grid) ``tables`` and compositor ``acc``."""
         vol = find_tfmedium(scene, "preint")
-        lit, ambient = self.lighting(scene)
+        lit, ambient = self.lighting(scene, vol)
         cls, grid = tables or self.classifier(vol, lit, octants)
         opaque = surfaces.opaque_surfaces(scene)
         t_s = None
