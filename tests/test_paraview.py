@@ -1,6 +1,7 @@
 """ParaView presets as ParaView shows them: colour spaces against closed forms and published
 values, log scale, sRGB display colours, colour-only presets."""
 import json
+import os
 
 import numpy as np
 import pytest
@@ -146,23 +147,97 @@ def test_sampled_tf_follows_the_colour_space(space):
 
 
 def test_library_presets_by_name(tmp_path):
-    """tf_preset without a file finds the package's library; an unknown name lists them;
-    `preint presets` shows them.  The library's Jet is MATLAB's formula at any x."""
+    """tf_preset without a file finds the package's library: every ParaView colour map and
+    every 3D Slicer volume preset, by name (exact, then case-insensitively); an unknown name
+    names the closest; `preint presets` lists them with their kind and source.  The
+    library's Jet is ParaView's published nodes (RGB), interpolated linearly."""
     import subprocess
     import sys
     lib = paraview.library()
-    assert {"Cool to Warm", "Viridis", "Plasma", "Inferno", "Magma", "Grayscale", "Jet", "X Ray"} <= set(lib)
+    kinds = [p["Kind"] for p in lib.values()]
+    assert kinds.count("colour map") == 198 and kinds.count("volume preset") == 31
+    assert {"Black-Body Radiation", "Rainbow Uniform", "Turbo", "Inferno", "Viridis", "Cool to Warm", "Jet",
+            "CT-AAA", "CT-Bone", "CT-Cardiac", "CT-Chest-Contrast-Enhanced", "CT-Muscle", "CT-Pulmonary-Arteries",
+            "MR-Default", "MR-MIP"} <= set(lib)
+    assert all(p["Source"] and p["License"] for p in lib.values())
     np.save(tmp_path / "v.npy", np.linspace(0, 1, 64, dtype=np.float32).reshape(4, 4, 4))
     from helpers import medium_of
-    sc = mi_scene(tmp_path, {"tf_preset": "Jet", "tf_color_space": "linear"})
+    sc = mi_scene(tmp_path, {"tf_preset": "jet", "tf_color_space": "linear"})
     tf = medium_of(sc).tf
+    # ParaView's Jet (ColorMaps.json): these seven nodes over [-1, 1], mapped onto the data's range
+    nodes = np.array([[-1, 0, 0, 0.5625], [-0.777778, 0, 0, 1], [-0.269841, 0, 1, 1], [-0.015873, 0.5, 1, 0.5],
+                      [0.238095, 1, 1, 0], [0.746032, 1, 0, 0], [1, 0.5, 0, 0]])
     x = np.linspace(0, 1, 101)
-    jet = np.clip(1.5 - np.abs(4 * x[:, None] - np.array([3, 2, 1])), 0, 1)
-    np.testing.assert_allclose(tf(x)[1], jet, atol=1e-4)
-    with pytest.raises(Exception, match=r"tf_preset: no preset named 'Nope' in the library \(have 'Cool to Warm'"):
-        mi_scene(tmp_path, {"tf_preset": "Nope"})
+    expect = np.stack([np.interp(2 * x - 1, nodes[:, 0], nodes[:, c]) for c in (1, 2, 3)], axis=-1)
+    np.testing.assert_allclose(tf(x)[1], expect, atol=1e-4)
+    with pytest.raises(Exception, match=r"tf_preset: no preset named 'CT-Bon' among the library's 229; closest: "
+                                        r"'CT-Bone', 'CT-Bones'"):
+        mi_scene(tmp_path, {"tf_preset": "CT-Bon"})
     r = subprocess.run([sys.executable, "-m", "preint_cli", "presets"], capture_output=True, text=True)
-    assert r.returncode == 0 and "Viridis" in r.stdout and "Diverging" in r.stdout
+    assert r.returncode == 0 and "229 presets: 198 colour maps" in r.stdout
+    row = [line for line in r.stdout.splitlines() if line.startswith("CT-AAA ")][0]
+    assert "volume preset" in row and "3D Slicer presets.xml" in row
+
+
+def test_shipped_presets_regenerate_bit_for_bit(tmp_path):
+    """The package's preset data come out of scripts/make_presets.py from the published files."""
+    import filecmp
+    import subprocess
+    import sys
+    from conftest import ROOT, shared_file
+    shared = os.path.dirname(shared_file("presets/paraview_ColorMaps.json"))
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "make_presets.py"), "--shared", shared,
+                        "--out", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    for name in ("paraview.json", "slicer.json", "LICENSE.paraview.txt", "LICENSE.slicer.txt"):
+        assert filecmp.cmp(tmp_path / name, os.path.join(paraview.LIBRARY, name), shallow=False), name
+
+
+def test_slicer_presets_keep_their_absolute_values(tmp_path):
+    """CT-AAA on HU data: at 166.222 HU the image has the preset's colour there (its display
+    colour 0.882353 0.603922 0.290196 made linear) to 3 % in chromaticity; the opacity at
+    214.389 HU (0.696078 per unit distance) is the extinction -ln(1 - o) / unit; the same
+    preset over a data range twice as wide is not stretched (no rescale to the data)."""
+    from helpers import UNIT_CUBE, medium_of, ortho_z
+    import mitsuba as mi
+    for value, rescale in ((166.222, "1 0"), (166.222 + 1024, "1 -1024")):
+        v = np.full((8, 8, 8), value, np.float32)
+        v[0, 0, 0], v[-1, -1, -1] = -3024, 3071 + 1024          # the data's range
+        np.save(tmp_path / "hu.npy", v)
+        med = {"type": "tfmedium", "filename": str(tmp_path / "hu.npy"), "tf_preset": "CT-AAA", "range": "-3024 4095",
+               "rescale": rescale, "opacity_unit_distance": 1.0}
+        sc = mi.load_dict({"type": "scene", "integrator": {"type": "preint"}, "sensor": ortho_z(res=4, half=0.2),
+                           "cube": {"type": "cube", "to_world": UNIT_CUBE, "bsdf": {"type": "null"}, "interior": med}})
+        img = np.array(mi.render(sc), dtype=np.float64)[1:3, 1:3].reshape(-1, 3)
+        expect = paraview.srgb_to_linear(np.array([0.882353, 0.603922, 0.290196]))
+        chroma = lambda c: c / np.sum(c, axis=-1, keepdims=True)
+        np.testing.assert_allclose(chroma(img), np.broadcast_to(chroma(expect), img.shape), rtol=0.03)
+        tf = medium_of(sc).tf
+        s_of = lambda hu: (hu - float(rescale.split()[1]) + 3024) / (4095 + 3024)
+        assert tf(s_of(214.389))[0] == pytest.approx(-np.log(1 - 0.696078), rel=1e-4)
+
+
+def test_a_presets_shading_is_used_only_when_shading_is_on(tmp_path):
+    """CT-Bone's coefficients (ambient 0.1, diffuse 0.9, specular 0.2, power 10) stand in for
+    the integrator's when it shades and is given none; given ones win; unlit stays unlit."""
+    import mitsuba as mi
+    from helpers import UNIT_CUBE, perspective, sun
+    rng = np.random.default_rng(2)
+    np.save(tmp_path / "ct.npy", (rng.random((12, 12, 12)) * 1500).astype(np.float32))
+
+    def image(**integrator):
+        med = {"type": "tfmedium", "filename": str(tmp_path / "ct.npy"), "tf_preset": "CT-Bone", "range": "0 1500",
+               "rescale": "1500 0"}
+        sc = mi.load_dict({"type": "scene", "integrator": dict(type="preint", segments="cells", **integrator),
+                           "sensor": perspective(res=12), **sun([0, -1, -1], 2.0),
+                           "cube": {"type": "cube", "to_world": UNIT_CUBE, "bsdf": {"type": "null"}, "interior": med}})
+        return np.array(mi.render(sc), dtype=np.float64)
+    preset = image(shading="phong")
+    np.testing.assert_array_equal(preset, image(shading="phong", ambient=0.1, diffuse=0.9, specular=0.2,
+                                                specular_power=10.0))
+    assert np.abs(preset - image(shading="phong", diffuse=0.7)).max() > 1e-3
+    unlit = image()
+    assert np.abs(unlit - preset).max() > 1e-3
 
 
 def mi_scene(tmp_path, medium):

@@ -98,7 +98,13 @@ class TFMedium(mi.Medium):
      * - tf_range
        - |string|
        - ``"lo hi"`` raw data values the preset's x range maps onto. (Default: the data's range,
-         as ParaView rescales a preset)
+         as ParaView rescales a preset; a 3D Slicer preset keeps its absolute values)
+     * - rescale
+       - |string|
+       - ``"slope intercept"``: the data values of the raw ones, value = slope raw +
+         intercept (DICOM's RescaleSlope / RescaleIntercept: "1 -1024" for CT stored with
+         an offset), where a 3D Slicer preset's absolute values (HU) are read.
+         (Default: "1 0")
      * - opacity_unit_distance
        - |float|
        - World length over which a preset's opacity holds: kappa = -ln(1 - o) / u.
@@ -164,6 +170,9 @@ class TFMedium(mi.Medium):
         self._place(s.shape, spacing, p.honor_spacing, p.to_world)
         tf = self._read_tf(props, p, s, to_s)
         self.tf_source = tf.source
+        #: the preset's shading coefficients (3D Slicer's), which the integrator uses when
+        #: shading is phong and it is given none itself; None otherwise
+        self.preset_shading = getattr(tf, "preset_shading", None)
         # checked here too, before _derive, to name the file rather than the tensor
         scale_ok = self._optical_depth(tf.max_extinction, s.shape) <= self.MAX_OPTICAL_DEPTH
         self._check_optical_depth(tf.max_extinction * p.scale, s.shape, "extinction_scale" if scale_ok else
@@ -197,6 +206,10 @@ class TFMedium(mi.Medium):
         p.to_world = get_transform(props, "to_world")
         p.preset = get_string(props, "tf_preset", "") or None
         p.tf_range = get_numbers(props, "tf_range", 2)
+        p.rescale = get_numbers(props, "rescale", 2) or (1.0, 0.0)
+        if not (p.rescale[0] > 0 and abs(p.rescale[0]) < 1e30 and abs(p.rescale[1]) < 1e30):
+            raise PreintError(f"rescale: the slope must be > 0 (and both within 1e30), got "
+                              f"'{p.rescale[0]:g} {p.rescale[1]:g}'")
         p.unit_distance = (get_float(props, "opacity_unit_distance", 0.0, lo=0.0, lo_open=True)
                            if "opacity_unit_distance" in props else None)
         self.budget_gib = get_float(props, "max_volume_gib", default_budget_gib(), lo=0.0, lo_open=True)
@@ -206,7 +219,7 @@ class TFMedium(mi.Medium):
         p.volume_src = self._one_of(props, "filename", "data")
         if "transfer_function" not in props and not any(k in props for k in self.TF_KEYS) and p.preset:
             from .paraview import find_preset      # a library preset by name, no file
-            p.tf_path = find_preset(p.preset)
+            p.tf_path, p.preset = find_preset(p.preset)
         else:
             tf_src = self._one_of(props, "transfer_function", *self.TF_KEYS)
             p.tf_path = resolve_path(get_string(props, "transfer_function"), "transfer_function") \
@@ -256,7 +269,7 @@ class TFMedium(mi.Medium):
         data's range (or tf_range, raw values), its opacity per unit distance (default: one
         voxel) made extinction."""
         if p.tf_path is None:
-            for name in ("tf_preset", "tf_range", "opacity_unit_distance", "tf_color_space"):
+            for name in ("tf_preset", "tf_range", "opacity_unit_distance", "tf_color_space", "rescale"):
                 if name in props:
                     raise PreintError(f"{name}: applies to a ParaView preset file, but the TF is given "
                                       f"as tf_points / tf_color / tf_extinction")
@@ -272,9 +285,13 @@ class TFMedium(mi.Medium):
         if unit_distance is None:
             unit_distance = min(voxel_edges(self.to_world, s.shape))
         s0, s1 = (float(v) for v in to_s(np.array([0.0, 1.0])))
+        slope, intercept = p.rescale
+        # an absolute (Slicer) preset's x is a data value: raw = (x - intercept) / slope
+        s_of_x = None if p.tf_range is not None else \
+            (lambda x: s0 + (s1 - s0) * (np.asarray(x, dtype=np.float64) - intercept) / slope)
         return TransferFunction.from_json(p.tf_path, p.preset, s_range, unit_distance,
                                           raw_of_s=lambda v: (np.asarray(v) - s0) / (s1 - s0),
-                                          color_space=p.tf_color_space)
+                                          color_space=p.tf_color_space, s_of_x=s_of_x)
 
     @staticmethod
     def _one_of(props, first, *others):

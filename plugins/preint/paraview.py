@@ -30,26 +30,38 @@ OPACITY_MAX = 1.0 - 1e-6  # o = 1 would be infinite extinction
 LIBRARY = os.path.join(os.path.dirname(os.path.abspath(__file__)), "presets")
 
 
+_library = {}
+
+
 def library():
     """{name: preset} of the presets shipped with the package (plugins/preint/presets/*.json,
-    written by scripts/make_presets.py)."""
+    written by scripts/make_presets.py from ParaView's and 3D Slicer's published files):
+    ParaView's colour maps, then Slicer's volume presets.  Read once per process."""
     import json
-    out = {}
-    for name in sorted(os.listdir(LIBRARY)) if os.path.isdir(LIBRARY) else []:
-        if name.endswith(".json"):
-            with open(os.path.join(LIBRARY, name)) as f:
-                for p in json.load(f):
-                    out[p["Name"]] = dict(p, File=os.path.join(LIBRARY, name))
-    return out
+    if not _library:
+        for name in sorted(os.listdir(LIBRARY)) if os.path.isdir(LIBRARY) else []:
+            if name.endswith(".json"):
+                with open(os.path.join(LIBRARY, name)) as f:
+                    for p in json.load(f):
+                        _library.setdefault(p["Name"], dict(p, File=os.path.join(LIBRARY, name)))
+    return _library
 
 
 def find_preset(name):
-    """Path of the library file holding the preset ``name``."""
+    """(path of the library file holding the preset, its name): ``name`` exactly, else
+    case-insensitively; an unknown name is refused naming the closest ones."""
+    import difflib
     lib = library()
-    if name not in lib:
-        raise PreintError(f"tf_preset: no preset named '{name}' in the library "
-                          f"(have {', '.join(repr(n) for n in lib)}); or give transfer_function")
-    return lib[name]["File"]
+    if name in lib:
+        return lib[name]["File"], name
+    folded = {n.casefold(): n for n in lib}
+    if name.casefold() in folded:
+        n = folded[name.casefold()]
+        return lib[n]["File"], n
+    close = [folded[c] for c in difflib.get_close_matches(name.casefold(), list(folded), n=3, cutoff=0.5)]
+    hint = f"; closest: {', '.join(repr(c) for c in close)}" if close else ""
+    raise PreintError(f"tf_preset: no preset named '{name}' among the library's {len(lib)}{hint} "
+                      f"('preint presets' lists them); or give transfer_function")
 
 
 def is_preset(d):
@@ -238,9 +250,12 @@ def piecewise(x, nodes):
     return y
 
 
-def preset_to_tf(preset, s_range, unit_distance, source, samples=4096, raw_of_s=None, color_space="srgb"):
+def preset_to_tf(preset, s_range, unit_distance, source, samples=4096, raw_of_s=None, color_space="srgb",
+                 s_of_x=None):
     """The TF over s in [0, 1] of a preset whose x range is mapped onto s_range (raw data values
-    from ``raw_of_s`` for a log scale), sampled densely enough for its colour space."""
+    from ``raw_of_s`` for a log scale), sampled densely enough for its colour space.  An
+    ``Absolute`` preset (3D Slicer's: x in data units, HU for CT) is placed by ``s_of_x``
+    (data value -> s) instead, when given: it is never rescaled to the data's range."""
     from .tf import TransferFunction
     if not isinstance(preset, dict):
         raise PreintError(f"{source}: a ParaView preset must be a JSON object")
@@ -271,6 +286,8 @@ def preset_to_tf(preset, s_range, unit_distance, source, samples=4096, raw_of_s=
     x_lo = min(rgb[0, 0], op[0, 0])
     x_hi = max(rgb[-1, 0], op[-1, 0])
     s_lo, s_hi = s_range
+    if preset.get("Absolute") and s_of_x is not None:
+        s_lo, s_hi = float(s_of_x(x_lo)), float(s_of_x(x_hi))
     if not (x_hi > x_lo and s_hi > s_lo):
         raise PreintError(f"{source}: the preset or the data has an empty scalar range "
                           f"(constant data?); give tf_range \"lo hi\"")
@@ -307,7 +324,9 @@ def preset_to_tf(preset, s_range, unit_distance, source, samples=4096, raw_of_s=
         color = srgb_to_linear(color)
     o = np.minimum(piecewise(p, np.column_stack([p_op, op[:, 1:]])), OPACITY_MAX)
     kappa = -np.log1p(-o) / unit_distance
-    return TransferFunction(s, np.clip(color, 0.0, 1.0), kappa, source=source)
+    tf = TransferFunction(s, np.clip(color, 0.0, 1.0), kappa, source=source)
+    tf.preset_shading = preset.get("Shading")      # Slicer's coefficients, used when shading is phong
+    return tf
 
 
 def json_repr(v):

@@ -168,7 +168,9 @@ def scene_lighting(scene):
     lights read from the emitters' own parameters (directional: to_world's z axis and
     irradiance; point: position and intensity) for ``phong``; spot lights are not modelled."""
     import mitsuba as mi
-    coefficients = getattr(getattr(scene.integrator(), "settings", None), "phong", None)
+    from .scene import find_tfmedium
+    integrator = scene.integrator()
+    coefficients = integrator.phong(find_tfmedium(scene, "reference")) if hasattr(integrator, "phong") else None
     if coefficients is None:
         return None
     lights = []

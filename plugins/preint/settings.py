@@ -57,6 +57,7 @@ class Settings:
     shading: str
     phong: Optional[tuple]          # the volume's (ka, kd, ks, p), None when unlit
     surface_phong: tuple            # the isosurfaces' coefficients
+    phong_given: bool               # were any of them given (else a preset's may stand in)
     iso: Optional[Iso]
     scattering: str
     shadows: str
@@ -107,6 +108,7 @@ class Settings:
                    ert_threshold=ert, emission=emission, skipping=skipping, macro_cell=macro_cell,
                    jitter=jitter, segments=segments, cubic_parts=cubic_parts, shading=shading_model,
                    phong=coefficients if shading_model == "phong" else None, surface_phong=coefficients,
+                   phong_given=any(k in props for k in shading.DEFAULTS),
                    iso=iso, scattering=scatter, shadows=shadows)
 
 

@@ -124,7 +124,7 @@ class TransferFunction:
     # -- construction -------------------------------------------------------
     @classmethod
     def from_json(cls, path, preset=None, s_range=(0.0, 1.0), unit_distance=1.0, raw_of_s=None,
-                  color_space=None):
+                  color_space=None, s_of_x=None):
         """The project's JSON, or a ParaView preset (its x range mapped onto ``s_range``,
         opacity per ``unit_distance`` of world length; ``raw_of_s`` gives data values for a
         log scale).  ``color_space``: how the file's colours are encoded, ``srgb`` or
@@ -135,7 +135,7 @@ class TransferFunction:
         source = f"transfer_function {path}"
         if paraview.is_preset(d):
             return paraview.preset_to_tf(paraview.pick(d, preset, source), s_range, unit_distance, source,
-                                         raw_of_s=raw_of_s, color_space=color_space or "srgb")
+                                         raw_of_s=raw_of_s, color_space=color_space or "srgb", s_of_x=s_of_x)
         if preset:
             raise PreintError(f"tf_preset: '{preset}' given, but {path} is not a ParaView preset file")
         tf = cls.from_dict(d, source=source)

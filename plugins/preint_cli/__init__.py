@@ -745,9 +745,14 @@ def cmd_presets(args):
     load_variant(args.variant)
     from preint import paraview
     lib = paraview.library()
-    print(f"{'name':<16} {'colour space':<13} {'colours':>7}  source")
+    width = max(len(n) for n in lib)
+    print(f"{'name':<{width}}  {'kind':<13} {'colour space':<12} {'nodes':>5}  source; licence")
     for name, p in lib.items():
-        print(f"{name:<16} {p.get('ColorSpace', 'RGB'):<13} {len(p['RGBPoints']) // 4:>7}  {p.get('Source', '')}")
+        print(f"{name:<{width}}  {p.get('Kind', 'colour map'):<13} {p.get('ColorSpace', 'RGB'):<12} "
+              f"{len(p['RGBPoints']) // 4:>5}  {p.get('Source', '')}; {p.get('License', '')}")
+    kinds = [p.get("Kind", "colour map") for p in lib.values()]
+    print(f"{len(lib)} presets: {kinds.count('colour map')} colour maps (mapped onto the data's range), "
+          f"{kinds.count('volume preset')} volume presets (absolute values, opacity, shading)")
 
 
 class Parser(argparse.ArgumentParser):
@@ -803,7 +808,7 @@ def main(argv=None):
     e.add_argument("-o", "--output", required=True, help="the volume, .npy")
     e.add_argument("--variant", default="llvm_ad_rgb")
     e.set_defaults(func=cmd_example)
-    p = sub.add_parser("presets", help="list the ParaView presets shipped with the package (tf_preset names)")
+    p = sub.add_parser("presets", help="list the presets shipped with the package (tf_preset names): ParaView's colour maps, 3D Slicer's volume presets")
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.set_defaults(func=cmd_presets)
     args = ap.parse_args(argv)

@@ -36,6 +36,9 @@ def add_flags(p):
     tf.add_argument("--tf", metavar="FILE.json", help="a TF file (points/color/extinction or a ParaView preset)")
     g.add_argument("--range", nargs=2, type=float, metavar=("LO", "HI"),
                    help="the preset's range in the data's raw values (default: the data's range)")
+    g.add_argument("--rescale", nargs=2, type=float, metavar=("SLOPE", "INTERCEPT"),
+                   help="data value = SLOPE raw + INTERCEPT, where a 3D Slicer preset's absolute values "
+                        "(HU) are read (e.g. 1 -1024 for CT stored with an offset)")
     g.add_argument("--size", default="512x512", metavar="WxH", help="image size (default 512x512)")
     g.add_argument("--azimuth", type=float, default=0.0, metavar="DEG")
     g.add_argument("--elevation", type=float, default=0.0, metavar="DEG")
@@ -156,6 +159,8 @@ def medium_xml(args, path):
         lines.append(f'<string name="tf_preset" value={quoteattr(args.preset or DEFAULT_PRESET)}/>')
     if args.range is not None:
         lines.append(f'<string name="tf_range" value="{args.range[0]!r} {args.range[1]!r}"/>')
+    if args.rescale is not None:
+        lines.append(f'<string name="rescale" value="{args.rescale[0]!r} {args.rescale[1]!r}"/>')
     if args.bits is not None:
         lines.append(f'<integer name="bits" value="{args.bits}"/>')
     if args.dimensions is not None:
