@@ -859,6 +859,12 @@ def run_interruptible(work):
     e = outcome.get("error")
     if e is None:
         return outcome.get("rc", 0)
+    if isinstance(e, BrokenPipeError):       # `preint presets | head`: the reader left, nothing to say
+        try:
+            sys.stdout = open(os.devnull, "w")   # and no second complaint at interpreter exit
+        except OSError:
+            pass
+        return 0
     if isinstance(e, MemoryError):
         print("preint: error: out of memory", file=sys.stderr)
     else:
