@@ -92,6 +92,8 @@ def check_integrator(settings, scene):
                           "iso_values)")
     if settings.scattering != "none":
         raise PreintError("scattering: gradients are available without single scattering only")
+    if settings.blend != "composite":
+        raise PreintError(f"blend: gradients are available with blend 'composite' only (not '{settings.blend}')")
     from .segments import SEGMENTS
     if not SEGMENTS[settings.segments].differentiable:
         kinds = [k for k, v in SEGMENTS.items() if v.differentiable]

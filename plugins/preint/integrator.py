@@ -12,7 +12,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import adjoint, scattering, shading, surfaces
+from . import adjoint, blend, exact, scattering, shading, surfaces
+from .blend import BLENDS
 from .classify import ClassifierCache
 from .compositing import AdjointComposite, to_spectrum
 from .errors import PreintError
@@ -417,6 +418,9 @@ class PreintIntegrator(FilmIntegrator):
             finite = dr.all(dr.isfinite(ray.o) & dr.isfinite(ray.d))
             si, hit, t_s = surfaces.first_surface(scene, ray, mi.Bool(active) & finite)
         o_l, w_l, t0, t1, active, inside = box_segment(vol, ray, active, t_s)
+        blend_mode = BLENDS[self.settings.blend]
+        if blend_mode is not None:    # a statistic of s: nothing skipped (blend.py)
+            grid, acc = None, blend_mode()
         wf = self.wavefront(scene, vol, cls, grid, ray, o_l, w_l, lit, ambient)
         if wf.shader is not None:     # the volume's own factor went into the records
             ambient = 1.0
@@ -425,7 +429,11 @@ class PreintIntegrator(FilmIntegrator):
         acc, fetches = composite(cls, wf, o_l, w_l, t0, t1, inside, u, acc)
         if self.count_fetches:
             self.fetches[0] = fetches
-        C, T = acc.C, acc.T
+        if blend_mode is not None:
+            C, alpha = blend.classify(acc, exact.LinearTF(vol.tf), vol.voxel_size)
+            T = 1.0 - alpha
+        else:
+            C, T = acc.C, acc.T
         if opaque:
             shadow = partial(transmittance, cls, wf.shadow(), vol)
             L_s = surfaces.direct_light(scene, si, hit, sampler.next_2d(active), shadow)

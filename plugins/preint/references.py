@@ -228,6 +228,54 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-
         prev = cur
 
 
+def ray_statistic(vol, to_local, origins, directions, h, blend):
+    """Per world ray, the maximum ('mip'), minimum ('minip') or path-length mean
+    ('average') of the trilinear s inside the unit cube, from samples h apart (the ends
+    included; the mean by the trapezoid rule), and whether the ray met the volume."""
+    A = np.asarray(to_local, dtype=np.float64)
+    o = origins @ A[:3, :3].T + A[:3, 3]
+    w = directions @ A[:3, :3].T
+    t0, t1 = box_interval(o, w)
+    met = t1 > t0
+    t0, t1 = np.where(met, t0, 0.0), np.where(met, t1, 0.0)
+    h = h / np.linalg.norm(w, axis=-1)               # the world step in the ray's parameter
+    n = int(np.ceil(np.max((t1 - t0) / h))) + 1 if np.any(met) else 1
+    acc = {"mip": -np.inf, "minip": np.inf, "average": 0.0}[blend] * np.ones(len(o))
+    chunk = max(1, (1 << 21) // max(len(o), 1))
+    for i0 in range(0, n, chunk):
+        i = np.arange(i0, min(i0 + chunk, n + 1))
+        t = np.minimum(t0[:, None] + i[None, :] * h[:, None], t1[:, None])
+        v = trilinear(vol, o[:, None, :] + t[..., None] * w[:, None, :])
+        if blend == "mip":
+            acc = np.maximum(acc, v.max(axis=1))
+        elif blend == "minip":
+            acc = np.minimum(acc, v.min(axis=1))
+        else:
+            acc = acc + np.sum(0.5 * (v[:, 1:] + v[:, :-1]) * np.diff(t, axis=1), axis=1)
+            if i0 + chunk < n + 1:     # the next block starts where this one ends
+                tn = np.minimum(t0 + (i[-1] + 1) * h, t1)
+                vn = trilinear(vol, o + tn[:, None] * w)
+                acc = acc + 0.5 * (v[:, -1] + vn) * (tn - t[:, -1])
+    if blend == "average":
+        acc = acc / np.where(met, t1 - t0, 1.0)
+    return np.where(met, acc, 0.0), met
+
+
+def blend_image(scene, blend, h_voxels=1 / 64):
+    """The image of a blend mode through the scene's camera: the fine-step statistic of s
+    (``ray_statistic``) mapped through the TF, alpha = 1 - exp(-kappa(s*) voxel), over the
+    scene's constant background.  (H, W, 3)."""
+    from .scene import find_tfmedium
+    m = find_tfmedium(scene, "blend reference")
+    o, d, (H, W) = camera_rays(scene)
+    s, met = ray_statistic(m.scalar.astype(np.float64), np.array(m.to_local.matrix, dtype=np.float64), o, d,
+                           h_voxels * m.voxel_size, blend)
+    kappa, c = m.tf(s)
+    alpha = np.where(met, -np.expm1(-kappa * m.voxel_size), 0.0)
+    bg = np.broadcast_to(constant_background(scene), (len(o), 3))
+    return (alpha[:, None] * c + (1 - alpha)[:, None] * bg).reshape(H, W, 3)
+
+
 def mc_image(scene, integrator, spp, seed=0, lanes=1 << 20):
     """Mean and standard error per pixel of a Monte-Carlo integrator through the pixel
     centres (the rays of ``camera_rays``), with an independent sampler.

@@ -298,6 +298,8 @@ class CubicSegments(Segments):
         return CubicState(t_next, self.piece_cubic(st.t, t_next), t_next - st.t), skip
 
     def add(self, acc, st):
+        if getattr(acc, "wants_cubic", False):        # a blend mode (blend.py): s itself, exactly
+            return acc.add_cubic(st.cubic, st.dt_p)
         cls, K = self.cls, self.K
         C_i, alpha_i = cls.piece(st.cubic, st.dt_p, K)
         # a derivative pass's recomputation: the cubic fetched afresh when it depends on what

@@ -61,6 +61,7 @@ class Settings:
     iso: Optional[Iso]
     scattering: str
     shadows: str
+    blend: str = "composite"        # blend.BLENDS: the integral, or a statistic of s classified once
 
     @property
     def exact(self):
@@ -91,6 +92,9 @@ class Settings:
         if scatter not in scattering.SCATTERING:
             raise PreintError(f"scattering: unknown model '{scatter}' (one of {', '.join(scattering.SCATTERING)})")
         shadows = get_string(props, "shadows", "grid") if scatter == "single" else "grid"
+        blend = _blend(props, segments, jitter, shading_model, iso, scatter)
+        if blend != "composite":
+            segments = "cubic"
         if segments is None:           # the default: see DEFAULT_SEGMENTS
             lit = shading_model != "none" or iso is not None or scatter != "none"
             segments = "even" if jitter or tf_eval == "table" else ("cells" if lit else "cubic")
@@ -109,7 +113,7 @@ class Settings:
                    jitter=jitter, segments=segments, cubic_parts=cubic_parts, shading=shading_model,
                    phong=coefficients if shading_model == "phong" else None, surface_phong=coefficients,
                    phong_given=any(k in props for k in shading.DEFAULTS),
-                   iso=iso, scattering=scatter, shadows=shadows)
+                   iso=iso, scattering=scatter, shadows=shadows, blend=blend)
 
 
 def _step_size(props):
@@ -184,6 +188,25 @@ def _segment_properties(props, tf_eval):
         raise PreintError(f"jitter: only with segments = 'even' ('{segments}' segments end at the "
                           f"dual grid's faces, not at offsets a jitter could move)")
     return segments, jitter, parts
+
+
+def _blend(props, segments, jitter, shading_model, iso, scatter):
+    """The blend mode, and what it cannot be combined with (one line each): it reduces s
+    exactly over the cubic pieces, and classifies the statistic once, unlit."""
+    from .blend import BLENDS
+    blend = get_string(props, "blend", "composite")
+    if blend not in BLENDS:
+        raise PreintError(f"blend: unknown mode '{blend}' (one of {', '.join(BLENDS)})")
+    if blend == "composite":
+        return blend
+    clash = [name for name, on in (("classification", "classification" in props),
+                                   ("segments", segments not in (None, "cubic")), ("jitter", jitter),
+                                   ("shading", shading_model != "none"), ("iso_values", iso is not None),
+                                   ("scattering", scatter != "none")) if on]
+    if clash:
+        raise PreintError(f"blend: '{blend}' classifies one statistic of the scalar along the ray (exact over "
+                          f"the cells' cubic pieces, unlit); it does not take {clash[0]}")
+    return blend
 
 
 def _check_table_budget(kind, table_size, max_table_bytes):

@@ -46,8 +46,11 @@ def add_flags(p):
     g.add_argument("--ortho", action="store_true", help="an orthographic camera")
     g.add_argument("--background", default=",".join(f"{v:g}" for v in BACKGROUND), metavar="R,G,B",
                    help="linear RGB (default ParaView's)")
-    g.add_argument("--classification", default="preint",
-                   help="post, pre, preint, preint_nosa, preint_1d (checked by the integrator)")
+    g.add_argument("--classification", default=None,
+                   help="post, pre, preint, preint_nosa, preint_1d (default preint; checked by the integrator)")
+    g.add_argument("--blend", default=None,
+                   help="composite (default), mip, minip, average: the maximum / minimum / mean of the scalar "
+                        "along the ray, classified once")
     g.add_argument("--step", type=float, default=1.0, metavar="S", help="step in voxels (default 1)")
     g.add_argument("--shading", choices=("none", "phong"), default="none")
     g.add_argument("--light", metavar="AZ,EL", help="with --shading phong: a directional light at these angles "
@@ -179,9 +182,12 @@ def scene_xml(args, mi):
     path = os.path.abspath(args.scene)
     if not os.path.isfile(path):
         raise FlagError(f"volume: file not found: {path}")
-    integrator = ['<integrator type="preint">', f'<string name="classification" value={quoteattr(args.classification)}/>',
-                  f'<float name="step_size" value="{args.step!r}"/>',
-                  f'<string name="shading" value="{args.shading}"/>', '</integrator>']
+    integrator = ['<integrator type="preint">', f'<float name="step_size" value="{args.step!r}"/>']
+    for name, value in (("classification", args.classification), ("blend", args.blend),
+                        ("shading", None if args.shading == "none" else args.shading)):
+        if value is not None:        # given: the integrator checks it (and its combinations)
+            integrator.append(f'<string name="{name}" value={quoteattr(value)}/>')
+    integrator.append('</integrator>')
     mi.load_string(f'<integrator version="3.0.0" type="preint">{"".join(integrator[1:-1])}</integrator>')   # checked first
     med = medium_xml(args, path)
     medium = mi.load_string('<medium version="3.0.0" type="tfmedium">' + "".join(med) + "</medium>")
