@@ -99,6 +99,22 @@ def check_phase(phase):
                 raise PreintError(f"phase: {phase.class_name()}'s {key} must lie in (-1, 1), got {g:g}")
 
 
+def local_planes(vol, planes):
+    """World planes (a, b, c, d) in the volume's unit cube as (n, c): with x_w = M x + b0,
+    n_w . x_w + d = (M^T n_w) . x + (n_w . b0 + d).  Opaque, so that moving a plane (an
+    animation) does not compile the march again."""
+    if not planes:
+        return ()
+    T = np.array(vol.to_world.matrix, dtype=np.float64)
+    M, b0 = T[:3, :3], T[:3, 3]
+    out = []
+    for a, b, c, d in planes:
+        n_w = np.array([a, b, c])
+        n = M.T @ n_w
+        out.append((dr.opaque(mi.Vector3f, [float(x) for x in n]), dr.opaque(mi.Float, float(n_w @ b0 + d))))
+    return tuple(out)
+
+
 class PreintIntegrator(FilmIntegrator):
     r"""
     .. _integrator-preint:
@@ -386,13 +402,13 @@ class PreintIntegrator(FilmIntegrator):
             scattering.warn_once(("area", id(scene)), f"{what[0]}: an area light does not light the volume (only "
                                  f"delta emitters do); it lights opaque surfaces and shows behind the volume")
 
-    def wavefront(self, scene, vol, cls, grid, ray, o_l, w_l, lit, ambient):
+    def wavefront(self, scene, vol, cls, grid, ray, o_l, w_l, lit, ambient, clip=()):
         """The Wavefront of the camera rays ``ray``: the shader when the volume is lit, has
         isosurfaces or scatters (isosurfaces are shaded whether or not the volume is), the
         in-scattered light with its shadows."""
         st = self.settings
         wf = Wavefront(segments=st.segments, ert=st.ert_threshold, jitter=st.jitter, grid=grid,
-                       cubic_parts=st.cubic_parts, emission=st.emission, count_fetches=self.count_fetches)
+                       cubic_parts=st.cubic_parts, emission=st.emission, count_fetches=self.count_fetches, clip=clip)
         scatter = cls.scatter is not None
         if not (lit or st.iso or scatter):
             return wf
@@ -417,11 +433,12 @@ class PreintIntegrator(FilmIntegrator):
         if opaque:                    # the march stops at the first opaque surface
             finite = dr.all(dr.isfinite(ray.o) & dr.isfinite(ray.d))
             si, hit, t_s = surfaces.first_surface(scene, ray, mi.Bool(active) & finite)
-        o_l, w_l, t0, t1, active, inside = box_segment(vol, ray, active, t_s)
+        clip = local_planes(vol, self.settings.clip_planes)
+        o_l, w_l, t0, t1, active, inside = box_segment(vol, ray, active, t_s, clip)
         blend_mode = BLENDS[self.settings.blend]
         if blend_mode is not None:    # a statistic of s: nothing skipped (blend.py)
             grid, acc = None, blend_mode()
-        wf = self.wavefront(scene, vol, cls, grid, ray, o_l, w_l, lit, ambient)
+        wf = self.wavefront(scene, vol, cls, grid, ray, o_l, w_l, lit, ambient, clip)
         if wf.shader is not None:     # the volume's own factor went into the records
             ambient = 1.0
         if u is None:
@@ -451,7 +468,8 @@ class PreintIntegrator(FilmIntegrator):
             return None
         grids, kept = [], self.light_grids_kept
         for emitter in shading.delta_emitters(scene):
-            key = (scattering.light_key(emitter), vol.tf.key, vol.data_key, cls.d, self.settings.segments)
+            key = (scattering.light_key(emitter), vol.tf.key, vol.data_key, cls.d, self.settings.segments,
+                   vol.crop, self.settings.clip_planes)
             if key not in kept:
                 if len(kept) >= MAX_LIGHT_GRIDS:
                     kept.clear()

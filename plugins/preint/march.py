@@ -30,6 +30,7 @@ class Wavefront:
         "in_scatter": None,      # scattering.InScatter: samples are ScatterSample records
         "ray_local": None,       # (o, w) of the wavefront in the unit cube (isosurfaces)
         "count_fetches": False,  # diagnostics: count the volume fetches per ray
+        "clip": (),              # the clip planes in the unit cube, (n, c): keep n . x + c >= 0
     }
     __slots__ = tuple(FIELDS)
 
@@ -91,6 +92,6 @@ def composite(cls, wf, o, w, t0, t1, active, u, acc=None):
 def transmittance(cls, wf, vol, o, d, dist, active):
     """The volume's transmittance along world segments o + t d, t in [0, dist]: the march
     in the wavefront's shadow form (its colour is not used)."""
-    o_l, w_l, t0, t1, _, inside = box_segment(vol, mi.Ray3f(o, d), active, dist)
+    o_l, w_l, t0, t1, _, inside = box_segment(vol, mi.Ray3f(o, d), active, dist, wf.clip)
     acc, _ = composite(cls, wf.shadow(), o_l, w_l, t0, t1, inside, mi.Float(1.0))
     return dr.select(inside, acc.T, 1.0)

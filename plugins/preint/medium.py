@@ -27,16 +27,17 @@ def tensor_prop(props, name):
     return np.asarray(v)
 
 
-def unit_box_interval(o, w):
-    """(t0, t1) of the rays o + t w through [0, 1]^3; empty where t1 < t0.
+def unit_box_interval(o, w, box_lo=0.0, box_hi=1.0):
+    """(t0, t1) of the rays o + t w through [box_lo, box_hi] (default [0, 1]^3); empty where
+    t1 < t0.
 
     (Our own slab test: in mono variants ``BoundingBox3f.ray_intersect`` rejects
     the variant's own ``Ray3f``.)
     """
     inv = dr.rcp(w)
-    ta, tb = -o * inv, (1.0 - o) * inv
+    ta, tb = (box_lo - o) * inv, (box_hi - o) * inv
     lo, hi = dr.minimum(ta, tb), dr.maximum(ta, tb)
-    parallel, inside = w == 0.0, (o >= 0.0) & (o <= 1.0)  # avoid 0 * inf on a face
+    parallel, inside = w == 0.0, (o >= box_lo) & (o <= box_hi)  # avoid 0 * inf on a face
     lo = dr.select(parallel, dr.select(inside, -dr.inf, dr.inf), lo)
     hi = dr.select(parallel, dr.select(inside, dr.inf, -dr.inf), hi)
     return (dr.maximum(dr.maximum(lo.x, lo.y), lo.z),
@@ -99,6 +100,11 @@ class TFMedium(mi.Medium):
        - |string|
        - ``"lo hi"`` raw data values the preset's x range maps onto. (Default: the data's range,
          as ParaView rescales a preset; a 3D Slicer preset keeps its absolute values)
+     * - crop
+       - |string|
+       - ``"x0 y0 z0 x1 y1 z1"``: the part of the volume's box that exists, as fractions of
+         the box along each axis (VTK's cropping region); the rest is empty space (no
+         emission, no shadow, no isosurface). (Default: the whole box)
      * - rescale
        - |string|
        - ``"slope intercept"``: the data values of the raw ones, value = slope raw +
@@ -206,6 +212,14 @@ class TFMedium(mi.Medium):
         p.to_world = get_transform(props, "to_world")
         p.preset = get_string(props, "tf_preset", "") or None
         p.tf_range = get_numbers(props, "tf_range", 2)
+        crop = get_numbers(props, "crop", 6)
+        if crop is not None:
+            lo, hi = crop[:3], crop[3:]
+            if not all(0.0 <= a < b <= 1.0 for a, b in zip(lo, hi)):
+                raise PreintError(f"crop: needs 0 <= x0 < x1 <= 1 (and so for y, z: fractions of the box), got "
+                                  f"'{' '.join(f'{v:g}' for v in crop)}'")
+        #: the kept part of the unit cube, ((x0, y0, z0), (x1, y1, z1)), or None: all of it
+        self.crop = None if crop is None or crop == (0.0, 0.0, 0.0, 1.0, 1.0, 1.0) else (lo, hi)
         p.rescale = get_numbers(props, "rescale", 2) or (1.0, 0.0)
         if not (p.rescale[0] > 0 and abs(p.rescale[0]) < 1e30 and abs(p.rescale[1]) < 1e30):
             raise PreintError(f"rescale: the slope must be > 0 (and both within 1e30), got "

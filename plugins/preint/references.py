@@ -68,18 +68,34 @@ def phong(grad, q, p_world, view, to_local, coefficients, lights):
     return ka + kd * D * lit, ks * S * lit
 
 
-def box_interval(o, d):
-    """Entry and exit distance of rays o + t d through [0, 1]^3 (t0 >= 0; empty: t1 <= t0)."""
+def box_interval(o, d, box=None, planes=()):
+    """Entry and exit distance of rays o + t d through [0, 1]^3, or the ``box`` (lo, hi) in
+    it (a crop), within the half-spaces ``planes`` ((n, c): n . x + c >= 0, unit cube)
+    (t0 >= 0; empty: t1 <= t0)."""
+    lo, hi = (np.zeros(3), np.ones(3)) if box is None else (np.asarray(box[0]), np.asarray(box[1]))
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / d
-        ta, tb = (0.0 - o) * inv, (1.0 - o) * inv
+        ta, tb = (lo - o) * inv, (hi - o) * inv
     tmin = np.nan_to_num(np.minimum(ta, tb), nan=-np.inf)
     tmax = np.nan_to_num(np.maximum(ta, tb), nan=np.inf)
-    return np.maximum(tmin.max(axis=-1), 0.0), tmax.min(axis=-1)
+    t0, t1 = np.maximum(tmin.max(axis=-1), 0.0), tmax.min(axis=-1)
+    for n, c in planes:
+        a, b = o @ n + c, d @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cut = -a / b
+        t0 = np.where(b > 0, np.maximum(t0, cut), t0)
+        t1 = np.where(b < 0, np.minimum(t1, cut), np.where((b == 0) & (a < 0), -np.inf, t1))
+    return t0, t1
+
+
+def local_planes(m, planes):
+    """World planes (a, b, c, d) as (n, c) in the medium's unit cube (numpy)."""
+    T = np.array(m.to_world.matrix, dtype=np.float64)
+    return [(T[:3, :3].T @ np.array(p[:3]), float(np.array(p[:3]) @ T[:3, 3] + p[3])) for p in planes]
 
 
 def fine_step(vol, tf, to_local, origins, directions, background, h, field="scalar", tf_table=None,
-              shading=None):
+              shading=None, box=None, planes=()):
     """Radiance along world rays through a volume, by the midpoint rule with step h.
 
     ``to_local``: 4x4 matrix world -> unit cube.  ``background``: radiance behind
@@ -92,7 +108,7 @@ def fine_step(vol, tf, to_local, origins, directions, background, h, field="scal
     A = np.asarray(to_local, dtype=np.float64)
     o = origins @ A[:3, :3].T + A[:3, 3]
     w = directions @ A[:3, :3].T
-    t0, t1 = box_interval(o, w)
+    t0, t1 = box_interval(o, w, box, planes)
     miss = ~(t1 > t0)                    # (their t may be infinite: keep them out of the lookups)
     t0, t1 = np.where(miss, 0.0, t0), np.where(miss, 0.0, t1)
     M = len(o)
@@ -211,8 +227,11 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-
     to_local = np.array(m.to_local.matrix, dtype=np.float64)
     vol = m.scalar.astype(np.float64)
 
+    planes = local_planes(m, getattr(getattr(scene.integrator(), "settings", None), "clip_planes", ()))
+
     def run(h):
-        img, T = fine_step(vol, m.tf, to_local, o, d, bg, h * m.voxel_size, field, tf_table, shading)
+        img, T = fine_step(vol, m.tf, to_local, o, d, bg, h * m.voxel_size, field, tf_table, shading,
+                           getattr(m, "crop", None), planes)
         return img.reshape(H, W, 3), T.reshape(H, W)
 
     if h_voxels is not None:
@@ -228,14 +247,14 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-
         prev = cur
 
 
-def ray_statistic(vol, to_local, origins, directions, h, blend):
+def ray_statistic(vol, to_local, origins, directions, h, blend, box=None, planes=()):
     """Per world ray, the maximum ('mip'), minimum ('minip') or path-length mean
     ('average') of the trilinear s inside the unit cube, from samples h apart (the ends
     included; the mean by the trapezoid rule), and whether the ray met the volume."""
     A = np.asarray(to_local, dtype=np.float64)
     o = origins @ A[:3, :3].T + A[:3, 3]
     w = directions @ A[:3, :3].T
-    t0, t1 = box_interval(o, w)
+    t0, t1 = box_interval(o, w, box, planes)
     met = t1 > t0
     t0, t1 = np.where(met, t0, 0.0), np.where(met, t1, 0.0)
     h = h / np.linalg.norm(w, axis=-1)               # the world step in the ray's parameter
@@ -268,8 +287,9 @@ def blend_image(scene, blend, h_voxels=1 / 64):
     from .scene import find_tfmedium
     m = find_tfmedium(scene, "blend reference")
     o, d, (H, W) = camera_rays(scene)
+    planes = local_planes(m, getattr(getattr(scene.integrator(), "settings", None), "clip_planes", ()))
     s, met = ray_statistic(m.scalar.astype(np.float64), np.array(m.to_local.matrix, dtype=np.float64), o, d,
-                           h_voxels * m.voxel_size, blend)
+                           h_voxels * m.voxel_size, blend, getattr(m, "crop", None), planes)
     kappa, c = m.tf(s)
     alpha = np.where(met, -np.expm1(-kappa * m.voxel_size), 0.0)
     bg = np.broadcast_to(constant_background(scene), (len(o), 3))

@@ -62,6 +62,7 @@ class Settings:
     scattering: str
     shadows: str
     blend: str = "composite"        # blend.BLENDS: the integral, or a statistic of s classified once
+    clip_planes: tuple = ()         # world planes (a, b, c, d): keep a x + b y + c z + d >= 0
 
     @property
     def exact(self):
@@ -113,7 +114,7 @@ class Settings:
                    jitter=jitter, segments=segments, cubic_parts=cubic_parts, shading=shading_model,
                    phong=coefficients if shading_model == "phong" else None, surface_phong=coefficients,
                    phong_given=any(k in props for k in shading.DEFAULTS),
-                   iso=iso, scattering=scatter, shadows=shadows, blend=blend)
+                   iso=iso, scattering=scatter, shadows=shadows, blend=blend, clip_planes=_clip_planes(props))
 
 
 def _step_size(props):
@@ -188,6 +189,35 @@ def _segment_properties(props, tf_eval):
         raise PreintError(f"jitter: only with segments = 'even' ('{segments}' segments end at the "
                           f"dual grid's faces, not at offsets a jitter could move)")
     return segments, jitter, parts
+
+
+#: At most this many clip planes (VTK's vtkVolumeMapper takes 6)
+MAX_CLIP_PLANES = 6
+
+
+def _clip_planes(props):
+    """((a, b, c, d), ...) from clip_planes = "a b c d ...", world space, keeping
+    a x + b y + c z + d >= 0; each normal non-zero, the plane scaled to a unit normal."""
+    if "clip_planes" not in props:
+        return ()
+    text = get_string(props, "clip_planes")
+    try:
+        v = [float(x) for x in text.replace(",", " ").split()]
+    except ValueError:
+        raise PreintError(f"clip_planes: expected 4 numbers per plane ('a b c d ...'), got '{text[:60]}'")
+    if not v or len(v) % 4 or len(v) > 4 * MAX_CLIP_PLANES:
+        raise PreintError(f"clip_planes: expected 4 numbers per plane, 1 to {MAX_CLIP_PLANES} planes "
+                          f"('a b c d ...'), got {len(v)} numbers")
+    planes = []
+    for k in range(0, len(v), 4):
+        p = np.array(v[k:k + 4])
+        n = float(np.linalg.norm(p[:3]))
+        if not (np.all(np.isfinite(p)) and np.all(np.abs(p) < 1e30)):
+            raise PreintError(f"clip_planes: plane {k // 4} ('{' '.join(f'{x:g}' for x in p)}') must be finite")
+        if n == 0.0:
+            raise PreintError(f"clip_planes: plane {k // 4} has a zero normal ('{' '.join(f'{x:g}' for x in p)}')")
+        planes.append(tuple(float(x) for x in p / n))
+    return tuple(planes)
 
 
 def _blend(props, segments, jitter, shading_model, iso, scatter):

@@ -39,6 +39,10 @@ def add_flags(p):
     g.add_argument("--rescale", nargs=2, type=float, metavar=("SLOPE", "INTERCEPT"),
                    help="data value = SLOPE raw + INTERCEPT, where a 3D Slicer preset's absolute values "
                         "(HU) are read (e.g. 1 -1024 for CT stored with an offset)")
+    g.add_argument("--crop", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="keep this part of the volume's box (fractions along each axis)")
+    g.add_argument("--clip", nargs=4, type=float, action="append", metavar=("A", "B", "C", "D"),
+                   help="keep A x + B y + C z + D >= 0 (world space; up to 6 times)")
     g.add_argument("--size", default="512x512", metavar="WxH", help="image size (default 512x512)")
     g.add_argument("--azimuth", type=float, default=0.0, metavar="DEG")
     g.add_argument("--elevation", type=float, default=0.0, metavar="DEG")
@@ -164,6 +168,8 @@ def medium_xml(args, path):
         lines.append(f'<string name="tf_range" value="{args.range[0]!r} {args.range[1]!r}"/>')
     if args.rescale is not None:
         lines.append(f'<string name="rescale" value="{args.rescale[0]!r} {args.rescale[1]!r}"/>')
+    if args.crop is not None:
+        lines.append(f'<string name="crop" value="{" ".join(repr(v) for v in args.crop)}"/>')
     if args.bits is not None:
         lines.append(f'<integer name="bits" value="{args.bits}"/>')
     if args.dimensions is not None:
@@ -183,7 +189,8 @@ def scene_xml(args, mi):
     if not os.path.isfile(path):
         raise FlagError(f"volume: file not found: {path}")
     integrator = ['<integrator type="preint">', f'<float name="step_size" value="{args.step!r}"/>']
-    for name, value in (("classification", args.classification), ("blend", args.blend),
+    clip = " ".join(repr(v) for plane in args.clip for v in plane) if args.clip else None
+    for name, value in (("classification", args.classification), ("blend", args.blend), ("clip_planes", clip),
                         ("shading", None if args.shading == "none" else args.shading)):
         if value is not None:        # given: the integrator checks it (and its combinations)
             integrator.append(f'<string name="{name}" value={quoteattr(value)}/>')
