@@ -40,8 +40,10 @@ def test_traverse_publishes_the_medium(tmp_path, volumes):
     assert float(params[KEY + "extinction_scale"][0]) == 2.0
     flags = {k: params.flags(k) for k in params.keys() if k.startswith(KEY)}
     non_diff = int(mi.ParamFlags.NonDifferentiable)
-    assert {k[len(KEY):] for k, f in flags.items() if int(f) & non_diff} == {"tf_points", "tf_albedo"}
-    assert len(flags) == 6 and params[KEY + "tf_albedo"].shape == (5, 3)          # tf_albedo: zeros
+    assert {k[len(KEY):] for k, f in flags.items() if int(f) & non_diff} == {"tf_points", "tf_albedo",
+                                                                              "gradient_opacity"}
+    assert len(flags) == 7 and params[KEY + "tf_albedo"].shape == (5, 3)          # tf_albedo: zeros
+    np.testing.assert_array_equal(np.asarray(params[KEY + "gradient_opacity"]), [[0, 1]])   # none: the factor 1
 
 
 def test_keys_under_the_medium_id(tmp_path, volumes):

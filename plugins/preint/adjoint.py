@@ -57,6 +57,9 @@ def wanted(vol):
             raise PreintError("tf_points: the control points' positions are not differentiable (the tables "
                               "resample the TF at them); disable its gradient and differentiate tf_color / "
                               "tf_extinction")
+        if k == "gradient_opacity":
+            raise PreintError("gradient_opacity: not differentiable (its factor is held in a derivative pass); "
+                              "disable its gradient")
         if k not in DIFFERENTIABLE:
             raise PreintError(f"{k}: gradients through single scattering are not available; differentiable: "
                               f"{', '.join(DIFFERENTIABLE)}")
@@ -92,6 +95,11 @@ def check_integrator(settings, scene):
                           "iso_values)")
     if settings.scattering != "none":
         raise PreintError("scattering: gradients are available without single scattering only")
+    from .scene import find_tfmedium
+    vol = find_tfmedium(scene, "gradients")
+    if getattr(vol, "gradient_opacity_on", False) and "data" in wanted(vol):
+        raise PreintError("data: gradients with respect to the voxels are not available with a gradient_opacity "
+                          "(the factor, which depends on them, is held); differentiate the TF")
     if settings.blend != "composite":
         raise PreintError(f"blend: gradients are available with blend 'composite' only (not '{settings.blend}')")
     from .segments import SEGMENTS

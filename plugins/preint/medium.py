@@ -105,6 +105,12 @@ class TFMedium(mi.Medium):
        - ``"x0 y0 z0 x1 y1 z1"``: the part of the volume's box that exists, as fractions of
          the box along each axis (VTK's cropping region); the rest is empty space (no
          emission, no shadow, no isosurface). (Default: the whole box)
+     * - gradient_opacity
+       - |string|
+       - ``"g0 o0 g1 o1 ..."``: a factor on the extinction, piecewise linear in the gradient
+         magnitude of the data (data units per world unit, as VTK's gradient opacity;
+         clamped outside the nodes); per segment the mean of its values at the segment's
+         ends. (Default: none; a 3D Slicer preset's own)
      * - rescale
        - |string|
        - ``"slope intercept"``: the data values of the raw ones, value = slope raw +
@@ -161,7 +167,9 @@ class TFMedium(mi.Medium):
 
     #: What ``traverse`` publishes: name -> differentiable.  ``data`` is the normalised s.
     PARAMETERS = {"data": True, "tf_points": False, "tf_color": True, "tf_extinction": True, "tf_albedo": False,
-                  "extinction_scale": True}
+                  "extinction_scale": True, "gradient_opacity": False}
+    #: At most this many gradient-opacity nodes (its lookup is unrolled in the march)
+    MAX_GRADIENT_NODES = 64
     TF_KEYS = ("tf_points", "tf_color", "tf_extinction")
     #: Largest optical depth of one voxel: kappa above this is opaque within a voxel
     #: anyway (1 - e^-50 == 1 in float32), and sums over it must stay finite in float32.
@@ -179,6 +187,10 @@ class TFMedium(mi.Medium):
         #: the preset's shading coefficients (3D Slicer's), which the integrator uses when
         #: shading is phong and it is given none itself; None otherwise
         self.preset_shading = getattr(tf, "preset_shading", None)
+        s0, s1 = (float(v) for v in to_s(np.array([0.0, 1.0])))
+        #: data units per unit of s (the gradient opacity's scale): raw per s, times rescale's slope
+        self.data_per_s = p.rescale[0] / (s1 - s0)
+        go = p.gradient_opacity if p.gradient_opacity is not None else getattr(tf, "preset_gradient_opacity", None)
         # checked here too, before _derive, to name the file rather than the tensor
         scale_ok = self._optical_depth(tf.max_extinction, s.shape) <= self.MAX_OPTICAL_DEPTH
         self._check_optical_depth(tf.max_extinction * p.scale, s.shape, "extinction_scale" if scale_ok else
@@ -191,6 +203,7 @@ class TFMedium(mi.Medium):
         self.tf_extinction = mi.TensorXf(tf.extinction.astype(np.float32))
         self.tf_albedo = mi.TensorXf(tf.albedo.astype(np.float32))
         self.extinction_scale = mi.Float(p.scale)
+        self.gradient_opacity = mi.TensorXf(np.asarray([[0.0, 1.0]] if go is None else go, np.float32))
         self._committed = {}
         self._derive(set(self.PARAMETERS), checked_data=True)   # normalise() checked s
 
@@ -220,6 +233,16 @@ class TFMedium(mi.Medium):
                                   f"'{' '.join(f'{v:g}' for v in crop)}'")
         #: the kept part of the unit cube, ((x0, y0, z0), (x1, y1, z1)), or None: all of it
         self.crop = None if crop is None or crop == (0.0, 0.0, 0.0, 1.0, 1.0, 1.0) else (lo, hi)
+        p.gradient_opacity = None
+        if "gradient_opacity" in props:
+            text = get_string(props, "gradient_opacity")
+            try:
+                v = [float(x) for x in text.replace(",", " ").split()]
+            except ValueError:
+                v = None
+            if v is None or not v or len(v) % 2:
+                raise PreintError(f"gradient_opacity: expected pairs 'g0 o0 g1 o1 ...', got '{text[:60]}'")
+            p.gradient_opacity = np.array(v, dtype=np.float64).reshape(-1, 2)
         p.rescale = get_numbers(props, "rescale", 2) or (1.0, 0.0)
         if not (p.rescale[0] > 0 and abs(p.rescale[0]) < 1e30 and abs(p.rescale[1]) < 1e30):
             raise PreintError(f"rescale: the slope must be > 0 (and both within 1e30), got "
@@ -362,6 +385,8 @@ class TFMedium(mi.Medium):
                                       "extinction_scale" if scale != 1 else "tf_extinction")
         elif "data" in keys:   # the bound depends on the voxel size: a new resolution
             self._check_optical_depth(self.tf.max_extinction, s.shape, "data")
+        if "gradient_opacity" in keys:
+            nodes = self._checked_gradient_opacity()
         # every check passed: derive
         if "data" in keys:
             self.scalar = s                                           # numpy (z, y, x)
@@ -375,9 +400,57 @@ class TFMedium(mi.Medium):
                 self.tf_albedo = mi.TensorXf(tf.albedo.astype(np.float32))
             self.tf = tf                                              # extinction scaled
             self.majorant = tf.max_extinction
+        if "gradient_opacity" in keys:
+            self.go_nodes = nodes
+            # the factor is 1 for every gradient (>= 0): nothing to compute per segment
+            self.gradient_opacity_on = not (np.all(nodes[nodes[:, 0] >= 0, 1] == 1.0)
+                                            and float(np.interp(0.0, nodes[:, 0], nodes[:, 1])) == 1.0)
         for name in keys:                                             # snapshots to roll back to
             value = getattr(self, name)
             self._committed[name] = type(value)(value)
+
+    def _checked_gradient_opacity(self):
+        """The (K, 2) nodes (gradient magnitude, factor): magnitudes finite and non-decreasing
+        (a repeated one is a step), factors finite and >= 0, at most MAX_GRADIENT_NODES."""
+        v = np.asarray(self.gradient_opacity, dtype=np.float64)
+        if v.ndim == 1 and v.size % 2 == 0:
+            v = v.reshape(-1, 2)
+        if v.ndim != 2 or v.shape[1] != 2 or not 1 <= len(v) <= self.MAX_GRADIENT_NODES:
+            raise PreintError(f"gradient_opacity: expected 1 to {self.MAX_GRADIENT_NODES} pairs (gradient, factor), "
+                              f"got shape {list(v.shape)}")
+        if not np.all(np.isfinite(v)) or np.any(np.abs(v) > 1e30):
+            raise PreintError("gradient_opacity: values must be finite")
+        if np.any(np.diff(v[:, 0]) < 0):
+            raise PreintError(f"gradient_opacity: gradient magnitudes must not decrease, got "
+                              f"{' '.join(f'{x:g}' for x in v[:, 0][:8])}")
+        if np.any(v[:, 1] < 0):
+            raise PreintError(f"gradient_opacity: factors must be >= 0, got {v[:, 1].min():g}")
+        return v
+
+    def gradient_factor(self, p):
+        """The gradient opacity at unit-cube points p: the trilinear interpolant's gradient
+        from the 8 voxels of the cell around p (one fetch), in data units per world unit
+        (x_l = L x_w: grad_w = L^T grad_l), through the nodes (clamped)."""
+        nz, ny, nx = self.scalar.shape
+        c = [v[0] for v in self.s_tex.eval_fetch(p)]
+        u = mi.Vector3f(p.x * nx, p.y * ny, p.z * nz) - 0.5
+        f = u - dr.floor(u)
+        lerp2 = lambda a, b, c_, d, w1, w2: dr.lerp(dr.lerp(a, b, w1), dr.lerp(c_, d, w1), w2)
+        gx = lerp2(c[1] - c[0], c[3] - c[2], c[5] - c[4], c[7] - c[6], f.y, f.z) * nx
+        gy = lerp2(c[2] - c[0], c[3] - c[1], c[6] - c[4], c[7] - c[5], f.x, f.z) * ny
+        gz = lerp2(c[4] - c[0], c[5] - c[1], c[6] - c[2], c[7] - c[3], f.x, f.y) * nz
+        L = np.array(self.to_local.matrix, dtype=np.float64)[:3, :3]
+        w = [sum(float(L[k, i]) * g for k, g in enumerate((gx, gy, gz))) for i in range(3)]
+        mag = dr.sqrt(dr.fma(w[0], w[0], dr.fma(w[1], w[1], w[2] * w[2]))) * self.data_per_s
+        xs, ys = self.go_nodes[:, 0], self.go_nodes[:, 1]
+        g = mi.Float(float(ys[0]))
+        for i in range(len(xs) - 1):
+            if xs[i + 1] > xs[i]:
+                w_i = dr.clip((mag - float(xs[i])) / float(xs[i + 1] - xs[i]), 0.0, 1.0)
+                g = dr.select(mag > float(xs[i]), dr.lerp(float(ys[i]), float(ys[i + 1]), w_i), g)
+            else:                          # a step at xs[i]
+                g = dr.select(mag >= float(xs[i]), float(ys[i + 1]), g)
+        return g
 
     def _optical_depth(self, max_extinction, shape):
         """Optical depth of the smallest voxel edge at extinction ``max_extinction``."""

@@ -326,6 +326,8 @@ def preset_to_tf(preset, s_range, unit_distance, source, samples=4096, raw_of_s=
     kappa = -np.log1p(-o) / unit_distance
     tf = TransferFunction(s, np.clip(color, 0.0, 1.0), kappa, source=source)
     tf.preset_shading = preset.get("Shading")      # Slicer's coefficients, used when shading is phong
+    g = preset.get("GradientOpacity")                # Slicer's, pairs (gradient magnitude, factor)
+    tf.preset_gradient_opacity = None if g is None else np.asarray(g, dtype=np.float64).reshape(-1, 2)
     return tf
 
 

@@ -30,6 +30,29 @@ def trilinear(vol, q):
     return v
 
 
+def trilinear_gradient(vol, q):
+    """The gradient (..., 3) in unit-cube coordinates of the trilinear s at points q: its
+    derivative inside the cell around q (numpy, from the cell's 8 voxels; clamped outside)."""
+    nz, ny, nx = vol.shape
+    idx, frac, inside = [], [], []
+    for k, n in enumerate((nx, ny, nz)):
+        u = q[..., k] * n - 0.5
+        i0 = np.clip(np.floor(u).astype(np.int64), 0, max(n - 2, 0))
+        idx.append((i0, np.minimum(i0 + 1, n - 1)))
+        frac.append(np.clip(u - i0, 0.0, 1.0))
+        inside.append(((u >= 0) & (u <= n - 1)) * float(n))   # clamped: no slope past the end voxels
+    (x0, x1), (y0, y1), (z0, z1) = idx
+    fx, fy, fz = frac
+    v = lambda z, y, x: vol[z, y, x]
+    gx = ((1 - fy) * (1 - fz) * (v(z0, y0, x1) - v(z0, y0, x0)) + fy * (1 - fz) * (v(z0, y1, x1) - v(z0, y1, x0))
+          + (1 - fy) * fz * (v(z1, y0, x1) - v(z1, y0, x0)) + fy * fz * (v(z1, y1, x1) - v(z1, y1, x0)))
+    gy = ((1 - fx) * (1 - fz) * (v(z0, y1, x0) - v(z0, y0, x0)) + fx * (1 - fz) * (v(z0, y1, x1) - v(z0, y0, x1))
+          + (1 - fx) * fz * (v(z1, y1, x0) - v(z1, y0, x0)) + fx * fz * (v(z1, y1, x1) - v(z1, y0, x1)))
+    gz = ((1 - fx) * (1 - fy) * (v(z1, y0, x0) - v(z0, y0, x0)) + fx * (1 - fy) * (v(z1, y0, x1) - v(z0, y0, x1))
+          + (1 - fx) * fy * (v(z1, y1, x0) - v(z0, y1, x0)) + fx * fy * (v(z1, y1, x1) - v(z0, y1, x1)))
+    return np.stack([gx * inside[0], gy * inside[1], gz * inside[2]], axis=-1)
+
+
 def voxel_gradient(vol):
     """Central differences at the voxels, one-sided at the faces: (gx, gy, gz) per voxel, in
     texel units (np.gradient's rule); the shading normal interpolates them trilinearly."""
@@ -95,7 +118,7 @@ def local_planes(m, planes):
 
 
 def fine_step(vol, tf, to_local, origins, directions, background, h, field="scalar", tf_table=None,
-              shading=None, box=None, planes=()):
+              shading=None, box=None, planes=(), gradient_opacity=None):
     """Radiance along world rays through a volume, by the midpoint rule with step h.
 
     ``to_local``: 4x4 matrix world -> unit cube.  ``background``: radiance behind
@@ -138,6 +161,10 @@ def fine_step(vol, tf, to_local, origins, directions, background, h, field="scal
             c = np.where(kappa[..., None] > 0, kc / np.maximum(kappa, 1e-30)[..., None], 0.0)
         else:
             kappa, c = tf(trilinear(vol, q))
+        if gradient_opacity is not None:    # (nodes, data per s): the factor at each point
+            nodes, data_per_s = gradient_opacity
+            mag = np.linalg.norm(trilinear_gradient(vol, q) @ A[:3, :3], axis=-1) * data_per_s
+            kappa = kappa * np.interp(mag, nodes[:, 0], nodes[:, 1])
         if shading is not None:
             p_world = origins[:, None, :] + (0.5 * (a + b))[..., None] * directions[:, None, :]
             L_c, L_w = phong(grad, q, p_world, -directions[:, None, :], A, *shading)
@@ -231,7 +258,8 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-
 
     def run(h):
         img, T = fine_step(vol, m.tf, to_local, o, d, bg, h * m.voxel_size, field, tf_table, shading,
-                           getattr(m, "crop", None), planes)
+                           getattr(m, "crop", None), planes,
+                           (m.go_nodes, m.data_per_s) if getattr(m, "gradient_opacity_on", False) else None)
         return img.reshape(H, W, 3), T.reshape(H, W)
 
     if h_voxels is not None:

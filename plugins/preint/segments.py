@@ -72,6 +72,25 @@ def box_segment(vol, ray, active, t_max=None, clip=()):
     return o, w, dr.select(inside, t0, 0.0), dr.select(inside, t1, 0.0), active, inside
 
 
+#: 2-point Gauss-Legendre nodes on [0, 1]
+_GL2 = (0.5 - 0.5 / 3 ** 0.5, 0.5 + 0.5 / 3 ** 0.5)
+
+
+def gradient_opacity(cls, ray, t_f, t_b, dt):
+    """The segment's length scaled by the medium's gradient opacity f, its mean over the
+    segment by 2-point Gauss-Legendre: kappa scaled by a constant f on a segment on which s
+    is linear is the same segment f times as long (int f kappa c e^{-int f kappa} over t is
+    that integral over t' = f t), so every mode, table or exact, takes it as a length.  The
+    nodes lie inside the segment: at its ends -- a cell face, for cells and cubic pieces --
+    the trilinear gradient jumps, and a fetch there reads either side (first-order error,
+    measured).  ``dt`` None (a whole segment) is d.  Unchanged without a gradient opacity."""
+    vol = cls.medium
+    if not getattr(vol, "gradient_opacity_on", False):
+        return dt
+    g = [vol.gradient_factor(ray.at(dr.lerp(t_f, t_b, u))) for u in _GL2]
+    return 0.5 * (g[0] + g[1]) * (cls.d if dt is None else dt)
+
+
 class SampledState:
     """A march state between sampled segment ends: the front (s_f at t) and the pending
     segment's front (s_p at t_p)."""
@@ -142,6 +161,7 @@ class SampledSegments(Segments):
     def composite(self, acc, s_f, t_f, s_b, t_b, dt):
         """acc with the segment [s_f at t_f, s_b at t_b] of length dt (None: a whole one)."""
         cls, wf, ray = self.cls, self.wf, self.ray
+        dt = gradient_opacity(cls, ray, t_f, t_b, dt)
         C_i, alpha_i = cls.segment(s_f, s_b, dt, wf)
         return acc.add(C_i, alpha_i, lambda: cls.segment(cls.again(s_f, ray.at(t_f)), cls.again(s_b, ray.at(t_b)),
                                                          dt, wf))
@@ -314,10 +334,11 @@ class CubicSegments(Segments):
         if getattr(acc, "wants_cubic", False):        # a blend mode (blend.py): s itself, exactly
             return acc.add_cubic(st.cubic, st.dt_p)
         cls, K = self.cls, self.K
-        C_i, alpha_i = cls.piece(st.cubic, st.dt_p, K)
+        dt = gradient_opacity(cls, self.ray, st.t - st.dt_p, st.t, st.dt_p)
+        C_i, alpha_i = cls.piece(st.cubic, dt, K)
         # a derivative pass's recomputation: the cubic fetched afresh when it depends on what
         # is differentiated (the voxels, pre's classified volume)
-        again = lambda: cls.piece(self.piece_cubic(st.t - st.dt_p, st.t) if cls.refetch else st.cubic, st.dt_p, K)
+        again = lambda: cls.piece(self.piece_cubic(st.t - st.dt_p, st.t) if cls.refetch else st.cubic, dt, K)
         return acc.add(C_i, alpha_i, again)
 
     def piece_cubic(self, t_a, t_b):
