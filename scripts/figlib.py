@@ -87,10 +87,10 @@ def volume(name):
     return path, {}, (1.0, 1.0, 1.0)
 
 
-def axis_scene(vol_name, tf, integrator, res, view="y", bg=0.05, extra=None):
+def axis_scene(vol_name, tf, integrator, res, view="y", bg=0.05, extra=None, emitters=None):
     """An orthographic view along one axis of the box: ray samples form planar slices.
     'y' looks at the face of the CT head (from -y), 'z' down the z axis.  ``extra``: more
-    medium properties."""
+    medium properties; ``emitters``: more scene entries (lights) by name."""
     path, medium, box = volume(vol_name)
     bx, by, bz = box
     if view == "y":
@@ -113,7 +113,7 @@ def axis_scene(vol_name, tf, integrator, res, view="y", bg=0.05, extra=None):
     sc = mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor,
                        "env": {"type": "constant", "radiance": {"type": "rgb", "value": [bg] * 3}},
                        "cube": {"type": "cube", "to_world": T4().scale(list(box)) @ UNIT_CUBE,
-                                "bsdf": {"type": "null"}, "interior": med}})
+                                "bsdf": {"type": "null"}, "interior": med}, **(emitters or {})})
     return sc, depth
 
 

@@ -88,3 +88,23 @@ def reference_image(sc, h_voxels=1 / 64, field="scalar", tf_table=None):
 
 def luminance(rgb):
     return rgb @ np.array([0.212671, 0.715160, 0.072169])
+
+
+def extinction_scale_gradient(sc, h=0.01):
+    """(reverse-mode gradient, central difference) of the image's sum with respect to the
+    tfmedium's extinction_scale at 1 (the key under the cube's medium)."""
+    import drjit as dr
+    params = mi.traverse(sc)
+    key = "cube.interior_medium.extinction_scale"
+
+    def image_sum(v):
+        params[key] = v
+        params.update()
+        with dr.suspend_grad():
+            return float(np.sum(np.array(mi.render(sc, spp=1), dtype=np.float64)))
+    fd = (image_sum(1 + h) - image_sum(1 - h)) / (2 * h)
+    params[key] = mi.Float(1.0)
+    dr.enable_grad(params[key])
+    params.update()
+    dr.backward(dr.sum(mi.render(sc, params, spp=1), axis=None))
+    return float(dr.grad(params[key])[0]), fd

@@ -7,7 +7,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from helpers import ortho_z, perspective, rel_rmse, render, scene, sun, write_tf
+from helpers import extinction_scale_gradient, ortho_z, perspective, rel_rmse, render, scene, sun, write_tf
 from preint import references
 
 TF = dict(points=[0, 0.5, 1], color=[[0.1, 0.2, 1], [1, 0.5, 0.2], [1, 1, 1]], extinction=[0.5, 3, 8])
@@ -81,20 +81,8 @@ def test_gradients_keep_working_with_a_crop(vol):
     v, tf = vol
     sc = scene(v, tf, {"type": "preint", "table_size": 64, "segments": "even"}, sensor=perspective(res=12),
                medium={"crop": "0 0.2 0 1 1 0.7"})
-    params = mi.traverse(sc)
-    key = "cube.interior_medium.extinction_scale"
-
-    def image_sum(x):
-        params[key] = x
-        params.update()
-        with dr.suspend_grad():
-            return float(np.sum(render(sc)))
-    fd = (image_sum(1.01) - image_sum(0.99)) / 0.02
-    params[key] = mi.Float(1.0)
-    dr.enable_grad(params[key])
-    params.update()
-    dr.backward(dr.sum(mi.render(sc, params, spp=1), axis=None))
-    assert float(dr.grad(params[key])[0]) == pytest.approx(fd, rel=0.02)
+    ad, fd = extinction_scale_gradient(sc)
+    assert ad == pytest.approx(fd, rel=0.02)
 
 
 @pytest.mark.parametrize("where, props, message", [

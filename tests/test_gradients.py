@@ -311,7 +311,7 @@ def test_a_nearly_opaque_volume_without_early_termination():
     extinction little more than the truncation does, the gradient with ert_threshold=0 is
     the finite difference of the rendered image to 2 % (with ERT on it was 0.66x: the
     stopping point moves; README, scripts/ert_gradient.py)."""
-    from helpers import scene as make, write_tf
+    from helpers import extinction_scale_gradient, scene as make, write_tf
     import tempfile
     rng = np.random.default_rng(3)
     with tempfile.TemporaryDirectory() as folder:
@@ -320,17 +320,5 @@ def test_a_nearly_opaque_volume_without_early_termination():
         write_tf(tf, [0, 0.5, 1], [[1, 0.2, 0.1], [0.2, 1, 0.3], [0.9, 0.9, 1]], [2, 40, 80])
         sc = make(vol, tf, dict(type="preint", ert_threshold=0.0, segments="even", table_size=256),
                   sensor=perspective(res=16))
-        params = mi.traverse(sc)
-        key = "cube.interior_medium.extinction_scale"
-
-        def image_sum(v):
-            params[key] = v
-            params.update()
-            with dr.suspend_grad():
-                return float(np.sum(np.array(mi.render(sc, spp=1), dtype=np.float64)))
-        fd = (image_sum(1.01) - image_sum(0.99)) / 0.02
-        params[key] = mi.Float(1.0)
-        dr.enable_grad(params[key])
-        params.update()
-        dr.backward(dr.sum(mi.render(sc, params, spp=1), axis=None))
-        assert float(dr.grad(params[key])[0]) == pytest.approx(fd, rel=0.02)
+        ad, fd = extinction_scale_gradient(sc)
+        assert ad == pytest.approx(fd, rel=0.02)

@@ -250,6 +250,38 @@ def piecewise(x, nodes):
     return y
 
 
+#: How far the TF a preset becomes may depart from the preset's own curve, sampled densely:
+#: colour (absolute) and extinction (relative, with a floor of 1e-7 of its largest)
+COLOR_TOL = 2e-4
+KAPPA_TOL = 5e-5
+
+
+def simplify(x, y, tol):
+    """Indices of the points of the polyline (x, y (n, k)) to keep so that every other one
+    lies within its tolerance ``tol`` (n, k) of the chord between the kept ones around it,
+    in every channel: Douglas-Peucker, the ends kept.  The exact TF walks over every control
+    point a segment crosses, so a preset sampled at 16k points for its colour space (a Lab
+    map) cost 7 s a 128^2 frame; its curve needs a few hundred."""
+    n = len(x)
+    if n <= 2:
+        return np.arange(n)
+    keep = np.zeros(n, dtype=bool)
+    keep[[0, -1]] = True
+    stack = [(0, n - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j - i < 2:
+            continue
+        w = ((x[i + 1:j] - x[i]) / (x[j] - x[i]))[:, None]
+        dev = (np.abs(y[i + 1:j] - ((1 - w) * y[i] + w * y[j])) / tol[i + 1:j]).max(axis=1)
+        k = int(np.argmax(dev))
+        if dev[k] > 1.0:
+            m = i + 1 + k
+            keep[m] = True
+            stack += [(i, m), (m, j)]
+    return np.flatnonzero(keep)
+
+
 def preset_to_tf(preset, s_range, unit_distance, source, samples=4096, raw_of_s=None, color_space="srgb",
                  s_of_x=None):
     """The TF over s in [0, 1] of a preset whose x range is mapped onto s_range (raw data values
@@ -324,7 +356,10 @@ def preset_to_tf(preset, s_range, unit_distance, source, samples=4096, raw_of_s=
         color = srgb_to_linear(color)
     o = np.minimum(piecewise(p, np.column_stack([p_op, op[:, 1:]])), OPACITY_MAX)
     kappa = -np.log1p(-o) / unit_distance
-    tf = TransferFunction(s, np.clip(color, 0.0, 1.0), kappa, source=source)
+    color = np.clip(color, 0.0, 1.0)
+    tol = np.column_stack([np.full((len(s), 3), COLOR_TOL), KAPPA_TOL * kappa + 1e-7 * max(kappa.max(), 1e-30)])
+    keep = simplify(s, np.column_stack([color, kappa]), tol)
+    tf = TransferFunction(s[keep], color[keep], kappa[keep], source=source)
     tf.preset_shading = preset.get("Shading")      # Slicer's coefficients, used when shading is phong
     g = preset.get("GradientOpacity")                # Slicer's, pairs (gradient magnitude, factor)
     tf.preset_gradient_opacity = None if g is None else np.asarray(g, dtype=np.float64).reshape(-1, 2)
