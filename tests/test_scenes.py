@@ -72,4 +72,4 @@ def test_scene_publishes_the_medium_as_volume(generated, path):
     sc = load(path, generated, res="8")
     keys = {k for k in mi.traverse(sc).keys() if k.startswith("volume.")}
     assert keys == {"volume.data", "volume.tf_points", "volume.tf_color", "volume.tf_extinction", "volume.tf_albedo",
-                    "volume.extinction_scale"}
+                    "volume.extinction_scale", "volume.gradient_opacity"}

@@ -14,8 +14,9 @@ __all__ = ["PreintError", "check", "register"]
 
 __version__ = "0.1.0"
 #: in import order: a module is reloaded after those it binds variant types from
-_PLUGIN_MODULES = ("props", "tf", "medium", "shading", "scattering", "iso", "segments", "blend", "classify", "compositing",
-                   "march", "macrogrid", "settings", "scene", "render", "integrator", "dtemission")
+_PLUGIN_MODULES = ("props", "tf", "gradient_opacity", "medium", "shading", "scattering", "iso", "segments",
+                   "blend", "classify", "compositing", "march", "macrogrid", "settings", "scene", "render",
+                   "integrator", "dtemission")
 
 
 def register():

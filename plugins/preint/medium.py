@@ -6,6 +6,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from . import gradient_opacity
 from .errors import PreintError
 from .props import (check_range, get_bool, get_float, get_int, get_numbers, get_string,
                     get_transform, resolve_path)
@@ -42,6 +43,18 @@ def unit_box_interval(o, w, box_lo=0.0, box_hi=1.0):
     hi = dr.select(parallel, dr.select(inside, dr.inf, -dr.inf), hi)
     return (dr.maximum(dr.maximum(lo.x, lo.y), lo.z),
             dr.minimum(dr.minimum(hi.x, hi.y), hi.z))
+
+
+def read_crop(props):
+    """The crop property as ((x0, y0, z0), (x1, y1, z1)) in the unit cube, or None: all of it."""
+    crop = get_numbers(props, "crop", 6)
+    if crop is None or crop == (0.0, 0.0, 0.0, 1.0, 1.0, 1.0):
+        return None
+    lo, hi = crop[:3], crop[3:]
+    if not all(0.0 <= a < b <= 1.0 for a, b in zip(lo, hi)):
+        raise PreintError(f"crop: needs 0 <= x0 < x1 <= 1 (and so for y, z: fractions of the box), got "
+                          f"'{' '.join(f'{v:g}' for v in crop)}'")
+    return lo, hi
 
 
 class TFMedium(mi.Medium):
@@ -107,16 +120,12 @@ class TFMedium(mi.Medium):
          emission, no shadow, no isosurface). (Default: the whole box)
      * - gradient_opacity
        - |string|
-       - ``"g0 o0 g1 o1 ..."``: a factor on the extinction, piecewise linear in the gradient
-         magnitude of the data (data units per world unit, as VTK's gradient opacity;
-         clamped outside the nodes); per segment the mean of its values at the segment's
-         ends. (Default: none; a 3D Slicer preset's own)
+       - ``"g0 o0 ..."``: the extinction's factor, piecewise linear in the data's gradient
+         magnitude (VTK's; ``gradient_opacity.py``). (Default: none; a Slicer preset's own)
      * - rescale
        - |string|
-       - ``"slope intercept"``: the data values of the raw ones, value = slope raw +
-         intercept (DICOM's RescaleSlope / RescaleIntercept: "1 -1024" for CT stored with
-         an offset), where a 3D Slicer preset's absolute values (HU) are read.
-         (Default: "1 0")
+       - ``"slope intercept"``: data value = slope raw + intercept (DICOM's; "1 -1024" for
+         CT stored with an offset), where a Slicer preset's HU are read. (Default: "1 0")
      * - opacity_unit_distance
        - |float|
        - World length over which a preset's opacity holds: kappa = -ln(1 - o) / u.
@@ -139,9 +148,8 @@ class TFMedium(mi.Medium):
        - Maps the unit cube [0, 1]^3 to the world, as in ``gridvolume``. (Default: identity)
 
     ``mi.traverse`` publishes ``data``, ``tf_points``, ``tf_color``, ``tf_extinction``,
-    ``tf_albedo`` and ``extinction_scale`` (``data``, ``tf_color``, ``tf_extinction`` and
-    ``extinction_scale`` differentiable through the ``preint`` integrator, ``adjoint.py``);
-    ``params.update()`` re-derives
+    ``tf_albedo``, ``extinction_scale`` and ``gradient_opacity`` (``data``, ``tf_color``,
+    ``tf_extinction``, ``extinction_scale`` differentiable, ``adjoint.py``); ``params.update()`` re-derives
     what they feed, and a bad value raises, naming the key, with the scene left as it was.
 
     The interior medium of a ``cube`` (``null`` BSDF) that covers the same box.  For Mitsuba's
@@ -168,8 +176,6 @@ class TFMedium(mi.Medium):
     #: What ``traverse`` publishes: name -> differentiable.  ``data`` is the normalised s.
     PARAMETERS = {"data": True, "tf_points": False, "tf_color": True, "tf_extinction": True, "tf_albedo": False,
                   "extinction_scale": True, "gradient_opacity": False}
-    #: At most this many gradient-opacity nodes (its lookup is unrolled in the march)
-    MAX_GRADIENT_NODES = 64
     TF_KEYS = ("tf_points", "tf_color", "tf_extinction")
     #: Largest optical depth of one voxel: kappa above this is opaque within a voxel
     #: anyway (1 - e^-50 == 1 in float32), and sums over it must stay finite in float32.
@@ -225,24 +231,9 @@ class TFMedium(mi.Medium):
         p.to_world = get_transform(props, "to_world")
         p.preset = get_string(props, "tf_preset", "") or None
         p.tf_range = get_numbers(props, "tf_range", 2)
-        crop = get_numbers(props, "crop", 6)
-        if crop is not None:
-            lo, hi = crop[:3], crop[3:]
-            if not all(0.0 <= a < b <= 1.0 for a, b in zip(lo, hi)):
-                raise PreintError(f"crop: needs 0 <= x0 < x1 <= 1 (and so for y, z: fractions of the box), got "
-                                  f"'{' '.join(f'{v:g}' for v in crop)}'")
         #: the kept part of the unit cube, ((x0, y0, z0), (x1, y1, z1)), or None: all of it
-        self.crop = None if crop is None or crop == (0.0, 0.0, 0.0, 1.0, 1.0, 1.0) else (lo, hi)
-        p.gradient_opacity = None
-        if "gradient_opacity" in props:
-            text = get_string(props, "gradient_opacity")
-            try:
-                v = [float(x) for x in text.replace(",", " ").split()]
-            except ValueError:
-                v = None
-            if v is None or not v or len(v) % 2:
-                raise PreintError(f"gradient_opacity: expected pairs 'g0 o0 g1 o1 ...', got '{text[:60]}'")
-            p.gradient_opacity = np.array(v, dtype=np.float64).reshape(-1, 2)
+        self.crop = read_crop(props)
+        p.gradient_opacity = gradient_opacity.read_property(props)
         p.rescale = get_numbers(props, "rescale", 2) or (1.0, 0.0)
         if not (p.rescale[0] > 0 and abs(p.rescale[0]) < 1e30 and abs(p.rescale[1]) < 1e30):
             raise PreintError(f"rescale: the slope must be > 0 (and both within 1e30), got "
@@ -386,7 +377,7 @@ class TFMedium(mi.Medium):
         elif "data" in keys:   # the bound depends on the voxel size: a new resolution
             self._check_optical_depth(self.tf.max_extinction, s.shape, "data")
         if "gradient_opacity" in keys:
-            nodes = self._checked_gradient_opacity()
+            nodes = gradient_opacity.checked_nodes(self.gradient_opacity)
         # every check passed: derive
         if "data" in keys:
             self.scalar = s                                           # numpy (z, y, x)
@@ -402,55 +393,14 @@ class TFMedium(mi.Medium):
             self.majorant = tf.max_extinction
         if "gradient_opacity" in keys:
             self.go_nodes = nodes
-            # the factor is 1 for every gradient (>= 0): nothing to compute per segment
-            self.gradient_opacity_on = not (np.all(nodes[nodes[:, 0] >= 0, 1] == 1.0)
-                                            and float(np.interp(0.0, nodes[:, 0], nodes[:, 1])) == 1.0)
+            self.gradient_opacity_on = not gradient_opacity.is_one(nodes)
         for name in keys:                                             # snapshots to roll back to
             value = getattr(self, name)
             self._committed[name] = type(value)(value)
 
-    def _checked_gradient_opacity(self):
-        """The (K, 2) nodes (gradient magnitude, factor): magnitudes finite and non-decreasing
-        (a repeated one is a step), factors finite and >= 0, at most MAX_GRADIENT_NODES."""
-        v = np.asarray(self.gradient_opacity, dtype=np.float64)
-        if v.ndim == 1 and v.size % 2 == 0:
-            v = v.reshape(-1, 2)
-        if v.ndim != 2 or v.shape[1] != 2 or not 1 <= len(v) <= self.MAX_GRADIENT_NODES:
-            raise PreintError(f"gradient_opacity: expected 1 to {self.MAX_GRADIENT_NODES} pairs (gradient, factor), "
-                              f"got shape {list(v.shape)}")
-        if not np.all(np.isfinite(v)) or np.any(np.abs(v) > 1e30):
-            raise PreintError("gradient_opacity: values must be finite")
-        if np.any(np.diff(v[:, 0]) < 0):
-            raise PreintError(f"gradient_opacity: gradient magnitudes must not decrease, got "
-                              f"{' '.join(f'{x:g}' for x in v[:, 0][:8])}")
-        if np.any(v[:, 1] < 0):
-            raise PreintError(f"gradient_opacity: factors must be >= 0, got {v[:, 1].min():g}")
-        return v
-
     def gradient_factor(self, p):
-        """The gradient opacity at unit-cube points p: the trilinear interpolant's gradient
-        from the 8 voxels of the cell around p (one fetch), in data units per world unit
-        (x_l = L x_w: grad_w = L^T grad_l), through the nodes (clamped)."""
-        nz, ny, nx = self.scalar.shape
-        c = [v[0] for v in self.s_tex.eval_fetch(p)]
-        u = mi.Vector3f(p.x * nx, p.y * ny, p.z * nz) - 0.5
-        f = u - dr.floor(u)
-        lerp2 = lambda a, b, c_, d, w1, w2: dr.lerp(dr.lerp(a, b, w1), dr.lerp(c_, d, w1), w2)
-        gx = lerp2(c[1] - c[0], c[3] - c[2], c[5] - c[4], c[7] - c[6], f.y, f.z) * nx
-        gy = lerp2(c[2] - c[0], c[3] - c[1], c[6] - c[4], c[7] - c[5], f.x, f.z) * ny
-        gz = lerp2(c[4] - c[0], c[5] - c[1], c[6] - c[2], c[7] - c[3], f.x, f.y) * nz
-        L = np.array(self.to_local.matrix, dtype=np.float64)[:3, :3]
-        w = [sum(float(L[k, i]) * g for k, g in enumerate((gx, gy, gz))) for i in range(3)]
-        mag = dr.sqrt(dr.fma(w[0], w[0], dr.fma(w[1], w[1], w[2] * w[2]))) * self.data_per_s
-        xs, ys = self.go_nodes[:, 0], self.go_nodes[:, 1]
-        g = mi.Float(float(ys[0]))
-        for i in range(len(xs) - 1):
-            if xs[i + 1] > xs[i]:
-                w_i = dr.clip((mag - float(xs[i])) / float(xs[i + 1] - xs[i]), 0.0, 1.0)
-                g = dr.select(mag > float(xs[i]), dr.lerp(float(ys[i]), float(ys[i + 1]), w_i), g)
-            else:                          # a step at xs[i]
-                g = dr.select(mag >= float(xs[i]), float(ys[i + 1]), g)
-        return g
+        """The gradient opacity at unit-cube points p (gradient_opacity.py)."""
+        return gradient_opacity.factor(self, p)
 
     def _optical_depth(self, max_extinction, shape):
         """Optical depth of the smallest voxel edge at extinction ``max_extinction``."""

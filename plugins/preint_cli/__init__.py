@@ -808,7 +808,8 @@ def main(argv=None):
     e.add_argument("-o", "--output", required=True, help="the volume, .npy")
     e.add_argument("--variant", default="llvm_ad_rgb")
     e.set_defaults(func=cmd_example)
-    p = sub.add_parser("presets", help="list the presets shipped with the package (tf_preset names): ParaView's colour maps, 3D Slicer's volume presets")
+    p = sub.add_parser("presets", help="list the presets shipped with the package (tf_preset names): "
+                                       "ParaView's colour maps, 3D Slicer's volume presets")
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.set_defaults(func=cmd_presets)
     args = ap.parse_args(argv)
