@@ -301,8 +301,8 @@ class TFMedium(mi.Medium):
                 if name in props:
                     raise PreintError(f"{name}: applies to a ParaView preset file, but the TF is given "
                                       f"as tf_points / tf_color / tf_extinction")
-            return TransferFunction.from_tensors(*(tensor_prop(props, k) for k in self.TF_KEYS),
-                                                 albedo=tensor_prop(props, "tf_albedo") if "tf_albedo" in props else None)
+            albedo = tensor_prop(props, "tf_albedo") if "tf_albedo" in props else None
+            return TransferFunction.from_tensors(*(tensor_prop(props, k) for k in self.TF_KEYS), albedo=albedo)
         if p.tf_range is not None:
             s_range = tuple(float(v) for v in to_s(np.asarray(p.tf_range)))
             if not s_range[1] > s_range[0]:
