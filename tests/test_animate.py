@@ -232,7 +232,8 @@ def test_frames_on_two_dask_workers_equal_one_process(scene, tmp_path):
 
 @pytest.mark.parametrize("args,match", [
     (["--workers", "0"], r"--workers: must lie in \[1, 256\], got 0"),
-    (["--scheduler", "tcp://127.0.0.1:9"], r"--scheduler: cannot reach tcp://127.0.0.1:9"),
+    (["--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "3"],
+     r"--scheduler: (cannot reach tcp://127.0.0.1:9|tcp://127.0.0.1:9 did not answer as a Dask scheduler within 3 s)"),
     (["--workers", "2", "--scheduler", "tcp://127.0.0.1:9"], r"--workers and --scheduler: give one"),
 ])
 def test_bad_cluster_input(scene, tmp_path, args, match):

@@ -652,7 +652,7 @@ def connect(Client, address, timeout):
             box["error"] = e
     t = threading.Thread(target=handshake, daemon=True)
     t.start()
-    t.join(timeout + 1)
+    t.join(timeout)
     if "client" in box:
         return box["client"]
     if t.is_alive():
