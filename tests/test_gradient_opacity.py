@@ -95,3 +95,16 @@ def test_slicer_presets_bring_theirs(volumes):
     skull, bone = med("uCT-Skull"), med("CT-Bone")
     assert skull.gradient_opacity_on and not bone.gradient_opacity_on
     np.testing.assert_allclose(np.asarray(skull.gradient_opacity)[2], [46.9644546508789, 0.1], rtol=1e-6)
+
+
+@pytest.mark.parametrize("medium", [{"crop": "0.1 0 0.2 0.9 0.85 1"}, {"gradient_opacity": "0 0 6 1"}])
+def test_mitsubas_volpath_sees_the_crop_and_the_factor(volumes, medium):
+    """The medium's Mitsuba interface (sigma_t, the majorant) carries the crop and the gradient
+    opacity: volpath's transmittance (a pure absorber over a constant background, 4096 spp)
+    agrees with the fine-step reference's within its noise."""
+    d, tf = volumes
+    sc = scene(d / "rand.npy", tf, {"type": "preint"}, sensor=perspective(res=10), bg=0.3, medium=medium)
+    fine = references.fine_step_image(sc, 1 / 32)
+    vp, se = references.volpath_image(sc, 4096, seed=4)
+    z = (vp[..., 0] / 0.3 - fine.T) / np.maximum(se[..., 0] / 0.3, 1e-6)
+    assert np.mean(z ** 2) < 1.5 and np.abs(z).max() < 5

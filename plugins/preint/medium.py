@@ -394,6 +394,8 @@ class TFMedium(mi.Medium):
         if "gradient_opacity" in keys:
             self.go_nodes = nodes
             self.gradient_opacity_on = not gradient_opacity.is_one(nodes)
+            #: the factor's largest value: the majorant's (Mitsuba's trackers) multiplier
+            self.go_max = float(nodes[:, 1].max()) if self.gradient_opacity_on else 1.0
         for name in keys:                                             # snapshots to roll back to
             value = getattr(self, name)
             self._committed[name] = type(value)(value)
@@ -468,11 +470,17 @@ class TFMedium(mi.Medium):
         return self.s_tex.eval(p_local)[0]
 
     def exact_kappa(self, p_world):
-        """(kappa, s) of the exact TF at s(x), x in world space; kappa is zero outside the box."""
+        """(kappa, s) of the exact TF at s(x), x in world space, times the gradient opacity at
+        x; kappa is zero outside the box and its crop (what Mitsuba's volpath and the
+        delta-tracking reference see: the integrator's clip planes are not the medium's)."""
         q = mi.Transform4f(self.to_local) @ p_world
-        inside = dr.all((q >= 0.0) & (q <= 1.0))
+        lo, hi = (0.0, 1.0) if self.crop is None else (mi.Vector3f(self.crop[0]), mi.Vector3f(self.crop[1]))
+        inside = dr.all((q >= lo) & (q <= hi))
         s = self.eval_scalar(q)
-        return dr.select(inside, dr_interp(s, self.tf.points, self.tf.extinction), 0.0), s
+        kappa = dr_interp(s, self.tf.points, self.tf.extinction)
+        if self.gradient_opacity_on:
+            kappa *= self.gradient_factor(q)
+        return dr.select(inside, kappa, 0.0), s
 
     def eval_exact(self, p_world):
         """(kappa, c) of the exact TF at s(x), x in world space; kappa is zero outside the box."""
@@ -481,7 +489,7 @@ class TFMedium(mi.Medium):
 
     # -- Mitsuba's Medium interface ------------------------------------------
     def get_majorant(self, mei, active=True):
-        return mi.UnpolarizedSpectrum(self.majorant)
+        return mi.UnpolarizedSpectrum(self.majorant * self.go_max)
 
     def intersect_aabb(self, ray):
         lo, size = mi.Vector3f(self.bbox.min), mi.Vector3f(self.bbox.extents())
@@ -493,7 +501,7 @@ class TFMedium(mi.Medium):
         kappa, s = self.exact_kappa(mei.p)
         kappa = dr.select(mi.Bool(active), kappa, 0.0)
         sigma_t = mi.UnpolarizedSpectrum(kappa)
-        sigma_n = mi.UnpolarizedSpectrum(self.majorant) - sigma_t
+        sigma_n = mi.UnpolarizedSpectrum(self.majorant * self.go_max) - sigma_t
         if not self.tf.scatters:
             return mi.UnpolarizedSpectrum(0.0), sigma_n, sigma_t
         albedo = mi.Color3f(*(dr_interp(s, self.tf.points, self.tf.albedo[:, i]) for i in range(3)))
