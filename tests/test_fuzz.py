@@ -141,6 +141,9 @@ prop_values = {
     "iso_values": ("string", st.lists(st.one_of(weird_floats, st.floats(0, 1)), max_size=4).map(lambda v: " ".join(map(str, v)))),
     "iso_opacity": ("float", weird_floats),
     "scattering": ("string", st.sampled_from(["none", "single", "double"])),
+    "blend": ("string", st.sampled_from(["composite", "mip", "minip", "average", "max", ""])),
+    "clip_planes": ("string", st.lists(st.one_of(weird_floats, st.floats(-2, 2)), max_size=29)
+                    .map(lambda v: " ".join(map(str, v)))),
 }
 medium_values = {
     "extinction_scale": ("float", weird_floats),
@@ -149,6 +152,11 @@ medium_values = {
     "honor_spacing": ("boolean", st.booleans()),
     "max_volume_gib": ("float", weird_floats),
     "opacity_unit_distance": ("float", weird_floats),
+    "crop": ("string", st.lists(st.one_of(weird_floats, st.floats(-0.5, 1.5)), max_size=7)
+             .map(lambda v: " ".join(map(str, v)))),
+    "gradient_opacity": ("string", st.lists(st.one_of(weird_floats, st.floats(-1, 10)), max_size=9)
+                         .map(lambda v: " ".join(map(str, v)))),
+    "rescale": ("string", st.lists(weird_floats, max_size=3).map(lambda v: " ".join(map(str, v)))),
 }
 
 

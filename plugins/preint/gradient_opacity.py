@@ -17,8 +17,7 @@ MAX_NODES = 64
 
 
 def read_property(props):
-    """The medium's gradient_opacity "g0 o0 g1 o1 ..." as (K, 2) pairs, or None (checked
-    further by ``checked_nodes`` when the medium derives from it)."""
+    """The medium's gradient_opacity "g0 o0 g1 o1 ..." as (K, 2) pairs, checked, or None."""
     from .props import get_string
     if "gradient_opacity" not in props:
         return None
@@ -29,7 +28,7 @@ def read_property(props):
         v = None
     if v is None or not v or len(v) % 2:
         raise PreintError(f"gradient_opacity: expected pairs 'g0 o0 g1 o1 ...', got '{text[:60]}'")
-    return np.array(v, dtype=np.float64).reshape(-1, 2)
+    return checked_nodes(np.array(v, dtype=np.float64).reshape(-1, 2))   # before any float32 cast
 
 
 def checked_nodes(tensor):

@@ -211,9 +211,10 @@ def _clip_planes(props):
     planes = []
     for k in range(0, len(v), 4):
         p = np.array(v[k:k + 4])
+        if not (np.all(np.isfinite(p)) and np.all(np.abs(p) < 1e30)):     # before the norm overflows
+            raise PreintError(f"clip_planes: plane {k // 4} ('{' '.join(f'{x:g}' for x in p)}') must be finite, "
+                              f"each number within 1e30")
         n = float(np.linalg.norm(p[:3]))
-        if not (np.all(np.isfinite(p)) and np.all(np.abs(p) < 1e30)):
-            raise PreintError(f"clip_planes: plane {k // 4} ('{' '.join(f'{x:g}' for x in p)}') must be finite")
         if n == 0.0:
             raise PreintError(f"clip_planes: plane {k // 4} has a zero normal ('{' '.join(f'{x:g}' for x in p)}')")
         planes.append(tuple(float(x) for x in p / n))
