@@ -190,8 +190,7 @@ class TFMedium(mi.Medium):
         self._place(s.shape, spacing, p.honor_spacing, p.to_world)
         tf = self._read_tf(props, p, s, to_s)
         self.tf_source = tf.source
-        #: the preset's shading coefficients (3D Slicer's), which the integrator uses when
-        #: shading is phong and it is given none itself; None otherwise
+        #: a (Slicer) preset's shading coefficients, used when the integrator shades with none given
         self.preset_shading = getattr(tf, "preset_shading", None)
         s0, s1 = (float(v) for v in to_s(np.array([0.0, 1.0])))
         #: data units per unit of s (the gradient opacity's scale): raw per s, times rescale's slope
@@ -394,15 +393,12 @@ class TFMedium(mi.Medium):
         if "gradient_opacity" in keys:
             self.go_nodes = nodes
             self.gradient_opacity_on = not gradient_opacity.is_one(nodes)
-            #: the factor's largest value: the majorant's (Mitsuba's trackers) multiplier
-            self.go_max = float(nodes[:, 1].max()) if self.gradient_opacity_on else 1.0
+            self.go_max = float(nodes[:, 1].max()) if self.gradient_opacity_on else 1.0   # the majorant's factor
         for name in keys:                                             # snapshots to roll back to
             value = getattr(self, name)
             self._committed[name] = type(value)(value)
 
-    def gradient_factor(self, p):
-        """The gradient opacity at unit-cube points p (gradient_opacity.py)."""
-        return gradient_opacity.factor(self, p)
+    gradient_factor = gradient_opacity.factor      # at unit-cube points p (gradient_opacity.py)
 
     def _optical_depth(self, max_extinction, shape):
         """Optical depth of the smallest voxel edge at extinction ``max_extinction``."""
@@ -470,17 +466,14 @@ class TFMedium(mi.Medium):
         return self.s_tex.eval(p_local)[0]
 
     def exact_kappa(self, p_world):
-        """(kappa, s) of the exact TF at s(x), x in world space, times the gradient opacity at
-        x; kappa is zero outside the box and its crop (what Mitsuba's volpath and the
-        delta-tracking reference see: the integrator's clip planes are not the medium's)."""
+        """(kappa, s) of the exact TF at s(x), x in world space, times the gradient opacity;
+        zero outside the box's crop (what volpath sees; the clip planes are the integrator's)."""
         q = mi.Transform4f(self.to_local) @ p_world
         lo, hi = (0.0, 1.0) if self.crop is None else (mi.Vector3f(self.crop[0]), mi.Vector3f(self.crop[1]))
-        inside = dr.all((q >= lo) & (q <= hi))
         s = self.eval_scalar(q)
-        kappa = dr_interp(s, self.tf.points, self.tf.extinction)
-        if self.gradient_opacity_on:
-            kappa *= self.gradient_factor(q)
-        return dr.select(inside, kappa, 0.0), s
+        kappa = dr_interp(s, self.tf.points, self.tf.extinction) * \
+            (self.gradient_factor(q) if self.gradient_opacity_on else 1.0)
+        return dr.select(dr.all((q >= lo) & (q <= hi)), kappa, 0.0), s
 
     def eval_exact(self, p_world):
         """(kappa, c) of the exact TF at s(x), x in world space; kappa is zero outside the box."""
