@@ -136,6 +136,19 @@ def test_one_dimensional_modes_are_their_definitions_exactly():
             assert np.abs(back[i] - ref_b).max() <= 1e-4 * scale, (means.__name__, i, back[i], ref_b)
 
 
+@pytest.mark.parametrize("P", [3, 4, 5, 17, 100, 373, 1000])
+def test_interval_search_without_the_index(P):
+    """A TF whose points are too close for the uniform index (M None) finds s's interval by
+    halving steps: the interval np.searchsorted gives, ends clamped."""
+    rng = np.random.default_rng(P)
+    pts = np.sort(np.concatenate([[0, 1], rng.random(P - 2)]))
+    ltf = exact.LinearTF(TransferFunction(pts, np.ones((P, 3)), np.ones(P)))
+    ltf.M = None
+    s = np.concatenate([rng.random(5000), pts, [-0.5, 1.5]]).astype(np.float32)
+    ref = np.clip(np.searchsorted(pts.astype(np.float32), s, side="right") - 1, 0, P - 2)
+    np.testing.assert_array_equal(np.array(ltf.interval(mi.Float(s))), ref)
+
+
 def test_walk_is_bounded_by_the_crossings():
     """A segment across every control point of a 2^12-point TF is split at each (the walk's
     loop is bounded by the points the segment's range holds) and stays exact."""

@@ -217,7 +217,17 @@ class LinearTF:
             j = dr.gather(mi.UInt32, self.first, m)
             nxt = dr.minimum(j + 1, P - 2)
             return dr.select(dr.gather(mi.Float, X, nxt) <= s, nxt, j)
-        return mi.UInt32(dr.binary_search(0, P - 2, lambda i: dr.gather(mi.Float, X, i + 1) <= s))
+        # the largest j <= P - 2 with X[j] <= s (0 below X[0]), by halving steps from the
+        # power of two above P - 2: its bound is opaque, so TFs whose counts share that power
+        # share the kernel (dr.binary_search's literal bounds compiled one per TF)
+        last = dr.opaque(mi.UInt32, P - 2)
+        j, step = mi.UInt32(0), 1 << max(int(P - 2).bit_length() - 1, 0)
+        while step:
+            cand = j + step
+            ok = (cand <= last) & (dr.gather(mi.Float, X, dr.minimum(cand, last)) <= s)
+            j = dr.select(ok, cand, j)
+            step >>= 1
+        return j
 
     def at(self, j, s):
         """(kappa, c) at s in interval j (the end values held outside the points)."""
