@@ -14,13 +14,11 @@ import os
 import sys
 import tempfile
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
-KEY = "cube.interior_medium.extinction_scale"
 H = 0.01
 
 
@@ -30,19 +28,7 @@ def measure(helpers, folder, ert, tf_eval):
         kw["table_size"] = 256
     sc = helpers.scene(os.path.join(folder, "thick.npy"), os.path.join(folder, "thick.json"),
                        helpers.preint_integrator("preint", **kw), sensor=helpers.perspective(res=16))
-    params = mi.traverse(sc)
-
-    def image_sum(v):
-        params[KEY] = v
-        params.update()
-        with dr.suspend_grad():
-            return float(np.sum(np.array(mi.render(sc, spp=1), dtype=np.float64)))
-    fd = (image_sum(1 + H) - image_sum(1 - H)) / (2 * H)
-    params[KEY] = mi.Float(1.0)
-    dr.enable_grad(params[KEY])
-    params.update()
-    dr.backward(dr.sum(mi.render(sc, params, spp=1), axis=None))
-    ad = float(dr.grad(params[KEY])[0])
+    ad, fd = helpers.extinction_scale_gradient(sc, H)
     return {"ert_threshold": ert, "tf_eval": tf_eval, "gradient": ad, "finite_difference": fd, "ratio": ad / fd}
 
 
