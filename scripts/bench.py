@@ -91,7 +91,9 @@ def make_scene(volume, tf, integrator, res, sensor="ortho", medium=None, box=Non
                   @ T4().scale([0.5, 0.5, 1])}
     sensor = dict(sensor, sampler={"type": "stratified", "sample_count": 1, "jitter": False},
                   film={"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}})
-    med = {"type": "tfmedium", "filename": volume, "transfer_function": tf}
+    med = {"type": "tfmedium", "filename": volume}
+    if tf is not None:             # None: the medium names a library preset (tf_preset)
+        med["transfer_function"] = tf
     med.update(medium or {})
     cube = UNIT_CUBE if box is None else T4().scale(list(box)) @ UNIT_CUBE
     return mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor,
@@ -1080,13 +1082,37 @@ def case_gradients(ctx):
             "pass": all(checks.values())}
 
 
+def case_volume_properties(ctx):
+    """What ParaView's and Slicer's volume properties cost on the CT head, each against the
+    default composite frame side by side (its TF: a bone ramp): the blend modes mip and
+    average, a crop of half the box, one clip plane through the centre, a gradient opacity
+    ramp, and Slicer's CT-Bone at its HU (rescale "1 -1024", the thinned preset)."""
+    tmp, res = ctx["tmp"], ctx["res"]
+    tf = write_tf(os.path.join(tmp, "bone_ramp.json"), [0, 0.3, 0.6, 1], [[0.9, 0.6, 0.4]] * 2 + [[1, 1, 0.9]] * 2,
+                  [0, 0, 40, 60])
+    scenes = {"composite": head_scene(tf, {"type": "preint"}, res),
+              "mip": head_scene(tf, {"type": "preint", "blend": "mip"}, res),
+              "average": head_scene(tf, {"type": "preint", "blend": "average"}, res),
+              "crop (half the box)": head_scene(tf, {"type": "preint"}, res, crop="0 0 0 1 0.5 1"),
+              "clip plane": head_scene(tf, {"type": "preint", "clip_planes": "1 0 0 -0.5"}, res),
+              "gradient opacity": head_scene(tf, {"type": "preint"}, res, gradient_opacity="0 0.2 20 1")}
+    bone = make_scene(os.path.join(SHARED, "headsq.nrrd"), None, {"type": "preint"}, res, sensor=HEAD_CAM,
+                      medium={"bits": 12, "tf_preset": "CT-Bone", "rescale": "1 -1024"}, box=HEAD_BOX)
+    scenes["Slicer CT-Bone (HU)"] = bone
+    st = interleaved({k: (lambda sc=sc: mi.render(sc)) for k, sc in scenes.items()}, 3 * ctx["reps"])
+    base = st["composite"]["median_s"]
+    rows = [{"case": k, "median_s": v["median_s"], "vs_composite": v["median_s"] / base,
+             "first_call_compile_s": v["first_call_compile_s"]} for k, v in st.items()]
+    return {"pixels": f"{res}x{res}", "rows": rows, "timings": st}
+
+
 CASES = {"throughput": case_throughput, "defaults": case_defaults, "quality": case_quality, "cubic_parts": case_cubic_parts,
          "tables": case_tables,
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
          "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto,
          "big_volumes": case_big_volumes, "turntable": case_turntable, "vtk": case_vtk,
          "scattering": case_scattering, "gradients": case_gradients, "against_base": case_against_base,
-         "warm_frames": case_warm_frames}
+         "warm_frames": case_warm_frames, "volume_properties": case_volume_properties}
 
 
 # -- report ---------------------------------------------------------------------------
@@ -1251,6 +1277,11 @@ def summary(results, meta, readme=True):
         parts = ", ".join(f"{k}: {v['rel_rmse']:.1e} in {v['seconds'] * 1e3:.0f} ms" for k, v in r["parts"].items())
         L.append(f"| segments=cubic, parts a piece ({r['scene']}): rel. RMSE and frame | {parts} "
                  f"(default {r['default']}) | report | - |")
+    if "volume_properties" in results:
+        r = results["volume_properties"]
+        L.append(f"| volume properties on the CT head ({r['pixels']}), frame vs the default composite | "
+                 + ", ".join(f"{row['case']} {row['vs_composite']:.2f}x" for row in r["rows"] if row["case"] != "composite")
+                 + " | measured cost | - |")
     if "ert" in results:
         r = results["ert"]
         L.append(f"| early ray termination, opaque TF | {r['speedup']:.2f}x, max change {r['max_abs_image_change']:.1e} "
