@@ -447,7 +447,9 @@ class PreintIntegrator(FilmIntegrator):
         if self.count_fetches:
             self.fetches[0] = fetches
         if blend_mode is not None:
-            C, alpha = blend.classify(acc, exact.LinearTF(vol.tf), vol.voxel_size)
+            # the classifier's control points when it has them (the exact TF, the default):
+            # not uploaded again per render and per progress chunk
+            C, alpha = blend.classify(acc, cls.ltf or exact.LinearTF(vol.tf), vol.voxel_size)
             T = 1.0 - alpha
         else:
             C, T = acc.C, acc.T

@@ -57,6 +57,11 @@ def read_crop(props):
     return lo, hi
 
 
+def crop_bounds(crop):
+    """A crop (``read_crop``) as (lo, hi) of the kept part of the unit cube for the kernels."""
+    return (0.0, 1.0) if crop is None else (mi.Vector3f(crop[0]), mi.Vector3f(crop[1]))
+
+
 class TFMedium(mi.Medium):
     r"""
     .. _medium-tfmedium:
@@ -469,7 +474,7 @@ class TFMedium(mi.Medium):
         """(kappa, s) of the exact TF at s(x), x in world space, times the gradient opacity;
         zero outside the box's crop (what volpath sees; the clip planes are the integrator's)."""
         q = mi.Transform4f(self.to_local) @ p_world
-        lo, hi = (0.0, 1.0) if self.crop is None else (mi.Vector3f(self.crop[0]), mi.Vector3f(self.crop[1]))
+        lo, hi = crop_bounds(self.crop)
         s = self.eval_scalar(q)
         kappa = dr_interp(s, self.tf.points, self.tf.extinction) * \
             (self.gradient_factor(q) if self.gradient_opacity_on else 1.0)

@@ -21,7 +21,7 @@ import copy
 import drjit as dr
 import mitsuba as mi
 
-from .medium import unit_box_interval
+from .medium import crop_bounds, unit_box_interval
 
 #: Within this much of a face (texel-centre units) a point counts as on it: the next face
 #: is then the one after, so a step always advances by nearly a whole cell or a piece.
@@ -54,10 +54,7 @@ def box_segment(vol, ray, active, t_max=None, clip=()):
     o = dr.select(finite, ray_l.o, 0.0)
     w = dr.select(finite, ray_l.d, mi.Vector3f(0, 0, 1))
     active = mi.Bool(active) & finite
-    if vol.crop is None:
-        t0, t1 = unit_box_interval(o, w)
-    else:
-        t0, t1 = unit_box_interval(o, w, mi.Vector3f(vol.crop[0]), mi.Vector3f(vol.crop[1]))
+    t0, t1 = unit_box_interval(o, w, *crop_bounds(vol.crop))
     keep = mi.Bool(True)
     for n, c in clip:
         a, b = dr.dot(n, o) + c, dr.dot(n, w)            # n . x + c along the ray: a + t b
