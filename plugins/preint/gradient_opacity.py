@@ -18,16 +18,14 @@ MAX_NODES = 64
 
 def read_property(props):
     """The medium's gradient_opacity "g0 o0 g1 o1 ..." as (K, 2) pairs, checked, or None."""
-    from .props import get_string
+    from .props import get_string, number_list
     if "gradient_opacity" not in props:
         return None
     text = get_string(props, "gradient_opacity")
-    try:
-        v = [float(x) for x in text.replace(",", " ").split()]
-    except ValueError:
-        v = None
-    if v is None or not v or len(v) % 2:
-        raise PreintError(f"gradient_opacity: expected pairs 'g0 o0 g1 o1 ...', got '{text[:60]}'")
+    expected = "pairs 'g0 o0 g1 o1 ...'"
+    v = number_list("gradient_opacity", text, expected, shown=60)
+    if not v or len(v) % 2:
+        raise PreintError(f"gradient_opacity: expected {expected}, got '{text[:60]}'")
     return checked_nodes(np.array(v, dtype=np.float64).reshape(-1, 2))   # before any float32 cast
 
 

@@ -66,16 +66,23 @@ def get_bool(props, name, default):
     return v
 
 
+def number_list(name, text, expected, shown=80):
+    """The numbers of a string property such as "a b c d ..." (spaces or commas); anything
+    that is not one is refused as "{name}: expected {expected}, got '...'" (the text's first
+    ``shown`` characters)."""
+    try:
+        return [float(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        raise PreintError(f"{name}: expected {expected}, got '{text[:shown]}'")
+
+
 def get_numbers(props, name, count, kind=float):
     """``count`` numbers from a string property such as "lo hi"; None when absent."""
     if name not in props:
         return None
     text = get_string(props, name)
-    try:
-        values = tuple(float(v) for v in text.replace(",", " ").split())
-    except ValueError:
-        values = ()
     noun = "whole numbers" if kind is int else "numbers"
+    values = tuple(number_list(name, text, f"{count} {noun}"))
     if len(values) != count:
         raise PreintError(f"{name}: expected {count} {noun}, got '{text[:80]}'")
     if not all(math.isfinite(v) for v in values):

@@ -12,7 +12,7 @@ import numpy as np
 from . import scattering, shading, tables
 from .classify import MODES
 from .errors import PreintError
-from .props import get_bool, get_float, get_int, get_string
+from .props import get_bool, get_float, get_int, get_string, number_list
 from .segments import SEGMENTS
 from .volume import MAX_DIMENSION
 
@@ -201,10 +201,7 @@ def _clip_planes(props):
     if "clip_planes" not in props:
         return ()
     text = get_string(props, "clip_planes")
-    try:
-        v = [float(x) for x in text.replace(",", " ").split()]
-    except ValueError:
-        raise PreintError(f"clip_planes: expected 4 numbers per plane ('a b c d ...'), got '{text[:60]}'")
+    v = number_list("clip_planes", text, "4 numbers per plane ('a b c d ...')", shown=60)
     if not v or len(v) % 4 or len(v) > 4 * MAX_CLIP_PLANES:
         raise PreintError(f"clip_planes: expected 4 numbers per plane, 1 to {MAX_CLIP_PLANES} planes "
                           f"('a b c d ...'), got {len(v)} numbers")
@@ -273,11 +270,7 @@ def _iso_properties(props, step_size):
         text = " ".join(repr(float(x)) for x in v[:MAX_ISO_VALUES + 1])
     else:
         text = get_string(props, "iso_values", "")
-    try:
-        values = [float(v) for v in text.replace(",", " ").split()]
-    except ValueError:
-        raise PreintError(f"iso_values: expected numbers in [0, 1] (a string 'v1 v2 ...' or one number), "
-                          f"got '{text[:60]}'")
+    values = number_list("iso_values", text, "numbers in [0, 1] (a string 'v1 v2 ...' or one number)", shown=60)
     if not 1 <= len(values) <= MAX_ISO_VALUES:
         raise PreintError(f"iso_values: needs 1 to {MAX_ISO_VALUES} values, got {len(values)}")
     if not all(np.isfinite(v) and 0.0 <= v <= 1.0 for v in values):
