@@ -713,28 +713,32 @@ def frame_done(p, size):
 
 
 def write_video(frames, path, fps):
-    """The frames (PNG or EXR files) as a video through imageio-ffmpeg, atomically.  Every
-    frame is read before the encoder starts (a bad one is named); the encoder is closed
-    whatever happens (an open one wrote its temporary .mp4 after it was swept)."""
+    """The frames (PNG or EXR files) as a video through imageio-ffmpeg, atomically, one frame
+    in memory at a time.  A frame that cannot be read, or whose size is not the first's, is
+    named; the encoder is closed whatever happens (an open one wrote its temporary .mp4
+    after that was swept)."""
     import imageio_ffmpeg
-    images = []
-    for p in frames:
+
+    def frame(p, shape=None):
         try:
-            images.append(read_frame(p))
+            img = read_frame(p)
         except Exception as e:
             raise UsageError(f"--video: frame {p} is not a readable image ({error_message(e)})")
-        if images[-1].shape != images[0].shape:
-            raise UsageError(f"--video: frame {p} is {images[-1].shape[1]} x {images[-1].shape[0]}, the first "
-                             f"{images[0].shape[1]} x {images[0].shape[0]}")
+        if shape is not None and img.shape != shape:
+            raise UsageError(f"--video: frame {p} is {img.shape[1]} x {img.shape[0]}, the first "
+                             f"{shape[1]} x {shape[0]}")
+        return img
 
     def write(tmp):
-        h, w = images[0].shape[:2]
+        first = frame(frames[0])
+        h, w = first.shape[:2]
         writer = imageio_ffmpeg.write_frames(tmp, (w, h), fps=fps, macro_block_size=1, quality=8,
                                              output_params=["-f", "mp4"] if tmp.endswith(".mp4") else None)
         writer.send(None)
         try:
-            for img in images:
-                writer.send(np.ascontiguousarray(img))
+            writer.send(np.ascontiguousarray(first))
+            for p in frames[1:]:
+                writer.send(np.ascontiguousarray(frame(p, first.shape)))
         finally:
             writer.close()
     write_atomic(path, write)
