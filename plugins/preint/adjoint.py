@@ -95,9 +95,8 @@ def check_integrator(settings, scene):
                           "iso_values)")
     if settings.scattering != "none":
         raise PreintError("scattering: gradients are available without single scattering only")
-    from .scene import find_tfmedium
-    vol = find_tfmedium(scene, "gradients")
-    if getattr(vol, "gradient_opacity_on", False) and "data" in wanted(vol):
+    medium = _medium_of(scene)
+    if medium is not None and medium.gradient_opacity_on and "data" in wanted(medium):
         raise PreintError("data: gradients with respect to the voxels are not available with a gradient_opacity "
                           "(the factor, which depends on them, is held); differentiate the TF")
     if settings.blend != "composite":
@@ -110,7 +109,6 @@ def check_integrator(settings, scene):
         raise PreintError("gradients: the scene has opaque surfaces (their shadow rays are not "
                           "differentiated); render the volume alone")
     from .exact import MAX_GRAD_POINTS
-    medium = _medium_of(scene)
     if settings.exact and medium is not None and len(medium.tf.points) > MAX_GRAD_POINTS:
         raise PreintError(f"tf_points: gradients with the exact TF take at most {MAX_GRAD_POINTS} control points "
                           f"(the derivative pass unrolls a step per point), got {len(medium.tf.points)}; "

@@ -18,11 +18,7 @@ an entry of ``BLENDS``.
 import drjit as dr
 import mitsuba as mi
 
-from .exact import _extrema, one_minus_exp
-
-
-def _cubic(p, u):
-    return dr.fma(dr.fma(dr.fma(p[3], u, p[2]), u, p[1]), u, p[0])
+from .exact import _cubic, _extrema, one_minus_exp
 
 
 class Blend:
@@ -55,9 +51,10 @@ class Maximum(Blend):
     def add_cubic(self, p, dt):
         """The piece's extremum: at its ends or at the roots of p' inside it."""
         e1, e2 = _extrema(p)
+        value, _ = _cubic(p)
         v = self.extreme(p[0], p[0] + p[1] + p[2] + p[3])
-        v = dr.select(e1 < 2.0, self.extreme(v, _cubic(p, e1)), v)
-        v = dr.select(e2 < 2.0, self.extreme(v, _cubic(p, e2)), v)
+        v = dr.select(e1 < 2.0, self.extreme(v, value(e1)), v)
+        v = dr.select(e2 < 2.0, self.extreme(v, value(e2)), v)
         on = dt > 0.0
         return type(self)(dr.select(on, self.extreme(self.v, v), self.v), dr.select(on, self.n + dt, self.n))
 
