@@ -11,17 +11,21 @@ from collections import namedtuple
 import numpy as np
 
 
+def _cells(vol, q):
+    """Per axis (x, y, z) of unit-cube points q: the cell's voxel indices (i0, i1), the
+    fraction in it (clamped to the end voxels), and u, the position in voxel-centre units."""
+    out = []
+    for k, n in enumerate(vol.shape[::-1]):
+        u = q[..., k] * n - 0.5
+        c = np.clip(u, 0.0, n - 1)
+        i0 = np.minimum(np.floor(c).astype(np.int64), max(n - 2, 0))
+        out.append(((i0, np.minimum(i0 + 1, n - 1)), c - i0, u))
+    return out
+
+
 def trilinear(vol, q):
     """s at unit-cube points q (..., 3) = (x, y, z): voxel centres (i + 0.5) / n, clamped."""
-    nz, ny, nx = vol.shape
-    out_idx, out_w = [], []
-    for k, n in enumerate((nx, ny, nz)):
-        u = np.clip(q[..., k] * n - 0.5, 0.0, n - 1)
-        i0 = np.minimum(np.floor(u).astype(np.int64), max(n - 2, 0))
-        out_idx.append((i0, np.minimum(i0 + 1, n - 1)))
-        out_w.append(u - i0)
-    (x0, x1), (y0, y1), (z0, z1) = out_idx
-    wx, wy, wz = out_w
+    ((x0, x1), wx, _), ((y0, y1), wy, _), ((z0, z1), wz, _) = _cells(vol, q)
     v = 0.0
     for zi, fz in ((z0, 1 - wz), (z1, wz)):
         for yi, fy in ((y0, 1 - wy), (y1, wy)):
@@ -33,16 +37,12 @@ def trilinear(vol, q):
 def trilinear_gradient(vol, q):
     """The gradient (..., 3) in unit-cube coordinates of the trilinear s at points q: its
     derivative inside the cell around q (numpy, from the cell's 8 voxels; clamped outside)."""
-    nz, ny, nx = vol.shape
-    idx, frac, inside = [], [], []
-    for k, n in enumerate((nx, ny, nz)):
-        u = q[..., k] * n - 0.5
-        i0 = np.clip(np.floor(u).astype(np.int64), 0, max(n - 2, 0))
-        idx.append((i0, np.minimum(i0 + 1, n - 1)))
-        frac.append(np.clip(u - i0, 0.0, 1.0))
-        inside.append(((u >= 0) & (u <= n - 1)) * float(n))   # clamped: no slope past the end voxels
-    (x0, x1), (y0, y1), (z0, z1) = idx
-    fx, fy, fz = frac
+    cells = _cells(vol, q)
+    (x0, x1), fx, _ = cells[0]
+    (y0, y1), fy, _ = cells[1]
+    (z0, z1), fz, _ = cells[2]
+    # per unit-cube length: n per axis; clamped: no slope past the end voxels
+    inside = [((u >= 0) & (u <= n - 1)) * float(n) for (_, _, u), n in zip(cells, vol.shape[::-1])]
     v = lambda z, y, x: vol[z, y, x]
     gx = ((1 - fy) * (1 - fz) * (v(z0, y0, x1) - v(z0, y0, x0)) + fy * (1 - fz) * (v(z0, y1, x1) - v(z0, y1, x0))
           + (1 - fy) * fz * (v(z1, y0, x1) - v(z1, y0, x0)) + fy * fz * (v(z1, y1, x1) - v(z1, y1, x0)))
@@ -111,10 +111,13 @@ def box_interval(o, d, box=None, planes=()):
     return t0, t1
 
 
-def local_planes(m, planes):
-    """World planes (a, b, c, d) as (n, c) in the medium's unit cube (numpy)."""
+def scene_cut(scene, m):
+    """(box, planes) of the region the scene's volume exists in: the medium ``m``'s crop and
+    the integrator's clip planes, (n, c) in the unit cube (numpy; world planes a x + b y +
+    c z + d >= 0 made local)."""
     T = np.array(m.to_world.matrix, dtype=np.float64)
-    return [(T[:3, :3].T @ np.array(p[:3]), float(np.array(p[:3]) @ T[:3, 3] + p[3])) for p in planes]
+    world = getattr(getattr(scene.integrator(), "settings", None), "clip_planes", ())
+    return m.crop, [(T[:3, :3].T @ np.array(p[:3]), float(np.array(p[:3]) @ T[:3, 3] + p[3])) for p in world]
 
 
 def fine_step(vol, tf, to_local, origins, directions, background, h, field="scalar", tf_table=None,
@@ -254,12 +257,11 @@ def fine_step_image(scene, h_voxels=None, field="scalar", tf_table=None, tol=5e-
     to_local = np.array(m.to_local.matrix, dtype=np.float64)
     vol = m.scalar.astype(np.float64)
 
-    planes = local_planes(m, getattr(getattr(scene.integrator(), "settings", None), "clip_planes", ()))
+    box, planes = scene_cut(scene, m)
 
     def run(h):
         img, T = fine_step(vol, m.tf, to_local, o, d, bg, h * m.voxel_size, field, tf_table, shading,
-                           getattr(m, "crop", None), planes,
-                           (m.go_nodes, m.data_per_s) if getattr(m, "gradient_opacity_on", False) else None)
+                           box, planes, (m.go_nodes, m.data_per_s) if m.gradient_opacity_on else None)
         return img.reshape(H, W, 3), T.reshape(H, W)
 
     if h_voxels is not None:
@@ -315,9 +317,9 @@ def blend_image(scene, blend, h_voxels=1 / 64):
     from .scene import find_tfmedium
     m = find_tfmedium(scene, "blend reference")
     o, d, (H, W) = camera_rays(scene)
-    planes = local_planes(m, getattr(getattr(scene.integrator(), "settings", None), "clip_planes", ()))
+    box, planes = scene_cut(scene, m)
     s, met = ray_statistic(m.scalar.astype(np.float64), np.array(m.to_local.matrix, dtype=np.float64), o, d,
-                           h_voxels * m.voxel_size, blend, getattr(m, "crop", None), planes)
+                           h_voxels * m.voxel_size, blend, box, planes)
     kappa, c = m.tf(s)
     alpha = np.where(met, -np.expm1(-kappa * m.voxel_size), 0.0)
     bg = np.broadcast_to(constant_background(scene), (len(o), 3))
