@@ -1095,10 +1095,8 @@ def case_volume_properties(ctx):
               "average": head_scene(tf, {"type": "preint", "blend": "average"}, res),
               "crop (half the box)": head_scene(tf, {"type": "preint"}, res, crop="0 0 0 1 0.5 1"),
               "clip plane": head_scene(tf, {"type": "preint", "clip_planes": "1 0 0 -0.5"}, res),
-              "gradient opacity": head_scene(tf, {"type": "preint"}, res, gradient_opacity="0 0.2 20 1")}
-    bone = make_scene(os.path.join(SHARED, "headsq.nrrd"), None, {"type": "preint"}, res, sensor=HEAD_CAM,
-                      medium={"bits": 12, "tf_preset": "CT-Bone", "rescale": "1 -1024"}, box=HEAD_BOX)
-    scenes["Slicer CT-Bone (HU)"] = bone
+              "gradient opacity": head_scene(tf, {"type": "preint"}, res, gradient_opacity="0 0.2 20 1"),
+              "Slicer CT-Bone (HU)": head_scene(None, {"type": "preint"}, res, tf_preset="CT-Bone", rescale="1 -1024")}
     st = interleaved({k: (lambda sc=sc: mi.render(sc)) for k, sc in scenes.items()}, 3 * ctx["reps"])
     base = st["composite"]["median_s"]
     rows = [{"case": k, "median_s": v["median_s"], "vs_composite": v["median_s"] / base,
