@@ -11,7 +11,8 @@
 * ``colour_maps.png``: every ParaView colour map by name, mapped onto the head's data
   range as ParaView rescales a preset, with ParaView's default opacity (a ramp over the
   range) per 4 voxels of distance, unlit.
-* ``contact_sheet.png``: the two side by side, smaller, for the README.
+* ``contact_sheet.png``: for the README, the Slicer presets and, in the last row, nine of
+  the colour maps.
 
 Pre-integrated (the defaults: exact TF, cubic pieces, one voxel).  Needs ../shared/data.
 """
