@@ -1104,13 +1104,70 @@ def case_volume_properties(ctx):
     return {"pixels": f"{res}x{res}", "rows": rows, "timings": st}
 
 
+def case_bricks(ctx):
+    """Issue 27: a volume's texels in 1 or 2 bytes, and volumes as bricks on Dask workers;
+    each measurement in a process of its own (peak RSS is per process), bigvol.py's
+    Marschner-Lobb volumes, 256^2.  (1) 1024^3 uint8 in one process, bytes against float32
+    texels (the layout before), A B A B; (2) 1024^3 float32 (4 GiB) as 8 bricks on two
+    workers limited to 3 GiB, against one process; (3) 2048^3 uint8 (8 GiB) as 8 bricks on
+    two workers limited to 5 GiB."""
+    import subprocess
+    folder = os.path.join(ROOT, "scenes", "generated")
+    small = ctx["res"] < 512
+    n1, n2 = (128, 256) if small else (1024, 2048)
+
+    def run(script, *args):
+        r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", script), *map(str, args)],
+                           capture_output=True, text=True, timeout=3600)
+        if r.returncode:
+            return {"error": r.stderr.strip().splitlines()[-3:]}
+        row = json.loads(r.stdout.strip().splitlines()[-1])
+        log(f"  bricks: {script} {args[:2]}: {row}")
+        return row
+    one = {"bytes": [], "float32": []}
+    for _ in range(2):
+        for storage in ("auto", "float32"):
+            one["bytes" if storage == "auto" else "float32"].append(run("bigvol.py", n1, "uint8", folder, "preint", storage))
+    med = lambda rows, k: float(np.median([r[k] for r in rows if "error" not in r])) if all(
+        "error" not in r for r in rows) else float("nan")
+    ref_img, brick_img = os.path.join(folder, "ref_f32.npy"), os.path.join(folder, "bricks_f32.npy")
+    f32_one = run("bigvol.py", n1, "float32", folder, "preint", "auto", ref_img)
+    f32_bricks = run("brickvol.py", n1, "float32", folder, 2, 2, "3GiB", brick_img)
+    diff = float(np.abs(np.load(ref_img) - np.load(brick_img)).max()) if "error" not in f32_bricks and \
+        "error" not in f32_one else float("nan")
+    gen = run("bigvol.py", n2, "uint8", folder, "write")
+    u8_bricks = run("brickvol.py", n2, "uint8", folder, 2, 2, "5GiB") if "error" not in gen else gen
+    summary = {
+        "one_process_uint8": {"n": n1, "peak_rss_gib_bytes": med(one["bytes"], "peak_rss_gib"),
+                              "peak_rss_gib_float32": med(one["float32"], "peak_rss_gib"),
+                              "first_frame_s_bytes": med(one["bytes"], "first_frame_s"),
+                              "first_frame_s_float32": med(one["float32"], "first_frame_s"),
+                              "warm_frame_s_bytes": med(one["bytes"], "warm_frame_s"),
+                              "warm_frame_s_float32": med(one["float32"], "warm_frame_s")},
+        "float32_bricks": {"one_process": f32_one, "bricks": f32_bricks, "max_abs_diff": diff},
+        "uint8_2048_bricks": u8_bricks}
+    o = summary["one_process_uint8"]
+    checks = {}
+    if not small:
+        checks["1024^3 uint8 one process: peak <= 2.5 GiB"] = o["peak_rss_gib_bytes"] <= 2.5
+        checks["1024^3 uint8 first frame <= 1.3x float32 texels'"] = \
+            o["first_frame_s_bytes"] <= 1.3 * o["first_frame_s_float32"]
+        checks["4 GiB float32, 8 bricks, 2 workers: no worker above 3 GiB"] = "error" not in f32_bricks and \
+            max(f32_bricks["worker_peak_rss_gib"]) <= 3.0
+        checks["4 GiB float32 bricks = one process to 1e-5"] = diff <= 1e-5
+        checks["2048^3 uint8 as bricks renders, workers within 24 GiB together"] = "error" not in u8_bricks and \
+            sum(u8_bricks["worker_peak_rss_gib"]) + u8_bricks["client_peak_rss_gib"] <= 24.0
+    return {"rows": one, **summary, "checks": checks, "pass": bool(checks) and all(checks.values())}
+
+
 CASES = {"throughput": case_throughput, "defaults": case_defaults, "quality": case_quality, "cubic_parts": case_cubic_parts,
          "tables": case_tables,
          "volpath": case_volpath, "ert": case_ert, "ess": case_ess, "scaling": case_scaling,
          "tf_edit": case_tf_edit, "colormaps": case_colormaps, "ess_auto": case_ess_auto,
          "big_volumes": case_big_volumes, "turntable": case_turntable, "vtk": case_vtk,
          "scattering": case_scattering, "gradients": case_gradients, "against_base": case_against_base,
-         "warm_frames": case_warm_frames, "volume_properties": case_volume_properties}
+         "warm_frames": case_warm_frames, "volume_properties": case_volume_properties,
+         "bricks": case_bricks}
 
 
 # -- report ---------------------------------------------------------------------------

@@ -10,8 +10,12 @@ import pytest
 from conftest import ROOT, shared_file
 from helpers import MODES, medium_of, reference_image, rel_rmse, render
 from preint import tables
+from preint.scene import find_tfmedium
 
 SCENES = sorted(glob.glob(os.path.join(ROOT, "scenes", "*.xml")))
+
+
+from preint.scene import find_tfmedium  # noqa: E402
 
 
 def load(path, generated, **params):
@@ -71,5 +75,10 @@ def test_scene_publishes_the_medium_as_volume(generated, path):
     """The shipped scenes declare the medium with id "volume": the README's keys."""
     sc = load(path, generated, res="8")
     keys = {k for k in mi.traverse(sc).keys() if k.startswith("volume.")}
-    assert keys == {"volume.data", "volume.tf_points", "volume.tf_color", "volume.tf_extinction", "volume.tf_albedo",
-                    "volume.extinction_scale", "volume.gradient_opacity"}
+    expected = {"volume.data", "volume.tf_points", "volume.tf_color", "volume.tf_extinction", "volume.tf_albedo",
+                "volume.extinction_scale", "volume.gradient_opacity"}
+    # 8- and 16-bit volumes keep their bytes and publish no voxels (voxel_storage float32
+    # does: test_bricks.py); marschner_lobb's is float
+    bytes_layout = find_tfmedium(sc, "test").field.layout == "bytes"
+    assert bytes_layout == (os.path.basename(path) != "marschner_lobb.xml")
+    assert keys == (expected - {"volume.data"} if bytes_layout else expected)

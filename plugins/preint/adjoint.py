@@ -423,7 +423,7 @@ class DiffTables:
         self.linear = None        # the exact TF's leaves (kappa, [c_r, c_g, c_b]) per control point
         self.pre = None           # the leaf of pre's classified volume
         self.data_leaf = None
-        self._s_tex = None
+        self._field = None
 
     # the classifier's side
     def table(self, kind, tf, n, d=None, max_bytes=tables.DEFAULT_MAX_TABLE_BYTES):
@@ -471,17 +471,17 @@ class DiffTables:
     def __enter__(self):
         """Point the medium's scalar field at the data leaf while the march runs."""
         if "data" in self.wrt and not self.pre_mode:
-            self._s_tex = self.vol.s_tex
+            from .texture import Field
+            self._field = self.vol.field
             with dr.resume_grad():            # (enable_grad is a no-op while suspended)
                 self.data_leaf = mi.TensorXf(dr.detach(self.vol.data))
                 dr.enable_grad(self.data_leaf)
-                self.vol.s_tex = mi.Texture3f(self.data_leaf, filter_mode=dr.FilterMode.Linear,
-                                              wrap_mode=dr.WrapMode.Clamp)
+                self.vol.field = Field(self.data_leaf, "float32")
         return self
 
     def __exit__(self, *exc):
-        if self._s_tex is not None:
-            self.vol.s_tex, self._s_tex = self._s_tex, None
+        if self._field is not None:
+            self.vol.field, self._field = self._field, None
 
     # the chain
     PARAMS = ("tf_extinction", "tf_color", "extinction_scale")

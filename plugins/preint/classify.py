@@ -168,7 +168,7 @@ class Classifier:
     def corners(self, p):
         """The stored values of the 8 voxels of the cell around p (bit 0 of a corner's
         index is x, bit 1 y, bit 2 z): what one trilinear lookup reads."""
-        return [v[0] for v in self.medium.s_tex.eval_fetch(p)]
+        return self.medium.field.eval_fetch(p)
 
     def _u(self, s):
         return mi.Point1f(tables.coord(s, self.n))
@@ -295,13 +295,14 @@ class Pre(Classifier):
         # 512^3 volume in ~1.8 s, where four strided scatters took ~4.5 s (measured)
         medium = self.medium
         medium.check_derived("classification pre", 16)
-        s = ad.data() if ad is not None else medium.data.array
-        j = dr.arange(mi.UInt32, 4 * dr.width(s))
+        field = medium.field
+        nz, ny, nx = field.local_shape
+        j = dr.arange(mi.UInt32, 4 * nx * ny * nz)
         ch = j & 3
         with dr.suspend_grad():       # a derivative pass chains it itself (adjoint.Classified)
-            kappa, c = self._tf(dr.gather(mi.Float, s, j >> 2))     # the N-entry TF every mode reads
+            s = dr.gather(mi.Float, ad.data(), j >> 2) if ad is not None else field.gather(j >> 2)
+            kappa, c = self._tf(s)     # the N-entry TF every mode reads
             vox = kappa * dr.select(ch == 0, 1.0, dr.select(ch == 1, c.x, dr.select(ch == 2, c.y, c.z)))
-        nz, ny, nx = medium.scalar.shape
         if ad is not None:
             vox = ad.classified(vox)
         self.vol_tex = mi.Texture3f(mi.TensorXf(vox, shape=(nz, ny, nx, 4)), filter_mode=dr.FilterMode.Linear,
@@ -311,14 +312,14 @@ class Pre(Classifier):
         self.build(tf, None, ad, False)        # the voxels through the exact TF
 
     def stored(self, p):
-        v = self.vol_tex.eval(p)
+        v = self.vol_tex.eval(self.medium.field.local(p))
         return mi.Vector4f(v[0], v[1], v[2], v[3])
 
     def value_at(self, p, s):
         return self.stored(p)
 
     def corners(self, p):
-        return [mi.Vector4f(v[0], v[1], v[2], v[3]) for v in self.vol_tex.eval_fetch(p)]
+        return [mi.Vector4f(v[0], v[1], v[2], v[3]) for v in self.vol_tex.eval_fetch(self.medium.field.local(p))]
 
     def _segment(self, s_f, s_b, dt=None):
         length = self.d if dt is None else dt

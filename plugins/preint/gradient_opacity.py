@@ -58,8 +58,8 @@ def factor(vol, p):
     gradient from the 8 voxels of the cell around p (one fetch), in data units per world
     unit (x_l = L x_w: grad_w = L^T grad_l, data = vol.data_per_s s), through the nodes
     (clamped outside them)."""
-    nz, ny, nx = vol.scalar.shape
-    c = [v[0] for v in vol.s_tex.eval_fetch(p)]
+    nz, ny, nx = vol.shape
+    c = vol.field.eval_fetch(p)
     u = mi.Vector3f(p.x * nx, p.y * ny, p.z * nz) - 0.5
     f = u - dr.floor(u)
     lerp2 = lambda a, b, c_, d, w1, w2: dr.lerp(dr.lerp(a, b, w1), dr.lerp(c_, d, w1), w2)

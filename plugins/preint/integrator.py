@@ -420,11 +420,14 @@ class PreintIntegrator(FilmIntegrator):
         return wf.replace(in_scatter=scattering.InScatter(scene, vol, ray, shadow,
                                                            self.light_grids(scene, vol, cls, shadow)))
 
-    def radiance(self, scene, sampler, ray, active, octants=range(8), u=None, tables=None, acc=None):
+    def radiance(self, scene, sampler, ray, active, octants=range(8), u=None, tables=None, acc=None, T_in=None):
         """(L, T, acc): radiance along the rays, the volume's transmittance along them, and
         the compositor; ``octants``: the ray octants that can occur (empty-space skipping
         derives those); ``u``: the jitter offsets, drawn from the sampler when not given.
-        A derivative pass gives its (classifier, grid) ``tables`` and compositor ``acc``."""
+        A derivative pass gives its (classifier, grid) ``tables`` and compositor ``acc``.
+        A brick's medium (``distributed.py``): L is the volume's own light along the part
+        of the rays the brick owns (no background: the client composites it), ``T_in`` the
+        transmittance in front of it."""
         vol = find_tfmedium(scene, "preint")
         lit, ambient = self.lighting(scene, vol)
         cls, grid = tables or self.classifier(vol, lit, octants)
@@ -443,7 +446,12 @@ class PreintIntegrator(FilmIntegrator):
             ambient = 1.0
         if u is None:
             u = sampler.next_1d(active) if self.settings.jitter else mi.Float(1.0)
-        acc, fetches = composite(cls, wf, o_l, w_l, t0, t1, inside, u, acc)
+        window = None
+        if vol.brick is not None:     # the segments whose front lies in the brick's box
+            from .distributed import brick_window
+            window, hit = brick_window(vol.brick, o_l, w_l)
+            inside &= hit
+        acc, fetches = composite(cls, wf, o_l, w_l, t0, t1, inside, u, acc, window, T_in)
         if self.count_fetches:
             self.fetches[0] = fetches
         if blend_mode is not None:
@@ -453,7 +461,9 @@ class PreintIntegrator(FilmIntegrator):
             T = 1.0 - alpha
         else:
             C, T = acc.C, acc.T
-        if opaque:
+        if vol.brick is not None:
+            L = mi.Spectrum(0.0)
+        elif opaque:
             shadow = partial(transmittance, cls, wf.shadow(), vol)
             L_s = surfaces.direct_light(scene, si, hit, sampler.next_2d(active), shadow)
             L = T * dr.select(hit, L_s, si.emitter(scene).eval(si, active & ~hit))

@@ -119,8 +119,12 @@ class MacroGrid:
                          # frames the same as with 64, measured; edits 3x cheaper)
     MAX_CELLS = 1 << 23  # 2 idx + 1 stays an exact float index (and 64 MiB of edges)
 
-    def __init__(self, data, block=4):
+    def __init__(self, data, block=4, scale=1.0, full=None, origin=(0, 0, 0)):
+        """``data``: the stored texels (texture.Field.texels), s = scale * texel; ``full``
+        (nz, ny, nx), ``origin`` (x, y, z): a brick's place in the whole volume's texels."""
         self.shape = data.shape                                      # (nz, ny, nx)
+        self.full = tuple(full) if full is not None else self.shape
+        self.origin = tuple(origin)
         self.block = _blocks(block)                                  # (bx, by, bz)
         cells = cell_counts(data.shape[::-1], self.block)
         if np.prod(cells) > self.MAX_CELLS:
@@ -128,6 +132,8 @@ class MacroGrid:
                               f"{' x '.join(map(str, cells))} cells, over {self.MAX_CELLS}; "
                               f"use a larger macro_cell (or leave it out: automatic)")
         self.lo, self.hi = minmax_grid(data, self.block)
+        if data.dtype != np.float32:                                 # texels of the bytes layout
+            self.lo, self.hi = (np.float32(scale) * v.astype(np.float32) for v in (self.lo, self.hi))
         self.cells = [int(n) for n in self.lo.shape[::-1]]           # (cx, cy, cz)
         self.edges = None
         self._empty_key = None                                       # which cells edges is for
@@ -179,9 +185,11 @@ class MacroGrid:
     def ray(self, o, w):
         """The ray o + t w in cell coordinates (texel centres of cell c at c B .. (c + 1) B),
         with what each step reuses."""
-        n = mi.Vector3f(*[float(v) for v in self.shape[::-1]])
+        n = mi.Vector3f(*[float(v) for v in self.full[::-1]])
         b = mi.Vector3f(*[float(v) for v in self.block])
         og = (o * n - 0.5) / b
+        if any(self.origin):                                         # a brick's grid
+            og -= mi.Vector3f(*[float(v) for v in self.origin]) / b
         wg = w * n / b
         back = wg < 0.0
         parallel = wg == 0.0
@@ -226,8 +234,10 @@ class GridCache:
             return None
         grid_key = (medium.data_key, settings.macro_cell, medium.voxel_edges)
         if self.grid is None or self._grid_key != grid_key:
-            block = blocks_for(medium.voxel_edges, settings.macro_cell, medium.scalar.shape)
-            self.grid, self._grid_key, self._flags_key = MacroGrid(medium.scalar, block), grid_key, None
+            f = medium.field
+            block = blocks_for(medium.voxel_edges, settings.macro_cell, f.local_shape)
+            self.grid = MacroGrid(f.texels, block, f.scale, f.shape, f.origin)
+            self._grid_key, self._flags_key = grid_key, None
         if self._flags_key != (classifier_key, tuple(octants)):   # re-derive the empty cells (the
             self.grid.classify(classifier.positive_bins, octants)   # grid keeps what holds)
             self._flags_key = (classifier_key, tuple(octants))

@@ -62,30 +62,35 @@ def march(it, acc):
     fetch's memory reads.  Same segments, same order, same early-termination cut as
     compositing each segment as soon as it is known.
     """
-    ert = it.wf.ert
+    ert = it.ray.ert(it.wf.ert)
     active = mi.Bool(it.ray.active)
     st, acc, fetches = it.start(acc)
     marching = active & it.more(st) & (acc.T >= ert)
+    if dr.hint(it.ray.window is not None, mode="scalar"):   # a brick's: fronts before w1
+        marching &= st.t < it.ray.window[1]
     pending = mi.Bool(False)              # st holds a segment not composited yet
     while dr.hint(marching, label="preint_march"):
         nxt, skip = it.advance(st)
         if dr.hint(it.wf.count_fetches, mode="scalar"):
             fetches += 1
-        if pending:
+        if pending & it.owns(st):
             acc = it.add(acc, st)
         pending = ~skip                   # a jump leaves no segment behind
         st = nxt
         marching &= it.more(st) & (acc.T >= ert)
-    if active & pending & (acc.T >= ert):
+        if dr.hint(it.ray.window is not None, mode="scalar"):
+            marching &= st.t < it.ray.window[1]
+    if active & pending & (acc.T >= ert) & it.owns(st):
         acc = it.add(acc, st)
     acc, fetches = it.finish(st, acc, fetches)
     return acc, dr.select(active, fetches, 0)
 
 
-def composite(cls, wf, o, w, t0, t1, active, u, acc=None):
+def composite(cls, wf, o, w, t0, t1, active, u, acc=None, window=None, T_in=None):
     """(acc, fetches) along o + t w over [t0, t1] (unit cube) with the wavefront's segments;
-    ``acc``: the compositor to use (a fresh primal one by default)."""
-    it = SEGMENTS[wf.segments](cls, wf, SegmentRay(o, w, t0, t1, active, u))
+    ``acc``: the compositor to use (a fresh primal one by default); ``window``, ``T_in``:
+    a brick's (``SegmentRay``)."""
+    it = SEGMENTS[wf.segments](cls, wf, SegmentRay(o, w, t0, t1, active, u, window, T_in))
     return march(it, Composite() if acc is None else acc)
 
 

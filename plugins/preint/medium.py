@@ -1,5 +1,4 @@
 """The ``tfmedium`` plugin: a scalar volume with a transfer function, as a Mitsuba medium."""
-import hashlib
 from types import SimpleNamespace
 
 import drjit as dr
@@ -11,7 +10,8 @@ from .errors import PreintError
 from .props import (check_range, get_bool, get_float, get_int, get_numbers, get_string,
                     get_transform, resolve_path)
 from .tf import TransferFunction, dr_interp
-from .volume import MAX_DIMENSION, RawLayout, default_budget_gib, load_volume, need_gib, normalise
+from . import texture, volume
+from .volume import MAX_DIMENSION, RawLayout, default_budget_gib, load_field, need_gib, normalise, read_array
 
 
 def voxel_edges(to_world, shape):
@@ -62,6 +62,71 @@ def crop_bounds(crop):
     return (0.0, 1.0) if crop is None else (mi.Vector3f(crop[0]), mi.Vector3f(crop[1]))
 
 
+def read_volume_of(vol, props, p):
+    """TFMedium._read_volume: (field, spacing or None, raw value of s): the volume, a file or a tensor in memory;
+    in a brick's load (bricks.py), only the brick's block of the file."""
+    from .bricks import load_spec
+    #: the brick this medium holds (bricks.BrickSpec), None: the whole volume
+    vol.brick = spec = load_spec()
+    if p.volume_src == "filename":
+        vol.filename = resolve_path(get_string(props, "filename"), "filename")
+
+        def storage(dtype):
+            packed = volume.bytes_layout(dtype, p.bits, p.value_range) if p.storage == "auto" else None
+            return 4 if packed is None else packed[0]
+        data, spacing = read_array(vol.filename, p.raw, vol.budget_gib,
+                                   need_spacing=p.spacing is None and p.honor_spacing, storage=storage,
+                                   block=None if spec is None else spec.block)
+        field, to_s = load_field(data, vol.filename, p.bits, p.value_range, p.storage,
+                                 block=None if spec is None else spec.block)
+        #: how the file is read (bricks.brick_range reads a brick's part with it)
+        vol.reader = (vol.filename, p.raw, p.bits, p.value_range, p.storage)
+    else:
+        if p.raw is not None:
+            raise PreintError("dimensions: describes a raw file, but the volume is given as 'data'")
+        if spec is not None:
+            raise PreintError("data: a volume in memory cannot be rendered as bricks (give it as a file)")
+        vol.filename = "<data>"
+        s, to_s = normalise(tensor_prop(props, "data"), p.bits, p.value_range, "'data'", "data")
+        field = texture.Field(mi.TensorXf(s[..., None]), "float32")
+        spacing = None
+    if p.spacing is not None:
+        spacing = np.asarray(p.spacing, dtype=np.float64)
+    return field, spacing, to_s
+
+
+def read_tf_of(vol, props, p, field, to_s):
+    """TFMedium._read_tf: The TF: a file or preset, or three tensors.  A ParaView preset is mapped onto the
+    data's range (or tf_range, raw values), its opacity per unit distance (default: one
+    voxel) made extinction."""
+    if p.tf_path is None:
+        for name in ("tf_preset", "tf_range", "opacity_unit_distance", "tf_color_space", "rescale"):
+            if name in props:
+                raise PreintError(f"{name}: applies to a ParaView preset file, but the TF is given "
+                                  f"as tf_points / tf_color / tf_extinction")
+        albedo = tensor_prop(props, "tf_albedo") if "tf_albedo" in props else None
+        return TransferFunction.from_tensors(*(tensor_prop(props, k) for k in vol.TF_KEYS), albedo=albedo)
+    if p.tf_range is not None:
+        s_range = tuple(float(v) for v in to_s(np.asarray(p.tf_range)))
+        if not s_range[1] > s_range[0]:
+            raise PreintError(f"tf_range: needs lo < hi, got {p.tf_range[0]:g} {p.tf_range[1]:g}")
+    elif vol.brick is not None and vol.brick.s_range is not None:
+        s_range = vol.brick.s_range            # the whole volume's (bricks.py), not the brick's
+    else:
+        s_range = field.s_range()
+    unit_distance = p.unit_distance
+    if unit_distance is None:
+        unit_distance = min(voxel_edges(vol.to_world, field.shape))
+    s0, s1 = (float(v) for v in to_s(np.array([0.0, 1.0])))
+    slope, intercept = p.rescale
+    # an absolute (Slicer) preset's x is a data value: raw = (x - intercept) / slope
+    s_of_x = None if p.tf_range is not None else \
+        (lambda x: s0 + (s1 - s0) * (np.asarray(x, dtype=np.float64) - intercept) / slope)
+    return TransferFunction.from_json(p.tf_path, p.preset, s_range, unit_distance,
+                                      raw_of_s=lambda v: (np.asarray(v) - s0) / (s1 - s0),
+                                      color_space=p.tf_color_space, s_of_x=s_of_x)
+
+
 class TFMedium(mi.Medium):
     r"""
     .. _medium-tfmedium:
@@ -83,6 +148,11 @@ class TFMedium(mi.Medium):
        - |float|
        - Memory a volume may take to load and render, checked from the file's header before
          any data is read. (Default: half the machine's memory)
+     * - voxel_storage
+       - |string|
+       - ``auto``: 8- and 16-bit integer voxels stay 1 or 2 bytes a voxel (``texture.py``;
+         ``traverse`` then publishes no ``data``); ``float32``: the normalised float32 field,
+         published as ``data``. (Default: auto)
      * - dimensions, dtype, byte_order, header_bytes
        - |string|, |string|, |string|, |int|
        - Raw files: ``"x y z"`` voxels, one of uint8, int8, uint16, int16, uint32, int32, float32,
@@ -191,9 +261,9 @@ class TFMedium(mi.Medium):
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
         p = self._read_properties(props)          # every one checked before any file is read
-        s, spacing, to_s = self._read_volume(props, p)
-        self._place(s.shape, spacing, p.honor_spacing, p.to_world)
-        tf = self._read_tf(props, p, s, to_s)
+        field, spacing, to_s = self._read_volume(props, p)
+        self._place(field.shape, spacing, p.honor_spacing, p.to_world)
+        tf = self._read_tf(props, p, field, to_s)
         self.tf_source = tf.source
         #: a (Slicer) preset's shading coefficients, used when the integrator shades with none given
         self.preset_shading = getattr(tf, "preset_shading", None)
@@ -202,12 +272,16 @@ class TFMedium(mi.Medium):
         self.data_per_s = p.rescale[0] / (s1 - s0)
         go = p.gradient_opacity if p.gradient_opacity is not None else getattr(tf, "preset_gradient_opacity", None)
         # checked here too, before _derive, to name the file rather than the tensor
-        scale_ok = self._optical_depth(tf.max_extinction, s.shape) <= self.MAX_OPTICAL_DEPTH
-        self._check_optical_depth(tf.max_extinction * p.scale, s.shape, "extinction_scale" if scale_ok else
+        scale_ok = self._optical_depth(tf.max_extinction, field.shape) <= self.MAX_OPTICAL_DEPTH
+        self._check_optical_depth(tf.max_extinction * p.scale, field.shape, "extinction_scale" if scale_ok else
                                   (p.tf_path and f"transfer_function {p.tf_path}" or "tf_extinction"))
 
         # -- published parameters (Dr.Jit), then everything derived from them --
-        self.data = mi.TensorXf(s[..., None])
+        self.field = field
+        if field.layout == "float32":          # the bytes layout publishes no voxels (texture.py)
+            self.data = field.tensor
+        else:
+            self.PARAMETERS = {k: v for k, v in self.PARAMETERS.items() if k != "data"}
         self.tf_points = mi.TensorXf(tf.points.astype(np.float32))
         self.tf_color = mi.TensorXf(tf.color.astype(np.float32))
         self.tf_extinction = mi.TensorXf(tf.extinction.astype(np.float32))
@@ -245,6 +319,9 @@ class TFMedium(mi.Medium):
         p.unit_distance = (get_float(props, "opacity_unit_distance", 0.0, lo=0.0, lo_open=True)
                            if "opacity_unit_distance" in props else None)
         self.budget_gib = get_float(props, "max_volume_gib", default_budget_gib(), lo=0.0, lo_open=True)
+        p.storage = get_string(props, "voxel_storage", "auto")
+        if p.storage not in texture.LAYOUTS:
+            raise PreintError(f"voxel_storage: expected one of {', '.join(texture.LAYOUTS)}, got '{p.storage}'")
         p.tf_color_space = get_string(props, "tf_color_space", "") or None
         if p.tf_color_space not in (None, "srgb", "linear"):
             raise PreintError(f"tf_color_space: expected 'srgb' or 'linear', got '{p.tf_color_space}'")
@@ -258,21 +335,7 @@ class TFMedium(mi.Medium):
                 if tf_src == "transfer_function" else None
         return p
 
-    def _read_volume(self, props, p):
-        """(s, spacing or None, raw value of s): the volume, a file or a tensor in memory."""
-        if p.volume_src == "filename":
-            self.filename = resolve_path(get_string(props, "filename"), "filename")
-            s, spacing, to_s = load_volume(self.filename, p.bits, p.value_range, p.raw, self.budget_gib,
-                                           need_spacing=p.spacing is None and p.honor_spacing)
-        else:
-            if p.raw is not None:
-                raise PreintError("dimensions: describes a raw file, but the volume is given as 'data'")
-            self.filename = "<data>"
-            s, to_s = normalise(tensor_prop(props, "data"), p.bits, p.value_range, "'data'", "data")
-            spacing = None
-        if p.spacing is not None:
-            spacing = np.asarray(p.spacing, dtype=np.float64)
-        return s, spacing, to_s
+    _read_volume = read_volume_of   # (module level: the class stays readable)
 
     def _place(self, shape, spacing, honor_spacing, to_world):
         """The box: the physical extent (x, y, z) normalised so that the largest axis is 1.
@@ -296,34 +359,7 @@ class TFMedium(mi.Medium):
         for c in corners[1:]:
             self.bbox.expand(c)
 
-    def _read_tf(self, props, p, s, to_s):
-        """The TF: a file or preset, or three tensors.  A ParaView preset is mapped onto the
-        data's range (or tf_range, raw values), its opacity per unit distance (default: one
-        voxel) made extinction."""
-        if p.tf_path is None:
-            for name in ("tf_preset", "tf_range", "opacity_unit_distance", "tf_color_space", "rescale"):
-                if name in props:
-                    raise PreintError(f"{name}: applies to a ParaView preset file, but the TF is given "
-                                      f"as tf_points / tf_color / tf_extinction")
-            albedo = tensor_prop(props, "tf_albedo") if "tf_albedo" in props else None
-            return TransferFunction.from_tensors(*(tensor_prop(props, k) for k in self.TF_KEYS), albedo=albedo)
-        if p.tf_range is not None:
-            s_range = tuple(float(v) for v in to_s(np.asarray(p.tf_range)))
-            if not s_range[1] > s_range[0]:
-                raise PreintError(f"tf_range: needs lo < hi, got {p.tf_range[0]:g} {p.tf_range[1]:g}")
-        else:
-            s_range = (float(s.min()), float(s.max()))
-        unit_distance = p.unit_distance
-        if unit_distance is None:
-            unit_distance = min(voxel_edges(self.to_world, s.shape))
-        s0, s1 = (float(v) for v in to_s(np.array([0.0, 1.0])))
-        slope, intercept = p.rescale
-        # an absolute (Slicer) preset's x is a data value: raw = (x - intercept) / slope
-        s_of_x = None if p.tf_range is not None else \
-            (lambda x: s0 + (s1 - s0) * (np.asarray(x, dtype=np.float64) - intercept) / slope)
-        return TransferFunction.from_json(p.tf_path, p.preset, s_range, unit_distance,
-                                          raw_of_s=lambda v: (np.asarray(v) - s0) / (s1 - s0),
-                                          color_space=p.tf_color_space, s_of_x=s_of_x)
+    _read_tf = read_tf_of   # (module level: the class stays readable)
 
     @staticmethod
     def _one_of(props, first, *others):
@@ -364,8 +400,10 @@ class TFMedium(mi.Medium):
         """Checks the published parameters named in ``keys`` and rebuilds what they feed:
         the scalar field and its texture (data), the effective TF and majorant (TF, scale).
         Nothing is assigned until every check has passed."""
+        keys = keys & set(self.PARAMETERS)
         if "data" in keys:
             s = self._data_view() if checked_data else self._checked_data()
+        shape = s.shape if "data" in keys else self.field.shape
         if keys & {"tf_points", "tf_color", "tf_extinction", "tf_albedo", "extinction_scale"}:
             albedo = np.asarray(self.tf_albedo)
             # a TF edit that changes the point count and leaves the default (zero) albedo
@@ -374,7 +412,6 @@ class TFMedium(mi.Medium):
                 albedo = None
             raw_tf = TransferFunction.from_tensors(self.tf_points, self.tf_color, self.tf_extinction, albedo)
             scale = self._checked_scale()
-            shape = s.shape if "data" in keys else self.scalar.shape
             tf = raw_tf.scaled(scale)
             self._check_optical_depth(tf.max_extinction, shape,
                                       "extinction_scale" if scale != 1 else "tf_extinction")
@@ -383,13 +420,12 @@ class TFMedium(mi.Medium):
         if "gradient_opacity" in keys:
             nodes = gradient_opacity.checked_nodes(self.gradient_opacity)
         # every check passed: derive
-        if "data" in keys:
-            self.scalar = s                                           # numpy (z, y, x)
-            self.data_key = hashlib.sha1(memoryview(s)).hexdigest() + str(s.shape)   # ~1.5 GB/s
-            self.voxel_edges = voxel_edges(self.to_world, s.shape)    # world lengths (x, y, z)
+        if "data" in keys or not hasattr(self, "data_key"):
+            if "data" in keys and not checked_data:                 # a new tensor: a new field
+                self.field = texture.Field(self.data, "float32")
+            self.data_key = self.field.key()
+            self.voxel_edges = voxel_edges(self.to_world, shape)      # world lengths (x, y, z)
             self.voxel_size = min(self.voxel_edges)                   # the unit of step_size
-            self.s_tex = mi.Texture3f(self.data, filter_mode=dr.FilterMode.Linear,
-                                      wrap_mode=dr.WrapMode.Clamp)
         if keys & {"tf_points", "tf_color", "tf_extinction", "tf_albedo", "extinction_scale"}:
             if albedo is None:
                 self.tf_albedo = mi.TensorXf(tf.albedo.astype(np.float32))
@@ -453,12 +489,24 @@ class TFMedium(mi.Medium):
         return v
 
     # -- scalar field -------------------------------------------------------
+    # the voxels as the march reads them (texture.py); ``shape`` is the whole volume's
+    shape = property(lambda self: self.field.shape)
+    #: the float32 texture of the float32 layout (scripts' baseline marchers)
+    s_tex = property(lambda self: self.field.tex)
+
+    @property
+    def scalar(self):
+        """The normalised s of the stored voxels, numpy (z, y, x) float32: a view of the
+        published ``data`` (float32 layout) or a copy (bytes layout; references, checks)."""
+        return self.field.s_numpy()
+
     def check_derived(self, what, bytes_per_voxel):
         """Refuse, before it is built, a per-voxel structure (``pre``'s classified volume, the
         lighting's gradient texture) that would take the volume past ``max_volume_gib``."""
-        need = need_gib(self.scalar.shape, 4 + bytes_per_voxel)     # the float32 field and the structure
+        f = self.field
+        need = need_gib(f.local_shape, f.nbytes / np.prod(f.local_shape) + bytes_per_voxel)
         if need > self.budget_gib:
-            nz, ny, nx = self.scalar.shape
+            nz, ny, nx = f.local_shape
             raise PreintError(f"{what}: {bytes_per_voxel} bytes a voxel more for the {nx} x {ny} x {nz} volume "
                               f"need about {need:.3g} GiB with it, over max_volume_gib = {self.budget_gib:.3g}")
 
@@ -468,7 +516,7 @@ class TFMedium(mi.Medium):
         return mi.Ray3f(to_local @ ray.o, to_local @ ray.d)
 
     def eval_scalar(self, p_local):
-        return self.s_tex.eval(p_local)[0]
+        return self.field.eval(p_local)
 
     def exact_kappa(self, p_world):
         """(kappa, s) of the exact TF at s(x), x in world space, times the gradient opacity;
@@ -507,7 +555,7 @@ class TFMedium(mi.Medium):
         return sigma_s, sigma_n, sigma_t
 
     def to_string(self):
-        nz, ny, nx = self.scalar.shape
+        nz, ny, nx = self.shape
         return (f"TFMedium[filename='{self.filename}', resolution={nx}x{ny}x{nz}, "
                 f"tf='{self.tf_source}', extinction_scale={float(self.extinction_scale[0]):g}, "
                 f"majorant={self.majorant:g}]")

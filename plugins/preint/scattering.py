@@ -41,7 +41,7 @@ def transmittance_grid(scene, medium, emitter, transmittance):
     of the unit cube (its faces included), as a linear texture over the unit cube."""
     # twice the volume's resolution, points on the box's faces too (a lookup near a face must
     # not clamp to a point half a cell inside: measured, that darkened shadows near the light)
-    nz, ny, nx = (min(2 * n + 1, GRID_MAX) for n in medium.scalar.shape)
+    nz, ny, nx = (min(2 * n + 1, GRID_MAX) for n in medium.shape)
     k = dr.arange(mi.UInt32, nx * ny * nz)
     x, yz = k % nx, k // nx
     y, z = yz % ny, yz // ny

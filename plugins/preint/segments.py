@@ -30,13 +30,36 @@ FACE_EPS = 1e-4
 
 class SegmentRay:
     """The part of a wavefront's rays inside the volume's box, in its unit cube: o + t w for
-    t in [t0, t1] where ``active``; ``u``: the jitter offsets (1 without jitter)."""
+    t in [t0, t1] where ``active``; ``u``: the jitter offsets (1 without jitter).
 
-    def __init__(self, o, w, t0, t1, active, u):
+    A brick's rays (``distributed.py``) also carry ``window`` (w0, w1): the march composites
+    the segments whose front lies in [w0, w1) -- the ray's interval in the brick's box --
+    and no others, so that each segment of the whole ray is composited by exactly one
+    brick, as it begins and ends in one process; and ``T_in``, the transmittance of the
+    bricks in front, which early termination counts in."""
+
+    def __init__(self, o, w, t0, t1, active, u, window=None, T_in=None):
         self.o, self.w, self.t0, self.t1, self.active, self.u = o, w, t0, t1, active, u
+        self.window, self.T_in = window, T_in
 
     def at(self, t):
         return self.o + t * self.w
+
+    def owns(self, t):
+        """Is a segment with front t this ray's to composite (always, without a window)?"""
+        if self.window is None:
+            return mi.Bool(True)
+        return (t >= self.window[0]) & (t < self.window[1])
+
+    def late(self):
+        """Does the window begin after the ray's entry (a brick behind the first)?"""
+        return mi.Bool(False) if self.window is None else self.window[0] > self.t0
+
+    def ert(self, threshold):
+        """Early termination's threshold on this ray's own transmittance."""
+        if self.T_in is None or threshold == 0.0:
+            return threshold
+        return threshold / dr.maximum(self.T_in, 1e-30)
 
 
 def box_segment(vol, ray, active, t_max=None, clip=()):
@@ -122,6 +145,20 @@ class Segments:
         """The march goes on while the front lies before the ray's end."""
         return st.t < self.ray.t1
 
+    def owns(self, st):
+        """Is the pending segment this ray's to composite (its front in the window)?"""
+        return self.ray.owns(st.t_p)
+
+    def face_before(self, t):
+        """The last dual-grid face the ray crosses at or before t (or its entry): where the
+        pieces of a window that begins at t start -- one process's pieces from there on are
+        the same, as ``next_piece`` finds each cell's faces afresh from the position."""
+        x0, wn, forward, backward, inv_wn = self.dda
+        x = dr.fma(wn, t, x0)
+        face = dr.select(forward, dr.floor(x), dr.ceil(x))
+        t_face = dr.select(forward | backward, (face - x0) * inv_wn, -dr.inf)
+        return dr.minimum(dr.maximum(dr.max(t_face), self.ray.t0), t)
+
     def finish(self, st, acc, fetches):
         """Nothing follows the loop (even segments: a last, partial one)."""
         return acc, fetches
@@ -186,20 +223,34 @@ class EvenSegments(SampledSegments):
     def lam(self, k):
         return self.ray.t0 + (mi.Float(k) + self.ray.u - 1.0) * self.d     # no drift from t += d
 
+    def first_index(self, w0):
+        """The first k >= 1 with lambda_k >= w0 (a window's first front): the estimate
+        corrected by the same lambda_k the march compares, so that bricks agree."""
+        k_f = dr.maximum(dr.ceil((w0 - self.ray.t0) / self.d + 1.0 - self.ray.u), 1.0)
+        k = mi.UInt32(dr.minimum(k_f, float(1 << 30)))
+        k = dr.select(self.lam(k) < w0, k + 1, k)
+        return dr.select((k > 1) & (self.lam(k - 1) >= w0), k - 1, k)
+
     @dr.syntax
     def start(self, acc):
         ray, d = self.ray, self.d
         t0, t1 = ray.t0, ray.t1
         i = mi.UInt32(0)
         t = mi.Float(t0)
+        late = ray.late()
+        if dr.hint(ray.window is not None, mode="scalar"):     # a brick behind the first
+            k = self.first_index(ray.window[0])
+            t = dr.select(late, self.lam(k), t)
+            i = dr.select(late, k, i)
         s_f = self.fetch(t)
         fetches = mi.UInt32(1)
         if dr.hint(self.wf.jitter, mode="scalar"):   # first, partial segment [t0, t0 + u d]
             t_b = dr.minimum(t0 + ray.u * d, t1)
             s_b = self.fetch(t_b)
-            if ray.active:
+            if ray.active & ~late & ray.owns(t0):
                 acc = self.composite(acc, s_f, t0, s_b, t_b, t_b - t0)
-            t, s_f, i = t_b, s_b, mi.UInt32(1)
+            if ~late:
+                t, s_f, i = t_b, s_b, mi.UInt32(1)
             fetches = mi.UInt32(2)
         return EvenState(*self.first(t, s_f), i=i), acc, fetches
 
@@ -225,7 +276,7 @@ class EvenSegments(SampledSegments):
     @dr.syntax
     def finish(self, st, acc, fetches):
         ray = self.ray
-        last = ray.active & (st.t < ray.t1) & (acc.T >= self.wf.ert)       # last, partial segment [t, t1]
+        last = ray.active & (st.t < ray.t1) & (acc.T >= ray.ert(self.wf.ert)) & ray.owns(st.t)  # [t, t1]
         if last:
             s_b = self.fetch(ray.t1)
             fetches += 1
@@ -236,7 +287,7 @@ class EvenSegments(SampledSegments):
 def dual_grid_ray(vol, o, w):
     """(x0, wn, forward, backward, 1 / wn): the ray o + t w in texel-centre coordinates
     x = p n - 1/2 (voxel centres at integers, the dual grid's faces at integer planes)."""
-    nz, ny, nx = vol.scalar.shape
+    nz, ny, nx = vol.shape
     x0 = dr.fma(o, mi.Vector3f(nx, ny, nz), -0.5)
     wn = w * mi.Vector3f(nx, ny, nz)
     forward, backward = wn > 0.0, wn < 0.0
@@ -280,6 +331,8 @@ class CellSegments(SampledSegments):
 
     def start(self, acc):
         t = mi.Float(self.ray.t0)
+        if self.ray.window is not None:
+            t = dr.select(self.ray.late(), self.face_before(self.ray.window[0]), t)
         return SampledState(*self.first(t, self.fetch(t))), acc, mi.UInt32(1)
 
     def advance(self, st):
@@ -289,10 +342,10 @@ class CellSegments(SampledSegments):
 
 class CubicState:
     """A march state of cubic pieces: the front t, the pending piece's cubic and length."""
-    DRJIT_STRUCT = {"t": mi.Float, "cubic": object, "dt_p": mi.Float}
+    DRJIT_STRUCT = {"t": mi.Float, "cubic": object, "dt_p": mi.Float, "t_p": mi.Float}
 
-    def __init__(self, t=None, cubic=None, dt_p=None):
-        self.t, self.cubic, self.dt_p = t, cubic, dt_p
+    def __init__(self, t=None, cubic=None, dt_p=None, t_p=None):
+        self.t, self.cubic, self.dt_p, self.t_p = t, cubic, dt_p, t_p
 
 
 class CubicSegments(Segments):
@@ -321,11 +374,13 @@ class CubicSegments(Segments):
 
     def start(self, acc):
         t = mi.Float(self.ray.t0)
-        return CubicState(t, self.piece_cubic(t, t), mi.Float(0.0)), acc, mi.UInt32(0)
+        if self.ray.window is not None:
+            t = dr.select(self.ray.late(), self.face_before(self.ray.window[0]), t)
+        return CubicState(t, self.piece_cubic(t, t), mi.Float(0.0), mi.Float(t)), acc, mi.UInt32(0)
 
     def advance(self, st):
         t_next, skip = next_piece(self.dda, st.t, self.ray.t1, self.d, self.grid, self.ray_g)
-        return CubicState(t_next, self.piece_cubic(st.t, t_next), t_next - st.t), skip
+        return CubicState(t_next, self.piece_cubic(st.t, t_next), t_next - st.t, st.t), skip
 
     def add(self, acc, st):
         if getattr(acc, "wants_cubic", False):        # a blend mode (blend.py): s itself, exactly

@@ -56,16 +56,16 @@ def gradient_texture(medium):
     if cached is not None and cached[0] == medium.data_key:
         return cached[1]
     medium.check_derived("shading", 16)
-    nz, ny, nx = medium.scalar.shape
-    s = medium.data.array
+    field = medium.field
+    nz, ny, nx = field.local_shape           # a brick's own block (its ghost voxels included)
     j = dr.arange(mi.UInt32, 4 * nx * ny * nz)
     v, ch = j >> 2, j & 3
     x, yz = v % nx, v // nx
     y, z = yz % ny, yz // ny
-    out = dr.gather(mi.Float, s, v)
+    out = field.gather(v)
     for k, (i, n, stride) in enumerate(((x, nx, 1), (y, ny, nx), (z, nz, nx * ny))):
         lo, hi = dr.select(i > 0, i - 1, i), dr.select(i + 1 < n, i + 1, i)
-        diff = dr.gather(mi.Float, s, v - (i - lo) * stride) - dr.gather(mi.Float, s, v + (hi - i) * stride)
+        diff = field.gather(v - (i - lo) * stride) - field.gather(v + (hi - i) * stride)
         g = -diff / dr.maximum(mi.Float(hi - lo), 1.0)
         out = dr.select(ch == k + 1, g, out)
     tex = mi.Texture3f(mi.TensorXf(out, shape=(nz, ny, nx, 4)), filter_mode=dr.FilterMode.Linear,
@@ -84,13 +84,13 @@ class Shader:
         self.tex = gradient_texture(medium)
         self.ray_o, self.view = mi.Point3f(ray.o), -mi.Vector3f(ray.d)
         A = np.array(medium.to_local.matrix, dtype=np.float64)[:3, :3]
-        nz, ny, nx = medium.scalar.shape
+        nz, ny, nx = medium.shape
         # world gradient = A^T (n * texel gradient): one 3x3 matrix, texel units to world
         self.M = mi.Matrix3f((A.T @ np.diag([nx, ny, nz])).astype(np.float32).tolist())
 
     def fetch(self, p_local):
         """(s, texel-space gradient) at unit-cube points p: one 4-channel fetch."""
-        v = self.tex.eval(p_local)
+        v = self.tex.eval(self.medium.field.local(p_local))
         return v[0], mi.Vector3f(v[1], v[2], v[3])
 
     def light(self, t, g_texel, active=True):

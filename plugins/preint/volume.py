@@ -23,11 +23,11 @@ import numpy as np
 from .errors import PreintError
 
 SUFFIXES = (".npy", ".nrrd", ".nhdr", ".vol", ".raw")
-#: Bytes a voxel costs while it is loaded and rendered besides the file's own values: the
-#: normalised float32 field (the published tensor and the texture share its memory), with a
-#: margin for the slabs in flight and the macro grid (measured at 512^3: 1.14 GiB peak for a
-#: 256 MiB uint16 file, i.e. ~2 + 4 + 2.5 bytes a voxel).
-WORK_BYTES_PER_VOXEL = 6
+#: Bytes a voxel costs while it is loaded and rendered besides the file's own values and
+#: its stored texels (texture.py: 4 float32, 1 or 2 bytes): a margin for the slabs in flight
+#: and the macro grid (measured at 512^3: 1.14 GiB peak for a 256 MiB uint16 file stored as
+#: float32, i.e. ~2 + 4 + 2.5 bytes a voxel).
+WORK_BYTES_PER_VOXEL = 2
 MAX_DIMENSION = 1 << 15       # voxels along one axis
 RAW_DTYPES = ("uint8", "int8", "uint16", "int16", "uint32", "int32", "float32", "float64")
 
@@ -71,24 +71,25 @@ def need_gib(shape, bytes_per_voxel):
     return float(np.prod(np.asarray(shape, dtype=np.float64))) * (bytes_per_voxel + WORK_BYTES_PER_VOXEL) / 2**30
 
 
-def check_budget(shape, itemsize, budget_gib, path):
+def check_budget(shape, itemsize, budget_gib, path, block=None):
     """Refuse, before anything is read, a volume whose load would pass the memory budget."""
     shape = [int(v) for v in shape]
     if len(shape) < 3 or any(v < 1 for v in shape):
         raise PreintError(f"filename: {path} is not a 3-D volume (shape {shape})")
     if max(shape) > MAX_DIMENSION:
         raise PreintError(f"filename: {path} has {max(shape)} voxels along an axis, over {MAX_DIMENSION}")
-    need = need_gib(shape, itemsize)
+    part = shape if block is None else [b - a for a, b in block]
+    need = need_gib(part, itemsize)
     if need > budget_gib:
-        dims = " x ".join(map(str, shape[::-1]))
+        dims = " x ".join(map(str, part[::-1])) + ("" if block is None else " (a brick's)")
         raise PreintError(f"filename: {path} holds {dims} voxels, which need about {need:.3g} GiB "
                           f"to load and render, over max_volume_gib = {budget_gib:.3g}")
 
 
 def _peek(path, ext, raw):
-    """(shape, itemsize) from the header alone, or None for formats read whole anyway."""
+    """(shape, dtype) from the header alone, or None for formats read whole anyway."""
     if raw is not None:
-        return tuple(raw.dimensions[::-1]), raw.numpy_dtype().itemsize
+        return tuple(raw.dimensions[::-1]), raw.numpy_dtype()
     if ext == ".npy":
         fmt = np.lib.format
         with open(path, "rb") as f:                          # the header only
@@ -97,18 +98,18 @@ def _peek(path, ext, raw):
             shape, _, dtype = read(f)
         if dtype.hasobject:
             raise PreintError(f"filename: {path} holds Python objects, not voxels")
-        return shape, dtype.itemsize
+        return shape, dtype
     if ext in (".nrrd", ".nhdr"):
         import nrrd
         header = nrrd.read_header(path)
         dt = np.dtype(nrrd.reader._determine_datatype(header))
-        return tuple(int(v) for v in header["sizes"])[::-1], dt.itemsize
+        return tuple(int(v) for v in header["sizes"])[::-1], dt
     if ext == ".vol":
         with open(path, "rb") as f:
             head = f.read(24)
         if len(head) == 24 and head[:3] == b"VOL":
             xr, yr, zr = struct.unpack("<3i", head[8:20])
-            return (zr, yr, xr), 4
+            return (zr, yr, xr), np.dtype("<f4")
     return None
 
 
@@ -183,7 +184,12 @@ def _nrrd_data(f, path, enc, dtype, count, need, line_skip, byte_skip):
             f.seek(-need, os.SEEK_END)
         else:
             f.seek(byte_skip, os.SEEK_CUR)
-        data = np.fromfile(f, dtype, count=count)
+        offset = f.tell()
+        if os.path.getsize(path) - offset < need:
+            raise PreintError(f"filename: {path} holds {(os.path.getsize(path) - offset) // dtype.itemsize} values "
+                              f"where its header's sizes give {count}")
+        # memory-mapped: a brick reads its part only, normalisation the rest slab by slab
+        return np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=(count,))
     if data.size != count:
         raise PreintError(f"filename: {path} holds {data.size} values where its header's sizes give {count}")
     return data
@@ -207,11 +213,13 @@ def _inflate(f, codec, limit, path):
     return out
 
 
-def read_array(path, raw=None, budget_gib=None, need_spacing=True):
+def read_array(path, raw=None, budget_gib=None, need_spacing=True, storage=lambda dtype: 4, block=None):
     """Raw array (z, y, x) and voxel spacing (x, y, z), or None when the file has none.
     The header is read first: a volume over ``budget_gib`` is refused before its data.
     ``need_spacing``: the file's spacing will be used (no ``spacing`` property overrides it):
-    one that is not finite and > 0 is then refused, as the property's would be."""
+    one that is not finite and > 0 is then refused, as the property's would be.
+    ``storage``: bytes a voxel of this dtype is stored as; ``block``: the part that will be
+    read (a brick's), which the budget is then for."""
     check_regular(path)
     ext = os.path.splitext(path)[1].lower()
     budget_gib = default_budget_gib() if budget_gib is None else budget_gib
@@ -222,7 +230,9 @@ def read_array(path, raw=None, budget_gib=None, need_spacing=True):
     except Exception as e:
         raise PreintError(f"filename: cannot read volume {path}: {e}")
     if peek is not None:
-        check_budget(*peek, budget_gib, path)
+        shape, dtype = peek
+        compressed = ext in (".nrrd", ".nhdr")    # a gzip stream is inflated whole (else memory-mapped)
+        check_budget(shape, (dtype.itemsize if compressed else 0) + storage(dtype), budget_gib, path, block)
     if raw is not None:
         return _read_raw(path, raw), None
     try:
@@ -297,7 +307,8 @@ def read_vol(path, need_spacing=True):
             raise PreintError(f"filename: {path}: only float32 .vol grids are supported (encoding {encoding})")
         if ch != 1:
             raise PreintError(f"filename: {path} has {ch} channels; a scalar volume needs 1")
-        data = np.fromfile(f, dtype="<f4")
+    count = (os.path.getsize(path) - 48) // 4
+    data = np.memmap(path, dtype="<f4", mode="r", offset=48, shape=(count,)) if count > 0 else np.zeros(0, "<f4")
     if data.size != xr * yr * zr:
         raise PreintError(f"filename: {path} holds {data.size} values, its header says {xr} x {yr} x {zr}")
     extent = bbox[3:] - bbox[:3]
@@ -347,29 +358,54 @@ def normaliser(dtype, bits=None, value_range=None, source="volume"):
     return lambda v: (np.asarray(v, np.float64) - a) / b
 
 
-def normalise(data, bits=None, value_range=None, source="volume", name="filename"):
-    """(s, to_s): raw values (z, y, x) as the normalised float32 field, clipped to [0, 1]
-    (with a warning saying how many were clipped), in slabs so that no float64 copy of
-    the whole volume exists; and the raw-value -> s map."""
+def _as_3d(data, source, name):
     if data.ndim == 4 and data.shape[-1] == 1:
         data = data[..., 0]
     if data.ndim != 3:
         raise PreintError(f"{name}: {source} is not a 3-D volume (shape {list(data.shape)})")
     if min(data.shape) < 1:
         raise PreintError(f"{name}: {source} is empty (shape {list(data.shape)})")
+    return data
+
+
+def bytes_layout(dtype, bits=None, value_range=None, source="volume"):
+    """(channels, a, b) when voxels of this type keep 1 or 2 bytes a voxel (texture.py's
+    ``bytes`` layout: 8- and 16-bit integers, a normaliser whose zero a and top a + b are
+    whole raw values), else None (float32)."""
+    dtype = np.dtype(dtype)
+    if not np.issubdtype(dtype, np.integer) or dtype.itemsize > 2:
+        return None
+    a, b = affine_normaliser(dtype, bits, value_range, source)
+    if a != int(a) or b != int(b) or not 1 <= b <= 65535:
+        return None
+    return (1 if b <= 255 else 2), int(a), int(b)
+
+
+def _warn_clipped(outside, lo, hi, source):
+    if outside:  # clipped, not refused: but say so, it usually means a missing `range`
+        import mitsuba as mi
+        mi.Log(mi.LogLevel.Warn, f"tfmedium: {outside} voxel(s) of {source} map outside [0, 1] "
+               f"(values {lo:g} .. {hi:g}) and are clipped; "
+               f"give 'range' (\"lo hi\") or 'bits' to normalise them")
+
+
+def normalise(data, bits=None, value_range=None, source="volume", name="filename", out=None):
+    """(s, to_s): raw values (z, y, x) as the normalised float32 field, clipped to [0, 1]
+    (with a warning saying how many were clipped), in slabs so that no float64 copy of
+    the whole volume exists (written into ``out`` when given); and the raw-value -> s map."""
+    data = _as_3d(data, source, name)
     is_float = np.issubdtype(data.dtype, np.floating)
     if bits is not None and not np.issubdtype(data.dtype, np.integer):
         raise PreintError(f"bits: applies to integer voxels, but {source} holds {data.dtype} "
                           f"(give 'range' \"lo hi\" for float data)")
     to_s = normaliser(data.dtype, bits, value_range, source=source)
     a, b = affine_normaliser(data.dtype, bits, value_range, source=source)
-    # float32 arithmetic where it is exact enough (values of 16 bits or fewer, float32 data):
-    # a correctly rounded division of exactly represented values
     # float32 arithmetic where it is exact enough (values of 16 bits or fewer, float32 data)
-    # and a, b are far inside float32's range (a range such as "0 3.4e38" overflows it)
+    # and a, b are far inside float32's range (a range such as "0 3.4e38" overflows it):
+    # a correctly rounded division of exactly represented values
     small = data.dtype.itemsize <= 2 or data.dtype == np.float32
     work = np.float32 if small and abs(a) < 1e30 and 1e-30 < b < 1e30 else np.float64
-    s = np.empty(data.shape, np.float32)
+    s = np.empty(data.shape, np.float32) if out is None else out
     outside = bad = 0
     lo, hi = np.inf, -np.inf
     slab = max(1, (1 << 22) // (data.shape[1] * data.shape[2]))
@@ -390,19 +426,80 @@ def normalise(data, bits=None, value_range=None, source="volume", name="filename
         if (v_lo - a) / b < -1e-6 or (v_hi - a) / b > 1 + 1e-6:    # rare: clip, and count
             outside += int(np.count_nonzero((sv < -1e-6) | (sv > 1 + 1e-6)))
         s[z:z + slab] = np.clip(sv, 0.0, 1.0)
+        drop_pages(data[z:z + slab])
     if bad:
         raise PreintError(f"{name}: {source} has {bad} NaN or infinite voxel(s)")
-    if outside:  # clipped, not refused: but say so, it usually means a missing `range`
-        import mitsuba as mi
-        mi.Log(mi.LogLevel.Warn, f"tfmedium: {outside} voxel(s) of {source} map outside [0, 1] "
-               f"(values {lo:g} .. {hi:g}) and are clipped; "
-               f"give 'range' (\"lo hi\") or 'bits' to normalise them")
+    _warn_clipped(outside, lo, hi, source)
     return s, to_s
 
 
-def load_volume(path, bits=None, value_range=None, raw=None, budget_gib=None, need_spacing=True):
-    """(s, spacing, to_s): normalised float32 volume (z, y, x), voxel spacing (x, y, z)
-    or None, and the raw-value -> s map."""
-    data, spacing = read_array(path, raw, budget_gib, need_spacing)
-    s, to_s = normalise(data, bits, value_range, source=path)
-    return s, spacing, to_s
+def quantise(data, out, a, b, source="volume"):
+    """q = clip(v, a, a + b) - a of raw integers (z, y, x), slab by slab, into ``out``
+    (uint8 or big-endian uint16, (z, y, x)): the bytes layout's texels (s = q / b)."""
+    data = _as_3d(data, source, "filename")
+    outside = 0
+    lo, hi = np.inf, -np.inf
+    slab = max(1, (1 << 22) // (data.shape[1] * data.shape[2]))
+    for z in range(0, data.shape[0], slab):
+        v = np.asarray(data[z:z + slab])
+        v_lo, v_hi = int(v.min()), int(v.max())
+        lo, hi = min(lo, v_lo), max(hi, v_hi)
+        if v_lo < a or v_hi > a + b:
+            outside += int(np.count_nonzero((v < a) | (v > a + b)))
+            v = np.clip(v, a, a + b)
+        out[z:z + slab] = v - a if a else v
+        drop_pages(data[z:z + slab])
+    _warn_clipped(outside, lo, hi, source)
+
+
+def drop_pages(v):
+    """Give back the pages a memory-mapped slab ``v`` was read through (they are the file's:
+    read again if needed), so that reading a volume slab by slab keeps one slab resident,
+    not the whole file (a 1 GiB volume's pages otherwise stay in the process's memory)."""
+    mm = getattr(v, "_mmap", None)
+    if mm is None or v.size == 0:
+        return
+    import mmap
+    base = np.frombuffer(mm, np.uint8).__array_interface__["data"][0]
+    lo, hi = np.lib.array_utils.byte_bounds(v)
+    page = mmap.PAGESIZE
+    start = (lo - base) // page * page
+    try:
+        mm.madvise(mmap.MADV_DONTNEED, start, min(hi - base, len(mm)) - start)
+    except (OSError, ValueError, AttributeError):
+        pass                                  # an advice only
+
+
+def block_of(data, block):
+    """The part ``block`` ((z0, z1), (y0, y1), (x0, x1)) of an array (z, y, x): a view of a
+    memory map reads only what is used."""
+    if block is None:
+        return data
+    if data.ndim == 4 and data.shape[-1] == 1:
+        data = data[..., 0]
+    return data[tuple(slice(int(a), int(b)) for a, b in block)]
+
+
+def load_field(data, path, bits=None, value_range=None, layout="auto", block=None, shape=None):
+    """(field, to_s): the voxels of ``data`` (read_array's, (z, y, x); only ``block`` of
+    them, ((z0, z1), (y0, y1), (x0, x1)), when given: a brick with its ghost voxels) as a
+    texture.Field, 1 or 2 bytes a voxel where the data allow (``bytes_layout``) unless
+    ``layout`` is float32; and the raw-value -> s map."""
+    from . import texture
+    data = _as_3d(data, path, "filename")
+    full = data.shape
+    part = block_of(data, block)
+    origin = (0, 0, 0) if block is None else (block[2][0], block[1][0], block[0][0])
+    if bits is not None and not np.issubdtype(data.dtype, np.integer):
+        raise PreintError(f"bits: applies to integer voxels, but {path} holds {data.dtype} "
+                          f"(give 'range' \"lo hi\" for float data)")
+    packed = bytes_layout(data.dtype, bits, value_range, path) if layout == "auto" else None
+    if packed is None:
+        tensor, view = texture.empty_float(part.shape)
+        _, to_s = normalise(part, bits, value_range, source=path, out=view)
+        return texture.Field(tensor, "float32", shape=full, origin=origin), to_s
+    channels, a, b = packed
+    tensor, view = texture.empty_bytes(part.shape, channels)
+    quantise(part, view.view(">u2")[..., 0] if channels == 2 else view[..., 0], a, b, path)
+    to_s = normaliser(data.dtype, bits, value_range, source=path)
+    return texture.Field(tensor, "bytes", scale=1.0 / b, shape=full, origin=origin), to_s

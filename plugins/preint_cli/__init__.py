@@ -16,6 +16,7 @@ A package of its own because ``import preint`` needs a Mitsuba variant already
 set, and the CLI is what sets it (``--variant``).
 """
 import argparse
+import contextlib
 import os
 import re
 import signal
@@ -181,7 +182,8 @@ def check_scene(args):
 def load_scene(args, mi):
     """(scene, source): the scene of a scene file (with -D defaults) or the one made from a
     volume and its flags (written to --save-scene when asked); ``source`` loads it again
-    elsewhere (a Dask worker): ("file", path, defines) or ("xml", text, {})."""
+    elsewhere (a Dask worker): ("file", path, defines) or ("xml", text, {}).  With --bricks
+    the tfmedium reads one voxel of its file (the client never holds the volume)."""
     if not volume_scene.is_volume(args.scene):
         source = ("file", os.path.abspath(args.scene), parse_defines(args.define))
     else:
@@ -191,7 +193,12 @@ def load_scene(args, mi):
             raise UsageError(str(e))
         source = ("xml", text, {})
     try:
-        scene = load_source(mi, source)
+        if getattr(args, "bricks", None) is not None:
+            from preint import bricks, distributed
+            with bricks.loading(distributed.header_spec()):
+                scene = load_source(mi, source)
+        else:
+            scene = load_source(mi, source)
     except Exception as e:                  # a missing volume: say how to give one
         message = error_message(e)
         if "filename: file not found: " not in message:
@@ -270,11 +277,20 @@ def cmd_render(args):
     if args.spp is not None and args.spp < 1:
         raise UsageError(f"--spp: must be >= 1, got {args.spp}")
     parse_defines(args.define)
+    check_cluster(args)
     mi = load_variant(args.variant)
-    scene, _ = load_scene(args, mi)
-    bar = ProgressBar(scene.integrator())
-    img = mi.render(scene, spp=args.spp or 0)
-    bar.close()
+    scene, source = load_scene(args, mi)
+    if args.bricks is not None:
+        from preint import distributed
+        with dask_client(args, args.worker_gib) as client:
+            plan, run_bricks = brick_plan(args, source, client)
+            img = distributed.render(plan, run_bricks, spp=args.spp or 0)
+    else:
+        if args.workers or args.scheduler:
+            raise UsageError("--workers / --scheduler: preint render spreads a frame over workers as --bricks N")
+        bar = ProgressBar(scene.integrator())
+        img = mi.render(scene, spp=args.spp or 0)
+        bar.close()
     write_image(img, args.output)
     print(f"preint: wrote {args.output}")
 
@@ -508,6 +524,15 @@ def check_animate(args):
             import imageio_ffmpeg  # noqa: F401
         except ImportError:
             raise UsageError("--video: needs imageio-ffmpeg (pip install -e '.[video]')")
+    check_cluster(args)
+
+
+MAX_BRICKS = 16                # an axis: 4096 bricks in all
+
+
+def check_cluster(args):
+    """--workers, --scheduler, --connect-timeout, --bricks, --worker-memory: checked before
+    anything is loaded (--bricks against the volume's voxels once its header is read)."""
     if args.workers is not None and not 1 <= args.workers <= 256:
         raise UsageError(f"--workers: must lie in [1, 256], got {args.workers}")
     if args.scheduler is not None and not args.scheduler.strip():
@@ -516,6 +541,64 @@ def check_animate(args):
         raise UsageError("--workers and --scheduler: give one (a local cluster, or a running one)")
     if not 0 < args.connect_timeout <= 300:
         raise UsageError(f"--connect-timeout: must lie in (0, 300] seconds, got {args.connect_timeout:g}")
+    if args.bricks is not None and not 1 <= args.bricks <= MAX_BRICKS:
+        raise UsageError(f"--bricks: bricks an axis must lie in [1, {MAX_BRICKS}], got {args.bricks}")
+    args.worker_gib = None
+    if args.worker_memory is not None:
+        if args.bricks is None:
+            raise UsageError("--worker-memory: only with --bricks (what one worker may hold)")
+        args.worker_gib = parse_size(args.worker_memory)
+
+
+SIZE_UNITS = {"": 2**30, "b": 1, "k": 2**10, "kb": 1e3, "kib": 2**10, "m": 2**20, "mb": 1e6, "mib": 2**20,
+              "g": 2**30, "gb": 1e9, "gib": 2**30, "t": 2**40, "tb": 1e12, "tib": 2**40}
+
+
+def parse_size(text):
+    """GiB of a memory size such as 3GiB, 512MiB, 2.5G, 4e9B (a bare number: GiB)."""
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*([A-Za-z]*)\s*", text)
+    unit = m.group(2).lower() if m else None
+    if m is None or unit not in SIZE_UNITS:
+        raise UsageError(f"--worker-memory: cannot read '{text}' as a memory size (e.g. 3GiB, 512MiB, 2.5G)")
+    gib = float(m.group(1)) * SIZE_UNITS[unit] / 2**30
+    if not 0 < gib < 2**20:
+        raise UsageError(f"--worker-memory: must be > 0 and < 1 PiB, got '{text}'")
+    return gib
+
+
+@contextlib.contextmanager
+def dask_client(args, memory_gib=None):
+    """A Dask client of --scheduler's cluster, of a local one of --workers processes (each
+    limited to ``memory_gib`` when given), or None when neither is given."""
+    if not (args.workers or args.scheduler):
+        yield None
+        return
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise UsageError("--workers / --scheduler: needs dask.distributed (pip install -e '.[distributed]')")
+    cluster = None
+    try:
+        if args.scheduler:
+            client = connect(Client, args.scheduler, args.connect_timeout)
+        else:
+            limit = "auto" if memory_gib is None else int(memory_gib * 2**30)
+            cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, memory_limit=limit,
+                                   host="127.0.0.1", dashboard_address=None, silence_logs=50)
+            client = Client(cluster)
+        yield client
+        client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def brick_plan(args, source, client):
+    """(plan, run_bricks) of a --bricks render on ``client`` (None: in this process)."""
+    from preint import distributed
+    run_bricks, run_ranges = distributed.on_dask(client) if client is not None else \
+        (distributed.run_here, distributed.ranges_here)
+    return distributed.Plan(source, args.bricks, args.variant, run_ranges, args.worker_gib), run_bricks
 
 
 def cmd_animate(args):
@@ -557,7 +640,19 @@ def cmd_animate(args):
     todo = [k for k in range(n) if not frame_done(frame_path(args.output, k), size)]   # resume
     failed = []
     bar = tqdm(total=n, initial=n - len(todo), desc="animate", unit="frame", file=sys.stderr, disable=None)
-    if args.workers or args.scheduler:
+    if args.bricks is not None:                  # each frame as bricks, the plan made once
+        from preint import distributed
+        with dask_client(args, args.worker_gib) as client:
+            plan, run_bricks = brick_plan(args, source, client)
+            for k in todo:
+                try:
+                    img = distributed.render(plan, run_bricks, spp=args.spp or 0, seed=k, change=change(k))
+                    write_image(img, frame_path(args.output, k))
+                except Exception as e:            # one failing frame is reported, the rest go on
+                    failed.append(f"frame {k}: {error_message(e)}")
+                    bar.write(f"preint: error: {failed[-1]}", file=sys.stderr)
+                bar.update(1)
+    elif args.workers or args.scheduler:
         changes = {k: change(k) for k in todo}
         for k, message in render_on_dask(args, source, todo, changes):
             if message:
@@ -667,26 +762,15 @@ def render_on_dask(args, source, todo, changes):
     """(k, message) per frame as they finish, on a local cluster of --workers processes or the
     cluster at --scheduler; a lost worker's frames are rerun by Dask (tasks are idempotent)."""
     try:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import as_completed
     except ImportError:
         raise UsageError("--workers / --scheduler: needs dask.distributed (pip install -e '.[distributed]')")
-    cluster = None
-    try:
-        if args.scheduler:
-            client = connect(Client, args.scheduler, args.connect_timeout)
-        else:
-            cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None, silence_logs=50)
-            client = Client(cluster)
+    with dask_client(args) as client:
         futures = [client.submit(render_frame, source, args.variant, args.spp, k, changes[k],
                                  os.path.abspath(frame_path(args.output, k)), pure=False, retries=2)
                    for k in todo]
         for future in as_completed(futures):
             yield future.result()
-        client.close()
-    finally:
-        if cluster is not None:
-            cluster.close()
 
 
 def read_frame(p):
@@ -768,6 +852,18 @@ class Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+def cluster_flags(p):
+    p.add_argument("--workers", type=int, help="a local Dask cluster of K processes: animate spreads frames "
+                   "over it, --bricks a frame's bricks")
+    p.add_argument("--scheduler", help="address of a running Dask scheduler to use instead")
+    p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
+                   help="seconds for --scheduler to answer (default 30)")
+    p.add_argument("--bricks", type=int, metavar="N", help="cut the volume into N^3 bricks, each read and "
+                   "rendered by a worker (or here, one after another), composited per sample")
+    p.add_argument("--worker-memory", metavar="SIZE", help="with --bricks: memory a worker may use (e.g. 3GiB); "
+                   "a local cluster's workers are limited to it")
+
+
 def main(argv=None):
     ap = Parser(prog="preint", description="Pre-integrated volume rendering with Mitsuba 3")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -779,6 +875,7 @@ def main(argv=None):
     r.add_argument("-D", dest="define", action="append", metavar="name=value",
                    help="fill an XML $name default (repeatable)")
     r.add_argument("--variant", default="llvm_ad_rgb")
+    cluster_flags(r)
     volume_scene.add_flags(r)
     r.set_defaults(func=cmd_render)
     c = sub.add_parser("compare", help="error metrics of TEST against REFERENCE (EXR or PNG)")
@@ -800,10 +897,7 @@ def main(argv=None):
     a.add_argument("--fps", type=float, default=24.0)
     a.add_argument("--spp", type=int, default=None)
     a.add_argument("-D", dest="define", action="append", metavar="name=value")
-    a.add_argument("--workers", type=int, help="spread the frames over a local Dask cluster of K processes")
-    a.add_argument("--scheduler", help="address of a running Dask scheduler to use instead")
-    a.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
-                   help="seconds for --scheduler to answer (default 30)")
+    cluster_flags(a)
     a.add_argument("--variant", default="llvm_ad_rgb")
     volume_scene.add_flags(a)
     a.set_defaults(func=cmd_animate)

@@ -1,0 +1,136 @@
+"""A volume as N^3 bricks: which voxels a brick holds, and how its load is told so.
+
+A brick owns the box [i0, i1) x [j0, j1) x [k0, k1) of the whole volume's voxels (in the
+unit cube, [i0 / n, i1 / n) ...) and stores them with ``ghost`` voxels more on each side
+(clipped to the volume): the trilinear lookups, the corner fetches and the gradients of
+every segment whose front lies in its box read only those (``ghost_voxels``).
+
+A brick's medium is made by the plugin's own constructor, from the scene's own XML, while
+``loading(spec)`` is active (the one place a load is told which brick it is: Mitsuba's
+loader builds plugins from properties alone); the medium reads ``spec.block`` of its file
+and nothing else.  Rendering and compositing are ``distributed.py``'s.
+"""
+import threading
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import PreintError
+
+
+@dataclass(frozen=True)
+class BrickSpec:
+    """One brick: ``index`` (x, y, z) of ``count`` per axis, ``lo`` / ``hi`` (x, y, z) the
+    voxels it owns, ``block`` ((z0, z1), (y0, y1), (x0, x1)) the voxels it stores (ghost
+    included), ``shape`` (nz, ny, nx) the whole volume's, ``s_range`` the whole volume's
+    (min, max) of s (a preset is mapped onto it), or None."""
+    index: tuple
+    count: int
+    lo: tuple
+    hi: tuple
+    block: tuple
+    shape: tuple
+    s_range: tuple = None
+
+    @property
+    def box(self):
+        """(lo, hi) of the owned part of the unit cube, (x, y, z) each."""
+        n = self.shape[::-1]
+        return tuple(a / m for a, m in zip(self.lo, n)), tuple(b / m for b, m in zip(self.hi, n))
+
+    @property
+    def voxels(self):
+        """Voxels stored (ghost included)."""
+        return int(np.prod([b - a for a, b in self.block], dtype=np.int64))
+
+    def name(self):
+        return f"brick {self.index[0]},{self.index[1]},{self.index[2]}"
+
+
+def split(n, count):
+    """Cut points of n voxels into ``count`` nearly equal runs."""
+    return [int(round(k * n / count)) for k in range(count + 1)]
+
+
+def layout(shape, count, ghost, s_range=None):
+    """The count^3 bricks of a (nz, ny, nx) volume with ``ghost`` voxels each side."""
+    nz, ny, nx = (int(v) for v in shape)
+    if count < 1:
+        raise PreintError(f"--bricks: must be >= 1, got {count}")
+    if count > min(nx, ny, nz):
+        raise PreintError(f"--bricks: {count} bricks an axis is more than the volume's {min(nx, ny, nz)} voxels "
+                          f"along its shortest axis ({nx} x {ny} x {nz})")
+    cuts = [split(n, count) for n in (nx, ny, nz)]
+    out = []
+    for k in range(count):
+        for j in range(count):
+            for i in range(count):
+                lo = (cuts[0][i], cuts[1][j], cuts[2][k])
+                hi = (cuts[0][i + 1], cuts[1][j + 1], cuts[2][k + 1])
+                block = tuple((max(0, a - ghost), min(n, b + ghost))
+                              for a, b, n in zip(lo[::-1], hi[::-1], (nz, ny, nx)))
+                out.append(BrickSpec((i, j, k), count, lo, hi, block, (nz, ny, nx), s_range))
+    return out
+
+
+def ghost_voxels(step_voxels, segments):
+    """Ghost voxels a brick needs on each side: a segment owned by the brick (its front
+    inside) ends up to one segment further -- ``step_voxels`` along the ray, at most that
+    per axis (a cell piece: one voxel) -- and its lookups read one voxel beyond where they
+    are (trilinear); the lighting's central differences one more."""
+    reach = 1.0 if segments in ("cells", "cubic") else float(step_voxels)
+    return int(np.ceil(reach)) + 3
+
+
+_LOAD = threading.local()
+_LOCK = threading.Lock()
+
+
+@contextmanager
+def loading(spec):
+    """Loads inside this block make their tfmedium hold brick ``spec`` only.  Mitsuba may
+    build plugins in its own threads, so the spec is process-wide for the block's
+    duration (and the lock keeps two loads of one process apart)."""
+    with _LOCK:
+        global _SPEC
+        _SPEC = spec
+        try:
+            yield
+        finally:
+            _SPEC = None
+
+
+_SPEC = None
+
+
+def load_spec():
+    """The brick a tfmedium being constructed holds, or None (the whole volume)."""
+    return _SPEC
+
+
+def brick_range(reader, block):
+    """(lo, hi) of s over a brick's stored voxels, read slab by slab from the file (what the
+    brick's field would hold, by the same arithmetic), for the whole volume's range and
+    the empty-brick test; ``reader``: the medium's (filename, raw, bits, range, storage)."""
+    from . import volume
+    path, raw, bits, value_range, storage = reader
+    data, _ = volume.read_array(path, raw, float("inf"), need_spacing=False)
+    part = volume.block_of(volume._as_3d(data, path, "filename"), block)
+    lo, hi = None, None
+    slab = max(1, (1 << 22) // max(1, part.shape[1] * part.shape[2]))
+    for z in range(0, part.shape[0], slab):
+        v = np.asarray(part[z:z + slab])
+        if np.issubdtype(v.dtype, np.floating) and not np.all(np.isfinite(v)):
+            raise PreintError(f"filename: {path} has NaN or infinite voxel(s) in the brick of voxels {block}")
+        a, b = v.min(), v.max()
+        lo, hi = (a, b) if lo is None else (min(lo, a), max(hi, b))
+        volume.drop_pages(part[z:z + slab])
+    ends = np.array([[[lo, hi]]], dtype=data.dtype)
+    packed = volume.bytes_layout(data.dtype, bits, value_range) if storage == "auto" else None
+    if packed is None:
+        s, _ = volume.normalise(ends, bits, value_range, source=path)
+        return float(s.min()), float(s.max())
+    _, a0, b0 = packed
+    q = np.clip(ends.astype(np.int64), a0, a0 + b0) - a0
+    return float(q.min()) * (1.0 / b0), float(q.max()) * (1.0 / b0)

@@ -1,0 +1,355 @@
+"""A frame of a volume cut into bricks (``bricks.py``): each brick's part of every ray
+marched where its voxels are -- a Dask worker, or this process one brick after another --
+and the parts composited front to back per sample, here.
+
+Sort-last compositing, as ParaView's IceT does it, but per camera sample: a brick returns,
+for every sample of the frame, its premultiplied colour C_b and transmittance T_b over the
+segments whose front lies in its box (``SegmentRay.window``: the global segments, none
+split); "over" is associative, so C = sum_b (prod_{b' before b} T_b') C_b and
+T = prod_b T_b, the order per sample being that of the rays' entries into the boxes.
+Then L = C + T L_bg, splatted by the film as in one process.
+
+Early termination crosses bricks: bricks go in waves of their distance (in bricks) from the
+camera; a brick's rays start with T_in, the product of T of the bricks already done that
+lie in front of it on that ray (exact whatever the order; the waves make it complete for a
+pinhole or orthographic camera), and stop where T_in T < ert_threshold, as one process's
+would.  A brick on which the TF's extinction is zero over its range of s, or behind
+opaque ones for every sample, is never rendered.
+
+Supported: every classification and segment kind, Phong shading and isosurfaces (their
+lookups stay within a segment: the ghost voxels hold them), crop, clip planes, gradient
+opacity, jitter, any sampler and film.  Refused in one line: single scattering (a shadow
+ray crosses bricks), opaque surfaces (their shadow rays too), blend modes.
+"""
+import resource
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from . import bricks
+from .errors import PreintError
+
+#: Resident memory of a worker process with Mitsuba, Dr.Jit and Dask loaded, before any
+#: brick (measured here: ~0.45 GiB), with a margin
+BASE_GIB = 0.6
+#: Bytes a stored voxel costs while its brick loads and renders beyond its texels (the
+#: slabs read, the macro grid), and those of pre's classified volume or the lighting's
+#: gradient texture when they are built
+MARGIN_BYTES, DERIVED_BYTES = 2, 16
+
+
+def brick_window(spec, o, w):
+    """((w0, w1), hit): the interval of the rays o + t w (unit cube) in the brick's owned
+    box, and whether they meet it.  Shared faces are computed by the same expression in
+    both bricks, so the windows of one ray tile it; a ray lying in a face (parallel to it)
+    belongs to the brick above the face (half-open), so to exactly one."""
+    lo, hi = spec.box
+    w0, w1 = mi.Float(-dr.inf), mi.Float(dr.inf)
+    for k in range(3):
+        inv = dr.rcp(w[k])
+        ta, tb = (lo[k] - o[k]) * inv, (hi[k] - o[k]) * inv
+        inside = (o[k] >= lo[k]) & ((o[k] < hi[k]) | (hi[k] >= 1.0))
+        parallel = w[k] == 0.0
+        w0 = dr.maximum(w0, dr.select(parallel, dr.select(inside, -dr.inf, dr.inf), dr.minimum(ta, tb)))
+        w1 = dr.minimum(w1, dr.select(parallel, dr.select(inside, dr.inf, -dr.inf), dr.maximum(ta, tb)))
+    hit = w1 > w0
+    return (dr.select(hit, w0, 0.0), dr.select(hit, w1, 0.0)), hit
+
+
+def check_supported(scene):
+    """Refuse, before any work, what bricks cannot render."""
+    from . import surfaces
+    integ = scene.integrator()
+    st = getattr(integ, "settings", None)
+    if st is None:
+        raise PreintError(f"--bricks: renders with the preint integrator, not {integ.class_name()}")
+    if st.scattering != "none":
+        raise PreintError("--bricks: scattering 'single' is not supported (its shadow rays cross bricks)")
+    if st.blend != "composite":
+        raise PreintError(f"--bricks: blend '{st.blend}' is not supported (composite only)")
+    if surfaces.opaque_surfaces(scene):
+        raise PreintError("--bricks: opaque surfaces are not supported (their shadow rays cross bricks)")
+
+
+# -- the worker's side -------------------------------------------------------------
+def _load(source, spec):
+    """The scene of ``source`` (kind, value, defines) with its tfmedium holding ``spec``."""
+    kind, value, defines = source
+    with bricks.loading(spec):
+        return mi.load_file(value, **defines) if kind == "file" else mi.load_string(value)
+
+
+class _Kept:
+    """A process's loaded brick scenes of the current plan (a plan's frames reuse them; a
+    new plan -- another render, a scene file edited since -- drops them), the least
+    recently used dropped past a budget."""
+
+    def __init__(self):
+        self.scenes = {}
+
+    def get(self, plan_id, source, variant, spec, keep_gib):
+        key = (plan_id, spec)
+        self.scenes = {k: v for k, v in self.scenes.items() if k[0] == plan_id}
+        if key in self.scenes:
+            self.scenes[key] = self.scenes.pop(key)          # most recent last
+            return self.scenes[key][0]
+        need = spec.voxels * 4 / 2**30
+        while self.scenes and sum(v[1] for v in self.scenes.values()) + need > keep_gib:
+            self.scenes.pop(next(iter(self.scenes)))
+        scene = _load(source, spec)
+        vol = scene_medium(scene)
+        self.scenes[key] = (scene, vol.field.nbytes / 2**30)
+        return scene
+
+
+KEPT = _Kept()
+
+
+def scene_medium(scene):
+    from .scene import find_tfmedium
+    return find_tfmedium(scene, "preint")
+
+
+def apply_change(scene, change):
+    """A frame's camera or TF (``preint animate``'s changes)."""
+    if change:
+        from preint_cli import FrameParams
+        FrameParams(scene).apply(change)
+
+
+def march_brick(scene, spp, seed, T_in=None):
+    """(C (n, channels), T (n,)) of the brick's part of every sample's ray: the samples of
+    ``FilmIntegrator.render``'s one pass (same sampler, seed, order)."""
+    integ, sensor = scene.integrator(), scene.sensors()[0]
+    with dr.suspend_grad():
+        _, spp, octants = integ.check_render(scene, sensor, spp)
+        sampler, spp = integ.prepare(sensor=sensor, seed=seed, spp=spp, aovs=[])
+        ray, _, _ = integ.sample_rays(scene, sensor, sampler)
+        u = sampler.next_1d() if integ.settings.jitter else None
+        L, T, _ = integ.radiance(scene, sampler, ray, mi.Bool(True), octants, u,
+                                 T_in=None if T_in is None else mi.Float(T_in))
+        dr.eval(L, T)
+    C = np.array(L, dtype=np.float32).reshape(-1, dr.width(T)).T
+    return C, np.array(T, dtype=np.float32)
+
+
+def brick_task(plan_id, source, variant, spec, change, spp, seed, T_in, keep_gib):
+    """A Dask task: brick ``spec``'s part of a frame (its scene loaded once a process and plan)."""
+    if not isinstance(spec, bricks.BrickSpec):
+        spec = bricks.BrickSpec(*spec)
+    t = time.perf_counter()
+    scene = KEPT.get(plan_id, source, variant, spec, keep_gib)
+    apply_change(scene, change)
+    C, T = march_brick(scene, spp, seed, T_in)
+    return {"C": C, "T": T, "seconds": time.perf_counter() - t, "peak_gib": peak_gib()}
+
+
+def range_task(variant, reader, block):
+    return bricks.brick_range(reader, block)
+
+
+def peak_gib():
+    """This process's peak resident memory so far (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
+# -- the client's side -------------------------------------------------------------
+def header_spec(s_range=None):
+    """A load that reads one voxel: the volume's shape, box and TF, for the client."""
+    return bricks.BrickSpec(None, 0, (0, 0, 0), (1, 1, 1), ((0, 1), (0, 1), (0, 1)), None, s_range)
+
+
+def brick_need_gib(vol, spec, derived=0):
+    """Memory (GiB) a worker needs to hold and render brick ``spec`` of medium ``vol``
+    (``derived``: bytes a voxel of a structure built from it)."""
+    f = vol.field
+    per_voxel = f.nbytes / int(np.prod(f.local_shape)) + MARGIN_BYTES + derived
+    return BASE_GIB + spec.voxels * per_voxel / 2**30
+
+
+def kappa_zero(tf, lo, hi):
+    """Is the TF's extinction zero for every s in [lo, hi] (piecewise linear: at the ends
+    and the points between)?"""
+    pts, k = np.asarray(tf.points, np.float64), np.asarray(tf.extinction, np.float64)
+    vals = [np.interp(lo, pts, k), np.interp(hi, pts, k)] + list(k[(pts > lo) & (pts < hi)])
+    return max(vals) <= 0.0
+
+
+class Plan:
+    """A bricked render's fixed part, made once for a scene (and reused by its frames):
+    the bricks, their ranges of s, the whole volume's range."""
+
+    def __init__(self, source, count, variant, run_ranges, worker_memory=None):
+        import uuid
+        self.source, self.count, self.variant = source, count, variant
+        self.id = uuid.uuid4().hex
+        scene = _load(source, header_spec())
+        check_supported(scene)
+        vol, st = scene_medium(scene), scene.integrator().settings
+        ghost = bricks.ghost_voxels(st.step_size * (st.cubic_parts if st.segments == "cubic" else 1), st.segments)
+        self.specs = bricks.layout(vol.shape, count, ghost)
+        derived = DERIVED_BYTES if st.mode == "pre" or st.phong is not None else 0
+        self.need = [brick_need_gib(vol, s, derived) for s in self.specs]
+        if worker_memory is not None:
+            worst = int(np.argmax(self.need))
+            if self.need[worst] > worker_memory:
+                s = self.specs[worst]
+                dims = " x ".join(str(b - a) for a, b in s.block[::-1])
+                raise PreintError(f"--worker-memory: {worker_memory:.3g} GiB is too small for {s.name()} ({dims} "
+                                  f"voxels with its ghost), which needs about {self.need[worst]:.3g} GiB; give "
+                                  f"more, or more --bricks")
+        self.keep_gib = (worker_memory or 4.0) - BASE_GIB
+        self.ranges = run_ranges([(variant, vol.reader, s.block) for s in self.specs])
+        self.s_range = (min(r[0] for r in self.ranges), max(r[1] for r in self.ranges))
+        self.specs = [bricks.BrickSpec(s.index, s.count, s.lo, s.hi, s.block, s.shape, self.s_range)
+                      for s in self.specs]
+        self.scene = _load(source, header_spec(self.s_range))        # the TF on the whole range
+
+
+def _eye_index(sensor, o, w, count):
+    """The camera's brick index (x, y, z), clamped into the grid: the waves' origin, from
+    the rays' local origins o and directions w (3, n)."""
+    if sensor.class_name() == "OrthographicCamera":          # parallel rays: where they come from
+        return tuple(0 if v > 0 else count - 1 for v in w.mean(axis=1))
+    return tuple(int(np.clip(np.floor(v * count), 0, count - 1)) for v in o[:, 0])
+
+
+def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
+    """The frame's image (as ``mi.render``): ``run_bricks(tasks)`` runs brick_task's
+    argument tuples (on Dask or here) and returns their results in order."""
+    from .integrator import local_planes
+    from .scene import background
+    from .segments import box_segment
+    scene = plan.scene
+    apply_change(scene, change)
+    vol, integ, sensor = scene_medium(scene), scene.integrator(), scene.sensors()[0]
+    st = integ.settings
+    with dr.suspend_grad():
+        _, spp_c, _ = integ.check_render(scene, sensor, spp)
+        film = sensor.film()
+        from .render import MAX_LANES
+        n_lanes = int(dr.prod(film.crop_size())) * spp_c
+        if n_lanes > MAX_LANES:
+            raise PreintError(f"--spp: a bricked frame takes one pass of at most {MAX_LANES} (2^24) samples, "
+                              f"got {n_lanes}")
+        sampler, spp_c = integ.prepare(sensor=sensor, seed=seed, spp=spp_c, aovs=[])
+        ray, weight, pos = integ.sample_rays(scene, sensor, sampler)
+        bg = background(scene, ray, mi.Bool(True)) + dr.zeros(mi.Spectrum, n_lanes)
+        o_l, w_l, t0, t1, _, inside = box_segment(vol, ray, True, None, local_planes(vol, st.clip_planes))
+        W0, HIT = [], []
+        for spec in plan.specs:
+            (w0, w1), hit = brick_window(spec, o_l, w_l)
+            hit &= inside & (w1 > t0) & (w0 < t1)
+            W0.append(np.array(w0))
+            HIT.append(np.array(hit))
+        bg = np.array(bg, dtype=np.float64).reshape(-1, n_lanes).T
+    eye = _eye_index(sensor, np.array(o_l), np.array(w_l), plan.count)
+    key = [sum(abs(a - b) for a, b in zip(s.index, eye)) for s in plan.specs]
+    ert = st.ert_threshold
+    done = {}                                   # brick -> (C, T)
+    skipped = {"empty": 0, "occluded": 0, "missed": 0}
+    for wave in sorted(set(key)):
+        todo = []
+        for b in (b for b, k in enumerate(key) if k == wave):
+            lo, hi = plan.ranges[b]
+            if not HIT[b].any():
+                skipped["missed"] += 1
+                continue
+            if kappa_zero(vol.tf, lo, hi):
+                skipped["empty"] += 1
+                continue
+            T_in = np.ones(n_lanes)
+            for f, (_, T_f) in done.items():
+                front = HIT[f] & (W0[f] < W0[b])
+                T_in[front] *= T_f[front]
+            if ert > 0 and np.all(T_in[HIT[b]] < ert):
+                skipped["occluded"] += 1
+                continue
+            todo.append((b, None if np.all(T_in == 1.0) else T_in.astype(np.float32)))
+        results = run_bricks([(plan.id, plan.source, plan.variant, plan.specs[b], change, spp, seed, T_in, plan.keep_gib)
+                              for b, T_in in todo])
+        for (b, _), r in zip(todo, results):
+            done[b] = (r["C"].astype(np.float64), r["T"].astype(np.float64))
+            if stats is not None:
+                stats.setdefault("bricks", []).append({"brick": list(plan.specs[b].index), "seconds": r["seconds"],
+                                                       "peak_gib": r["peak_gib"]})
+    if stats is not None:
+        stats.update(skipped=skipped, rendered=len(done), waves={b: key[b] for b in done})
+        if "parts" in stats:                   # each brick's premultiplied C, for figures
+            stats["parts"] = {plan.specs[b].index: done[b][0] for b in done}
+    C, T = _composite(done, W0, HIT, n_lanes, bg.shape[1])
+    L = C + T[:, None] * bg
+    with dr.suspend_grad():
+        L_dr = mi.Spectrum(*[mi.Float(L[:, c].astype(np.float32)) for c in range(L.shape[1])]) \
+            if L.shape[1] > 1 else mi.Spectrum(mi.Float(L[:, 0].astype(np.float32)))
+        T_dr = mi.Float(T.astype(np.float32))
+        img = integ.develop(film, pos, ray, L_dr * weight, 1.0 - T_dr,
+                            direct=spp_c == 1 and integ.one_pixel_a_sample(film))
+    bad = int(np.count_nonzero(~np.isfinite(np.asarray(img))))
+    if bad:
+        raise PreintError(f"render: {bad} image value(s) are NaN or infinite")
+    return img
+
+
+def _composite(done, W0, HIT, n, channels):
+    """(C, T) per sample: the bricks' parts in the order of their windows along each ray."""
+    C, T = np.zeros((n, channels)), np.ones(n)
+    if not done:
+        return C, T
+    ids = sorted(done)
+    starts = np.stack([np.where(HIT[b], W0[b], np.inf) for b in ids])
+    order = np.argsort(starts, axis=0, kind="stable")
+    lanes = np.arange(n)
+    Cs = np.stack([done[b][0] for b in ids])
+    Ts = np.stack([done[b][1] for b in ids])
+    for j in range(len(ids)):
+        idx = order[j]
+        C += T[:, None] * Cs[idx, lanes]
+        T *= Ts[idx, lanes]
+    return C, T
+
+
+# -- runners ------------------------------------------------------------------------
+def run_here(tasks):
+    """Brick tasks one after another in this process (bounded memory: one brick kept)."""
+    return [brick_task(*t) for t in tasks]
+
+
+def ranges_here(tasks):
+    return [range_task(*t) for t in tasks]
+
+
+def on_dask(client):
+    """(run_bricks, run_ranges) on a Dask client: a lost worker's tasks are rerun by Dask
+    (they are functions of their arguments).  The tasks go through ``preint_cli.jobs``,
+    which sets the variant before anything of ``preint`` is imported (importing it
+    registers the plugins, for a variant), with the bricks as plain tuples."""
+    from preint_cli import jobs
+
+    def run_bricks(tasks):
+        futures = [client.submit(jobs.brick_job, *t[:3], spec_tuple(t[3]), *t[4:], pure=False, retries=2)
+                   for t in tasks]
+        return client.gather(futures)
+
+    def run_ranges(tasks):
+        return client.gather([client.submit(jobs.range_job, *t, pure=False, retries=2) for t in tasks])
+    return run_bricks, run_ranges
+
+
+def spec_tuple(spec):
+    return tuple(getattr(spec, f) for f in bricks.BrickSpec.__dataclass_fields__)
+
+
+def render_bricks(source, count, variant=None, spp=0, seed=0, client=None, worker_memory=None):
+    """Python's way in: the image of scene ``source`` (a scene file path, or (kind, value,
+    defines) as the CLI's) rendered as count^3 bricks, on the Dask ``client``'s workers or
+    in this process one brick after another."""
+    variant = variant or mi.variant()
+    if isinstance(source, str):
+        import os
+        source = ("file", os.path.abspath(source), {})
+    run_bricks, run_ranges = on_dask(client) if client is not None else (run_here, ranges_here)
+    plan = Plan(source, int(count), variant, run_ranges, worker_memory)
+    return render(plan, run_bricks, spp, seed)

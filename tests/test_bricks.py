@@ -1,0 +1,195 @@
+"""Bricks and compact textures (issue 27): a volume rendered as N^3 bricks equals the one-
+process image to 1e-5 (the reference: ``mi.render`` of the same scene, whole volume, float32
+texels); 8- and 16-bit texels equal float32 ones; bad brick flags get one line.
+
+The volume is smooth with a noise floor, the TF has a zero band (empty bricks) and an opaque
+peak (early termination across bricks), the camera looks across a brick corner."""
+import json
+import os
+import subprocess
+import sys
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from preint import distributed
+
+TOL = 1e-5
+
+
+def volume(shape=(33, 40, 47), dtype=np.uint8, top=255):
+    rng = np.random.default_rng(3)
+    z, y, x = np.mgrid[0:shape[0], 0:shape[1], 0:shape[2]] / 10.0
+    v = np.sin(x * 1.3 + y * 0.7) * np.cos(z * 1.1 - x * 0.4) + 0.3 * rng.random(shape)
+    return np.rint((v - v.min()) / (v.max() - v.min()) * top).astype(dtype)
+
+
+def scene(tmp_path, integrator="", medium="", name="s.xml", vol="v.npy", camera="1.9, 1.4, 2.6"):
+    json.dump({"points": [0, 0.3, 0.5, 0.7, 1], "color": [[0, 0, 0], [1, .5, .2], [.2, 1, .3], [.3, .3, 1], [1, 1, 1]],
+               "extinction": [0, 0, 40, 5, 60]}, open(tmp_path / "tf.json", "w"))
+    xml = f"""<scene version="3.0.0">
+<integrator type="preint">{integrator}</integrator>
+<sensor type="perspective"><float name="fov" value="40"/>
+<transform name="to_world"><lookat origin="{camera}" target="0.5, 0.5, 0.5" up="0, 1, 0"/></transform>
+<sampler type="stratified"><integer name="sample_count" value="1"/><boolean name="jitter" value="false"/></sampler>
+<film type="hdrfilm"><integer name="width" value="48"/><integer name="height" value="40"/>
+<string name="pixel_format" value="rgba"/></film></sensor>
+<emitter type="directional"><vector name="direction" value="-1, -1, -1"/></emitter>
+<emitter type="constant"><rgb name="radiance" value="0.2, 0.3, 0.4"/></emitter>
+<shape type="cube"><transform name="to_world"><scale value="0.5"/><translate value="0.5, 0.5, 0.5"/></transform>
+<bsdf type="null"/><medium type="tfmedium" name="interior"><string name="filename" value="{tmp_path / vol}"/>
+<string name="transfer_function" value="{tmp_path / 'tf.json'}"/>{medium}</medium></shape></scene>"""
+    (tmp_path / name).write_text(xml)
+    return str(tmp_path / name)
+
+
+def one_process(path):
+    return np.asarray(mi.render(mi.load_file(path)))
+
+
+CASES = {
+    "preint-even": '<string name="segments" value="even"/>',
+    "preint-cells": '<string name="segments" value="cells"/>',
+    "preint-cubic": '<string name="segments" value="cubic"/>',
+    "post-long-steps": '<string name="classification" value="post"/><float name="step_size" value="2.5"/>',
+    "pre": '<string name="classification" value="pre"/>',
+    "nosa-skipping": '<string name="classification" value="preint_nosa"/><boolean name="empty_space_skipping" '
+                     'value="true"/><string name="segments" value="cells"/>',
+    "1d-jitter": '<string name="classification" value="preint_1d"/><boolean name="jitter" value="true"/>',
+    "phong": '<string name="shading" value="phong"/>',
+    "iso-clip": '<string name="iso_values" value="0.62"/><string name="clip_planes" value="1 0.2 0 -0.6"/>',
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bricks_equal_one_process(tmp_path, case):
+    np.save(tmp_path / "v.npy", volume())
+    path = scene(tmp_path, CASES[case])
+    ref = one_process(path)
+    assert ref[..., 3].max() > 0.9 and ref[..., 3].min() < 0.1       # opaque and see-through pixels
+    for count in (2, 3):
+        stats = {}
+        img = np.asarray(distributed.render(*_plan(path, count), stats=stats))
+        assert np.abs(img - ref).max() <= TOL, (count, np.abs(img - ref).max())
+        assert stats["rendered"] >= 2
+
+
+def _plan(path, count):
+    source = ("file", path, {})
+    plan = distributed.Plan(source, count, mi.variant(), distributed.ranges_here)
+    return plan, distributed.run_here
+
+
+def test_empty_and_occluded_bricks_are_not_rendered(tmp_path):
+    """A volume whose far half is empty for the TF, behind an opaque front: the bricks there
+    are never rendered, and the image is the one process's."""
+    v = volume()
+    v[:, :, v.shape[2] // 2 - 6:] = 0          # s = 0: zero extinction (the far bricks' ghost too)
+    np.save(tmp_path / "v.npy", v)
+    path = scene(tmp_path, camera="-2.0, 0.5, 0.5")
+    stats = {}
+    img = np.asarray(distributed.render(*_plan(path, 2), stats=stats))
+    assert np.abs(img - one_process(path)).max() <= TOL
+    assert stats["skipped"]["empty"] == 4 and stats["rendered"] == 4
+
+
+@pytest.mark.parametrize("dtype,top,channels", [(np.uint8, 255, 1), (np.uint16, 65535, 2), (np.uint16, 4095, 2)])
+def test_byte_texels_equal_float32(tmp_path, dtype, top, channels):
+    """8- and 16-bit volumes stored as 1 or 2 bytes a voxel render as float32 texels do."""
+    np.save(tmp_path / "v.npy", volume(dtype=dtype, top=top))
+    bits = '' if top in (255, 65535) else '<integer name="bits" value="12"/>'
+    compact = scene(tmp_path, '<string name="segments" value="cells"/>', bits, name="a.xml")
+    wide = scene(tmp_path, '<string name="segments" value="cells"/>',
+                 bits + '<string name="voxel_storage" value="float32"/>', name="b.xml")
+    a_scene = mi.load_file(compact)
+    vol = [s for s in a_scene.shapes()][0].interior_medium()
+    assert vol.field.layout == "bytes" and vol.field.channels == channels
+    assert vol.field.nbytes == channels * v_count(vol)
+    assert np.abs(np.asarray(mi.render(a_scene)) - one_process(wide)).max() <= TOL
+    assert "data" not in {k.split(".")[-1] for k in mi.traverse(a_scene).keys()}
+    assert "data" in {k.split(".")[-1] for k in mi.traverse(mi.load_file(wide)).keys()}
+
+
+def v_count(vol):
+    return int(np.prod(vol.shape))
+
+
+def test_brick_reads_only_its_block(tmp_path):
+    """A brick's medium stores its block with the ghost voxels, not the volume."""
+    from preint import bricks
+    v = volume()
+    np.save(tmp_path / "v.npy", v)
+    path = scene(tmp_path)
+    spec = bricks.layout(v.shape, 2, 4)[7]                  # the far corner
+    scene_b = distributed._load(("file", path, {}), spec)
+    f = [s for s in scene_b.shapes()][0].interior_medium().field
+    (z0, z1), (y0, y1), (x0, x1) = spec.block
+    assert f.local_shape == (z1 - z0, y1 - y0, x1 - x0) and f.shape == v.shape
+    assert np.array_equal(f.texels, v[z0:z1, y0:y1, x0:x1])
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "preint_cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=300)
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--bricks", "0"], r"--bricks: bricks an axis must lie in \[1, 16\], got 0"),
+    (["--bricks", "12"], r"--bricks: 12 bricks an axis is more than the volume's 8 voxels"),
+    (["--bricks", "2", "--worker-memory", "lots"], r"--worker-memory: cannot read 'lots' as a memory size"),
+    (["--bricks", "2", "--worker-memory", "100MiB"], r"--worker-memory: 0.0977 GiB is too small for brick 0,0,0 "
+                                                      r"\(8 x 8 x 8 voxels with its ghost\), which needs about 0.6 GiB"),
+    (["--worker-memory", "3GiB"], r"--worker-memory: only with --bricks"),
+    (["--bricks", "2", "--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "2"],
+     r"--scheduler: (cannot reach|tcp://127.0.0.1:9 did not answer)"),
+])
+def test_bad_brick_flags(tmp_path, flags, message):
+    import re
+    np.save(tmp_path / "v.npy", volume((8, 8, 8)))
+    path = scene(tmp_path)
+    r = cli("render", path, "-o", tmp_path / "out.exr", *flags)
+    assert r.returncode == 2 and re.search(message, r.stderr) and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not os.path.exists(tmp_path / "out.exr")
+
+
+def test_bricks_refuse_scattering(tmp_path):
+    np.save(tmp_path / "v.npy", volume((8, 8, 8)))
+    path = scene(tmp_path, '<string name="scattering" value="single"/>')
+    r = cli("render", path, "-o", tmp_path / "out.exr", "--bricks", "2")
+    assert r.returncode == 2 and "--bricks: scattering 'single' is not supported" in r.stderr
+
+
+def test_dask_bricks_survive_a_lost_worker(tmp_path):
+    """8 bricks on two local workers, one killed while the frame renders: Dask reruns its
+    bricks elsewhere and the image is the one process's."""
+    distributed_mod = pytest.importorskip("dask.distributed")
+    import signal
+    import threading
+    np.save(tmp_path / "v.npy", volume((48, 56, 64)))
+    path = scene(tmp_path, '<string name="segments" value="cells"/><float name="step_size" value="0.25"/>')
+    ref = one_process(path)
+    cluster = distributed_mod.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                           dashboard_address=None, silence_logs=50)
+    client = distributed_mod.Client(cluster)
+    try:
+        run_bricks, run_ranges = distributed.on_dask(client)
+        plan = distributed.Plan(("file", path, {}), 2, mi.variant(), run_ranges)
+        pids = list(client.run(os.getpid).values())
+        killed = []
+
+        def kill_when_busy():
+            import time
+            for _ in range(400):
+                if client.processing() and any(client.processing().values()):
+                    os.kill(pids[0], signal.SIGKILL)
+                    killed.append(pids[0])
+                    return
+                time.sleep(0.01)
+        threading.Thread(target=kill_when_busy, daemon=True).start()
+        img = np.asarray(distributed.render(plan, run_bricks))
+    finally:
+        client.close()
+        cluster.close()
+    assert killed
+    assert np.abs(img - ref).max() <= TOL
