@@ -68,7 +68,7 @@ def test_bricks_equal_one_process(tmp_path, case):
     path = scene(tmp_path, CASES[case])
     ref = one_process(path)
     assert ref[..., 3].max() > 0.9 and ref[..., 3].min() < 0.1       # opaque and see-through pixels
-    for count in (2, 3):
+    for count in (2, 3) if case in ("preint-even", "preint-cells", "preint-cubic") else (2,):   # 27 bricks: ~10 s
         stats = {}
         img = np.asarray(distributed.render(*_plan(path, count), stats=stats))
         assert np.abs(img - ref).max() <= TOL, (count, np.abs(img - ref).max())

@@ -95,7 +95,7 @@ class _Kept:
         if key in self.scenes:
             self.scenes[key] = self.scenes.pop(key)          # most recent last
             return self.scenes[key][0]
-        need = spec.voxels * 4 / 2**30
+        need = spec.voxels * 4 / 2**30                       # at most (float32 texels)
         while self.scenes and sum(v[1] for v in self.scenes.values()) + need > keep_gib:
             self.scenes.pop(next(iter(self.scenes)))
         scene = _load(source, spec)
@@ -200,7 +200,9 @@ class Plan:
                 raise PreintError(f"--worker-memory: {worker_memory:.3g} GiB is too small for {s.name()} ({dims} "
                                   f"voxels with its ghost), which needs about {self.need[worst]:.3g} GiB; give "
                                   f"more, or more --bricks")
-        self.keep_gib = (worker_memory or 4.0) - BASE_GIB
+        #: what a worker may keep of loaded bricks for the next frames: its memory less what
+        #: rendering the largest brick needs
+        self.keep_gib = max(0.0, (worker_memory or 4.0) - max(self.need))
         self.ranges = run_ranges([(variant, vol.reader, s.block) for s in self.specs])
         self.s_range = (min(r[0] for r in self.ranges), max(r[1] for r in self.ranges))
         self.specs = [bricks.BrickSpec(s.index, s.count, s.lo, s.hi, s.block, s.shape, self.s_range)
