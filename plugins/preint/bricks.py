@@ -12,7 +12,7 @@ and nothing else.  Rendering and compositing are ``distributed.py``'s.
 """
 import threading
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -53,6 +53,11 @@ def split(n, count):
     return [int(round(k * n / count)) for k in range(count + 1)]
 
 
+def with_range(spec, s_range):
+    """The brick with the whole volume's range of s."""
+    return replace(spec, s_range=s_range)
+
+
 def layout(shape, count, ghost, s_range=None):
     """The count^3 bricks of a (nz, ny, nx) volume with ``ghost`` voxels each side."""
     nz, ny, nx = (int(v) for v in shape)
@@ -83,8 +88,8 @@ def ghost_voxels(step_voxels, segments):
     return int(np.ceil(reach)) + 3
 
 
-_LOAD = threading.local()
 _LOCK = threading.Lock()
+_SPEC = None
 
 
 @contextmanager
@@ -92,16 +97,13 @@ def loading(spec):
     """Loads inside this block make their tfmedium hold brick ``spec`` only.  Mitsuba may
     build plugins in its own threads, so the spec is process-wide for the block's
     duration (and the lock keeps two loads of one process apart)."""
+    global _SPEC
     with _LOCK:
-        global _SPEC
         _SPEC = spec
         try:
             yield
         finally:
             _SPEC = None
-
-
-_SPEC = None
 
 
 def load_spec():

@@ -89,7 +89,7 @@ class _Kept:
     def __init__(self):
         self.scenes = {}
 
-    def get(self, plan_id, source, variant, spec, keep_gib):
+    def get(self, plan_id, source, spec, keep_gib):
         key = (plan_id, spec)
         self.scenes = {k: v for k, v in self.scenes.items() if k[0] == plan_id}
         if key in self.scenes:
@@ -140,7 +140,7 @@ def brick_task(plan_id, source, variant, spec, change, spp, seed, T_in, keep_gib
     if not isinstance(spec, bricks.BrickSpec):
         spec = bricks.BrickSpec(*spec)
     t = time.perf_counter()
-    scene = KEPT.get(plan_id, source, variant, spec, keep_gib)
+    scene = KEPT.get(plan_id, source, spec, keep_gib)
     apply_change(scene, change)
     C, T = march_brick(scene, spp, seed, T_in)
     return {"C": C, "T": T, "seconds": time.perf_counter() - t, "peak_gib": peak_gib()}
@@ -181,14 +181,15 @@ class Plan:
     """A bricked render's fixed part, made once for a scene (and reused by its frames):
     the bricks, their ranges of s, the whole volume's range."""
 
-    def __init__(self, source, count, variant, run_ranges, worker_memory=None):
+    def __init__(self, source, count, variant, run_ranges, worker_memory=None, header=None):
+        """``header``: the scene already loaded with ``header_spec()`` (the CLI's), if any."""
         import uuid
         self.source, self.count, self.variant = source, count, variant
         self.id = uuid.uuid4().hex
-        scene = _load(source, header_spec())
+        scene = header if header is not None else _load(source, header_spec())
         check_supported(scene)
         vol, st = scene_medium(scene), scene.integrator().settings
-        ghost = bricks.ghost_voxels(st.step_size * (st.cubic_parts if st.segments == "cubic" else 1), st.segments)
+        ghost = bricks.ghost_voxels(st.step_size, st.segments)
         self.specs = bricks.layout(vol.shape, count, ghost)
         derived = DERIVED_BYTES if st.mode == "pre" or st.phong is not None else 0
         self.need = [brick_need_gib(vol, s, derived) for s in self.specs]
@@ -205,8 +206,7 @@ class Plan:
         self.keep_gib = max(0.0, (worker_memory or 4.0) - max(self.need))
         self.ranges = run_ranges([(variant, vol.reader, s.block) for s in self.specs])
         self.s_range = (min(r[0] for r in self.ranges), max(r[1] for r in self.ranges))
-        self.specs = [bricks.BrickSpec(s.index, s.count, s.lo, s.hi, s.block, s.shape, self.s_range)
-                      for s in self.specs]
+        self.specs = [bricks.with_range(s, self.s_range) for s in self.specs]
         self.scene = _load(source, header_spec(self.s_range))        # the TF on the whole range
 
 

@@ -480,7 +480,7 @@ def block_of(data, block):
     return data[tuple(slice(int(a), int(b)) for a, b in block)]
 
 
-def load_field(data, path, bits=None, value_range=None, layout="auto", block=None, shape=None):
+def load_field(data, path, bits=None, value_range=None, layout="auto", block=None):
     """(field, to_s): the voxels of ``data`` (read_array's, (z, y, x); only ``block`` of
     them, ((z0, z1), (y0, y1), (x0, x1)), when given: a brick with its ghost voxels) as a
     texture.Field, 1 or 2 bytes a voxel where the data allow (``bytes_layout``) unless

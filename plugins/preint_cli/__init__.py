@@ -283,7 +283,7 @@ def cmd_render(args):
     if args.bricks is not None:
         from preint import distributed
         with dask_client(args, args.worker_gib) as client:
-            plan, run_bricks = brick_plan(args, source, client)
+            plan, run_bricks = brick_plan(args, source, client, scene)
             img = distributed.render(plan, run_bricks, spp=args.spp or 0)
     else:
         if args.workers or args.scheduler:
@@ -593,12 +593,13 @@ def dask_client(args, memory_gib=None):
             cluster.close()
 
 
-def brick_plan(args, source, client):
-    """(plan, run_bricks) of a --bricks render on ``client`` (None: in this process)."""
+def brick_plan(args, source, client, header):
+    """(plan, run_bricks) of a --bricks render on ``client`` (None: in this process);
+    ``header``: load_scene's scene (its tfmedium read one voxel)."""
     from preint import distributed
     run_bricks, run_ranges = distributed.on_dask(client) if client is not None else \
         (distributed.run_here, distributed.ranges_here)
-    return distributed.Plan(source, args.bricks, args.variant, run_ranges, args.worker_gib), run_bricks
+    return distributed.Plan(source, args.bricks, args.variant, run_ranges, args.worker_gib, header), run_bricks
 
 
 def cmd_animate(args):
@@ -643,7 +644,7 @@ def cmd_animate(args):
     if args.bricks is not None:                  # each frame as bricks, the plan made once
         from preint import distributed
         with dask_client(args, args.worker_gib) as client:
-            plan, run_bricks = brick_plan(args, source, client)
+            plan, run_bricks = brick_plan(args, source, client, scene)
             for k in todo:
                 try:
                     img = distributed.render(plan, run_bricks, spp=args.spp or 0, seed=k, change=change(k))
