@@ -1,5 +1,6 @@
-"""The figure of README's "Bricks": a volume as 2^3 bricks, each brick's premultiplied
-colour C_b (its part of every ray, rendered in this process one brick after another), the
+"""The figure of README's "Bricks": a volume as 2^3 bricks, each brick's part of the image,
+C'_b (its premultiplied colour along every ray, the bricks in front's transmittance
+included; rendered in this process one brick after another; a pixel's first sample), the
 wave it is rendered in (its distance in bricks from the camera's), and the composite, which
 equals the one-process image (the largest difference is printed in the title).
 
@@ -59,8 +60,8 @@ def main():
     ax[1, 4].set_title(f"|bricks - one process| (max {diff:.1e})", fontsize=10)
     for a in ax.ravel():
         a.set_xticks([]), a.set_yticks([])
-    fig.suptitle("Marschner-Lobb 96^3 as 2^3 bricks: each brick's premultiplied C_b (waves: distance in bricks "
-                 "from the camera's)", fontsize=11)
+    fig.suptitle("Marschner-Lobb 96^3 as 2^3 bricks: each brick's part of the image, C'_b (waves: distance in "
+                 "bricks from the camera's)", fontsize=11)
     fig.tight_layout()
     fig.savefig(os.path.join(OUT, "bricks.png"), dpi=80)
     print(f"wrote {os.path.join(OUT, 'bricks.png')} (max difference {diff:.2e})")

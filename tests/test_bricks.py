@@ -193,3 +193,60 @@ def test_dask_bricks_survive_a_lost_worker(tmp_path):
         cluster.close()
     assert killed
     assert np.abs(img - ref).max() <= TOL
+
+
+@pytest.mark.parametrize("segments", ["even", "cells", "cubic"])
+def test_float_bricks_terminate_where_one_process_does(tmp_path, segments):
+    """A float32 volume (its texels the published ``data``) whose rays turn opaque in the
+    second or third brick they cross, seen obliquely: early termination cuts each ray at the
+    segment one process's does (a brick's compositor starts from the running T of the bricks
+    in front), the step is the whole volume's voxel (not the brick's), and the cells split
+    in two at a brick's face are composited once."""
+    z, y, x = np.mgrid[0:40, 0:40, 0:40] / 39.0
+    v = 0.9 * np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) * 9) + 0.05 * (1 + np.sin(31 * x * y + 17 * z))
+    np.save(tmp_path / "f.npy", v.astype(np.float32))
+    path = scene(tmp_path, f'<string name="segments" value="{segments}"/>', vol="f.npy", camera="1.9, -1.3, 1.7")
+    json.dump({"points": [0, 0.3, 0.6, 1], "color": [[0, 0, 0], [1, .5, .2], [.3, .6, 1], [1, 1, 1]],
+               "extinction": [0, 0, 12, 30]}, open(tmp_path / "tf.json", "w"))
+    ref_scene = mi.load_file(path)
+    ref = np.asarray(mi.render(ref_scene))
+    assert ref[..., 3].max() > 0.999                       # terminated rays
+    plan, run = _plan(path, 2)
+    brick_vol = distributed.scene_medium(distributed._load(plan.source, plan.specs[7]))
+    assert brick_vol.field.layout == "float32" and brick_vol.field.local_shape != brick_vol.shape
+    assert brick_vol.voxel_size == distributed.scene_medium(ref_scene).voxel_size
+    img = np.asarray(distributed.render(plan, run))
+    assert np.abs(img - ref).max() <= TOL, np.abs(img - ref).max()
+
+
+@pytest.mark.parametrize("segments", ["cells", "cubic"])
+def test_a_ray_grazing_a_dual_edge_at_a_brick_face(tmp_path, segments):
+    """One ray (a radiancemeter) through the dual cell [7, 8] that the 16-voxel volume's
+    brick face (x = 7.5, texel-centre units) cuts in half, crossing it in two pieces (the
+    cell is longer than the step), just after a y face it crosses within FACE_EPS of the
+    x = 7 face: one process's march lands on x = 7 and merges that y face; a brick that
+    started its pieces at the y face (the last face before its box) split the cell at
+    another float and composited a piece twice or not at all (measured: 1.2e-3 off)."""
+    n = 16
+    np.save(tmp_path / "c.npy", np.full((n, n, n), 0.5, np.float32) + np.linspace(0, 0.1, n, dtype=np.float32))
+    json.dump({"points": [0, 1], "color": [[1, .5, .2], [.2, .5, 1]], "extinction": [4, 4]},
+              open(tmp_path / "tf.json", "w"))
+    w = np.array([1.0, 0.3, 0.01])
+    worst = 0.0
+    for eps in (2e-5, 4e-5, 6e-5, 8e-5):
+        a = np.array([7.0, 6.0 - eps, 7.3]) - 7.6 * w                  # texel-centre, outside the cube
+        o, d = (a + 0.5) / n, w / np.linalg.norm(w)
+        xml = f"""<scene version="3.0.0"><integrator type="preint"><string name="segments" value="{segments}"/>
+</integrator><sensor type="radiancemeter"><point name="origin" x="{o[0]:.17g}" y="{o[1]:.17g}" z="{o[2]:.17g}"/>
+<vector name="direction" x="{d[0]:.17g}" y="{d[1]:.17g}" z="{d[2]:.17g}"/>
+<film type="hdrfilm"><integer name="width" value="1"/><integer name="height" value="1"/><rfilter type="box"/></film>
+<sampler type="independent"><integer name="sample_count" value="1"/></sampler></sensor>
+<shape type="cube"><transform name="to_world"><scale value="0.5"/><translate value="0.5, 0.5, 0.5"/></transform>
+<bsdf type="null"/><medium type="tfmedium" name="interior"><string name="filename" value="{tmp_path / 'c.npy'}"/>
+<string name="transfer_function" value="{tmp_path / 'tf.json'}"/></medium></shape></scene>"""
+        (tmp_path / "r.xml").write_text(xml)
+        ref = one_process(str(tmp_path / "r.xml"))
+        assert ref.max() > 0.3                                         # the ray crosses the volume
+        img = np.asarray(distributed.render(*_plan(str(tmp_path / "r.xml"), 2)))
+        worst = max(worst, float(np.abs(img - ref).max()))
+    assert worst <= TOL, worst

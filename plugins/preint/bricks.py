@@ -39,6 +39,16 @@ class BrickSpec:
         n = self.shape[::-1]
         return tuple(a / m for a, m in zip(self.lo, n)), tuple(b / m for b, m in zip(self.hi, n))
 
+    def dual_box(self):
+        """(lo, hi) of the dual grid's cells the brick owns for the kinds whose pieces end at
+        their faces: the cells whose upper corner voxel is the brick's -- the box half a
+        voxel lower, its sides at dual faces, so that no piece straddles one, and open
+        (infinite) where it meets the volume's side."""
+        n = self.shape[::-1]
+        lo = tuple((a - 0.5) / m if a > 0 else -np.inf for a, m in zip(self.lo, n))
+        hi = tuple((b - 0.5) / m if b < m else np.inf for b, m in zip(self.hi, n))
+        return lo, hi
+
     @property
     def voxels(self):
         """Voxels stored (ghost included)."""
@@ -82,8 +92,9 @@ def layout(shape, count, ghost, s_range=None):
 def ghost_voxels(step_voxels, segments):
     """Ghost voxels a brick needs on each side: a segment owned by the brick (its front
     inside) ends up to one segment further -- ``step_voxels`` along the ray, at most that
-    per axis (a cell piece: one voxel) -- and its lookups read one voxel beyond where they
-    are (trilinear); the lighting's central differences one more."""
+    per axis -- and its lookups read one voxel beyond where they are (trilinear); the
+    lighting's central differences one more.  Cell pieces (``dual_box``): the owned cells
+    reach half a voxel below the box, the lead-in (``Segments.lead_in``) one cell more."""
     reach = 1.0 if segments in ("cells", "cubic") else float(step_voxels)
     return int(np.ceil(reach)) + 3
 

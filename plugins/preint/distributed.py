@@ -2,19 +2,24 @@
 marched where its voxels are -- a Dask worker, or this process one brick after another --
 and the parts composited front to back per sample, here.
 
-Sort-last compositing, as ParaView's IceT does it, but per camera sample: a brick returns,
-for every sample of the frame, its premultiplied colour C_b and transmittance T_b over the
-segments whose front lies in its box (``SegmentRay.window``: the global segments, none
-split); "over" is associative, so C = sum_b (prod_{b' before b} T_b') C_b and
-T = prod_b T_b, the order per sample being that of the rays' entries into the boxes.
-Then L = C + T L_bg, splatted by the film as in one process.
+Sort-last compositing, as ParaView's IceT does it, but per camera sample: a brick marches,
+for every sample of the frame, the segments whose front lies in its box
+(``SegmentRay.window``: the global segments, none split), its compositor starting from
+T_in, the transmittance at its front; it returns the running (C'_b, T'_b) -- premultiplied
+colour and transmittance after it, T_in included.  "Over" is associative, so whatever T_in
+was, the brick's own part is C_b = C'_b / T_in, T_b = T'_b / T_in, and the client
+composites C = sum_b T_before(b) C_b, T = prod_b T_b in the order of the rays' entries
+into the boxes.  Then L = C + T L_bg, splatted by the film as in one process.
 
 Early termination crosses bricks: bricks go in waves of their distance (in bricks) from the
-camera; a brick's rays start with T_in, the product of T of the bricks already done that
-lie in front of it on that ray (exact whatever the order; the waves make it complete for a
-pinhole or orthographic camera), and stop where T_in T < ert_threshold, as one process's
-would.  A brick on which the TF's extinction is zero over its range of s, or behind
-opaque ones for every sample, is never rendered.
+camera; a brick's T_in on a ray is T'_f of the nearest brick f already done in front of it
+on that ray.  For a pinhole or orthographic camera every brick in front is in an earlier
+wave, so T_in is the running transmittance itself -- the very float one process's march
+holds there -- T_before(b) / T_in is exactly 1, and termination cuts where one process's
+does, to the segment.  (Were one missing, T_in would only be too large: the brick would
+march further than needed, and the composite is the same.)  A brick on which the TF's
+extinction is zero over its range of s (T_b = 1 exactly, C_b = 0), or behind opaque ones
+for every sample, is never rendered.
 
 Supported: every classification and segment kind, Phong shading and isosurfaces (their
 lookups stay within a segment: the ghost voxels hold them), crop, clip planes, gradient
@@ -40,12 +45,13 @@ BASE_GIB = 0.6
 MARGIN_BYTES, DERIVED_BYTES = 2, 16
 
 
-def brick_window(spec, o, w):
+def brick_window(spec, o, w, dual=False):
     """((w0, w1), hit): the interval of the rays o + t w (unit cube) in the brick's owned
-    box, and whether they meet it.  Shared faces are computed by the same expression in
-    both bricks, so the windows of one ray tile it; a ray lying in a face (parallel to it)
-    belongs to the brick above the face (half-open), so to exactly one."""
-    lo, hi = spec.box
+    box (``dual``: its dual-grid box, for cell pieces), and whether they meet it.  Shared
+    faces are computed by the same expression in both bricks, so the windows of one ray
+    tile it; a ray lying in a face (parallel to it) belongs to the brick above the face
+    (half-open), so to exactly one."""
+    lo, hi = spec.dual_box() if dual else spec.box
     w0, w1 = mi.Float(-dr.inf), mi.Float(dr.inf)
     for k in range(3):
         inv = dr.rcp(w[k])
@@ -223,7 +229,7 @@ def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
     argument tuples (on Dask or here) and returns their results in order."""
     from .integrator import local_planes
     from .scene import background
-    from .segments import box_segment
+    from .segments import SEGMENTS, box_segment
     scene = plan.scene
     apply_change(scene, change)
     vol, integ, sensor = scene_medium(scene), scene.integrator(), scene.sensors()[0]
@@ -242,7 +248,7 @@ def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
         o_l, w_l, t0, t1, _, inside = box_segment(vol, ray, True, None, local_planes(vol, st.clip_planes))
         W0, HIT = [], []
         for spec in plan.specs:
-            (w0, w1), hit = brick_window(spec, o_l, w_l)
+            (w0, w1), hit = brick_window(spec, o_l, w_l, SEGMENTS[st.segments].dual)
             hit &= inside & (w1 > t0) & (w0 < t1)
             W0.append(np.array(w0))
             HIT.append(np.array(hit))
@@ -262,24 +268,21 @@ def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
             if kappa_zero(vol.tf, lo, hi):
                 skipped["empty"] += 1
                 continue
-            T_in = np.ones(n_lanes)
-            for f, (_, T_f) in done.items():
-                front = HIT[f] & (W0[f] < W0[b])
-                T_in[front] *= T_f[front]
+            T_in = _T_in(done, W0, HIT, b, n_lanes)
             if ert > 0 and np.all(T_in[HIT[b]] < ert):
                 skipped["occluded"] += 1
                 continue
-            todo.append((b, None if np.all(T_in == 1.0) else T_in.astype(np.float32)))
-        results = run_bricks([(plan.id, plan.source, plan.variant, plan.specs[b], change, spp, seed, T_in, plan.keep_gib)
-                              for b, T_in in todo])
-        for (b, _), r in zip(todo, results):
-            done[b] = (r["C"].astype(np.float64), r["T"].astype(np.float64))
+            todo.append((b, T_in))
+        results = run_bricks([(plan.id, plan.source, plan.variant, plan.specs[b], change, spp, seed,
+                               None if np.all(T_in == 1.0) else T_in, plan.keep_gib) for b, T_in in todo])
+        for (b, T_in), r in zip(todo, results):
+            done[b] = (r["C"].astype(np.float64), r["T"], T_in)
             if stats is not None:
                 stats.setdefault("bricks", []).append({"brick": list(plan.specs[b].index), "seconds": r["seconds"],
                                                        "peak_gib": r["peak_gib"]})
     if stats is not None:
         stats.update(skipped=skipped, rendered=len(done), waves={b: key[b] for b in done})
-        if "parts" in stats:                   # each brick's premultiplied C, for figures
+        if "parts" in stats:                   # each brick's running C' (its part of the image), for figures
             stats["parts"] = {plan.specs[b].index: done[b][0] for b in done}
     C, T = _composite(done, W0, HIT, n_lanes, bg.shape[1])
     L = C + T[:, None] * bg
@@ -295,8 +298,19 @@ def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
     return img
 
 
+def _T_in(done, W0, HIT, b, n):
+    """Brick b's T_in per sample (float32): T' of the nearest brick done in front of it on
+    the sample's ray, 1 where none is."""
+    T_in, nearest = np.ones(n, np.float32), np.full(n, -np.inf, np.float32)
+    for f, (_, T_f, _) in done.items():
+        front = HIT[f] & (W0[f] < W0[b]) & (W0[f] >= nearest)      # (a window can begin at -inf)
+        T_in[front], nearest[front] = T_f[front], W0[f][front]
+    return T_in
+
+
 def _composite(done, W0, HIT, n, channels):
-    """(C, T) per sample: the bricks' parts in the order of their windows along each ray."""
+    """(C, T) per sample: the bricks' parts in the order of their windows along each ray,
+    each brick's running (C', T') rescaled by T / T_in (exactly 1 where T_in was complete)."""
     C, T = np.zeros((n, channels)), np.ones(n)
     if not done:
         return C, T
@@ -305,11 +319,17 @@ def _composite(done, W0, HIT, n, channels):
     order = np.argsort(starts, axis=0, kind="stable")
     lanes = np.arange(n)
     Cs = np.stack([done[b][0] for b in ids])
-    Ts = np.stack([done[b][1] for b in ids])
+    Ts = np.stack([done[b][1] for b in ids]).astype(np.float64)
+    T_ins = np.stack([done[b][2] for b in ids]).astype(np.float64)
+    hits = np.stack([HIT[b] for b in ids])
     for j in range(len(ids)):
         idx = order[j]
-        C += T[:, None] * Cs[idx, lanes]
-        T *= Ts[idx, lanes]
+        T_in, hit = T_ins[idx, lanes], hits[idx, lanes]
+        # T_in >= the true T in front (a missing brick only leaves a factor out): T_in = 0
+        # means an opaque front, where the brick adds nothing
+        f = np.divide(T, T_in, out=np.zeros(n), where=hit & (T_in > 0.0))
+        C += f[:, None] * Cs[idx, lanes]
+        T = np.where(hit, f * Ts[idx, lanes], T)
     return C, T
 
 

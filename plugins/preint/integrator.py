@@ -21,7 +21,7 @@ from .macrogrid import GridCache
 from .march import Wavefront, composite, transmittance
 from .render import MAX_LANES, FilmIntegrator
 from .scene import background, find_tfmedium
-from .segments import box_segment
+from .segments import SEGMENTS, box_segment
 from .settings import CUBIC_PARTS, MIN_STEP, Settings  # noqa: F401  (MIN_STEP, CUBIC_PARTS: public)
 
 #: Segments along the box diagonal: the march's float32 sample index stays exact, and
@@ -427,7 +427,7 @@ class PreintIntegrator(FilmIntegrator):
         A derivative pass gives its (classifier, grid) ``tables`` and compositor ``acc``.
         A brick's medium (``distributed.py``): L is the volume's own light along the part
         of the rays the brick owns (no background: the client composites it), ``T_in`` the
-        transmittance in front of it."""
+        transmittance in front of it, which L and T then include (the running compositor's)."""
         vol = find_tfmedium(scene, "preint")
         lit, ambient = self.lighting(scene, vol)
         cls, grid = tables or self.classifier(vol, lit, octants)
@@ -449,7 +449,7 @@ class PreintIntegrator(FilmIntegrator):
         window = None
         if vol.brick is not None:     # the segments whose front lies in the brick's box
             from .distributed import brick_window
-            window, hit = brick_window(vol.brick, o_l, w_l)
+            window, hit = brick_window(vol.brick, o_l, w_l, SEGMENTS[self.settings.segments].dual)
             inside &= hit
         acc, fetches = composite(cls, wf, o_l, w_l, t0, t1, inside, u, acc, window, T_in)
         if self.count_fetches:

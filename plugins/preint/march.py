@@ -62,7 +62,7 @@ def march(it, acc):
     fetch's memory reads.  Same segments, same order, same early-termination cut as
     compositing each segment as soon as it is known.
     """
-    ert = it.ray.ert(it.wf.ert)
+    ert = it.wf.ert
     active = mi.Bool(it.ray.active)
     st, acc, fetches = it.start(acc)
     marching = active & it.more(st) & (acc.T >= ert)
@@ -88,10 +88,14 @@ def march(it, acc):
 
 def composite(cls, wf, o, w, t0, t1, active, u, acc=None, window=None, T_in=None):
     """(acc, fetches) along o + t w over [t0, t1] (unit cube) with the wavefront's segments;
-    ``acc``: the compositor to use (a fresh primal one by default); ``window``, ``T_in``:
-    a brick's (``SegmentRay``)."""
-    it = SEGMENTS[wf.segments](cls, wf, SegmentRay(o, w, t0, t1, active, u, window, T_in))
-    return march(it, Composite() if acc is None else acc)
+    ``acc``: the compositor to use (a fresh primal one by default); ``window``: a brick's
+    (``SegmentRay``); ``T_in``: a brick's rays' transmittance at its front, the running
+    product of the bricks before it, which the primal compositor starts from -- so that T,
+    and early termination's cut, are the very floats of one process's march."""
+    it = SEGMENTS[wf.segments](cls, wf, SegmentRay(o, w, t0, t1, active, u, window))
+    if acc is None:
+        acc = Composite(T=None if T_in is None else mi.Float(T_in))
+    return march(it, acc)
 
 
 def transmittance(cls, wf, vol, o, d, dist, active):

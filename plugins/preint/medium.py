@@ -403,7 +403,9 @@ class TFMedium(mi.Medium):
         keys = keys & set(self.PARAMETERS)
         if "data" in keys:
             s = self._data_view() if checked_data else self._checked_data()
-        shape = s.shape if "data" in keys else self.field.shape
+        # the whole volume's shape (a brick's field is its block of it): the voxel size is
+        # the step's unit; a new tensor through traverse is a new whole volume
+        shape = s.shape if "data" in keys and not checked_data else self.field.shape
         if keys & {"tf_points", "tf_color", "tf_extinction", "tf_albedo", "extinction_scale"}:
             albedo = np.asarray(self.tf_albedo)
             # a TF edit that changes the point count and leaves the default (zero) albedo
@@ -416,7 +418,7 @@ class TFMedium(mi.Medium):
             self._check_optical_depth(tf.max_extinction, shape,
                                       "extinction_scale" if scale != 1 else "tf_extinction")
         elif "data" in keys:   # the bound depends on the voxel size: a new resolution
-            self._check_optical_depth(self.tf.max_extinction, s.shape, "data")
+            self._check_optical_depth(self.tf.max_extinction, shape, "data")
         if "gradient_opacity" in keys:
             nodes = gradient_opacity.checked_nodes(self.gradient_opacity)
         # every check passed: derive

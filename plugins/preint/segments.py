@@ -35,12 +35,11 @@ class SegmentRay:
     A brick's rays (``distributed.py``) also carry ``window`` (w0, w1): the march composites
     the segments whose front lies in [w0, w1) -- the ray's interval in the brick's box --
     and no others, so that each segment of the whole ray is composited by exactly one
-    brick, as it begins and ends in one process; and ``T_in``, the transmittance of the
-    bricks in front, which early termination counts in."""
+    brick, as it begins and ends in one process."""
 
-    def __init__(self, o, w, t0, t1, active, u, window=None, T_in=None):
+    def __init__(self, o, w, t0, t1, active, u, window=None):
         self.o, self.w, self.t0, self.t1, self.active, self.u = o, w, t0, t1, active, u
-        self.window, self.T_in = window, T_in
+        self.window = window
 
     def at(self, t):
         return self.o + t * self.w
@@ -54,12 +53,6 @@ class SegmentRay:
     def late(self):
         """Does the window begin after the ray's entry (a brick behind the first)?"""
         return mi.Bool(False) if self.window is None else self.window[0] > self.t0
-
-    def ert(self, threshold):
-        """Early termination's threshold on this ray's own transmittance."""
-        if self.T_in is None or threshold == 0.0:
-            return threshold
-        return threshold / dr.maximum(self.T_in, 1e-30)
 
 
 def box_segment(vol, ray, active, t_max=None, clip=()):
@@ -135,6 +128,7 @@ class Segments:
     lit = True               # lighting, isosurfaces and scattering work with it
     differentiable = True    # the derivative passes replay it
     cubic = False            # pieces of the cells' cubic s(t): tables for its parts
+    dual = False             # pieces end at the dual grid's faces (a brick owns dual cells)
 
     @staticmethod
     def parts(cubic_parts):
@@ -146,13 +140,29 @@ class Segments:
         return st.t < self.ray.t1
 
     def owns(self, st):
-        """Is the pending segment this ray's to composite (its front in the window)?"""
-        return self.ray.owns(st.t_p)
+        """Is the pending segment [t_p, t] this ray's to composite?  Its front in the window;
+        a cell piece's midpoint (the window's ends are dual faces, which pieces do not
+        straddle: the midpoint is far from them, where a front can sit on one -- the middle
+        of a cell split in two lies on the brick's face -- and two bricks' rounding of it
+        differ)."""
+        return self.ray.owns(0.5 * (st.t_p + st.t) if self.dual else st.t_p)
+
+    def lead_in(self):
+        """Where a brick's cell pieces start: the last face at least one texel (along the
+        ray's fastest axis) before its window.  ``next_piece`` finds each cell's far face
+        afresh from the position, so two marches that land on one face go on with the same
+        floats; the face the window begins at may be one that one process's march merged
+        into another (``FACE_EPS``: a ray grazing an edge) or a cell it split elsewhere, but
+        a march begun a texel earlier has landed where that march does -- a face it lands
+        on too -- before the window (the pieces before it are not composited)."""
+        t = mi.Float(self.ray.t0)
+        if self.ray.window is None:
+            return t
+        texel = dr.rcp(dr.max(dr.abs(self.dda[1])))
+        return dr.select(self.ray.late(), self.face_before(self.ray.window[0] - texel), t)
 
     def face_before(self, t):
-        """The last dual-grid face the ray crosses at or before t (or its entry): where the
-        pieces of a window that begins at t start -- one process's pieces from there on are
-        the same, as ``next_piece`` finds each cell's faces afresh from the position."""
+        """The last dual-grid face the ray crosses at or before t (or its entry)."""
         x0, wn, forward, backward, inv_wn = self.dda
         x = dr.fma(wn, t, x0)
         face = dr.select(forward, dr.floor(x), dr.ceil(x))
@@ -276,7 +286,7 @@ class EvenSegments(SampledSegments):
     @dr.syntax
     def finish(self, st, acc, fetches):
         ray = self.ray
-        last = ray.active & (st.t < ray.t1) & (acc.T >= ray.ert(self.wf.ert)) & ray.owns(st.t)  # [t, t1]
+        last = ray.active & (st.t < ray.t1) & (acc.T >= self.wf.ert) & ray.owns(st.t)  # [t, t1]
         if last:
             s_b = self.fetch(ray.t1)
             fetches += 1
@@ -324,15 +334,14 @@ class CellSegments(SampledSegments):
     the largest empty cube there (macro cells are bounded by dual faces, so the piece and
     the jump lie inside it)."""
     name = "cells"
+    dual = True
 
     def __init__(self, cls, wf, ray):
         SampledSegments.__init__(self, cls, wf, ray)
         self.walk_cells()
 
     def start(self, acc):
-        t = mi.Float(self.ray.t0)
-        if self.ray.window is not None:
-            t = dr.select(self.ray.late(), self.face_before(self.ray.window[0]), t)
+        t = self.lead_in()
         return SampledState(*self.first(t, self.fetch(t))), acc, mi.UInt32(1)
 
     def advance(self, st):
@@ -358,6 +367,7 @@ class CubicSegments(Segments):
     reads the 8 voxels of its classified volume.  The tables are built for the parts,
     d = step / cubic_parts."""
     name = "cubic"
+    dual = True
     lit = False              # records carry lighting from a per-sample fetch
     cubic = True
 
@@ -373,9 +383,7 @@ class CubicSegments(Segments):
         self.walk_cells()
 
     def start(self, acc):
-        t = mi.Float(self.ray.t0)
-        if self.ray.window is not None:
-            t = dr.select(self.ray.late(), self.face_before(self.ray.window[0]), t)
+        t = self.lead_in()
         return CubicState(t, self.piece_cubic(t, t), mi.Float(0.0), mi.Float(t)), acc, mi.UInt32(0)
 
     def advance(self, st):
