@@ -31,7 +31,7 @@ figures: setup .venv/.figures
 
 # the property-based fuzz suite with many examples per input kind (make test runs a few)
 fuzz: setup
-	PREINT_FUZZ_EXAMPLES=$${PREINT_FUZZ_EXAMPLES:-300} $(PY) -m pytest -q tests/test_fuzz.py
+	PREINT_FUZZ_EXAMPLES=$${PREINT_FUZZ_EXAMPLES:-300} $(PY) -m pytest -q tests/test_fuzz.py tests/test_bricks_fuzz.py
 
 clean:
 	rm -rf .venv build *.egg-info plugins/*.egg-info

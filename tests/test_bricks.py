@@ -216,7 +216,7 @@ def test_float_bricks_terminate_where_one_process_does(tmp_path, segments):
     assert brick_vol.field.layout == "float32" and brick_vol.field.local_shape != brick_vol.shape
     assert brick_vol.voxel_size == distributed.scene_medium(ref_scene).voxel_size
     img = np.asarray(distributed.render(plan, run))
-    assert np.abs(img - ref).max() <= TOL, np.abs(img - ref).max()
+    assert np.abs(img - ref).max() <= TOL, float(np.abs(img - ref).max())
 
 
 @pytest.mark.parametrize("segments", ["cells", "cubic"])
@@ -250,3 +250,24 @@ def test_a_ray_grazing_a_dual_edge_at_a_brick_face(tmp_path, segments):
         img = np.asarray(distributed.render(*_plan(str(tmp_path / "r.xml"), 2)))
         worst = max(worst, float(np.abs(img - ref).max()))
     assert worst <= TOL, worst
+
+
+def test_camera_inside_half_a_voxel_above_a_brick_face(tmp_path):
+    """The camera inside the volume between a brick's face (x = 12 voxels of 24) and the
+    dual-grid face half a voxel below it, which bounds the cells that cell pieces are owned
+    by: the camera's brick -- the waves' origin -- is the one above in that partition, so
+    the bricks in front of every ray are done before it and early termination cuts where
+    one process's does."""
+    z, y, x = np.mgrid[0:24, 0:24, 0:24] / 23.0
+    v = 0.9 * np.exp(-((x - .3) ** 2 + (y - .5) ** 2 + (z - .4) ** 2) * 6) + 0.05 * (1 + np.sin(23 * x * y + 11 * z))
+    np.save(tmp_path / "f.npy", v.astype(np.float32))
+    path = scene(tmp_path, '<string name="segments" value="cubic"/>', vol="f.npy")
+    xml = open(path).read().replace('origin="1.9, 1.4, 2.6" target="0.5, 0.5, 0.5"',
+                                    'origin="0.49, 0.5, 0.97" target="0.44, 0.5, -0.03"')
+    open(path, "w").write(xml)
+    json.dump({"points": [0, 0.3, 0.6, 1], "color": [[0, 0, 0], [1, .5, .2], [.3, .6, 1], [1, 1, 1]],
+               "extinction": [0, 4, 30, 60]}, open(tmp_path / "tf.json", "w"))
+    ref = one_process(path)
+    assert ref[..., 3].max() > 0.999
+    img = np.asarray(distributed.render(*_plan(path, 2)))
+    assert np.abs(img - ref).max() <= TOL, float(np.abs(img - ref).max())

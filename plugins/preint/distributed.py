@@ -16,8 +16,10 @@ camera; a brick's T_in on a ray is T'_f of the nearest brick f already done in f
 on that ray.  For a pinhole or orthographic camera every brick in front is in an earlier
 wave, so T_in is the running transmittance itself -- the very float one process's march
 holds there -- T_before(b) / T_in is exactly 1, and termination cuts where one process's
-does, to the segment.  (Were one missing, T_in would only be too large: the brick would
-march further than needed, and the composite is the same.)  A brick on which the TF's
+does, to the segment.  (Were one missing -- a camera whose rays do not start at one
+point, a thin lens -- T_in would only be too large: the composite is still right, but the
+brick marches further than one process's rays, which differ from it by what termination
+leaves out, about ert_threshold times the radiance behind.)  A brick on which the TF's
 extinction is zero over its range of s (T_b = 1 exactly, C_b = 0), or behind opaque ones
 for every sample, is never rendered.
 
@@ -216,12 +218,20 @@ class Plan:
         self.scene = _load(source, header_spec(self.s_range))        # the TF on the whole range
 
 
-def _eye_index(sensor, o, w, count):
+def _eye_index(sensor, o, w, specs, dual):
     """The camera's brick index (x, y, z), clamped into the grid: the waves' origin, from
-    the rays' local origins o and directions w (3, n)."""
+    the rays' local origins o and directions w (3, n); the bricks' boxes as the march owns
+    them (``dual``: the dual-grid boxes, half a voxel lower), so that along every ray from
+    the eye the bricks' distances from it grow."""
+    count = specs[-1].count
     if sensor.class_name() == "OrthographicCamera":          # parallel rays: where they come from
         return tuple(0 if v > 0 else count - 1 for v in w.mean(axis=1))
-    return tuple(int(np.clip(np.floor(v * count), 0, count - 1)) for v in o[:, 0])
+    eye = []
+    for k in range(3):
+        step = (1, count, count * count)[k]                  # bricks are listed x fastest
+        cuts = [(s.dual_box() if dual else s.box)[0][k] for s in specs[step:count * step:step]]
+        eye.append(int(np.searchsorted(np.asarray(cuts, np.float32), np.float32(o[k, 0]), side="right")))
+    return tuple(eye)
 
 
 def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
@@ -253,10 +263,10 @@ def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
             W0.append(np.array(w0))
             HIT.append(np.array(hit))
         bg = np.array(bg, dtype=np.float64).reshape(-1, n_lanes).T
-    eye = _eye_index(sensor, np.array(o_l), np.array(w_l), plan.count)
+    eye = _eye_index(sensor, np.array(o_l), np.array(w_l), plan.specs, SEGMENTS[st.segments].dual)
     key = [sum(abs(a - b) for a, b in zip(s.index, eye)) for s in plan.specs]
     ert = st.ert_threshold
-    done = {}                                   # brick -> (C, T)
+    done = {}                                   # brick -> (C', T', T_in)
     skipped = {"empty": 0, "occluded": 0, "missed": 0}
     for wave in sorted(set(key)):
         todo = []
