@@ -49,7 +49,7 @@ def main():
     parts = stats["parts"]
     waves = {plan.specs[b].index: w for b, w in stats["waves"].items()}
     order = sorted(parts, key=lambda i: (waves[i], i))
-    fig, ax = plt.subplots(2, 5, figsize=(15, 6.4))
+    fig, ax = plt.subplots(2, 5, figsize=(15, 6.9))
     tonemap = lambda x: np.clip(x, 0, 1) ** (1 / 2.2)
     for a, idx in zip(ax[:, :4].T.ravel(), order):
         a.imshow(tonemap(parts[idx].reshape(200, 200, -1)[..., :3]))
@@ -62,7 +62,7 @@ def main():
         a.set_xticks([]), a.set_yticks([])
     fig.suptitle("Marschner-Lobb 96^3 as 2^3 bricks: each brick's part of the image, C'_b (waves: distance in "
                  "bricks from the camera's)", fontsize=11)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.96), h_pad=1.6)
     fig.savefig(os.path.join(OUT, "bricks.png"), dpi=80)
     print(f"wrote {os.path.join(OUT, 'bricks.png')} (max difference {diff:.2e})")
     return 0
