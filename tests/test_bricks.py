@@ -271,3 +271,22 @@ def test_camera_inside_half_a_voxel_above_a_brick_face(tmp_path):
     assert ref[..., 3].max() > 0.999
     img = np.asarray(distributed.render(*_plan(path, 2)))
     assert np.abs(img - ref).max() <= TOL, float(np.abs(img - ref).max())
+
+
+@pytest.mark.parametrize("dtype,top", [(np.float32, None), (np.uint16, 4095)])
+def test_a_bricked_render_warns_of_clipped_voxels_once(tmp_path, capfd, dtype, top):
+    """Voxels outside the normalised range are clipped with one warning for the volume,
+    counting each voxel once (the bricks' ghost voxels overlap), as one process's load."""
+    z, y, x = np.mgrid[0:20, 0:20, 0:20] / 19.0
+    if top is None:
+        v, bits = (x * 1.2 - 0.1).astype(np.float32), ""
+    else:
+        v, bits = np.rint(x * 5000).astype(np.uint16), '<integer name="bits" value="12"/>'
+    expected = int(np.count_nonzero((v < 0) | (v > 1))) if top is None else int(np.count_nonzero(v > top))
+    np.save(tmp_path / "w.npy", v)
+    path = scene(tmp_path, medium=bits, vol="w.npy")
+    capfd.readouterr()
+    distributed.render(*_plan(path, 2))
+    out = capfd.readouterr()
+    lines = [line for line in (out.out + out.err).splitlines() if "map outside [0, 1]" in line]
+    assert len(lines) == 1 and f"tfmedium: {expected} voxel(s) of" in lines[0], lines

@@ -122,28 +122,44 @@ def load_spec():
     return _SPEC
 
 
-def brick_range(reader, block):
-    """(lo, hi) of s over a brick's stored voxels, read slab by slab from the file (what the
-    brick's field would hold, by the same arithmetic), for the whole volume's range and
-    the empty-brick test; ``reader``: the medium's (filename, raw, bits, range, storage)."""
+def owned_block(spec):
+    """((z0, z1), (y0, y1), (x0, x1)): the voxels the brick owns, in its stored block."""
+    return tuple((a - b0, b - b0) for (a, b), (b0, _) in zip(zip(spec.lo[::-1], spec.hi[::-1]), spec.block))
+
+
+def brick_range(reader, block, owned=None):
+    """(lo, hi, outside, v_lo, v_hi): the range of s over a brick's stored voxels, read slab
+    by slab from the file (what the brick's field would hold, by the same arithmetic), for
+    the whole volume's range and the empty-brick test; and over the voxels it owns
+    (``owned``, within ``block``: each voxel of the volume counted once) how many map
+    outside [0, 1] and their raw range, for the one clipping warning of a bricked render
+    (the bricks' own loads say nothing).  ``reader``: the medium's (filename, raw, bits,
+    range, storage)."""
     from . import volume
     path, raw, bits, value_range, storage = reader
     data, _ = volume.read_array(path, raw, float("inf"), need_spacing=False)
     part = volume.block_of(volume._as_3d(data, path, "filename"), block)
-    lo, hi = None, None
+    a, b = volume.affine_normaliser(data.dtype, bits, value_range, source=path)
+    (z0, z1), (y0, y1), (x0, x1) = owned or tuple((0, n) for n in part.shape)
+    lo = hi = None
+    outside, v_lo, v_hi = 0, np.inf, -np.inf
     slab = max(1, (1 << 22) // max(1, part.shape[1] * part.shape[2]))
     for z in range(0, part.shape[0], slab):
         v = np.asarray(part[z:z + slab])
         if np.issubdtype(v.dtype, np.floating) and not np.all(np.isfinite(v)):
             raise PreintError(f"filename: {path} has NaN or infinite voxel(s) in the brick of voxels {block}")
-        a, b = v.min(), v.max()
-        lo, hi = (a, b) if lo is None else (min(lo, a), max(hi, b))
+        lo, hi = (v.min(), v.max()) if lo is None else (min(lo, v.min()), max(hi, v.max()))
+        mine = v[max(z0 - z, 0):max(z1 - z, 0), y0:y1, x0:x1]
+        if mine.size:
+            s = (mine.astype(np.float64) - a) / b
+            outside += int(np.count_nonzero((s < -1e-6) | (s > 1 + 1e-6)))
+            v_lo, v_hi = min(v_lo, float(mine.min())), max(v_hi, float(mine.max()))
         volume.drop_pages(part[z:z + slab])
     ends = np.array([[[lo, hi]]], dtype=data.dtype)
     packed = volume.bytes_layout(data.dtype, bits, value_range) if storage == "auto" else None
     if packed is None:
-        s, _ = volume.normalise(ends, bits, value_range, source=path)
-        return float(s.min()), float(s.max())
+        s, _ = volume.normalise(ends, bits, value_range, source=path, warn=False)
+        return float(s.min()), float(s.max()), outside, v_lo, v_hi
     _, a0, b0 = packed
     q = np.clip(ends.astype(np.int64), a0, a0 + b0) - a0
-    return float(q.min()) * (1.0 / b0), float(q.max()) * (1.0 / b0)
+    return float(q.min()) * (1.0 / b0), float(q.max()) * (1.0 / b0), outside, v_lo, v_hi

@@ -37,6 +37,7 @@ import numpy as np
 
 from . import bricks
 from .errors import PreintError
+from .volume import warn_clipped
 
 #: Resident memory of a worker process with Mitsuba, Dr.Jit and Dask loaded, before any
 #: brick (measured here: ~0.45 GiB), with a margin
@@ -154,8 +155,8 @@ def brick_task(plan_id, source, variant, spec, change, spp, seed, T_in, keep_gib
     return {"C": C, "T": T, "seconds": time.perf_counter() - t, "peak_gib": peak_gib()}
 
 
-def range_task(variant, reader, block):
-    return bricks.brick_range(reader, block)
+def range_task(variant, reader, block, owned=None):
+    return bricks.brick_range(reader, block, owned)
 
 
 def peak_gib():
@@ -212,8 +213,11 @@ class Plan:
         #: what a worker may keep of loaded bricks for the next frames: its memory less what
         #: rendering the largest brick needs
         self.keep_gib = max(0.0, (worker_memory or 4.0) - max(self.need))
-        self.ranges = run_ranges([(variant, vol.reader, s.block) for s in self.specs])
+        found = run_ranges([(variant, vol.reader, s.block, bricks.owned_block(s)) for s in self.specs])
+        self.ranges = [r[:2] for r in found]
         self.s_range = (min(r[0] for r in self.ranges), max(r[1] for r in self.ranges))
+        # the clipping warning, once for the volume (the bricks' loads do not give it)
+        warn_clipped(sum(r[2] for r in found), min(r[3] for r in found), max(r[4] for r in found), vol.reader[0])
         self.specs = [bricks.with_range(s, self.s_range) for s in self.specs]
         self.scene = _load(source, header_spec(self.s_range))        # the TF on the whole range
 

@@ -65,9 +65,7 @@ def march(it, acc):
     ert = it.wf.ert
     active = mi.Bool(it.ray.active)
     st, acc, fetches = it.start(acc)
-    marching = active & it.more(st) & (acc.T >= ert)
-    if dr.hint(it.ray.window is not None, mode="scalar"):   # a brick's: fronts before w1
-        marching &= st.t < it.ray.window[1]
+    marching = active & it.more(st) & (acc.T >= ert) & it.ray.before_end(st.t)
     pending = mi.Bool(False)              # st holds a segment not composited yet
     while dr.hint(marching, label="preint_march"):
         nxt, skip = it.advance(st)
@@ -77,9 +75,7 @@ def march(it, acc):
             acc = it.add(acc, st)
         pending = ~skip                   # a jump leaves no segment behind
         st = nxt
-        marching &= it.more(st) & (acc.T >= ert)
-        if dr.hint(it.ray.window is not None, mode="scalar"):
-            marching &= st.t < it.ray.window[1]
+        marching &= it.more(st) & (acc.T >= ert) & it.ray.before_end(st.t)
     if active & pending & (acc.T >= ert) & it.owns(st):
         acc = it.add(acc, st)
     acc, fetches = it.finish(st, acc, fetches)

@@ -50,6 +50,10 @@ class SegmentRay:
             return mi.Bool(True)
         return (t >= self.window[0]) & (t < self.window[1])
 
+    def before_end(self, t):
+        """Can a segment with front t still be this ray's (a brick's: before its window ends)?"""
+        return mi.Bool(True) if self.window is None else t < self.window[1]
+
     def late(self):
         """Does the window begin after the ray's entry (a brick behind the first)?"""
         return mi.Bool(False) if self.window is None else self.window[0] > self.t0

@@ -381,7 +381,7 @@ def bytes_layout(dtype, bits=None, value_range=None, source="volume"):
     return (1 if b <= 255 else 2), int(a), int(b)
 
 
-def _warn_clipped(outside, lo, hi, source):
+def warn_clipped(outside, lo, hi, source):
     if outside:  # clipped, not refused: but say so, it usually means a missing `range`
         import mitsuba as mi
         mi.Log(mi.LogLevel.Warn, f"tfmedium: {outside} voxel(s) of {source} map outside [0, 1] "
@@ -389,10 +389,11 @@ def _warn_clipped(outside, lo, hi, source):
                f"give 'range' (\"lo hi\") or 'bits' to normalise them")
 
 
-def normalise(data, bits=None, value_range=None, source="volume", name="filename", out=None):
+def normalise(data, bits=None, value_range=None, source="volume", name="filename", out=None, warn=True):
     """(s, to_s): raw values (z, y, x) as the normalised float32 field, clipped to [0, 1]
-    (with a warning saying how many were clipped), in slabs so that no float64 copy of
-    the whole volume exists (written into ``out`` when given); and the raw-value -> s map."""
+    (with a warning saying how many were clipped, unless not ``warn``), in slabs so that no
+    float64 copy of the whole volume exists (written into ``out`` when given); and the
+    raw-value -> s map."""
     data = _as_3d(data, source, name)
     is_float = np.issubdtype(data.dtype, np.floating)
     if bits is not None and not np.issubdtype(data.dtype, np.integer):
@@ -429,11 +430,12 @@ def normalise(data, bits=None, value_range=None, source="volume", name="filename
         drop_pages(data[z:z + slab])
     if bad:
         raise PreintError(f"{name}: {source} has {bad} NaN or infinite voxel(s)")
-    _warn_clipped(outside, lo, hi, source)
+    if warn:
+        warn_clipped(outside, lo, hi, source)
     return s, to_s
 
 
-def quantise(data, out, a, b, source="volume"):
+def quantise(data, out, a, b, source="volume", warn=True):
     """q = clip(v, a, a + b) - a of raw integers (z, y, x), slab by slab, into ``out``
     (uint8 or big-endian uint16, (z, y, x)): the bytes layout's texels (s = q / b)."""
     data = _as_3d(data, source, "filename")
@@ -449,7 +451,8 @@ def quantise(data, out, a, b, source="volume"):
             v = np.clip(v, a, a + b)
         out[z:z + slab] = v - a if a else v
         drop_pages(data[z:z + slab])
-    _warn_clipped(outside, lo, hi, source)
+    if warn:
+        warn_clipped(outside, lo, hi, source)
 
 
 def drop_pages(v):
@@ -484,7 +487,8 @@ def load_field(data, path, bits=None, value_range=None, layout="auto", block=Non
     """(field, to_s): the voxels of ``data`` (read_array's, (z, y, x); only ``block`` of
     them, ((z0, z1), (y0, y1), (x0, x1)), when given: a brick with its ghost voxels) as a
     texture.Field, 1 or 2 bytes a voxel where the data allow (``bytes_layout``) unless
-    ``layout`` is float32; and the raw-value -> s map."""
+    ``layout`` is float32; and the raw-value -> s map.  A brick's load does not warn of
+    clipped voxels: its plan does, once for the volume (``bricks.brick_range`` counts)."""
     from . import texture
     data = _as_3d(data, path, "filename")
     full = data.shape
@@ -496,10 +500,10 @@ def load_field(data, path, bits=None, value_range=None, layout="auto", block=Non
     packed = bytes_layout(data.dtype, bits, value_range, path) if layout == "auto" else None
     if packed is None:
         tensor, view = texture.empty_float(part.shape)
-        _, to_s = normalise(part, bits, value_range, source=path, out=view)
+        _, to_s = normalise(part, bits, value_range, source=path, out=view, warn=block is None)
         return texture.Field(tensor, "float32", shape=full, origin=origin), to_s
     channels, a, b = packed
     tensor, view = texture.empty_bytes(part.shape, channels)
-    quantise(part, view.view(">u2")[..., 0] if channels == 2 else view[..., 0], a, b, path)
+    quantise(part, view.view(">u2")[..., 0] if channels == 2 else view[..., 0], a, b, path, warn=block is None)
     to_s = normaliser(data.dtype, bits, value_range, source=path)
     return texture.Field(tensor, "bytes", scale=1.0 / b, shape=full, origin=origin), to_s

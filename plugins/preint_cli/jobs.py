@@ -17,6 +17,6 @@ def brick_job(plan_id, source, variant, spec, *rest):
     return _preint(variant).brick_task(plan_id, source, variant, spec, *rest)
 
 
-def range_job(variant, reader, block):
-    """distributed.range_task: a brick's range of s."""
-    return _preint(variant).range_task(variant, reader, block)
+def range_job(variant, reader, block, owned=None):
+    """distributed.range_task: a brick's range of s (and its clipped voxels)."""
+    return _preint(variant).range_task(variant, reader, block, owned)
