@@ -140,6 +140,10 @@ def case_throughput(ctx):
     scenes = {m: make_scene(vol, tf, preint_int(m, 1.0, ert_threshold=0.0, empty_space_skipping=False), res)
               for m in ("post", "preint")}
     med = medium_of(scenes["post"])
+    # the minimal marcher reads s from a float32 texture's one channel (a byte layout's
+    # texels are q, and 16-bit ones two channels: texture.py)
+    if med.field.layout != "float32":
+        raise SystemExit(f"throughput: the baseline marcher needs float32 texels, {vol} has {med.field.layout}")
     n = 256
     tf_tex = mi.Texture1f(mi.TensorXf(tables.get_table("tf", med.tf, n)))
     d = med.voxel_size

@@ -290,3 +290,23 @@ def test_a_bricked_render_warns_of_clipped_voxels_once(tmp_path, capfd, dtype, t
     out = capfd.readouterr()
     lines = [line for line in (out.out + out.err).splitlines() if "map outside [0, 1]" in line]
     assert len(lines) == 1 and f"tfmedium: {expected} voxel(s) of" in lines[0], lines
+
+
+def test_cli_renders_and_animates_bricks_as_one_process(tmp_path):
+    """`preint render --bricks 2` (in this process, then on two local Dask workers) and
+    `preint animate --bricks 2`: the files hold the one-process images to 1e-5."""
+    pytest.importorskip("dask.distributed")
+    np.save(tmp_path / "v.npy", volume((24, 28, 32)))
+    path = scene(tmp_path, '<string name="segments" value="cells"/>')
+    ref = one_process(path)
+    exr = lambda p: np.asarray(mi.Bitmap(str(p)))
+    for flags in ([], ["--workers", "2"]):
+        r = cli("render", path, "-o", tmp_path / "b.exr", "--bricks", 2, *flags)
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert np.abs(exr(tmp_path / "b.exr") - ref).max() <= TOL
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert cli("animate", path, "--turntable", 2, "-o", one / "f_%02d.exr").returncode == 0
+    r = cli("animate", path, "--turntable", 2, "-o", two / "f_%02d.exr", "--bricks", 2)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for k in range(2):
+        assert np.abs(exr(two / f"f_{k:02d}.exr") - exr(one / f"f_{k:02d}.exr")).max() <= TOL
