@@ -50,7 +50,6 @@ def main():
         stats = {}
         img = np.asarray(distributed.render(plan, run_bricks, stats=stats))
         seconds = time.perf_counter() - t
-        from preint_cli import jobs  # noqa: F401
         peaks = client.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20)
     finally:
         client.close()

@@ -3,7 +3,8 @@
 A brick owns the box [i0, i1) x [j0, j1) x [k0, k1) of the whole volume's voxels (in the
 unit cube, [i0 / n, i1 / n) ...) and stores them with ``ghost`` voxels more on each side
 (clipped to the volume): the trilinear lookups, the corner fetches and the gradients of
-every segment whose front lies in its box read only those (``ghost_voxels``).
+every segment it owns (front in its box; a cell piece's midpoint in its ``dual_box``) read
+only those (``ghost_voxels``).
 
 A brick's medium is made by the plugin's own constructor, from the scene's own XML, while
 ``loading(spec)`` is active (the one place a load is told which brick it is: Mitsuba's

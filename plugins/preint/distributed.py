@@ -129,7 +129,8 @@ def apply_change(scene, change):
 
 
 def march_brick(scene, spp, seed, T_in=None):
-    """(C (n, channels), T (n,)) of the brick's part of every sample's ray: the samples of
+    """(C' (n, channels), T' (n,)): the running colour and transmittance after the brick's part
+    of every sample's ray, begun from ``T_in`` (1 where None): the samples of
     ``FilmIntegrator.render``'s one pass (same sampler, seed, order)."""
     integ, sensor = scene.integrator(), scene.sensors()[0]
     with dr.suspend_grad():
@@ -374,6 +375,11 @@ def on_dask(client):
     return run_bricks, run_ranges
 
 
+def runners(client=None):
+    """(run_bricks, run_ranges) on the Dask ``client``, or in this process when None."""
+    return on_dask(client) if client is not None else (run_here, ranges_here)
+
+
 def spec_tuple(spec):
     return tuple(getattr(spec, f) for f in bricks.BrickSpec.__dataclass_fields__)
 
@@ -386,6 +392,6 @@ def render_bricks(source, count, variant=None, spp=0, seed=0, client=None, worke
     if isinstance(source, str):
         import os
         source = ("file", os.path.abspath(source), {})
-    run_bricks, run_ranges = on_dask(client) if client is not None else (run_here, ranges_here)
+    run_bricks, run_ranges = runners(client)
     plan = Plan(source, int(count), variant, run_ranges, worker_memory)
     return render(plan, run_bricks, spp, seed)

@@ -447,7 +447,7 @@ class PreintIntegrator(FilmIntegrator):
         if u is None:
             u = sampler.next_1d(active) if self.settings.jitter else mi.Float(1.0)
         window = None
-        if vol.brick is not None:     # the segments whose front lies in the brick's box
+        if vol.brick is not None:     # the segments that lie in the brick's box (SegmentRay.window)
             from .distributed import brick_window
             window, hit = brick_window(vol.brick, o_l, w_l, SEGMENTS[self.settings.segments].dual)
             inside &= hit

@@ -74,11 +74,10 @@ def read_volume_of(vol, props, p):
         def storage(dtype):
             packed = volume.bytes_layout(dtype, p.bits, p.value_range) if p.storage == "auto" else None
             return 4 if packed is None else packed[0]
+        block = None if spec is None else spec.block
         data, spacing = read_array(vol.filename, p.raw, vol.budget_gib,
-                                   need_spacing=p.spacing is None and p.honor_spacing, storage=storage,
-                                   block=None if spec is None else spec.block)
-        field, to_s = load_field(data, vol.filename, p.bits, p.value_range, p.storage,
-                                 block=None if spec is None else spec.block)
+                                   need_spacing=p.spacing is None and p.honor_spacing, storage=storage, block=block)
+        field, to_s = load_field(data, vol.filename, p.bits, p.value_range, p.storage, block=block)
         #: how the file is read (bricks.brick_range reads a brick's part with it)
         vol.reader = (vol.filename, p.raw, p.bits, p.value_range, p.storage)
     else:

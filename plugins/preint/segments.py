@@ -32,10 +32,11 @@ class SegmentRay:
     """The part of a wavefront's rays inside the volume's box, in its unit cube: o + t w for
     t in [t0, t1] where ``active``; ``u``: the jitter offsets (1 without jitter).
 
-    A brick's rays (``distributed.py``) also carry ``window`` (w0, w1): the march composites
-    the segments whose front lies in [w0, w1) -- the ray's interval in the brick's box --
-    and no others, so that each segment of the whole ray is composited by exactly one
-    brick, as it begins and ends in one process."""
+    A brick's rays (``distributed.py``) also carry ``window`` (w0, w1), the ray's interval in
+    the brick's box (cell pieces: its dual-grid box): the march composites the segments at t
+    in [w0, w1) -- their front, a cell piece's midpoint (``Segments.owns``) -- and no others,
+    so that each segment of the whole ray is composited by exactly one brick, as it begins
+    and ends in one process."""
 
     def __init__(self, o, w, t0, t1, active, u, window=None):
         self.o, self.w, self.t0, self.t1, self.active, self.u = o, w, t0, t1, active, u
@@ -45,7 +46,7 @@ class SegmentRay:
         return self.o + t * self.w
 
     def owns(self, t):
-        """Is a segment with front t this ray's to composite (always, without a window)?"""
+        """Is a segment at t (``Segments.owns``) this ray's to composite (always, without a window)?"""
         if self.window is None:
             return mi.Bool(True)
         return (t >= self.window[0]) & (t < self.window[1])
@@ -355,10 +356,15 @@ class CellSegments(SampledSegments):
 
 class CubicState:
     """A march state of cubic pieces: the front t, the pending piece's cubic and length."""
-    DRJIT_STRUCT = {"t": mi.Float, "cubic": object, "dt_p": mi.Float, "t_p": mi.Float}
+    DRJIT_STRUCT = {"t": mi.Float, "cubic": object, "dt_p": mi.Float}
 
-    def __init__(self, t=None, cubic=None, dt_p=None, t_p=None):
-        self.t, self.cubic, self.dt_p, self.t_p = t, cubic, dt_p, t_p
+    def __init__(self, t=None, cubic=None, dt_p=None):
+        self.t, self.cubic, self.dt_p = t, cubic, dt_p
+
+    @property
+    def t_p(self):
+        """The pending piece's front."""
+        return self.t - self.dt_p
 
 
 class CubicSegments(Segments):
@@ -388,21 +394,21 @@ class CubicSegments(Segments):
 
     def start(self, acc):
         t = self.lead_in()
-        return CubicState(t, self.piece_cubic(t, t), mi.Float(0.0), mi.Float(t)), acc, mi.UInt32(0)
+        return CubicState(t, self.piece_cubic(t, t), mi.Float(0.0)), acc, mi.UInt32(0)
 
     def advance(self, st):
         t_next, skip = next_piece(self.dda, st.t, self.ray.t1, self.d, self.grid, self.ray_g)
-        return CubicState(t_next, self.piece_cubic(st.t, t_next), t_next - st.t, st.t), skip
+        return CubicState(t_next, self.piece_cubic(st.t, t_next), t_next - st.t), skip
 
     def add(self, acc, st):
         if getattr(acc, "wants_cubic", False):        # a blend mode (blend.py): s itself, exactly
             return acc.add_cubic(st.cubic, st.dt_p)
         cls, K = self.cls, self.K
-        dt = gradient_opacity(cls, self.ray, st.t - st.dt_p, st.t, st.dt_p)
+        dt = gradient_opacity(cls, self.ray, st.t_p, st.t, st.dt_p)
         C_i, alpha_i = cls.piece(st.cubic, dt, K)
         # a derivative pass's recomputation: the cubic fetched afresh when it depends on what
         # is differentiated (the voxels, pre's classified volume)
-        again = lambda: cls.piece(self.piece_cubic(st.t - st.dt_p, st.t) if cls.refetch else st.cubic, dt, K)
+        again = lambda: cls.piece(self.piece_cubic(st.t_p, st.t) if cls.refetch else st.cubic, dt, K)
         return acc.add(C_i, alpha_i, again)
 
     def piece_cubic(self, t_a, t_b):

@@ -104,9 +104,8 @@ class Field:
 
     def s_range(self):
         """(min, max) of the stored s."""
-        t = self.texels
-        return float(t.min()) * (1.0 if self.layout == "float32" else self.scale), \
-            float(t.max()) * (1.0 if self.layout == "float32" else self.scale)
+        t, k = self.texels, 1.0 if self.layout == "float32" else self.scale
+        return float(t.min()) * k, float(t.max()) * k
 
 
 def empty_bytes(shape, channels):

@@ -381,6 +381,12 @@ def bytes_layout(dtype, bits=None, value_range=None, source="volume"):
     return (1 if b <= 255 else 2), int(a), int(b)
 
 
+def check_bits(dtype, bits, source):
+    if bits is not None and not np.issubdtype(dtype, np.integer):
+        raise PreintError(f"bits: applies to integer voxels, but {source} holds {dtype} "
+                          f"(give 'range' \"lo hi\" for float data)")
+
+
 def warn_clipped(outside, lo, hi, source):
     if outside:  # clipped, not refused: but say so, it usually means a missing `range`
         import mitsuba as mi
@@ -396,9 +402,7 @@ def normalise(data, bits=None, value_range=None, source="volume", name="filename
     raw-value -> s map."""
     data = _as_3d(data, source, name)
     is_float = np.issubdtype(data.dtype, np.floating)
-    if bits is not None and not np.issubdtype(data.dtype, np.integer):
-        raise PreintError(f"bits: applies to integer voxels, but {source} holds {data.dtype} "
-                          f"(give 'range' \"lo hi\" for float data)")
+    check_bits(data.dtype, bits, source)
     to_s = normaliser(data.dtype, bits, value_range, source=source)
     a, b = affine_normaliser(data.dtype, bits, value_range, source=source)
     # float32 arithmetic where it is exact enough (values of 16 bits or fewer, float32 data)
@@ -474,12 +478,10 @@ def drop_pages(v):
 
 
 def block_of(data, block):
-    """The part ``block`` ((z0, z1), (y0, y1), (x0, x1)) of an array (z, y, x): a view of a
-    memory map reads only what is used."""
+    """The part ``block`` ((z0, z1), (y0, y1), (x0, x1)) of a 3-D array (z, y, x): a view of
+    a memory map reads only what is used."""
     if block is None:
         return data
-    if data.ndim == 4 and data.shape[-1] == 1:
-        data = data[..., 0]
     return data[tuple(slice(int(a), int(b)) for a, b in block)]
 
 
@@ -494,9 +496,7 @@ def load_field(data, path, bits=None, value_range=None, layout="auto", block=Non
     full = data.shape
     part = block_of(data, block)
     origin = (0, 0, 0) if block is None else (block[2][0], block[1][0], block[0][0])
-    if bits is not None and not np.issubdtype(data.dtype, np.integer):
-        raise PreintError(f"bits: applies to integer voxels, but {path} holds {data.dtype} "
-                          f"(give 'range' \"lo hi\" for float data)")
+    check_bits(data.dtype, bits, path)                 # before the texels are allocated
     packed = bytes_layout(data.dtype, bits, value_range, path) if layout == "auto" else None
     if packed is None:
         tensor, view = texture.empty_float(part.shape)

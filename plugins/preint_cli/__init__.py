@@ -597,8 +597,7 @@ def brick_plan(args, source, client, header):
     """(plan, run_bricks) of a --bricks render on ``client`` (None: in this process);
     ``header``: load_scene's scene (its tfmedium read one voxel)."""
     from preint import distributed
-    run_bricks, run_ranges = distributed.on_dask(client) if client is not None else \
-        (distributed.run_here, distributed.ranges_here)
+    run_bricks, run_ranges = distributed.runners(client)
     return distributed.Plan(source, args.bricks, args.variant, run_ranges, args.worker_gib, header), run_bricks
 
 
