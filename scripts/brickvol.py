@@ -44,7 +44,7 @@ def main():
                            host="127.0.0.1", dashboard_address=None, silence_logs=50)
     client = Client(cluster)
     try:
-        run_bricks, run_ranges = distributed.on_dask(client)
+        run_bricks, run_ranges = distributed.runners(client)
         t = time.perf_counter()
         plan = distributed.Plan(("file", scene, {}), count, "llvm_ad_rgb", run_ranges, gib)
         stats = {}

@@ -83,7 +83,29 @@ def scene_dict(mi, vol, tf, sensor, integrator, extras):
     return d
 
 
+#: cases beyond the table matrix: (name, integrator properties, medium properties, extras);
+#: the exact TF (no table_size), the defaults (nothing set), blends, clip planes, crop and
+#: gradient opacity
+EXTRA = [
+    ("defaults", {}, {}, {}),
+    ("defaults_lit", {"shading": "phong"}, {}, {"sun": True}),
+    ("defaults_iso", {"iso_values": "0.45"}, {}, {"sun": True}),
+    ("defaults_scatter", {"scattering": "single"}, {}, {"sun": True, "albedo": True}),
+    ("defaults_surfaces", {}, {}, {"floor": True, "sun": True}),
+    ("mip", {"blend": "mip"}, {}, {}),
+    ("minip", {"blend": "minip"}, {}, {}),
+    ("average", {"blend": "average"}, {}, {}),
+    ("clip", {"clip_planes": "1 0.3 0 -0.45"}, {}, {}),
+    ("clip_table", {"clip_planes": "0 0 1 -0.4 1 1 0 -0.6", "table_size": 256, "segments": "even"}, {}, {}),
+    ("crop_go", {}, {"crop": "0.1 0 0.2 0.8 1 0.9", "gradient_opacity": "0 0.2 2 1"}, {}),
+    ("crop_go_lit", {"shading": "phong", "table_size": 256, "segments": "cells"},
+     {"crop": "0 0.2 0 1 0.7 1", "gradient_opacity": "0 0.5 3 1"}, {"sun": True}),
+]
+
+
 def cases():
+    """(view, mode, segments, skipping, feature, tf_eval): the table matrix, then each mode
+    and kind with the exact TF, unlit and lit."""
     for view, mode, seg, skip, feat in itertools.product(("persp", "ortho"), MODES, SEGMENTS, (False, True),
                                                          FEATURES):
         if seg == "cubic" and feat not in ("plain", "surfaces"):
@@ -92,7 +114,12 @@ def cases():
             continue
         if view == "ortho" and feat not in ("plain", "lit"):
             continue
-        yield view, mode, seg, skip, feat
+        yield view, mode, seg, skip, feat, "table"
+    for view, mode, seg, skip, feat in itertools.product(("persp", "ortho"), MODES, SEGMENTS, (False, True),
+                                                         ("plain", "lit")):
+        if seg == "cubic" and feat != "plain":
+            continue
+        yield view, mode, seg, skip, feat, "exact"
 
 
 def render_all(out):
@@ -104,12 +131,22 @@ def render_all(out):
         vol = volume(tmp)
         tfs = {False: tf_file(tmp, False), True: tf_file(tmp, True)}
         views = sensors(mi)
-        for view, mode, seg, skip, feat in cases():
+        runs = []
+        for view, mode, seg, skip, feat, tf_eval in cases():
             props, extras = FEATURES[feat]
             integ = {"type": "preint", "classification": mode, "segments": seg, "empty_space_skipping": skip,
-                     "step_size": 0.8, "table_size": 128 if mode == "preint" else 512, **props}
-            sc = mi.load_dict(scene_dict(mi, vol, tfs[bool(extras.get("albedo"))], views[view], integ, extras))
-            name = f"{view}/{mode}/{seg}/skip={int(skip)}/{feat}"
+                     "step_size": 0.8, **props}
+            if tf_eval == "table":
+                integ["table_size"] = 128 if mode == "preint" else 512
+            runs.append((f"{view}/{mode}/{seg}/skip={int(skip)}/{feat}" + ("/exact" if tf_eval == "exact" else ""),
+                         views[view], integ, {}, extras))
+        for view in views:
+            for name, props, medium, extras in EXTRA:
+                runs.append((f"{view}/{name}", views[view], {"type": "preint", **props}, medium, extras))
+        for name, sensor, integ, medium, extras in runs:
+            d = scene_dict(mi, vol, tfs[bool(extras.get("albedo"))], sensor, integ, extras)
+            d["cube"]["interior"].update(medium)
+            sc = mi.load_dict(d)
             integrator = sc.integrator()
             if hasattr(integrator, "count_fetches"):
                 integrator.count_fetches = True

@@ -112,7 +112,7 @@ def test_a_failing_frame_is_reported_and_the_rest_go_on(scene, tmp_path, monkeyp
         if path.endswith("f_01.png"):
             raise RuntimeError("disk full (injected)")
         real(img, path)
-    monkeypatch.setattr(preint_cli, "write_image", flaky)
+    monkeypatch.setattr(preint_cli.animate, "write_image", flaky)
     rc = preint_cli.main(["animate", str(scene), "--turntable", "3", "-o", str(tmp_path / "f_%02d.png")])
     assert rc == 2
     assert (tmp_path / "f_00.png").exists() and (tmp_path / "f_02.png").exists()
@@ -137,8 +137,8 @@ def test_a_folder_that_cannot_be_written_is_one_line(scene, tmp_path, monkeypatc
             full["now"] = True
             raise RuntimeError("No space left on device (injected)")
         real(img, path)
-    monkeypatch.setattr(preint_cli, "write_image", filling)
-    monkeypatch.setattr(preint_cli, "unwritable", lambda folder: "No space left on device" if full else None)
+    monkeypatch.setattr(preint_cli.animate, "write_image", filling)
+    monkeypatch.setattr(preint_cli.animate, "unwritable", lambda folder: "No space left on device" if full else None)
     rc = preint_cli.main(["animate", str(scene), "--turntable", "4", "-o", str(tmp_path / "f_%02d.png")])
     err = capsys.readouterr().err
     assert rc == 2 and "animate: stopped at frame 1: cannot write into the frames' folder (No space left on device)" \

@@ -173,7 +173,7 @@ def test_dask_bricks_survive_a_lost_worker(tmp_path):
                                            dashboard_address=None, silence_logs=50)
     client = distributed_mod.Client(cluster)
     try:
-        run_bricks, run_ranges = distributed.on_dask(client)
+        run_bricks, run_ranges = distributed.runners(client)
         plan = distributed.Plan(("file", path, {}), 2, mi.variant(), run_ranges)
         pids = list(client.run(os.getpid).values())
         killed = []

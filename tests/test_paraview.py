@@ -91,18 +91,18 @@ def test_log_scale_interpolates_log_data_values(tmp_path):
     """Black at 1, white at 100 (display values), log scale: data value 10 is grey 0.5."""
     preset = {"Name": "log", "UseLogScale": True, "RGBPoints": [0, 0, 0, 0, 1, 1, 1, 1]}
     raw = lambda s: s * 1000.0                                  # data v = 1000 s
-    tf = paraview.preset_to_tf(preset, (0.001, 0.1), 1.0, "p", raw_of_s=raw, color_space="linear")
+    tf = TransferFunction.from_preset(preset, (0.001, 0.1), 1.0, "p", raw_of_s=raw, color_space="linear")
     for v, grey in ((1.0, 0.0), (10.0, 0.5), (100.0, 1.0), (31.6227766, 0.75)):
         _, c = tf(np.array([v / 1000.0]))
         np.testing.assert_allclose(c[0], grey, atol=2e-3)
     with pytest.raises(Exception, match=r"'UseLogScale' needs data values above 0.*\[0, 100\]"):
-        paraview.preset_to_tf(preset, (0.0, 0.1), 1.0, "p", raw_of_s=raw)
+        TransferFunction.from_preset(preset, (0.0, 0.1), 1.0, "p", raw_of_s=raw)
 
 
 def test_colour_only_preset_gets_paraviews_ramp(tmp_path):
     """No Points: opacity ramps from 0 to 1 over the range (ParaView's default)."""
     preset = {"Name": "c", "RGBPoints": [0, 1, 1, 1, 1, 1, 1, 1]}
-    tf = paraview.preset_to_tf(preset, (0.0, 1.0), 0.5, "p", color_space="linear")
+    tf = TransferFunction.from_preset(preset, (0.0, 1.0), 0.5, "p", color_space="linear")
     kappa, _ = tf(np.array([0.0, 0.5, 0.25]))
     np.testing.assert_allclose(kappa, [0.0, np.log(2) / 0.5, -np.log(0.75) / 0.5], rtol=1e-4)
 
@@ -116,7 +116,7 @@ def test_colour_only_preset_gets_paraviews_ramp(tmp_path):
 ])
 def test_bad_presets_name_the_key(preset, match):
     with pytest.raises(Exception, match=match):
-        paraview.preset_to_tf(preset, (0.0, 1.0), 1.0, "p")
+        TransferFunction.from_preset(preset, (0.0, 1.0), 1.0, "p")
 
 
 def test_tf_color_space_property(tmp_path):
@@ -138,7 +138,7 @@ def test_sampled_tf_follows_the_colour_space(space):
     xs = np.sort(np.concatenate([[0, 1], rng.random(4)]))
     nodes = np.array([(x, *rng.random(3)) for x in xs])
     preset = {"Name": "r", "ColorSpace": space, "RGBPoints": nodes.ravel().tolist()}
-    tf = paraview.preset_to_tf(preset, (0.2, 0.8), 1.0, "p", color_space="linear")
+    tf = TransferFunction.from_preset(preset, (0.2, 0.8), 1.0, "p", color_space="linear")
     s = rng.random(5000)
     x = np.clip((s - 0.2) / 0.6, 0, 1)
     exact = paraview.interpolate_colors(x, nodes[:, 0], nodes[:, 1:], space)

@@ -10,7 +10,7 @@ import mitsuba as mi
 
 from .errors import PreintError
 
-__all__ = ["PreintError", "check", "register"]
+__all__ = ["PreintError", "check", "register", "registered_variant"]
 
 __version__ = "0.1.0"
 #: in import order: a module is reloaded after those it binds variant types from
@@ -63,6 +63,11 @@ def check(scene, params=None, sensor=0, spp=0):
         adjoint.check_parameters(params)
         if adjoint.wanted(vol):
             adjoint.check_integrator(integrator.settings, scene)
+
+
+def registered_variant():
+    """The variant the plugins were last registered for (None before the first)."""
+    return _registered_variant
 
 
 _registered_variant = None

@@ -73,9 +73,9 @@ def layout(shape, count, ghost, s_range=None):
     """The count^3 bricks of a (nz, ny, nx) volume with ``ghost`` voxels each side."""
     nz, ny, nx = (int(v) for v in shape)
     if count < 1:
-        raise PreintError(f"--bricks: must be >= 1, got {count}")
+        raise PreintError(f"bricks: must be >= 1 an axis, got {count}")
     if count > min(nx, ny, nz):
-        raise PreintError(f"--bricks: {count} bricks an axis is more than the volume's {min(nx, ny, nz)} voxels "
+        raise PreintError(f"bricks: {count} bricks an axis is more than the volume's {min(nx, ny, nz)} voxels "
                           f"along its shortest axis ({nx} x {ny} x {nz})")
     cuts = [split(n, count) for n in (nx, ny, nz)]
     out = []
@@ -90,13 +90,13 @@ def layout(shape, count, ghost, s_range=None):
     return out
 
 
-def ghost_voxels(step_voxels, segments):
+def ghost_voxels(step_voxels, dual):
     """Ghost voxels a brick needs on each side: a segment owned by the brick (its front
     inside) ends up to one segment further -- ``step_voxels`` along the ray, at most that
     per axis -- and its lookups read one voxel beyond where they are (trilinear); the
     lighting's central differences one more.  Cell pieces (``dual_box``): the owned cells
     reach half a voxel below the box, the lead-in (``Segments.lead_in``) one cell more."""
-    reach = 1.0 if segments in ("cells", "cubic") else float(step_voxels)
+    reach = 1.0 if dual else float(step_voxels)
     return int(np.ceil(reach)) + 3
 
 

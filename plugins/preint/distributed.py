@@ -37,6 +37,9 @@ import numpy as np
 
 from . import bricks
 from .errors import PreintError
+from .frames import FrameParams, load_source
+from .segments import SEGMENTS
+from .geometry import box_segment, brick_window, local_planes
 from .volume import warn_clipped
 
 #: Resident memory of a worker process with Mitsuba, Dr.Jit and Dask loaded, before any
@@ -48,46 +51,26 @@ BASE_GIB = 0.6
 MARGIN_BYTES, DERIVED_BYTES = 2, 16
 
 
-def brick_window(spec, o, w, dual=False):
-    """((w0, w1), hit): the interval of the rays o + t w (unit cube) in the brick's owned
-    box (``dual``: its dual-grid box, for cell pieces), and whether they meet it.  Shared
-    faces are computed by the same expression in both bricks, so the windows of one ray
-    tile it; a ray lying in a face (parallel to it) belongs to the brick above the face
-    (half-open), so to exactly one."""
-    lo, hi = spec.dual_box() if dual else spec.box
-    w0, w1 = mi.Float(-dr.inf), mi.Float(dr.inf)
-    for k in range(3):
-        inv = dr.rcp(w[k])
-        ta, tb = (lo[k] - o[k]) * inv, (hi[k] - o[k]) * inv
-        inside = (o[k] >= lo[k]) & ((o[k] < hi[k]) | (hi[k] >= 1.0))
-        parallel = w[k] == 0.0
-        w0 = dr.maximum(w0, dr.select(parallel, dr.select(inside, -dr.inf, dr.inf), dr.minimum(ta, tb)))
-        w1 = dr.minimum(w1, dr.select(parallel, dr.select(inside, dr.inf, -dr.inf), dr.maximum(ta, tb)))
-    hit = w1 > w0
-    return (dr.select(hit, w0, 0.0), dr.select(hit, w1, 0.0)), hit
-
-
 def check_supported(scene):
     """Refuse, before any work, what bricks cannot render."""
     from . import surfaces
     integ = scene.integrator()
     st = getattr(integ, "settings", None)
     if st is None:
-        raise PreintError(f"--bricks: renders with the preint integrator, not {integ.class_name()}")
+        raise PreintError(f"bricks: renders with the preint integrator, not {integ.class_name()}")
     if st.scattering != "none":
-        raise PreintError("--bricks: scattering 'single' is not supported (its shadow rays cross bricks)")
+        raise PreintError("bricks: scattering 'single' is not supported (its shadow rays cross bricks)")
     if st.blend != "composite":
-        raise PreintError(f"--bricks: blend '{st.blend}' is not supported (composite only)")
+        raise PreintError(f"bricks: blend '{st.blend}' is not supported (composite only)")
     if surfaces.opaque_surfaces(scene):
-        raise PreintError("--bricks: opaque surfaces are not supported (their shadow rays cross bricks)")
+        raise PreintError("bricks: opaque surfaces are not supported (their shadow rays cross bricks)")
 
 
 # -- the worker's side -------------------------------------------------------------
 def _load(source, spec):
     """The scene of ``source`` (kind, value, defines) with its tfmedium holding ``spec``."""
-    kind, value, defines = source
     with bricks.loading(spec):
-        return mi.load_file(value, **defines) if kind == "file" else mi.load_string(value)
+        return load_source(source)
 
 
 class _Kept:
@@ -122,9 +105,8 @@ def scene_medium(scene):
 
 
 def apply_change(scene, change):
-    """A frame's camera or TF (``preint animate``'s changes)."""
+    """A frame's camera or TF (``frames.FrameParams``)."""
     if change:
-        from preint_cli import FrameParams
         FrameParams(scene).apply(change)
 
 
@@ -192,14 +174,17 @@ class Plan:
     the bricks, their ranges of s, the whole volume's range."""
 
     def __init__(self, source, count, variant, run_ranges, worker_memory=None, header=None):
-        """``header``: the scene already loaded with ``header_spec()`` (the CLI's), if any."""
+        """``count``: bricks an axis; ``header``: the scene already loaded with
+        ``header_spec()`` (the CLI's), if any."""
         import uuid
-        self.source, self.count, self.variant = source, count, variant
+        if isinstance(count, bool) or not isinstance(count, (int, np.integer)):
+            raise PreintError(f"bricks: bricks an axis must be a whole number, got {count!r}")
+        self.source, self.count, self.variant = source, int(count), variant
         self.id = uuid.uuid4().hex
         scene = header if header is not None else _load(source, header_spec())
         check_supported(scene)
         vol, st = scene_medium(scene), scene.integrator().settings
-        ghost = bricks.ghost_voxels(st.step_size, st.segments)
+        ghost = bricks.ghost_voxels(st.step_size, SEGMENTS[st.segments].dual)
         self.specs = bricks.layout(vol.shape, count, ghost)
         derived = DERIVED_BYTES if st.mode == "pre" or st.phong is not None else 0
         self.need = [brick_need_gib(vol, s, derived) for s in self.specs]
@@ -208,9 +193,9 @@ class Plan:
             if self.need[worst] > worker_memory:
                 s = self.specs[worst]
                 dims = " x ".join(str(b - a) for a, b in s.block[::-1])
-                raise PreintError(f"--worker-memory: {worker_memory:.3g} GiB is too small for {s.name()} ({dims} "
+                raise PreintError(f"worker_memory: {worker_memory:.3g} GiB is too small for {s.name()} ({dims} "
                                   f"voxels with its ghost), which needs about {self.need[worst]:.3g} GiB; give "
-                                  f"more, or more --bricks")
+                                  f"more, or more bricks")
         #: what a worker may keep of loaded bricks for the next frames: its memory less what
         #: rendering the largest brick needs
         self.keep_gib = max(0.0, (worker_memory or 4.0) - max(self.need))
@@ -242,9 +227,7 @@ def _eye_index(sensor, o, w, specs, dual):
 def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
     """The frame's image (as ``mi.render``): ``run_bricks(tasks)`` runs brick_task's
     argument tuples (on Dask or here) and returns their results in order."""
-    from .integrator import local_planes
     from .scene import background
-    from .segments import SEGMENTS, box_segment
     scene = plan.scene
     apply_change(scene, change)
     vol, integ, sensor = scene_medium(scene), scene.integrator(), scene.sensors()[0]
@@ -255,7 +238,7 @@ def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
         from .render import MAX_LANES
         n_lanes = int(dr.prod(film.crop_size())) * spp_c
         if n_lanes > MAX_LANES:
-            raise PreintError(f"--spp: a bricked frame takes one pass of at most {MAX_LANES} (2^24) samples, "
+            raise PreintError(f"spp: a bricked frame takes one pass of at most {MAX_LANES} (2^24) samples, "
                               f"got {n_lanes}")
         sampler, spp_c = integ.prepare(sensor=sensor, seed=seed, spp=spp_c, aovs=[])
         ray, weight, pos = integ.sample_rays(scene, sensor, sampler)
@@ -360,18 +343,19 @@ def ranges_here(tasks):
 
 def on_dask(client):
     """(run_bricks, run_ranges) on a Dask client: a lost worker's tasks are rerun by Dask
-    (they are functions of their arguments).  The tasks go through ``preint_cli.jobs``,
+    (they are functions of their arguments).  The tasks go through ``preint_worker.call``,
     which sets the variant before anything of ``preint`` is imported (importing it
     registers the plugins, for a variant), with the bricks as plain tuples."""
-    from preint_cli import jobs
+    from preint_worker import call
 
     def run_bricks(tasks):
-        futures = [client.submit(jobs.brick_job, *t[:3], spec_tuple(t[3]), *t[4:], pure=False, retries=2)
-                   for t in tasks]
+        futures = [client.submit(call, t[2], f"{__name__}:brick_task", *t[:3], spec_tuple(t[3]), *t[4:],
+                                 pure=False, retries=2) for t in tasks]
         return client.gather(futures)
 
     def run_ranges(tasks):
-        return client.gather([client.submit(jobs.range_job, *t, pure=False, retries=2) for t in tasks])
+        return client.gather([client.submit(call, t[0], f"{__name__}:range_task", *t, pure=False, retries=2)
+                              for t in tasks])
     return run_bricks, run_ranges
 
 
@@ -393,5 +377,5 @@ def render_bricks(source, count, variant=None, spp=0, seed=0, client=None, worke
         import os
         source = ("file", os.path.abspath(source), {})
     run_bricks, run_ranges = runners(client)
-    plan = Plan(source, int(count), variant, run_ranges, worker_memory)
+    plan = Plan(source, count, variant, run_ranges, worker_memory)
     return render(plan, run_bricks, spp, seed)

@@ -21,7 +21,8 @@ from .macrogrid import GridCache
 from .march import Wavefront, composite, transmittance
 from .render import MAX_LANES, FilmIntegrator
 from .scene import background, find_tfmedium
-from .segments import SEGMENTS, box_segment
+from .geometry import box_segment, brick_window, local_planes
+from .segments import SEGMENTS
 from .settings import CUBIC_PARTS, MIN_STEP, Settings  # noqa: F401  (MIN_STEP, CUBIC_PARTS: public)
 
 #: Segments along the box diagonal: the march's float32 sample index stays exact, and
@@ -97,22 +98,6 @@ def check_phase(phase):
             g = float(np.asarray(params[key], dtype=np.float64).ravel()[0])
             if not -1.0 < g < 1.0:
                 raise PreintError(f"phase: {phase.class_name()}'s {key} must lie in (-1, 1), got {g:g}")
-
-
-def local_planes(vol, planes):
-    """World planes (a, b, c, d) in the volume's unit cube as (n, c): with x_w = M x + b0,
-    n_w . x_w + d = (M^T n_w) . x + (n_w . b0 + d).  Opaque, so that moving a plane (an
-    animation) does not compile the march again."""
-    if not planes:
-        return ()
-    T = np.array(vol.to_world.matrix, dtype=np.float64)
-    M, b0 = T[:3, :3], T[:3, 3]
-    out = []
-    for a, b, c, d in planes:
-        n_w = np.array([a, b, c])
-        n = M.T @ n_w
-        out.append((dr.opaque(mi.Vector3f, [float(x) for x in n]), dr.opaque(mi.Float, float(n_w @ b0 + d))))
-    return tuple(out)
 
 
 class PreintIntegrator(FilmIntegrator):
@@ -448,7 +433,6 @@ class PreintIntegrator(FilmIntegrator):
             u = sampler.next_1d(active) if self.settings.jitter else mi.Float(1.0)
         window = None
         if vol.brick is not None:     # the segments that lie in the brick's box (SegmentRay.window)
-            from .distributed import brick_window
             window, hit = brick_window(vol.brick, o_l, w_l, SEGMENTS[self.settings.segments].dual)
             inside &= hit
         acc, fetches = composite(cls, wf, o_l, w_l, t0, t1, inside, u, acc, window, T_in)

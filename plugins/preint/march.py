@@ -10,7 +10,8 @@ import drjit as dr
 import mitsuba as mi
 
 from .compositing import Composite
-from .segments import SEGMENTS, SegmentRay, box_segment
+from .geometry import box_segment
+from .segments import SEGMENTS, SegmentRay
 
 
 class Wavefront:

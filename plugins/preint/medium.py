@@ -6,6 +6,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import gradient_opacity
+from .geometry import crop_bounds, unit_box_interval
 from .errors import PreintError
 from .props import (check_range, get_bool, get_float, get_int, get_numbers, get_string,
                     get_transform, resolve_path)
@@ -28,23 +29,6 @@ def tensor_prop(props, name):
     return np.asarray(v)
 
 
-def unit_box_interval(o, w, box_lo=0.0, box_hi=1.0):
-    """(t0, t1) of the rays o + t w through [box_lo, box_hi] (default [0, 1]^3); empty where
-    t1 < t0.
-
-    (Our own slab test: in mono variants ``BoundingBox3f.ray_intersect`` rejects
-    the variant's own ``Ray3f``.)
-    """
-    inv = dr.rcp(w)
-    ta, tb = (box_lo - o) * inv, (box_hi - o) * inv
-    lo, hi = dr.minimum(ta, tb), dr.maximum(ta, tb)
-    parallel, inside = w == 0.0, (o >= box_lo) & (o <= box_hi)  # avoid 0 * inf on a face
-    lo = dr.select(parallel, dr.select(inside, -dr.inf, dr.inf), lo)
-    hi = dr.select(parallel, dr.select(inside, dr.inf, -dr.inf), hi)
-    return (dr.maximum(dr.maximum(lo.x, lo.y), lo.z),
-            dr.minimum(dr.minimum(hi.x, hi.y), hi.z))
-
-
 def read_crop(props):
     """The crop property as ((x0, y0, z0), (x1, y1, z1)) in the unit cube, or None: all of it."""
     crop = get_numbers(props, "crop", 6)
@@ -55,11 +39,6 @@ def read_crop(props):
         raise PreintError(f"crop: needs 0 <= x0 < x1 <= 1 (and so for y, z: fractions of the box), got "
                           f"'{' '.join(f'{v:g}' for v in crop)}'")
     return lo, hi
-
-
-def crop_bounds(crop):
-    """A crop (``read_crop``) as (lo, hi) of the kept part of the unit cube for the kernels."""
-    return (0.0, 1.0) if crop is None else (mi.Vector3f(crop[0]), mi.Vector3f(crop[1]))
 
 
 def read_volume_of(vol, props, p):

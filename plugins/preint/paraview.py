@@ -19,10 +19,13 @@ are display (sRGB-encoded) values; the renderer gets them converted to linear RG
 Opacity per unit distance u becomes extinction kappa = -ln(1 - o) / u.
 """
 import os
+from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
 from .errors import PreintError
+from .jsonfile import json_numbers
 
 OPACITY_MAX = 1.0 - 1e-6  # o = 1 would be infinite extinction
 
@@ -86,7 +89,6 @@ def _quads(preset, key, width, source):
     v = preset.get(key)
     if v is None:
         return None
-    from .tf import json_numbers
     if not isinstance(v, list):
         raise PreintError(f"{source}: '{key}' must be a flat list of {width}-tuples, got {type(v).__name__}")
     a = json_numbers(v, f"{source}: '{key}'")
@@ -282,13 +284,23 @@ def simplify(x, y, tol):
     return np.flatnonzero(keep)
 
 
-def preset_to_tf(preset, s_range, unit_distance, source, samples=4096, raw_of_s=None, color_space="srgb",
+@dataclass(frozen=True)
+class PresetCurve:
+    """A preset as the piecewise-linear curves it becomes over s: control points, linear
+    RGB, extinction; Slicer's Phong coefficients and gradient-opacity pairs, or None."""
+    points: np.ndarray
+    color: np.ndarray
+    extinction: np.ndarray
+    shading: Optional[dict]
+    gradient_opacity: Optional[np.ndarray]
+
+
+def preset_curve(preset, s_range, unit_distance, source, samples=4096, raw_of_s=None, color_space="srgb",
                  s_of_x=None):
-    """The TF over s in [0, 1] of a preset whose x range is mapped onto s_range (raw data values
+    """The curve (``PresetCurve``) over s in [0, 1] of a preset whose x range is mapped onto s_range (raw data values
     from ``raw_of_s`` for a log scale), sampled densely enough for its colour space.  An
     ``Absolute`` preset (3D Slicer's: x in data units, HU for CT) is placed by ``s_of_x``
     (data value -> s) instead, when given: it is never rescaled to the data's range."""
-    from .tf import TransferFunction
     if not isinstance(preset, dict):
         raise PreintError(f"{source}: a ParaView preset must be a JSON object")
     rgb = _quads(preset, "RGBPoints", 4, source)
@@ -359,11 +371,9 @@ def preset_to_tf(preset, s_range, unit_distance, source, samples=4096, raw_of_s=
     color = np.clip(color, 0.0, 1.0)
     tol = np.column_stack([np.full((len(s), 3), COLOR_TOL), KAPPA_TOL * kappa + 1e-7 * max(kappa.max(), 1e-30)])
     keep = simplify(s, np.column_stack([color, kappa]), tol)
-    tf = TransferFunction(s[keep], color[keep], kappa[keep], source=source)
-    tf.preset_shading = preset.get("Shading")      # Slicer's coefficients, used when shading is phong
     g = preset.get("GradientOpacity")                # Slicer's, pairs (gradient magnitude, factor)
-    tf.preset_gradient_opacity = None if g is None else np.asarray(g, dtype=np.float64).reshape(-1, 2)
-    return tf
+    return PresetCurve(s[keep], color[keep], kappa[keep], preset.get("Shading"),     # Slicer's Phong coefficients
+                       None if g is None else np.asarray(g, dtype=np.float64).reshape(-1, 2))
 
 
 def json_repr(v):

@@ -21,7 +21,6 @@ import copy
 import drjit as dr
 import mitsuba as mi
 
-from .medium import crop_bounds, unit_box_interval
 
 #: Within this much of a face (texel-centre units) a point counts as on it: the next face
 #: is then the one after, so a step always advances by nearly a whole cell or a piece.
@@ -58,36 +57,6 @@ class SegmentRay:
     def late(self):
         """Does the window begin after the ray's entry (a brick behind the first)?"""
         return mi.Bool(False) if self.window is None else self.window[0] > self.t0
-
-
-def box_segment(vol, ray, active, t_max=None, clip=()):
-    """(o, w, t0, t1, active, inside): world rays in the volume's unit cube and the part of
-    them inside its box (up to ``t_max``), guarded so that nothing wild reaches the lookups.
-    The part is cut to the medium's ``crop`` box and to the half-spaces ``clip``: (n, c)
-    pairs in the unit cube, keeping n . x + c >= 0 (the integrator's clip_planes, made
-    local): the region is convex, so what is left is one interval, whose ends are the cut.
-    A non-finite ray (from a sensor other than the checked camera) is a miss, and a ray that
-    misses the box gets [0, 0]: its t1 may be -inf, and a position o + t w with 0 * inf = NaN
-    would index the grid and the tables through NaN (Dr.Jit's min/max propagate NaN, so a
-    clip does not catch it): a wild read."""
-    ray_l = vol.local_ray(ray)
-    finite = dr.all(dr.isfinite(ray_l.o) & dr.isfinite(ray_l.d))
-    o = dr.select(finite, ray_l.o, 0.0)
-    w = dr.select(finite, ray_l.d, mi.Vector3f(0, 0, 1))
-    active = mi.Bool(active) & finite
-    t0, t1 = unit_box_interval(o, w, *crop_bounds(vol.crop))
-    keep = mi.Bool(True)
-    for n, c in clip:
-        a, b = dr.dot(n, o) + c, dr.dot(n, w)            # n . x + c along the ray: a + t b
-        cut = -a / dr.select(b != 0.0, b, 1.0)
-        t0 = dr.select(b > 0.0, dr.maximum(t0, cut), t0)
-        t1 = dr.select(b < 0.0, dr.minimum(t1, cut), t1)
-        keep &= (b != 0.0) | (a >= 0.0)                  # parallel: all kept or all cut
-    t0 = dr.maximum(t0, 0.0)
-    if t_max is not None:
-        t1 = dr.minimum(t1, t_max)
-    inside = active & keep & (t1 > t0)
-    return o, w, dr.select(inside, t0, 0.0), dr.select(inside, t1, 0.0), active, inside
 
 
 #: 2-point Gauss-Legendre nodes on [0, 1]

@@ -6,52 +6,12 @@ unit world length.  Outside [points[0], points[-1]] the end values are held.
 """
 import hashlib
 import json
-import os
 
 import numpy as np
 
+from . import paraview
 from .errors import PreintError
-
-
-MAX_JSON_BYTES = 64 * 2**20     # a TF or preset file larger than this is not a TF
-
-
-def read_json(path, name="transfer_function"):
-    if not os.path.isfile(path):
-        raise PreintError(f"{name}: file not found: {path}")
-    size = os.path.getsize(path)
-    if size > MAX_JSON_BYTES:
-        raise PreintError(f"{name}: {path} has {size} bytes, over the {MAX_JSON_BYTES >> 20} MiB "
-                          f"a transfer-function file may have")
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except (OSError, UnicodeDecodeError) as e:
-        raise PreintError(f"{name}: cannot read {path}: {e}")
-    except json.JSONDecodeError as e:
-        raise PreintError(f"{name}: malformed JSON in {path}: {e}")
-    except RecursionError:
-        raise PreintError(f"{name}: {path} is nested too deeply to be a transfer function")
-    except ValueError as e:   # e.g. an integer literal over Python's digit limit
-        raise PreintError(f"{name}: malformed JSON in {path}: {e}")
-
-
-def json_numbers(v, what):
-    """A JSON value (nested lists) as a float64 array, refusing strings, booleans, null and
-    numbers outside float64's range: a TF file holds numbers, never text that looks like one."""
-    def check(x):
-        if isinstance(x, list):
-            for y in x:
-                check(y)
-        elif isinstance(x, bool) or not isinstance(x, (int, float)):
-            raise PreintError(f"{what} must hold numbers, found {json.dumps(x)[:40]}")
-        elif isinstance(x, int) and abs(x) > 1.7e308:
-            raise PreintError(f"{what} holds a number beyond float range ({str(x)[:20]}...)")
-    check(v)
-    try:
-        return np.asarray(v, dtype=np.float64)
-    except ValueError as e:     # ragged lists
-        raise PreintError(f"{what} must be a flat list of numbers or of [r, g, b] ({e})")
+from .jsonfile import MAX_JSON_BYTES, json_numbers, read_json  # noqa: F401  (MAX_JSON_BYTES: public)
 
 
 #: Where a TF's arrays come from: JSON keys of a file, or the medium's properties.
@@ -130,17 +90,26 @@ class TransferFunction:
         log scale).  ``color_space``: how the file's colours are encoded, ``srgb`` or
         ``linear``; None takes each format's own (presets: sRGB, as ParaView shows them;
         the project's JSON: linear)."""
-        from . import paraview
         d = read_json(path)
         source = f"transfer_function {path}"
         if paraview.is_preset(d):
-            return paraview.preset_to_tf(paraview.pick(d, preset, source), s_range, unit_distance, source,
-                                         raw_of_s=raw_of_s, color_space=color_space or "srgb", s_of_x=s_of_x)
+            return cls.from_preset(paraview.pick(d, preset, source), s_range, unit_distance, source,
+                                   raw_of_s=raw_of_s, color_space=color_space or "srgb", s_of_x=s_of_x)
         if preset:
             raise PreintError(f"tf_preset: '{preset}' given, but {path} is not a ParaView preset file")
         tf = cls.from_dict(d, source=source)
         if color_space == "srgb":
             tf = cls(tf.points, paraview.srgb_to_linear(tf.color), tf.extinction, source)
+        return tf
+
+    @classmethod
+    def from_preset(cls, preset, s_range, unit_distance, source, **kw):
+        """A ParaView or Slicer preset's TF (``paraview.preset_curve``, its keywords), with the
+        preset's shading and gradient opacity, which the medium takes unless given its own."""
+        curve = paraview.preset_curve(preset, s_range, unit_distance, source, **kw)
+        tf = cls(curve.points, curve.color, curve.extinction, source=source)
+        tf.preset_shading = curve.shading
+        tf.preset_gradient_opacity = curve.gradient_opacity
         return tf
 
     @classmethod

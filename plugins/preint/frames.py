@@ -1,0 +1,70 @@
+"""What changes between the frames of an animation, and a frame rendered from a scene's
+source: the camera's ``to_world`` or the TF's control points, through ``mi.traverse``.
+
+A scene travels as its *source*, ``(kind, value, defines)``: ``("file", path, {name:
+value})`` or ``("xml", text, {})``, so that another process (a Dask worker) loads the
+same scene.  A change is a dict: ``{"to_world": 4x4 list}`` or ``{"tf": (points, color,
+extinction, albedo)}``.
+"""
+import mitsuba as mi
+import numpy as np
+
+
+def load_source(source):
+    """The scene of ``source`` (kind, value, defines)."""
+    kind, value, defines = source
+    return mi.load_file(value, **defines) if kind == "file" else mi.load_string(value)
+
+
+def as_transform(matrix):
+    """A 4x4 list as the sensor's transform; its inverse is computed from it, so a frame is
+    the same bits in every process."""
+    return mi.ScalarTransform4f(mi.ScalarMatrix4f(np.array(matrix, dtype=np.float32)))
+
+
+class FrameParams:
+    """What changes between frames, through mi.traverse: the first sensor's to_world, or the
+    tfmedium's tf_points / tf_color / tf_extinction / tf_albedo."""
+
+    def __init__(self, scene):
+        self.sensor = mi.traverse(scene.sensors()[0])
+        self.scene = mi.traverse(scene)
+        self.tf_prefix = next((k[:-len("tf_points")] for k in self.scene.keys() if k.endswith("tf_points")), None)
+
+    def apply(self, change):
+        if "to_world" in change:
+            self.sensor["to_world"] = as_transform(change["to_world"])
+            self.sensor.update()
+        if "tf" in change:
+            for name, v in zip(("tf_points", "tf_color", "tf_extinction", "tf_albedo"), change["tf"]):
+                self.scene[self.tf_prefix + name] = mi.TensorXf(np.asarray(v, dtype=np.float32))
+            self.scene.update()
+
+
+class _Loaded:
+    """A process's scenes by source, with their FrameParams: a worker loads a scene once
+    for all the frames it renders (the most recent few kept)."""
+    KEEP = 4
+
+    def __init__(self):
+        self.scenes = {}
+
+    def get(self, source):
+        key = (source[0], source[1], tuple(sorted(source[2].items())), mi.variant())
+        if key not in self.scenes:
+            while len(self.scenes) >= self.KEEP:
+                self.scenes.pop(next(iter(self.scenes)))
+            scene = load_source(source)
+            self.scenes[key] = (scene, FrameParams(scene))
+        return self.scenes[key]
+
+
+LOADED = _Loaded()
+
+
+def render_frame(source, spp, k, change):
+    """Frame ``k`` of the scene of ``source`` with ``change`` applied, as ``mi.render`` with
+    seed k gives it (numpy, float32): what a Dask worker runs for ``preint animate``."""
+    scene, params = LOADED.get(source)
+    params.apply(change)
+    return np.array(mi.render(scene, spp=spp or 0, seed=k), dtype=np.float32)

@@ -1,0 +1,68 @@
+"""``preint render``: a scene file, or a volume with ParaView's camera, to EXR or PNG."""
+import sys
+
+from . import volume_scene
+from .cluster import brick_plan, check_cluster, cluster_flags, dask_client, render_bricks
+from .errors import UsageError
+from .output import check_output, write_image
+from .scenes import check_scene, load_scene, load_variant, parse_defines
+
+
+def run(args):
+    """Render a scene file, or a volume with ParaView's camera, to EXR or PNG."""
+    # Every check that needs no rendering comes first: a failed run writes nothing.
+    check_scene(args)
+    check_output("-o", args.output, (".exr", ".png"), "output")
+    if args.spp is not None and args.spp < 1:
+        raise UsageError(f"--spp: must be >= 1, got {args.spp}")
+    parse_defines(args.define)
+    check_cluster(args)
+    mi = load_variant(args.variant)
+    scene, source = load_scene(args, mi)
+    if args.bricks is not None:
+        with dask_client(args, args.worker_gib) as client:
+            plan, run_bricks = brick_plan(args, source, client, scene)
+            img = render_bricks(plan, run_bricks, args.spp)
+    else:
+        if args.workers or args.scheduler:
+            raise UsageError("--workers / --scheduler: preint render spreads a frame over workers as --bricks N")
+        bar = ProgressBar(scene.integrator())
+        img = mi.render(scene, spp=args.spp or 0)
+        bar.close()
+    write_image(img, args.output)
+    print(f"preint: wrote {args.output}")
+
+
+class ProgressBar:
+    """A tqdm bar on stderr for a long preint render: the integrator reports the fraction
+    done (in lane chunks, only when the frame has much work); short renders show nothing."""
+
+    def __init__(self, integrator):
+        self.bar = None
+        if hasattr(integrator, "progress"):
+            integrator.progress = self.update
+
+    def update(self, fraction):
+        if self.bar is None:
+            from tqdm import tqdm
+            self.bar = tqdm(total=1000, desc="render", unit="‰", file=sys.stderr, disable=None,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]")
+        self.bar.update(int(round(fraction * 1000)) - self.bar.n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def add_parser(sub):
+    r = sub.add_parser("render", help="render a Mitsuba scene, or a volume file with ParaView's camera, "
+                                      "to EXR (linear) or PNG (sRGB)")
+    r.add_argument("scene", help="SCENE.xml, or a volume (.nrrd, .nhdr, .npy, .vol, .raw)")
+    r.add_argument("-o", "--output", required=True)
+    r.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
+    r.add_argument("-D", dest="define", action="append", metavar="name=value",
+                   help="fill an XML $name default (repeatable)")
+    r.add_argument("--variant", default="llvm_ad_rgb")
+    cluster_flags(r)
+    volume_scene.add_flags(r)
+    return r

@@ -1,0 +1,128 @@
+"""Loading what the command line renders: the variant and the plugins, a scene file (with
+-D defaults) or a scene made from a volume and its flags, checked before any work."""
+import os
+import re
+
+from . import volume_scene
+from .errors import UsageError, error_message
+from .output import check_output, write_atomic
+
+
+def parse_defines(items):
+    params = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise UsageError(f"-D: expected name=value, got '{item}'")
+        params[name] = value
+    return params
+
+
+def load_variant(variant):
+    """Set the variant, then import and register the plugins for it."""
+    import mitsuba as mi
+    if variant not in mi.variants():
+        raise UsageError(f"--variant: '{variant}' is not available (have: {', '.join(mi.variants())})")
+    if variant.startswith("cuda"):
+        import drjit as dr
+        if not dr.has_backend(dr.JitBackend.CUDA):
+            raise UsageError(f"--variant: '{variant}' needs a CUDA GPU and its driver, which this machine does "
+                             f"not have; use llvm_ad_rgb or llvm_ad_mono")
+    if "spectral" in variant or "polarized" in variant or variant.startswith("scalar"):
+        raise UsageError(f"--variant: '{variant}' is not supported; use an RGB or mono LLVM (or CUDA) variant, "
+                         f"e.g. llvm_ad_rgb")
+    mi.set_variant(variant)
+    import preint
+    preint.register()
+    return mi
+
+
+def check_scene(args):
+    """The scene file or volume and its flags, checked before anything is loaded."""
+    if not os.path.isfile(args.scene):
+        what = "volume" if volume_scene.is_volume(args.scene) else "scene"
+        raise UsageError(f"{what}: file not found: {os.path.abspath(args.scene)}")
+    try:
+        volume_scene.check_flags(args)
+    except volume_scene.FlagError as e:
+        raise UsageError(str(e))
+    if getattr(args, "save_scene", None):
+        check_output("--save-scene", args.save_scene, (".xml",))
+
+
+def load_scene(args, mi):
+    """(scene, source): the scene of a scene file (with -D defaults) or the one made from a
+    volume and its flags (written to --save-scene when asked); ``source`` loads it again
+    elsewhere (a Dask worker): ("file", path, defines) or ("xml", text, {}).  With --bricks
+    the tfmedium reads one voxel of its file (the client never holds the volume)."""
+    if not volume_scene.is_volume(args.scene):
+        source = ("file", os.path.abspath(args.scene), parse_defines(args.define))
+    else:
+        try:
+            text = volume_scene.scene_xml(args, mi)
+        except volume_scene.FlagError as e:
+            raise UsageError(str(e))
+        source = ("xml", text, {})
+    try:
+        if getattr(args, "bricks", None) is not None:
+            from preint import bricks, distributed
+            with bricks.loading(distributed.header_spec()):
+                scene = load_source(mi, source)
+        else:
+            scene = load_source(mi, source)
+    except Exception as e:                  # a missing volume: say how to give one
+        message = error_message(e)
+        if "filename: file not found: " not in message:
+            raise
+        raise UsageError(message + missing_volume_hint(args.scene, message)) from e
+    import preint
+    preint.check(scene)                     # the cube, film, step, emitters: before any work
+    if source[0] == "xml" and args.save_scene:
+        write_atomic(args.save_scene, lambda tmp: open(tmp, "w").write(source[1]))
+    return scene, source
+
+
+def missing_volume_hint(scene, message):
+    """How to get the volume a scene misses: the example volumes the package generates, or
+    -D volume=... for a scene that declares that default (the shipped ones do)."""
+    from preint import synthetic
+    path = message.split("filename: file not found: ", 1)[1].split(" (given as")[0]
+    name = os.path.basename(path)
+    if name in synthetic.GENERATED:
+        return f"; write it with: preint example {os.path.splitext(name)[0]} -o {path}"
+    try:
+        with open(scene) as f:
+            declares = '<default name="volume"' in f.read()
+    except OSError:
+        declares = False
+    return "; point the scene at your volume with -D volume=/path/to/volume" if declares else ""
+
+
+def load_source(mi, source):
+    """The scene; a sampler whose sample_count Mitsuba rounded up from 0 or less (it warns
+    "rounding to 1" only then: 1 is square) is refused, where it rendered 1 spp."""
+    kind, value, defines = source
+
+    class Warnings(mi.Appender):
+        def __init__(self):
+            super().__init__()
+            self.seen = []
+
+        def append(self, level, text):
+            if level == mi.LogLevel.Warn:
+                self.seen.append(text)
+
+        def log_progress(self, *args):
+            pass
+    warnings, logger = Warnings(), mi.logger()
+    logger.add_appender(warnings)
+    try:
+        scene = mi.load_file(value, **defines) if kind == "file" else mi.load_string(value)
+    finally:
+        logger.remove_appender(warnings)
+    for text in warnings.seen:
+        m = re.search(r"\[(\w*Sampler)\] Sample count .*rounding to 1$", text.strip())
+        if m:
+            raise UsageError(f"sample_count: the {m.group(1)}'s sample_count is below 1 (Mitsuba rounded it "
+                             f"to 1); give 1 or more")
+    return scene
