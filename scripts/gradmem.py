@@ -30,7 +30,7 @@ def hwm_gib():
 def main():
     what, mode, step, tf, res = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4], int(sys.argv[5])
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    import bench
+    from benchmarks import common as bench
     import drjit as dr
     import mitsuba as mi
     sc = bench.head_scene(tf, bench.preint_int(mode, step), res)
