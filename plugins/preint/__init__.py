@@ -15,8 +15,8 @@ __all__ = ["PreintError", "check", "register", "registered_variant"]
 __version__ = "0.1.0"
 #: in import order: a module is reloaded after those it binds variant types from
 _PLUGIN_MODULES = ("props", "tf", "gradient_opacity", "medium", "shading", "scattering", "iso", "segments",
-                   "blend", "classify", "compositing", "march", "macrogrid", "settings", "scene", "render",
-                   "integrator", "dtemission")
+                   "blend", "tfeval", "classify", "classifier_cache", "compositing", "march", "macrogrid", "settings",
+                   "scene", "render", "integrator", "dtemission")
 
 
 def register():

@@ -24,29 +24,12 @@ import mitsuba as mi
 import numpy as np
 
 from . import exact as exact_tf, iso as isosurfaces, tables
-from .errors import PreintError
-from .scattering import ScatterSample, warn_once
-from .segments import SEGMENTS
+from .scattering import ScatterSample
 from .shading import LitSample
+from .tfeval import TF_EVALS, texture1d
 
 #: Largest full 2-D table whose near-diagonal segments are integrated exactly (see segment)
 EXACT_DIAGONAL_MAX_N = 16
-
-
-_warned = set()
-
-
-def _warn_under_resolution(tf, n):
-    """Say so (once per TF and size) when N entries lose more than 5 % of the TF's
-    extinction integral: a narrow peak between entries renders as nothing."""
-    if (tf.key, n) in _warned:
-        return
-    _warned.add((tf.key, n))
-    err, suggest = tables.under_resolution(tf, n)
-    if err > 0.05:
-        mi.Log(mi.LogLevel.Warn, f"table_size: {n} entries under-resolve the TF ({tf.source}): the "
-               f"tabulated extinction integral is off by {100 * err:.0f} %; table_size {suggest} resolves "
-               f"its narrowest feature")
 
 
 def neighbour_pairs(t):
@@ -70,12 +53,6 @@ def _unit(x):
     return dr.select(x < 0.0, 0.0, dr.select(x > 1.0, 1.0, x))
 
 
-def _texture1d(table):
-    return mi.Texture1f(table if isinstance(table, mi.TensorXf) else mi.TensorXf(table), filter_mode=dr.FilterMode.Linear,
-                        wrap_mode=dr.WrapMode.Clamp)
-
-
-
 class Classifier:
     """What every mode shares: the N-entry TF (every mode reads it: post's lookups, the
     limits, skipping's bins), the per-sample records, rescaling, cubic pieces."""
@@ -88,45 +65,38 @@ class Classifier:
     #: the tables hold segments of length d: shorter ones are rescaled
     tables_for_d = False
     #: exact TF: (C, alpha) of a part on which kappa and c are linear (exact.py); a cell
-    #: piece is then cut at its cubic's control-point crossings.  None: K equal parts.
+    #: piece is then cut at its cubic's control-point crossings (tfeval.ExactTF).  None: K
+    #: equal parts.
     linear_part = None
     #: ... and of a part of a cubic piece, given its exact profile (exact.Curve); None: linear
     curved_part = None
 
     def __init__(self, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False,
-                 iso=None, scatter=False, tf=None, ad=None, cubic=False, exact=False):
+                 iso=None, scatter=False, tf=None, ad=None, cubic=False, tf_eval="table"):
         """``lit``: the back-weighted tables exist (lighting, isosurfaces, scattering).
         ``iso``: a ``settings.Iso`` or None.  ``scatter``: single scattering's twin on the TF
         with the albedo as its colour, lit by the in-scattered light (an emission of colour
         albedo kappa, interpolated along the segment like the lighting).  ``cubic``: pieces
         of the exact cubic s(t) are asked for (``piece``).  ``ad``: an
         ``adjoint.DiffTables`` for a derivative pass: the tables (and pre's classified
-        volume) are then its leaves, read through textures (differentiable).  ``exact``: the
-        TF integrated as the piecewise-linear function it is (``exact.py``), no N-entry table;
-        N is then only the resolution of skipping's bins."""
+        volume) are then its leaves, read through textures (differentiable).  ``tf_eval``:
+        how the TF is evaluated (``tfeval.TF_EVALS``): "exact" integrates it as the
+        piecewise-linear function it is (``exact.py``), no N-entry table, N then only the
+        resolution of skipping's bins; "table" through the N-entry tables."""
         self.n, self.d = int(n), float(d)
         self.medium = medium
         self.lit = lit or scatter
         self.iso = iso
         self.scatter = type(self)(medium, n, d, max_table_bytes, lit=True, tf=medium.tf.albedo_tf(),
-                                  exact=exact) if scatter else None
+                                  tf_eval=tf_eval) if scatter else None
         tf = tf or medium.tf
         self.table = ad.table if ad is not None else tables.get_table
         self.refetch = ad is not None and (self.classifies_voxels or "data" in ad.wrt)
-        if exact:
-            #: the TF's control points (exact.LinearTF); None: the N-entry tables
-            self.ltf = ad.linear_tf(tf) if ad is not None else exact_tf.LinearTF(tf)
-            self.tables_for_d = False        # every length is taken exactly
-            self.linearised = False
-            self.build_exact(tf, ad)
-            return
-        self.ltf = None
         #: the 1-D modes' means take their derivative in s in closed form (_linearised_means)
         self.linearised = ad is not None and "data" in ad.wrt
-        self.tf_table = tables.get_table("tf", tf, n)
-        _warn_under_resolution(tf, self.n)
-        self.tf_tex = _texture1d(self.table("tf", tf, n))
-        self.build(tf, max_table_bytes, ad, cubic)
+        #: the TF's evaluation (tfeval.py): what _tf reads and which form a segment takes
+        self.tf_eval = TF_EVALS[tf_eval](self, tf, ad, max_table_bytes, cubic)
+        self.tf_eval.prepare(self, tf, ad, max_table_bytes, cubic)
 
     def build(self, tf, max_table_bytes, ad, cubic):
         """The mode's own tables (none: post reads the TF)."""
@@ -174,23 +144,15 @@ class Classifier:
         return mi.Point1f(tables.coord(s, self.n))
 
     def _tf(self, s, active=True):
-        """(kappa, c) of the N-entry TF at s (zero where not ``active``: no memory traffic
-        there, and no scatter in a derivative pass); of the TF itself when exact."""
-        if self.ltf is not None:
-            return self.ltf(s)
-        v = self.tf_tex.eval(self._u(s), active)
-        return v[0], mi.Color3f(v[1], v[2], v[3])
+        """(kappa, c) at s: of the N-entry TF, or of the TF itself when exact (zero where not
+        ``active``)."""
+        return self.tf_eval(s, active)
 
     @property
     def positive_bins(self):
-        """Per table bin [s_j, s_j+1]: does the N-entry kappa that every mode reads exceed
-        zero anywhere on it (kappa is linear between entries)?  Empty-space skipping.  Exact:
-        the TF's own kappa on N - 1 bins (control points inside a bin counted)."""
-        if self.ltf is not None:
-            positive = self.ltf.positive_bins(self.n - 1)
-        else:
-            kappa = self.tf_table[:, 0]
-            positive = (kappa[:-1] > 0) | (kappa[1:] > 0)
+        """Per bin of s: is kappa above zero anywhere on it (``tfeval``)?  Empty-space
+        skipping, with the bins that hold an iso value."""
+        positive = self.tf_eval.positive_bins()
         if self.iso is not None:   # a cell whose range holds an iso value holds a surface
             edges = np.linspace(0.0, 1.0, len(positive) + 1)
             for v in self.iso.values:
@@ -207,7 +169,25 @@ class Classifier:
             if self.iso is not None:
                 return isosurfaces.segment(self, wf, s_f, s_b, dt)
             return self.lit_segment(wf, s_f, s_b, dt)
+        return self.tf_eval.segment(self, s_f, s_b, dt)
+
+    def parts(self, s_f, s_b, dt=None):
+        """(C_f, C_b, A_f, A_b, alpha): the segment's front- and back-weighted parts of the
+        TF's colour and of white, for lighting."""
+        return self.tf_eval.parts(self, s_f, s_b, dt)
+
+    def piece(self, cubic, dt, K):
+        """(C, alpha) of a cell piece of length dt whose stored value is the cubic
+        sum_k p_k u^k (u in [0, 1], ``segments="cubic"``)."""
+        return self.tf_eval.piece(self, cubic, dt, K)
+
+    def _exact_segment(self, ltf, s_f, s_b, dt):
+        """A segment with the exact TF: by default the mode's own (post and pre read the TF
+        at their samples, which ``_tf`` gives exactly)."""
         return self._segment(s_f, s_b, dt)
+
+    def _exact_parts(self, ltf, s_f, s_b, dt):
+        return self._parts(s_f, s_b, dt)
 
     def lit_segment(self, wf, f, b, dt):
         """C = L_c,f C_f + L_c,b C_b + L_w,f A_f + L_w,b A_b: the segment's emission split
@@ -220,14 +200,10 @@ class Classifier:
             C += f.S * S_f + b.S * S_b
         return C, alpha
 
-    def piece(self, cubic, dt, K):
-        """(C, alpha) of a cell piece of length dt whose stored value is the cubic
-        sum_k p_k u^k (u in [0, 1], ``segments="cubic"``), pre-integrated as K linear parts
-        between its values at u = j / K and composited front to back.  The table modes'
-        parts are read for length d and the piece rescaled once (its parts share one
-        length); the others take the length exactly."""
-        if self.ltf is not None and self.linear_part is not None:
-            return exact_tf.piece(self.ltf, cubic, dt, K, type(self).linear_part, type(self).curved_part)
+    def _piece(self, cubic, dt, K):
+        """A cubic piece pre-integrated as K linear parts between its values at u = j / K and
+        composited front to back.  The table modes' parts are read for length d and the piece
+        rescaled once (its parts share one length); the others take the length exactly."""
         p0, p1, p2, p3 = cubic
         value = lambda j: ((p3 * (j / K) + p2) * (j / K) + p1) * (j / K) + p0
         C, T = mi.Color3f(0.0), mi.Float(1.0)
@@ -275,7 +251,7 @@ class Post(Classifier):
         alpha = 1.0 - dr.exp(-kappa * (self.d if dt is None else dt))
         return c * alpha, alpha
 
-    def parts(self, s_f, s_b, dt=None):
+    def _parts(self, s_f, s_b, dt=None):
         """Per-sample shading: everything at the front."""
         C, alpha = self._segment(s_f, s_b, dt)
         zero = mi.Color3f(0.0)
@@ -327,11 +303,7 @@ class Pre(Classifier):
         alpha = 1.0 - dr.exp(-kappa * length)
         return kc * dr.select(kappa > 0.0, alpha / dr.maximum(kappa, 1e-30), length), alpha
 
-    def parts(self, s_f, s_b, dt=None):
-        """Per-sample shading: everything at the front."""
-        C, alpha = self._segment(s_f, s_b, dt)
-        zero = mi.Color3f(0.0)
-        return C, zero, mi.Color3f(alpha), zero, alpha
+    _parts = Post._parts
 
 
 class Preint(Classifier):
@@ -364,9 +336,13 @@ class Preint(Classifier):
             self.tex2 = mi.Texture2f(mi.TensorXf(t), filter_mode=dr.FilterMode.Linear,
                                      wrap_mode=dr.WrapMode.Clamp)
 
+    def _exact_segment(self, ltf, s_f, s_b, dt):
+        return exact_tf.full(ltf, s_f, s_b, self.d if dt is None else dt)
+
+    def _exact_parts(self, ltf, s_f, s_b, dt):
+        return exact_tf.full_parts(ltf, s_f, s_b, self.d if dt is None else dt)
+
     def _segment(self, s_f, s_b, dt=None):
-        if self.ltf is not None:
-            return exact_tf.full(self.ltf, s_f, s_b, self.d if dt is None else dt)
         v = self._table2d(s_f, s_b)
         C, alpha = mi.Color3f(v[0], v[1], v[2]), v[3]
         # Within one bin of the diagonal the bilinear lookup mixes the diagonal's
@@ -381,11 +357,9 @@ class Preint(Classifier):
             C, alpha = dr.select(near, C_n, C), dr.select(near, alpha_n, alpha)
         return self._rescale(C, alpha, dt)
 
-    def parts(self, s_f, s_b, dt=None):
+    def _parts(self, s_f, s_b, dt=None):
         """The back-weighted table [C_b, A_b] beside the table; near the diagonal of a small
         table split evenly (the thin limit), as in _segment."""
-        if self.ltf is not None:
-            return exact_tf.full_parts(self.ltf, s_f, s_b, self.d if dt is None else dt)
         v = self._table2d(s_f, s_b)
         C, alpha = mi.Color3f(v[0], v[1], v[2]), v[3]
         w = self.back_tex.eval(mi.Point2f(tables.coord(s_b, self.n), tables.coord(s_f, self.n)))
@@ -437,7 +411,7 @@ class IntegralFunctions(Classifier):
 
     def build(self, tf, max_table_bytes, ad, cubic):
         n, d = self.n, (self.d if self.tables_for_d else None)
-        self.int_tex = _texture1d(self.table(self.int_kind, tf, n, d))
+        self.int_tex = texture1d(self.table(self.int_kind, tf, n, d))
         # cubic cell pieces: the integral function and its integrand in one lookup
         # (entry j with entry j + 1 in one record of 16 floats: a lookup is one packet
         # gather, not a gather per channel and neighbour)
@@ -445,7 +419,7 @@ class IntegralFunctions(Classifier):
             if cubic and ad is None else None      # (a derivative pass reads the leaves)
         # lighting: the back-weighted moments of the integral functions (shading.py)
         if self.lit:
-            self.moment_tex = _texture1d(tables.get_table(self.int_kind + "_moment", tf, n, d))
+            self.moment_tex = texture1d(tables.get_table(self.int_kind + "_moment", tf, n, d))
 
     def _means(self, s_f, s_b):
         """(near, inv_ds, F_f, F_b, the means q, (kappa, c) at the mean s where near)."""
@@ -484,32 +458,35 @@ class IntegralFunctions(Classifier):
     #: exact.py's closed-form means over a linear part of the TF (exact mode)
     exact_means = None
 
+    def _exact_segment(self, ltf, s_f, s_b, dt):
+        q, _ = type(self).exact_means(ltf, s_f, s_b, self.d if dt is None else dt)
+        return self._from_means(mi.Bool(False), q, 0.0, 0.0, self._exact_dt(dt))
+
+    def _exact_parts(self, ltf, s_f, s_b, dt):
+        """The folded means and moments of exact.py."""
+        mean, back = type(self).exact_means(ltf, s_f, s_b, self.d if dt is None else dt)
+        return self._parts_from_means(mi.Bool(False), mean, back, 0.0, mi.Color3f(0.0), self._exact_dt(dt))
+
     def _segment(self, s_f, s_b, dt=None):
-        if self.ltf is not None:
-            q, _ = type(self).exact_means(self.ltf, s_f, s_b, self.d if dt is None else dt)
-            return self._from_means(mi.Bool(False), q, 0.0, 0.0, self._exact_dt(dt))
         near, _, _, _, _, q, kappa_m, c_m = self._means(s_f, s_b)
         return self._from_means(near, q, kappa_m, c_m, dt)
 
-    def parts(self, s_f, s_b, dt=None):
+    def _parts(self, s_f, s_b, dt=None):
         """The means and the back-weighted means (the moments M of u f, u = (s - s_f) /
         (s_b - s_f)): half the mean where the two are less than a bin apart (the limit),
-        clipped to [0, mean].  Exact: the folded means and moments of exact.py."""
-        if self.ltf is not None:
-            mean, back = type(self).exact_means(self.ltf, s_f, s_b, self.d if dt is None else dt)
-            return self._parts_from_means(mi.Bool(False), mean, back, 0.0, mi.Color3f(0.0), self._exact_dt(dt))
+        clipped to [0, mean]."""
         near, inv_ds, (u_f, u_b), F_f, F_b, mean, kappa_m, c_m = self._means(s_f, s_b)
         M_f, M_b = self.moment_tex.eval(u_f), self.moment_tex.eval(u_b)
         back = [dr.clip(((mb - mf) - s_f * (b - f)) * inv_ds * inv_ds, dr.minimum(q, 0.0), dr.maximum(q, 0.0))
                 for f, b, mf, mb, q in zip(F_f, F_b, M_f, M_b, mean)]
         return self._parts_from_means(near, mean, back, kappa_m, c_m, dt)
 
-    def piece(self, cubic, dt, K):
-        """As Classifier.piece, reading F and its integrand once per point (K + 1 lookups,
+    def _piece(self, cubic, dt, K):
+        """As Classifier._piece, reading F and its integrand once per point (K + 1 lookups,
         not 3 K: a part's back is the next one's front); a part less than a bin long in s
         takes the mean of the integrand at its ends (f is linear there)."""
-        if self.ltf is not None or self.piece_pairs is None:
-            return Classifier.piece(self, cubic, dt, K)
+        if self.piece_pairs is None:
+            return Classifier._piece(self, cubic, dt, K)
         p0, p1, p2, p3 = cubic
         value = lambda j: ((p3 * (j / K) + p2) * (j / K) + p1) * (j / K) + p0
         C, T = mi.Color3f(0.0), mi.Float(1.0)
@@ -608,53 +585,3 @@ class Preint1D(IntegralFunctions):
 #: The registry: a classification's name -> its class.  A new mode is a subclass of
 #: Classifier (or IntegralFunctions) with a ``name``, listed here.
 MODES = {cls.name: cls for cls in (Post, Pre, Preint, PreintNosa, Preint1D)}
-
-
-def make(mode, medium, n, d, **kw):
-    """The classifier of the mode named ``mode``."""
-    if mode not in MODES:
-        raise PreintError(f"classification: unknown mode '{mode}' (one of {', '.join(MODES)})")
-    return MODES[mode](medium, n, d, **kw)
-
-
-class ClassifierCache:
-    """The integrator's classifier (its tables), rebuilt only when what it depends on
-    changed: the TF (and for modes that classify the voxels, the data), the table size and
-    step, the lighting, isosurfaces, scattering and segment kind."""
-
-    def __init__(self):
-        self.current = None              # (key, classifier)
-
-    @staticmethod
-    def layout(settings, medium):
-        """(N, d): the table size (automatic per TF unless set) and the length the tables
-        are built for (segments="cubic": the parts of a step).  With the exact TF, N is the
-        number of skipping's bins plus one (no table is built)."""
-        d = settings.step_size * medium.voxel_size / SEGMENTS[settings.segments].parts(settings.cubic_parts)
-        if settings.exact:
-            return exact_tf.SKIP_BINS + 1, d
-        n = settings.table_size or tables.auto_size(medium.tf, MODES[settings.mode].table_kind,
-                                                    settings.max_table_bytes)
-        return n, d
-
-    def get(self, settings, medium, lit):
-        """(classifier, key) for a render that shades the volume when ``lit``."""
-        n, d = self.layout(settings, medium)
-        mode = MODES[settings.mode]
-        scatter = settings.scattering == "single" and medium.tf.scatters
-        if settings.scattering == "single" and not scatter:
-            warn_once(("albedo", medium.tf.key), "scattering: the TF's albedo is zero everywhere; "
-                      "single scattering adds nothing (give the TF an 'albedo')")
-        cubic = SEGMENTS[settings.segments].cubic
-        key = (medium.tf.key, settings.mode, n, d, lit, settings.iso, scatter, cubic, settings.exact,
-               medium.data_key if mode.classifies_voxels else None)
-        if self.current is None or self.current[0] != key:
-            self.current = (key, mode(medium, n, d, settings.max_table_bytes, lit=lit or settings.iso is not None,
-                                      iso=settings.iso, scatter=scatter, cubic=cubic, exact=settings.exact))
-        return self.current[1], key
-
-    def differentiable(self, settings, medium, ad):
-        """A classifier of the leaves of ``ad`` (an ``adjoint.DiffTables``) for a derivative
-        pass: built afresh, not kept."""
-        n, d = self.layout(settings, medium)
-        return MODES[settings.mode](medium, n, d, settings.max_table_bytes, ad=ad, exact=settings.exact)

@@ -12,9 +12,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import adjoint, blend, exact, scattering, shading, surfaces
+from . import adjoint, blend, scattering, shading, surfaces
 from .blend import BLENDS
-from .classify import ClassifierCache
+from .classifier_cache import ClassifierCache
 from .compositing import AdjointComposite, to_spectrum
 from .errors import PreintError
 from .macrogrid import GridCache
@@ -441,7 +441,7 @@ class PreintIntegrator(FilmIntegrator):
         if blend_mode is not None:
             # the classifier's control points when it has them (the exact TF, the default):
             # not uploaded again per render and per progress chunk
-            C, alpha = blend.classify(acc, cls.ltf or exact.LinearTF(vol.tf), vol.voxel_size)
+            C, alpha = blend.classify(acc, cls.tf_eval.control_points(vol.tf), vol.voxel_size)
             T = 1.0 - alpha
         else:
             C, T = acc.C, acc.T
