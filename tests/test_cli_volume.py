@@ -98,7 +98,7 @@ def test_camera_conventions_in_closed_form():
     (["--azimuth", "nan"], "--azimuth: must be a finite number"),
     (["--background", "1,2"], "--background: expected 3 comma-separated"),
     (["--background=-1,0,0"], "--background: expected 3 comma-separated finite numbers, each >= 0"),
-    (["--light", "10,20"], "--light: lights the volume only with --shading phong"),
+    (["--light", "10,20", "--shading", "none"], "--light: lights the volume only with --shading phong"),
     (["--range", "5", "1"], "--range: needs finite LO < HI"),
     (["--step", "0"], "--step: must be > 0"),
     (["--tf", "missing.json"], "--tf: file not found"),

@@ -1,7 +1,10 @@
-"""The package's shape (issue 23): sizes that keep it readable, one compositing loop, no
-branch on a mode's name, and a mode or a segment kind added as one class and a registry
-entry -- shown by adding toy ones here and rendering them against closed forms."""
+"""The package's shape (issues 23 and 35): sizes that keep it readable, layers that point
+down (no import cycle, the library never imports its command line), options compared by
+name only where they are read (settings.py), one compositing loop, and a mode or a segment
+kind added as one class and a registry entry -- shown by adding toy ones here and
+rendering them against closed forms."""
 import ast
+import collections
 import pathlib
 
 import mitsuba as mi
@@ -9,36 +12,105 @@ import numpy as np
 import pytest
 
 from helpers import ortho_z, preint_integrator, render, scene, write_tf
-from preint import classify, segments
+from preint import blend, classify, scattering, segments, shading, tables, tfeval
 
-PACKAGE = pathlib.Path(classify.__file__).resolve().parents[1]
+PACKAGE = pathlib.Path(classify.__file__).resolve().parents[1]        # plugins/
+SCRIPTS = PACKAGE.parent / "scripts"
 MODE_NAMES = set(classify.MODES)
+#: every option value the registries know: modes, segment kinds, blends, TF evaluations,
+#: shading, scattering and shadow models, table kinds
+OPTION_NAMES = (MODE_NAMES | set(segments.SEGMENTS) | set(blend.BLENDS) | set(tfeval.TF_EVALS) | set(shading.SHADING)
+                | set(scattering.SCATTERING) | set(scattering.SHADOWS) | set(tables.KINDS))
 
 
-def modules():
-    return sorted(p for p in PACKAGE.rglob("*.py") if "egg-info" not in str(p))
+def modules(root=PACKAGE):
+    return sorted(p for p in root.rglob("*.py") if "egg-info" not in str(p))
 
 
-def nodes(kind):
-    for path in modules():
+def nodes(kind, root=PACKAGE):
+    for path in modules(root):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, kind):
                 yield path, node
 
 
 def test_sizes():
-    assert len((PACKAGE / "preint" / "integrator.py").read_text().splitlines()) <= 550
-    long = [(p.name, n.name, n.end_lineno - n.lineno + 1) for p, n in nodes((ast.FunctionDef, ast.ClassDef))
-            if n.end_lineno - n.lineno + 1 > (450 if isinstance(n, ast.ClassDef) else 90)]
-    assert long == []
+    """No module over 600 lines, no function over 90, no class over 450, in plugins/ and
+    scripts/."""
+    for root in (PACKAGE, SCRIPTS):
+        assert [(p.name, n) for p in modules(root) if (n := len(p.read_text().splitlines())) > 600] == []
+        long = [(p.name, n.name, n.end_lineno - n.lineno + 1) for p, n in nodes((ast.FunctionDef, ast.ClassDef), root)
+                if n.end_lineno - n.lineno + 1 > (450 if isinstance(n, ast.ClassDef) else 90)]
+        assert long == []
+
+
+def module_name(path):
+    parts = path.relative_to(PACKAGE).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph():
+    """module -> the package's modules it imports, imports inside functions included (they
+    hide a cycle, they do not remove it); ``from pkg import sub`` is an edge to ``pkg.sub``."""
+    names = {module_name(p): p for p in modules()}
+    graph = collections.defaultdict(set)
+    for name, path in names.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        for n in ast.walk(ast.parse(path.read_text())):
+            if isinstance(n, ast.Import):
+                graph[name] |= {a.name for a in n.names if a.name in names}
+            elif isinstance(n, ast.ImportFrom):
+                base = package.split(".")[:len(package.split(".")) - (n.level - 1)] if n.level else []
+                mod = ".".join(base + ([n.module] if n.module else [])) if n.level else n.module
+                subs = {f"{mod}.{a.name}" for a in n.names} & set(names)
+                graph[name] |= subs
+                if mod in names and mod != name and len(subs) < len(n.names):
+                    graph[name].add(mod)
+    return graph
+
+
+def test_no_import_cycle():
+    graph = import_graph()
+    assert len(graph) > 30, sorted(graph)             # the scan saw the package
+    cycles, state = [], {}
+
+    def visit(v, path):
+        state[v] = "open"
+        for w in sorted(graph[v]):
+            if state.get(w) == "open":
+                cycles.append(path[path.index(w):] + [w])
+            elif w not in state:
+                visit(w, path + [w])
+        state[v] = "done"
+    for v in sorted(graph):
+        if v not in state:
+            visit(v, [v])
+    assert cycles == []
+
+
+def test_the_library_never_imports_its_command_line():
+    graph = import_graph()
+    assert {"preint_cli.cluster", "preint.distributed"} <= set(graph)
+    assert [(m, sorted(d)) for m, d in graph.items() if m.split(".")[0] == "preint"
+            and any(x.startswith("preint_cli") for x in d)] == []
+
+
+def compared_names(names):
+    """(file, line) of each comparison with one of ``names`` as a literal (==, !=, in a tuple)."""
+    def literal(node):
+        consts = [node] if isinstance(node, ast.Constant) else list(getattr(node, "elts", []))
+        return {c.value for c in consts if isinstance(c, ast.Constant) and isinstance(c.value, str)} & names
+    return [(p.name, n.lineno) for p, n in nodes(ast.Compare) if any(literal(c) for c in [n.left] + n.comparators)]
 
 
 def test_no_branch_on_a_mode_name():
-    def names(node):
-        consts = [node] if isinstance(node, ast.Constant) else list(getattr(node, "elts", []))
-        return {c.value for c in consts if isinstance(c, ast.Constant)} & MODE_NAMES
-    found = [(p.name, n.lineno) for p, n in nodes(ast.Compare)
-             if any(names(c) for c in [n.left] + n.comparators)]
+    assert len(compared_names(MODE_NAMES)) <= 3
+
+
+def test_options_are_compared_by_name_only_where_they_are_read():
+    """Outside settings.py an option is an object with its traits: at most 3 comparisons
+    with an option's name in the whole package (measured: 0)."""
+    found = [f for f in compared_names(OPTION_NAMES) if f[0] != "settings.py"]
     assert len(found) <= 3, found
 
 

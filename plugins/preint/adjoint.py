@@ -39,12 +39,17 @@ import numpy as np
 
 from . import tables
 from .errors import PreintError
+from .settings import require
 
 #: The medium's parameters an image can be differentiated by.
 DIFFERENTIABLE = ("data", "tf_color", "tf_extinction", "extinction_scale")
 #: Largest full 2-D table differentiated: the adjoint keeps the recurrence's state per
 #: step, (N + 1) x 2 (N - 1) x 3 doubles (200 MiB at 2048).
 MAX_FULL2D_SIZE = 2048
+#: table kind -> the largest table_size its adjoint takes
+MAX_DIFF_TABLE_SIZE = {"full2d": MAX_FULL2D_SIZE}
+#: the table kinds whose adjoint is the full 2-D table's replay (the others are 1-D)
+FULL2D_KINDS = frozenset(MAX_DIFF_TABLE_SIZE)
 
 
 def wanted(vol):
@@ -90,21 +95,11 @@ def check_parameters(params):
 def check_integrator(settings, scene):
     """Refuse, in one line, what the adjoint does not cover (``settings``: the integrator's)."""
     from . import surfaces
-    if settings.phong is not None or settings.iso is not None:
-        raise PreintError("shading: gradients are available for unlit renders only (shading 'none', no "
-                          "iso_values)")
-    if settings.scattering != "none":
-        raise PreintError("scattering: gradients are available without single scattering only")
+    require("gradients", settings)
     medium = _medium_of(scene)
     if medium is not None and medium.gradient_opacity_on and "data" in wanted(medium):
         raise PreintError("data: gradients with respect to the voxels are not available with a gradient_opacity "
                           "(the factor, which depends on them, is held); differentiate the TF")
-    if settings.blend != "composite":
-        raise PreintError(f"blend: gradients are available with blend 'composite' only (not '{settings.blend}')")
-    from .segments import SEGMENTS
-    if not SEGMENTS[settings.segments].differentiable:
-        kinds = [k for k, v in SEGMENTS.items() if v.differentiable]
-        raise PreintError(f"segments: gradients are available with {' and '.join(repr(k) for k in kinds)} segments")
     if surfaces.opaque_surfaces(scene):
         raise PreintError("gradients: the scene has opaque surfaces (their shadow rays are not "
                           "differentiated); render the volume alone")
@@ -113,8 +108,9 @@ def check_integrator(settings, scene):
         raise PreintError(f"tf_points: gradients with the exact TF take at most {MAX_GRAD_POINTS} control points "
                           f"(the derivative pass unrolls a step per point), got {len(medium.tf.points)}; "
                           f"use tf_eval = 'table'")
-    if settings.classification.table_kind == "full2d" and (settings.table_size or 0) > MAX_FULL2D_SIZE:
-        raise PreintError(f"table_size: the full 2-D table is differentiated up to {MAX_FULL2D_SIZE}, got "
+    limit = MAX_DIFF_TABLE_SIZE.get(settings.classification.table_kind)
+    if limit is not None and (settings.table_size or 0) > limit:
+        raise PreintError(f"table_size: the full 2-D table is differentiated up to {limit}, got "
                           f"{settings.table_size}")
 
 
@@ -214,39 +210,62 @@ def _bin_mean_jvp(kappa, color, dk, dc):
     return tables._bin_mean_kc(dk, color) + tables._bin_mean_kc(kappa, dc)
 
 
-def table_jvp(kind, kappa, color, d, dk, dc):
-    """The tangent (N, 4) of a 1-D table (tables.py's ``tf``, ``nosa``, ``mean1d``)."""
+def _tf_jvp(kappa, color, d, dk, dc):
+    return np.concatenate([dk[:, None], dc], axis=1)
+
+
+def _nosa_jvp(kappa, color, d, dk, dc):
     n = len(kappa)
-    if kind == "tf":
-        return np.concatenate([dk[:, None], dc], axis=1)
-    if kind == "nosa":
-        dK = np.zeros((n, 3))
-        dK[1:] = np.cumsum(_bin_mean_jvp(kappa, color, dk, dc), axis=0) / (n - 1)
-        return np.concatenate([_trap(dk[:, None], n), dK], axis=1)
-    if kind == "mean1d":
-        e = np.exp(-kappa * d)
-        op, dop = 1.0 - e, d * e * dk
-        return np.concatenate([_trap(dop[:, None], n), _trap(dc * op[:, None] + color * dop[:, None], n)], axis=1)
-    raise PreintError(f"gradients: no tangent for table kind '{kind}'")
+    dK = np.zeros((n, 3))
+    dK[1:] = np.cumsum(_bin_mean_jvp(kappa, color, dk, dc), axis=0) / (n - 1)
+    return np.concatenate([_trap(dk[:, None], n), dK], axis=1)
+
+
+def _mean1d_jvp(kappa, color, d, dk, dc):
+    n = len(kappa)
+    e = np.exp(-kappa * d)
+    op, dop = 1.0 - e, d * e * dk
+    return np.concatenate([_trap(dop[:, None], n), _trap(dc * op[:, None] + color * dop[:, None], n)], axis=1)
+
+
+def _tf_vjp(kappa, color, d, g):
+    return g[:, 0].copy(), g[:, 1:].copy()
+
+
+def _nosa_vjp(kappa, color, d, g):
+    n = len(kappa)
+    # K_j = sum_{i < j} m_i / (N - 1): g_m_i = sum_{j > i} g_K_j / (N - 1)
+    g_m = np.cumsum(g[::-1, 1:], axis=0)[::-1][1:] / (n - 1)          # (N - 1, 3)
+    g_k, g_c = _bin_mean_vjp(g_m, kappa, color)
+    return g_k + _trap_T(g[:, :1], n)[:, 0], g_c
+
+
+def _mean1d_vjp(kappa, color, d, g):
+    n = len(kappa)
+    e = np.exp(-kappa * d)
+    g_op = _trap_T(g[:, :1], n)[:, 0]
+    g_cop = _trap_T(g[:, 1:], n)                                       # of c op, (N, 3)
+    g_op += np.sum(g_cop * color, axis=1)
+    return g_op * d * e, g_cop * (1.0 - e)[:, None]
+
+
+#: The 1-D tables' tangents and adjoints by table kind (tables.py's ``tf``, ``nosa``, ``mean1d``)
+TABLE_JVP = {"tf": _tf_jvp, "nosa": _nosa_jvp, "mean1d": _mean1d_jvp}
+TABLE_VJP = {"tf": _tf_vjp, "nosa": _nosa_vjp, "mean1d": _mean1d_vjp}
+
+
+def table_jvp(kind, kappa, color, d, dk, dc):
+    """The tangent (N, 4) of a 1-D table."""
+    if kind not in TABLE_JVP:
+        raise PreintError(f"gradients: no tangent for table kind '{kind}'")
+    return TABLE_JVP[kind](kappa, color, d, dk, dc)
 
 
 def table_vjp(kind, kappa, color, d, g):
     """(g_kappa, g_color) of the gradient g (N, 4) of a 1-D table."""
-    n = len(kappa)
-    if kind == "tf":
-        return g[:, 0].copy(), g[:, 1:].copy()
-    if kind == "nosa":
-        # K_j = sum_{i < j} m_i / (N - 1): g_m_i = sum_{j > i} g_K_j / (N - 1)
-        g_m = np.cumsum(g[::-1, 1:], axis=0)[::-1][1:] / (n - 1)          # (N - 1, 3)
-        g_k, g_c = _bin_mean_vjp(g_m, kappa, color)
-        return g_k + _trap_T(g[:, :1], n)[:, 0], g_c
-    if kind == "mean1d":
-        e = np.exp(-kappa * d)
-        g_op = _trap_T(g[:, :1], n)[:, 0]
-        g_cop = _trap_T(g[:, 1:], n)                                       # of c op, (N, 3)
-        g_op += np.sum(g_cop * color, axis=1)
-        return g_op * d * e, g_cop * (1.0 - e)[:, None]
-    raise PreintError(f"gradients: no adjoint for table kind '{kind}'")
+    if kind not in TABLE_VJP:
+        raise PreintError(f"gradients: no adjoint for table kind '{kind}'")
+    return TABLE_VJP[kind](kappa, color, d, g)
 
 
 # -- the full 2-D table's replay -----------------------------------------------------------
@@ -409,6 +428,22 @@ class Classified:
         return np.concatenate([dks[:, None], dks[:, None] * self.c_s + self.k_s[:, None] * dcs], axis=1)
 
 
+def leaf_vjp(kind, kappa, color, d, g):
+    """(g_kappa, g_color) of a table leaf's gradient g (flat): the full 2-D table's replay, or
+    a 1-D table's adjoint."""
+    n = len(kappa)
+    if kind in FULL2D_KINDS:
+        return full2d_backward(kappa, color, d, g.reshape(n, n, 4))
+    return table_vjp(kind, kappa, color, d, g.reshape(n, 4))
+
+
+def leaf_jvp(kind, kappa, color, d, dk, dc):
+    """The tangent of a table leaf: the full 2-D table's, or a 1-D table's."""
+    if kind in FULL2D_KINDS:
+        return full2d_forward(kappa, color, d, dk, dc)
+    return table_jvp(kind, kappa, color, d, dk, dc)
+
+
 # -- one differentiable classification -------------------------------------------------------
 class DiffTables:
     """The leaves a Classifier reads in an adjoint march, and the chain from them back to the
@@ -506,8 +541,7 @@ class DiffTables:
                 g = np.asarray(dr.grad(leaf), dtype=np.float64)
                 if not np.any(g):
                     continue
-                gk, gc = full2d_backward(kappa, color, d, g.reshape(n, n, 4)) if kind == "full2d" else \
-                    table_vjp(kind, kappa, color, d, g.reshape(n, 4))
+                gk, gc = leaf_vjp(kind, kappa, color, d, g)
                 g_k, g_c = g_k + gk, g_c + gc
             seeds = []
             if np.any(g_k) or np.any(g_c):
@@ -542,8 +576,7 @@ class DiffTables:
                 for i, x in enumerate(self.linear[1]):
                     dr.set_grad(x, _array(dc[:, i].astype(np.float32)))
             for kind, (leaf, _, d) in self.leaves.items():
-                t = full2d_forward(kappa, color, d, dk, dc) if kind == "full2d" else \
-                    table_jvp(kind, kappa, color, d, dk, dc)
+                t = leaf_jvp(kind, kappa, color, d, dk, dc)
                 dr.set_grad(leaf, mi.TensorXf(_array(np.asarray(t, dtype=np.float32).ravel()), shape=leaf.shape))
             if self.data_leaf is not None or self.pre is not None:
                 ds = tangent("data")

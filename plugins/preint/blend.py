@@ -21,9 +21,19 @@ import mitsuba as mi
 from .exact import _cubic, _extrema, one_minus_exp
 
 
+class Integral:
+    """``composite``: the emission-absorption integral, composited by the march's own
+    compositor (compositing.py): lit, differentiable, brickable, it skips empty space."""
+    name = "composite"
+    composites = True
+    differentiable = brickable = True
+
+
 class Blend:
     """A compositor of cubic pieces into one statistic ``v`` (with ``n``, the path length
     where it needs one).  The march reads ``T`` for early termination: always 1 here."""
+    composites = False
+    differentiable = brickable = False
     wants_cubic = True
     DRJIT_STRUCT = {"v": mi.Float, "n": mi.Float}
 
@@ -83,8 +93,8 @@ class Average(Blend):
         return self.v / dr.select(met, self.n, 1.0), met
 
 
-#: The registry: a blend mode's name -> its compositor (None: the integral, compositing.py).
-BLENDS = {"composite": None, **{b.name: b for b in (Maximum, Minimum, Average)}}
+#: The registry: a blend mode's name -> its class (the integral's, or a statistic's compositor).
+BLENDS = {b.name: b for b in (Integral, Maximum, Minimum, Average)}
 
 
 def classify(acc, ltf, voxel_length):

@@ -30,8 +30,8 @@ class ClassifierCache:
         """(classifier, key) for a render that shades the volume when ``lit``."""
         n, d = self.layout(settings, medium)
         mode = MODES[settings.mode]
-        scatter = settings.scattering == "single" and medium.tf.scatters
-        if settings.scattering == "single" and not scatter:
+        scatter = settings.scattering.scatters and medium.tf.scatters
+        if settings.scattering.scatters and not scatter:
             warn_once(("albedo", medium.tf.key), "scattering: the TF's albedo is zero everywhere; "
                       "single scattering adds nothing (give the TF an 'albedo')")
         cubic = SEGMENTS[settings.segments].cubic

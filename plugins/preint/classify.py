@@ -26,7 +26,7 @@ import numpy as np
 from . import exact as exact_tf, iso as isosurfaces, tables
 from .scattering import ScatterSample
 from .shading import LitSample
-from .tfeval import TF_EVALS, texture1d
+from .tfeval import TableTF, texture1d
 
 #: Largest full 2-D table whose near-diagonal segments are integrated exactly (see segment)
 EXACT_DIAGONAL_MAX_N = 16
@@ -72,7 +72,7 @@ class Classifier:
     curved_part = None
 
     def __init__(self, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False,
-                 iso=None, scatter=False, tf=None, ad=None, cubic=False, tf_eval="table"):
+                 iso=None, scatter=False, tf=None, ad=None, cubic=False, tf_eval=TableTF):
         """``lit``: the back-weighted tables exist (lighting, isosurfaces, scattering).
         ``iso``: a ``settings.Iso`` or None.  ``scatter``: single scattering's twin on the TF
         with the albedo as its colour, lit by the in-scattered light (an emission of colour
@@ -82,7 +82,7 @@ class Classifier:
         volume) are then its leaves, read through textures (differentiable).  ``tf_eval``:
         how the TF is evaluated (``tfeval.TF_EVALS``): "exact" integrates it as the
         piecewise-linear function it is (``exact.py``), no N-entry table, N then only the
-        resolution of skipping's bins; "table" through the N-entry tables."""
+        resolution of skipping's bins; "table" through the N-entry tables (the class)."""
         self.n, self.d = int(n), float(d)
         self.medium = medium
         self.lit = lit or scatter
@@ -95,7 +95,7 @@ class Classifier:
         #: the 1-D modes' means take their derivative in s in closed form (_linearised_means)
         self.linearised = ad is not None and "data" in ad.wrt
         #: the TF's evaluation (tfeval.py): what _tf reads and which form a segment takes
-        self.tf_eval = TF_EVALS[tf_eval](self, tf, ad, max_table_bytes, cubic)
+        self.tf_eval = tf_eval(self, tf, ad, max_table_bytes, cubic)
         self.tf_eval.prepare(self, tf, ad, max_table_bytes, cubic)
 
     def build(self, tf, max_table_bytes, ad, cubic):

@@ -39,6 +39,7 @@ from . import bricks
 from .errors import PreintError
 from .frames import FrameParams, load_source
 from .segments import SEGMENTS
+from .settings import require
 from .geometry import box_segment, brick_window, local_planes
 from .volume import warn_clipped
 
@@ -58,10 +59,7 @@ def check_supported(scene):
     st = getattr(integ, "settings", None)
     if st is None:
         raise PreintError(f"bricks: renders with the preint integrator, not {integ.class_name()}")
-    if st.scattering != "none":
-        raise PreintError("bricks: scattering 'single' is not supported (its shadow rays cross bricks)")
-    if st.blend != "composite":
-        raise PreintError(f"bricks: blend '{st.blend}' is not supported (composite only)")
+    require("bricks", st)
     if surfaces.opaque_surfaces(scene):
         raise PreintError("bricks: opaque surfaces are not supported (their shadow rays cross bricks)")
 
@@ -186,7 +184,7 @@ class Plan:
         vol, st = scene_medium(scene), scene.integrator().settings
         ghost = bricks.ghost_voxels(st.step_size, SEGMENTS[st.segments].dual)
         self.specs = bricks.layout(vol.shape, count, ghost)
-        derived = DERIVED_BYTES if st.mode == "pre" or st.phong is not None else 0
+        derived = DERIVED_BYTES if st.classification.classifies_voxels or st.phong is not None else 0
         self.need = [brick_need_gib(vol, s, derived) for s in self.specs]
         if worker_memory is not None:
             worst = int(np.argmax(self.need))

@@ -35,8 +35,9 @@ class FrameParams:
         if "to_world" in change:
             self.sensor["to_world"] = as_transform(change["to_world"])
             self.sensor.update()
-        if "tf" in change:
-            for name, v in zip(("tf_points", "tf_color", "tf_extinction", "tf_albedo"), change["tf"]):
+        tf = change.get("tf")
+        if tf is not None:
+            for name, v in zip(("tf_points", "tf_color", "tf_extinction", "tf_albedo"), tf):
                 self.scene[self.tf_prefix + name] = mi.TensorXf(np.asarray(v, dtype=np.float32))
             self.scene.update()
 

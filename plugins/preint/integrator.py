@@ -13,7 +13,6 @@ import mitsuba as mi
 import numpy as np
 
 from . import adjoint, blend, scattering, shading, surfaces
-from .blend import BLENDS
 from .classifier_cache import ClassifierCache
 from .compositing import AdjointComposite, to_spectrum
 from .errors import PreintError
@@ -114,12 +113,18 @@ class PreintIntegrator(FilmIntegrator):
        - ``post``, ``pre``, ``preint`` (full 2-D table, self-attenuation), ``preint_nosa``
          (integral functions, no self-attenuation), ``preint_1d`` (the 1-D arithmetic-mean
          table). (Default: ``preint``)
+     * - tf_eval
+       - |string|
+       - ``exact``: the TF integrated as the piecewise-linear function it is (``exact.py``,
+         no table); ``table``: through N-entry tables (``tables.py``). (Default: ``exact``,
+         or ``table`` when ``table_size`` is given)
      * - step_size
        - |float|
        - Segment length in voxel lengths (of the smallest voxel edge). (Default: 1)
      * - table_size
        - |int|
-       - Entries per TF axis of every table. (Default: automatic per TF: the smallest power
+       - With ``tf_eval="table"``: entries per TF axis of every table (refused with the exact
+         TF). (Default: automatic per TF: the smallest power
          of two from 256 whose entries keep the TF's extinction integral to 1 %, within
          ``max_table_mib`` -- a TF with narrow peaks gets a finer table)
      * - ert_threshold
@@ -143,12 +148,13 @@ class PreintIntegrator(FilmIntegrator):
          where the trilinear scalar kinks), so that s is smooth within each segment; a
          cell piece longer than ``step_size`` splits into equal pieces; ``cubic``: the pieces
          of ``cells``, each from the exact cubic s(t) of its cell's 8 voxels (one fetch a
-         piece), pre-integrated as ``cubic_parts`` linear parts (unlit; no gradients).
-         (Default: even)
+         piece), pre-integrated as ``cubic_parts`` linear parts (with the exact TF also cut
+         at its extrema and control-point crossings; unlit). (Default: ``cubic`` when the
+         render is unlit, ``cells`` when lit, ``even`` with ``jitter`` or the tables)
      * - cubic_parts
        - |int|
        - ``segments="cubic"``: linear parts a cell piece is pre-integrated as, 1 to 64.
-         (Default: 8)
+         (Default: 1 with the exact TF, 8 with the tables)
      * - jitter
        - |bool|
        - Offset each ray's samples by a random fraction of a step: slicing artefacts become
@@ -184,6 +190,15 @@ class PreintIntegrator(FilmIntegrator):
        - How single scattering finds the transmittance to a light: ``grid`` (a light-
          transmittance grid at twice the volume's resolution, the box's faces included, at
          most 128 an axis, rebuilt when the light, TF or data change) or ``rays`` (a shadow ray per sample). (Default: grid)
+     * - clip_planes
+       - |string|
+       - "a b c d ...": 1 to 6 world-space planes; the volume exists where
+         a x + b y + c z + d >= 0 for each. (Default: none)
+     * - blend
+       - |string|
+       - ``composite`` (the emission-absorption integral), ``mip``, ``minip``, ``average``:
+         the maximum, minimum or path-length mean of the trilinear scalar along the ray,
+         classified once (``blend.py``; unlit, not differentiable). (Default: ``composite``)
      * - emission
        - |bool|
        - false leaves the TF's emission out: T L_bg (what ``volpath`` renders for a pure
@@ -197,7 +212,8 @@ class PreintIntegrator(FilmIntegrator):
 
     Differentiable (``mi.render(scene, params)``, ``dr.backward``, ``dr.forward``) with respect
     to the medium's ``tf_color``, ``tf_extinction``, ``extinction_scale`` and ``data`` in every
-    classification, unlit and without scattering or opaque surfaces: the derivative pass
+    classification and segment kind, unlit, composite, and without scattering or opaque
+    surfaces (``settings.REQUIREMENTS``): the derivative pass
     replays the march (``compositing.py``) and chains the tables to the parameters
     (``adjoint.py``); its memory does not grow with the number of steps.
 
@@ -310,12 +326,12 @@ class PreintIntegrator(FilmIntegrator):
         if diag > MAX_SEGMENTS:
             raise PreintError(f"step_size: {st.step_size:g} voxels gives {diag:.3g} segments along the "
                               f"volume's diagonal, over {MAX_SEGMENTS}; use a larger step_size")
-        if st.scattering == "single" and st.shadows == "rays" and diag * diag > MAX_SHADOW_STEPS:
+        if st.scattering.scatters and not st.shadows.grid and diag * diag > MAX_SHADOW_STEPS:
             raise PreintError(f"shadows: 'rays' marches a shadow ray at each of {diag:.3g} samples along the "
                               f"volume's diagonal, {diag * diag:.3g} steps a ray, over {MAX_SHADOW_STEPS:.3g}; "
                               f"use shadows 'grid' or a larger step_size")
         check_emitters(scene)
-        if st.scattering != "none":
+        if st.scattering.scatters:
             check_phase(vol.phase_function())
         if surfaces.opaque_surfaces(scene):
             return vol, spp, tuple(range(8))       # shadow rays go every way
@@ -375,7 +391,7 @@ class PreintIntegrator(FilmIntegrator):
         the volume (area lights light opaque surfaces, and show behind the volume)."""
         st = self.settings
         what = [name for name, on in (("shading 'phong'", st.phong is not None), ("iso_values", st.iso is not None),
-                                      ("scattering 'single'", st.scattering == "single")) if on]
+                                      ("scattering 'single'", st.scattering.scatters)) if on]
         if not what:
             return
         kinds = sorted({e.class_name() for e in scene.emitters()})
@@ -423,8 +439,8 @@ class PreintIntegrator(FilmIntegrator):
             si, hit, t_s = surfaces.first_surface(scene, ray, mi.Bool(active) & finite)
         clip = local_planes(vol, self.settings.clip_planes)
         o_l, w_l, t0, t1, active, inside = box_segment(vol, ray, active, t_s, clip)
-        blend_mode = BLENDS[self.settings.blend]
-        if blend_mode is not None:    # a statistic of s: nothing skipped (blend.py)
+        blend_mode = self.settings.blend
+        if not blend_mode.composites:     # a statistic of s: nothing skipped (blend.py)
             grid, acc = None, blend_mode()
         wf = self.wavefront(scene, vol, cls, grid, ray, o_l, w_l, lit, ambient, clip)
         if wf.shader is not None:     # the volume's own factor went into the records
@@ -438,7 +454,7 @@ class PreintIntegrator(FilmIntegrator):
         acc, fetches = composite(cls, wf, o_l, w_l, t0, t1, inside, u, acc, window, T_in)
         if self.count_fetches:
             self.fetches[0] = fetches
-        if blend_mode is not None:
+        if not blend_mode.composites:
             # the classifier's control points when it has them (the exact TF, the default):
             # not uploaded again per render and per progress chunk
             C, alpha = blend.classify(acc, cls.tf_eval.control_points(vol.tf), vol.voxel_size)
@@ -460,7 +476,7 @@ class PreintIntegrator(FilmIntegrator):
     def light_grids(self, scene, vol, cls, shadow):
         """Per delta light its transmittance grid (shadows="grid"), rebuilt only when the
         light, the TF, the data or the step changed; None for shadow rays per sample."""
-        if self.settings.shadows != "grid":
+        if not self.settings.shadows.grid:
             return None
         grids, kept = [], self.light_grids_kept
         for emitter in shading.delta_emitters(scene):

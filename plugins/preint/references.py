@@ -290,22 +290,21 @@ def ray_statistic(vol, to_local, origins, directions, h, blend, box=None, planes
     h = h / np.linalg.norm(w, axis=-1)               # the world step in the ray's parameter
     n = int(np.ceil(np.max((t1 - t0) / h))) + 1 if np.any(met) else 1
     acc = {"mip": -np.inf, "minip": np.inf, "average": 0.0}[blend] * np.ones(len(o))
+    extreme = {"mip": np.maximum, "minip": np.minimum}.get(blend)    # None: the path mean
     chunk = max(1, (1 << 21) // max(len(o), 1))
     for i0 in range(0, n, chunk):
         i = np.arange(i0, min(i0 + chunk, n + 1))
         t = np.minimum(t0[:, None] + i[None, :] * h[:, None], t1[:, None])
         v = trilinear(vol, o[:, None, :] + t[..., None] * w[:, None, :])
-        if blend == "mip":
-            acc = np.maximum(acc, v.max(axis=1))
-        elif blend == "minip":
-            acc = np.minimum(acc, v.min(axis=1))
+        if extreme is not None:
+            acc = extreme(acc, extreme.reduce(v, axis=1))
         else:
             acc = acc + np.sum(0.5 * (v[:, 1:] + v[:, :-1]) * np.diff(t, axis=1), axis=1)
             if i0 + chunk < n + 1:     # the next block starts where this one ends
                 tn = np.minimum(t0 + (i[-1] + 1) * h, t1)
                 vn = trilinear(vol, o + tn[:, None] * w)
                 acc = acc + 0.5 * (v[:, -1] + vn) * (tn - t[:, -1])
-    if blend == "average":
+    if extreme is None:
         acc = acc / np.where(met, t1 - t0, 1.0)
     return np.where(met, acc, 0.0), met
 

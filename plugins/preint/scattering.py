@@ -15,6 +15,8 @@ GRID_MAX per axis, the box's faces included) towards the light,
 read trilinearly per sample, rebuilt only when the light, the TF or the data change.  Opaque
 surfaces block the shadow rays.  Only delta emitters (directional, point, spot) scatter.
 """
+from typing import NamedTuple
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -22,8 +24,21 @@ import numpy as np
 from . import surfaces
 from .shading import LitSample, as_color, delta_emitters
 
-SCATTERING = ("none", "single")
-SHADOWS = ("grid", "rays")
+class ScatteringModel(NamedTuple):
+    """The ``scattering`` option: its name and whether light is scattered (single) or not."""
+    name: str
+    scatters: bool
+
+
+class ShadowModel(NamedTuple):
+    """The ``shadows`` option: a light-transmittance grid per light, or a shadow ray per sample."""
+    name: str
+    grid: bool
+
+
+#: the options' values -> their objects
+SCATTERING = {m.name: m for m in (ScatteringModel("none", False), ScatteringModel("single", True))}
+SHADOWS = {m.name: m for m in (ShadowModel("grid", True), ShadowModel("rays", False))}
 #: Light-transmittance grid: at most this many points an axis (the volume's own below it)
 GRID_MAX = 128
 _warned = set()

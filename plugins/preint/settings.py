@@ -10,10 +10,12 @@ import mitsuba as mi
 import numpy as np
 
 from . import scattering, shading, tables
+from .blend import BLENDS, Integral
 from .classify import MODES
 from .errors import PreintError
 from .props import get_bool, get_float, get_int, get_string, number_list
 from .segments import SEGMENTS
+from .tfeval import TF_EVALS
 from .volume import MAX_DIMENSION
 
 #: Smallest step in voxels: below it float32 compositing of ~1e-5 opacities drifts
@@ -45,7 +47,7 @@ class Settings:
     mode: str                       # classification name (classify.MODES)
     step_size: float                # voxel lengths
     table_size: Optional[int]       # None: automatic per TF (tables.auto_size)
-    tf_eval: str                    # "exact" (the piecewise-linear TF, exact.py) or "table"
+    tf_eval: type                   # tfeval.ExactTF (the piecewise-linear TF, exact.py) or TableTF
     max_table_bytes: int
     ert_threshold: float
     emission: bool
@@ -59,14 +61,14 @@ class Settings:
     surface_phong: tuple            # the isosurfaces' coefficients
     phong_given: bool               # were any of them given (else a preset's may stand in)
     iso: Optional[Iso]
-    scattering: str
-    shadows: str
-    blend: str = "composite"        # blend.BLENDS: the integral, or a statistic of s classified once
+    scattering: scattering.ScatteringModel
+    shadows: scattering.ShadowModel
+    blend: type = Integral          # blend.BLENDS: the integral, or a statistic of s classified once
     clip_planes: tuple = ()         # world planes (a, b, c, d): keep a x + b y + c z + d >= 0
 
     @property
     def exact(self):
-        return self.tf_eval == "exact"
+        return self.tf_eval.exact
 
     @property
     def classification(self):
@@ -94,7 +96,7 @@ class Settings:
             raise PreintError(f"scattering: unknown model '{scatter}' (one of {', '.join(scattering.SCATTERING)})")
         shadows = get_string(props, "shadows", "grid") if scatter == "single" else "grid"
         blend = _blend(props, segments, jitter, shading_model, iso, scatter)
-        if blend != "composite":
+        if not blend.composites:
             segments = "cubic"
         if segments is None:           # the default: see DEFAULT_SEGMENTS
             lit = shading_model != "none" or iso is not None or scatter != "none"
@@ -108,13 +110,14 @@ class Settings:
             _check_table_budget(MODES[mode].table_kind, table_size, max_table_bytes)
         if not (mi.is_rgb or mi.is_monochromatic) or mi.is_polarized:
             raise PreintError(f"preint: variant '{mi.variant()}' is not supported (use an RGB or mono variant)")
-        return cls(mode=mode, step_size=step_size, table_size=table_size, tf_eval=tf_eval,
+        return cls(mode=mode, step_size=step_size, table_size=table_size, tf_eval=TF_EVALS[tf_eval],
                    max_table_bytes=max_table_bytes,
                    ert_threshold=ert, emission=emission, skipping=skipping, macro_cell=macro_cell,
                    jitter=jitter, segments=segments, cubic_parts=cubic_parts, shading=shading_model,
                    phong=coefficients if shading_model == "phong" else None, surface_phong=coefficients,
                    phong_given=any(k in props for k in shading.DEFAULTS),
-                   iso=iso, scattering=scatter, shadows=shadows, blend=blend, clip_planes=_clip_planes(props))
+                   iso=iso, scattering=scattering.SCATTERING[scatter], shadows=scattering.SHADOWS[shadows],
+                   blend=blend, clip_planes=_clip_planes(props))
 
 
 def _step_size(props):
@@ -139,7 +142,7 @@ def _table_properties(props):
 
 
 #: How the TF is integrated: as the piecewise-linear function it is, or through N-entry tables
-TF_EVAL = ("exact", "table")
+TF_EVAL = tuple(TF_EVALS)
 
 
 def _tf_eval(props, table_size):
@@ -221,18 +224,18 @@ def _clip_planes(props):
 def _blend(props, segments, jitter, shading_model, iso, scatter):
     """The blend mode, and what it cannot be combined with (one line each): it reduces s
     exactly over the cubic pieces, and classifies the statistic once, unlit."""
-    from .blend import BLENDS
-    blend = get_string(props, "blend", "composite")
-    if blend not in BLENDS:
-        raise PreintError(f"blend: unknown mode '{blend}' (one of {', '.join(BLENDS)})")
-    if blend == "composite":
+    name = get_string(props, "blend", "composite")
+    if name not in BLENDS:
+        raise PreintError(f"blend: unknown mode '{name}' (one of {', '.join(BLENDS)})")
+    blend = BLENDS[name]
+    if blend.composites:
         return blend
     clash = [name for name, on in (("classification", "classification" in props),
                                    ("segments", segments not in (None, "cubic")), ("jitter", jitter),
                                    ("shading", shading_model != "none"), ("iso_values", iso is not None),
                                    ("scattering", scatter != "none")) if on]
     if clash:
-        raise PreintError(f"blend: '{blend}' classifies one statistic of the scalar along the ray (exact over "
+        raise PreintError(f"blend: '{name}' classifies one statistic of the scalar along the ray (exact over "
                           f"the cells' cubic pieces, unlit); it does not take {clash[0]}")
     return blend
 
@@ -281,3 +284,34 @@ def _iso_properties(props, step_size):
     # bisection to 1e-3 voxel over a segment of at most step_size voxels
     steps = max(1, int(np.ceil(np.log2(max(step_size, 1e-3) / 1e-3))) + 1)
     return Iso(tuple(values), opacity, steps)
+
+
+#: What each use of the settings needs, each with the one line a setting that lacks it gets
+#: (``require``): the derivative pass's and the bricks'.  What needs the scene as well (its
+#: surfaces, the medium) is checked where the scene is.
+REQUIREMENTS = {
+    "gradients": (
+        (lambda st: st.phong is None and st.iso is None,
+         lambda st: "shading: gradients are available for unlit renders only (shading 'none', no iso_values)"),
+        (lambda st: not st.scattering.scatters,
+         lambda st: "scattering: gradients are available without single scattering only"),
+        (lambda st: st.blend.differentiable,
+         lambda st: f"blend: gradients are available with blend 'composite' only (not '{st.blend.name}')"),
+        (lambda st: SEGMENTS[st.segments].differentiable,
+         lambda st: "segments: gradients are available with " +
+         " and ".join(repr(k) for k, v in SEGMENTS.items() if v.differentiable) + " segments"),
+    ),
+    "bricks": (
+        (lambda st: not st.scattering.scatters,
+         lambda st: "bricks: scattering 'single' is not supported (its shadow rays cross bricks)"),
+        (lambda st: st.blend.brickable,
+         lambda st: f"bricks: blend '{st.blend.name}' is not supported (composite only)"),
+    ),
+}
+
+
+def require(use, settings):
+    """Raise the one line of the first requirement of ``use`` the settings do not meet."""
+    for holds, message in REQUIREMENTS[use]:
+        if not holds(settings):
+            raise PreintError(message(settings))

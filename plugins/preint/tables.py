@@ -31,7 +31,6 @@ import numpy as np
 
 from .errors import PreintError
 
-KINDS = ("tf", "nosa", "mean1d", "nosa_piece", "mean1d_piece", "nosa2d", "full2d", "full2d_back", "nosa_moment", "mean1d_moment")
 #: Largest full 2-D table (final float32 bytes) built unless the caller raises it.
 DEFAULT_MAX_TABLE_BYTES = 256 * 2**20
 #: Largest table_size: resolves every 16-bit value (the 1-D tables are then 1 MiB).
@@ -142,10 +141,7 @@ def piece_table(kind, tf, n, d=None):
     """[F, f] (N, 8): the integral function of ``kind`` ("nosa" or "mean1d") and its
     integrand at the entries, the limit (F(s_b) - F(s_f)) / (s_b - s_f) takes as s_b -> s_f."""
     kappa, color = tf.sample(n)
-    if kind == "nosa":
-        F, f = nosa_table(tf, n), kappa
-    else:
-        F, f = mean1d_table(tf, n, d), -np.expm1(-kappa * d)
+    F, f = INTEGRALS[kind](tf, n, d), INTEGRANDS[kind](kappa, d)
     return np.concatenate([F, f[:, None], color * f[:, None]], axis=1)
 
 
@@ -334,12 +330,30 @@ def moment_table(kind, tf, n, d=None):
     back-weighted mean, stays within the mean itself."""
     kappa, color = tf.sample(n)
     s = np.linspace(0.0, 1.0, n)
-    if kind == "nosa":
-        f = np.concatenate([kappa[:, None], kappa[:, None] * color], axis=1)
-    else:
-        opacity = -np.expm1(-kappa * d)
-        f = np.concatenate([opacity[:, None], color * opacity[:, None]], axis=1)
+    f = INTEGRANDS[kind](kappa, d)
+    f = np.concatenate([f[:, None], color * f[:, None]], axis=1)
     return _prefix_trapezoid(s[:, None] * f, 1.0 / (n - 1))
+
+
+#: The 1-D integral functions (``nosa``: of kappa and kappa c; ``mean1d``: of the segment
+#: opacity 1 - e^-kappa d and c times it) and their scalar integrands f (the colour's is c f)
+INTEGRALS = {"nosa": lambda tf, n, d: nosa_table(tf, n), "mean1d": lambda tf, n, d: mean1d_table(tf, n, d)}
+INTEGRANDS = {"nosa": lambda kappa, d: kappa, "mean1d": lambda kappa, d: -np.expm1(-kappa * d)}
+
+#: Every table kind -> its builder (tf, n, d): what ``get_table`` builds and caches
+BUILDERS = {
+    "tf": lambda tf, n, d: tf_table(tf, n),
+    "nosa": lambda tf, n, d: nosa_table(tf, n),
+    "mean1d": mean1d_table,
+    "nosa_piece": lambda tf, n, d: piece_table("nosa", tf, n, d),
+    "mean1d_piece": lambda tf, n, d: piece_table("mean1d", tf, n, d),
+    "nosa2d": nosa2d_table,
+    "full2d": lambda tf, n, d: full2d_table(tf, n, d),
+    "full2d_back": lambda tf, n, d: full2d_table(tf, n, d, back=True),
+    "nosa_moment": lambda tf, n, d: moment_table("nosa", tf, n),
+    "mean1d_moment": lambda tf, n, d: moment_table("mean1d", tf, n, d),
+}
+KINDS = tuple(BUILDERS)
 
 
 # -- cache ---------------------------------------------------------------------
@@ -361,25 +375,7 @@ def get_table(kind, tf, n, d=None, max_bytes=DEFAULT_MAX_TABLE_BYTES):
     if key in _cache:
         _cache.move_to_end(key)
         return _cache[key]
-    if kind == "tf":
-        t = tf_table(tf, n)
-    elif kind == "nosa":
-        t = nosa_table(tf, n)
-    elif kind == "mean1d":
-        t = mean1d_table(tf, n, d)
-    elif kind in ("nosa_piece", "mean1d_piece"):
-        t = piece_table(kind[:-6], tf, n, d)
-    elif kind == "nosa2d":
-        t = nosa2d_table(tf, n, d)
-    elif kind == "full2d_back":
-        t = full2d_table(tf, n, d, back=True)
-    elif kind == "nosa_moment":
-        t = moment_table("nosa", tf, n)
-    elif kind == "mean1d_moment":
-        t = moment_table("mean1d", tf, n, d)
-    else:
-        t = full2d_table(tf, n, d)
-    t = np.ascontiguousarray(t, dtype=np.float32)
+    t = np.ascontiguousarray(BUILDERS[kind](tf, n, d), dtype=np.float32)
     _cache[key] = t
     while len(_cache) > 1 and (len(_cache) > _CACHE_SIZE
                                or sum(v.nbytes for v in _cache.values()) > _CACHE_BYTES):

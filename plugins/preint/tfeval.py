@@ -40,6 +40,7 @@ def warn_under_resolution(tf, n):
 class TableTF:
     """The N-entry TF (linear between entries at j / (N - 1)) and the mode's tables."""
     name = "table"
+    exact = False
 
     def __init__(self, cls, tf, ad, max_table_bytes, cubic):
         n = cls.n
@@ -85,6 +86,7 @@ class TableTF:
 class ExactTF:
     """The TF's control points: every length and every linear part taken exactly."""
     name = "exact"
+    exact = True
 
     def __init__(self, cls, tf, ad, max_table_bytes, cubic):
         self.n = cls.n

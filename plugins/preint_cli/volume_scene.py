@@ -56,9 +56,9 @@ def add_flags(p):
                    help="composite (default), mip, minip, average: the maximum / minimum / mean of the scalar "
                         "along the ray, classified once")
     g.add_argument("--step", type=float, default=1.0, metavar="S", help="step in voxels (default 1)")
-    g.add_argument("--shading", choices=("none", "phong"), default="none")
-    g.add_argument("--light", metavar="AZ,EL", help="with --shading phong: a directional light at these angles "
-                   "from the view direction, degrees (default: a headlight)")
+    g.add_argument("--shading", choices=("none", "phong"), default=None, help="default: none, or phong with --light")
+    g.add_argument("--light", metavar="AZ,EL", help="a directional light at these angles from the view direction, "
+                   "degrees, shading the volume (implies --shading phong; default: a headlight with phong)")
     g.add_argument("--bits", type=int, help="significant bits of integer data (e.g. 12)")
     g.add_argument("--dimensions", nargs=3, type=int, metavar=("X", "Y", "Z"), help="a raw file's voxels")
     g.add_argument("--dtype", help="a raw file's voxel type (uint8, uint16, float32, ...)")
@@ -94,8 +94,11 @@ def check_flags(args):
     args.size_wh = parse_size(args.size)
     args.background_rgb = parse_numbers("--background", args.background, 3, lo=0.0)
     args.light_angles = parse_numbers("--light", args.light, 2) if args.light else None
+    if args.light and args.shading is None:        # a light is asked for: it shades the volume
+        args.shading = "phong"
     if args.light and args.shading != "phong":
-        raise FlagError("--light: lights the volume only with --shading phong")
+        raise FlagError("--light: lights the volume only with --shading phong (given --shading none)")
+    args.shading = args.shading or "none"
     if args.range is not None and not (all(math.isfinite(v) for v in args.range) and args.range[0] < args.range[1]):
         raise FlagError(f"--range: needs finite LO < HI, got {args.range[0]:g} {args.range[1]:g}")
     if args.tf is not None and not os.path.isfile(args.tf):
