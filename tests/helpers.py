@@ -3,13 +3,18 @@
 import mitsuba as mi
 import numpy as np
 
-from preint import references
+from preint import classify, references
 from preint.tf import TransferFunction
 from preint.metrics import rel_rmse  # noqa: F401  (re-exported for the tests)
 
 T = mi.ScalarTransform4f
 UNIT_CUBE = T().translate([0.5, 0.5, 0.5]) @ T().scale(0.5)
-MODES = ("post", "pre", "preint", "preint_nosa", "preint_1d")
+#: every classification, from the registry (a new mode is tested by what iterates over it)
+MODES = tuple(classify.MODES)
+#: the two ways through the renderer a closed form is checked on: what a user who sets
+#: nothing gets (the exact TF, cubic pieces) and the tables with even segments (the slides'
+#: setting, whose last, partial segment is rescaled)
+PATHS = {"defaults": {}, "table/even": {"tf_eval": "table", "segments": "even"}}
 
 
 def write_tf(path, points, color, extinction):

@@ -11,7 +11,6 @@ import pytest
 from helpers import (MODES, medium_of, ortho_z, perspective, preint_integrator, reference_image, rel_rmse, render,
                      scene, write_tf)
 from preint import synthetic
-from preint.errors import PreintError
 from preint.tf import TransferFunction
 
 N, BG, TABLE = 16, 0.25, 256
@@ -112,7 +111,6 @@ def test_cells_refuse_jitter(ml):
         ml_scene(ml, "preint", 1.0, "cells", jitter=True)
     with pytest.raises(Exception, match="segments: unknown value 'faces'"):
         ml_scene(ml, "preint", 1.0, "faces")
-    assert PreintError
 
 
 def test_cubic_is_exact_on_the_piecewise_linear_profile(setup):

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from helpers import (MODES, T, UNIT_CUBE, luminance, ortho_z, preint_integrator, render,
+from helpers import (MODES, PATHS, T, UNIT_CUBE, luminance, ortho_z, preint_integrator, render,
                      scene, write_tf)
 
 KAPPA, COLOR, BG, N = 3.0, np.array([0.8, 0.4, 0.2]), 0.5, 16
@@ -25,18 +25,40 @@ def to_variant(rgb, img):
     return rgb if img.shape[-1] == 3 else luminance(rgb)[..., None]
 
 
+def segment_lengths(path, step, L=1.0):
+    """The lengths (unit-cube z) of the segments a ray down the N^3 volume is composited as:
+    even segments of step / N from the entry, the last one partial; cell pieces (the
+    defaults: cubic) end at the dual grid's faces, the planes through voxel centres (half a
+    voxel at each end), none longer than a voxel there (steps >= 1)."""
+    d = step / N
+    if path == "table/even":
+        n = int(np.floor(L / d + 1e-9))
+        return [d] * n + ([L - n * d] if L - n * d > 1e-9 else [])
+    return [0.5 / N] + [1.0 / N] * (int(round(L * N)) - 1) + [0.5 / N]
+
+
+def nosa_expected(lengths, color=COLOR):
+    """preint_nosa's closed form: each segment emits kappa c d_i (no self-attenuation) behind
+    the transmittance e^{-kappa t_i} of those in front, then e^{-kappa L} L_bg."""
+    t = np.concatenate([[0.0], np.cumsum(lengths)])
+    return sum(np.exp(-KAPPA * t[i]) * KAPPA * color * d for i, d in enumerate(lengths)) + np.exp(-KAPPA * t[-1]) * BG
+
+
+@pytest.mark.parametrize("path", PATHS)
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("step", [1.0, 2.5, 7.0])
-def test_closed_form_every_mode(files, mode, step, variant):
+def test_closed_form_every_mode(files, mode, step, path, variant):
+    """Every mode on both paths, steps 1, 2.5 and 7 voxels (2.5 and 7 leave a partial last
+    segment on the even path): opacity exact; colour c (1 - e^-kL) + e^-kL L_bg, and
+    preint_nosa its own closed form over the segments it composites."""
     vol, tf, black = files
-    integ = preint_integrator(mode, step, ert_threshold=0.0)
+    integ = preint_integrator(mode, step, ert_threshold=0.0, **PATHS[path])
     img = render(scene(vol, tf, integ, bg=BG))
     opacity = render(scene(vol, black, integ, bg=BG))
     # Opacity (black TF: image = T L_bg) is exact in every mode.
     np.testing.assert_allclose(opacity, np.exp(-KAPPA) * BG, rtol=5e-3)
-    if mode == "preint_nosa":
-        return  # its colour neglects self-attenuation: see the next test
-    np.testing.assert_allclose(img, np.broadcast_to(to_variant(expect(1.0), img), img.shape), rtol=5e-3)
+    want = nosa_expected(segment_lengths(path, step)) if mode == "preint_nosa" else expect(1.0)
+    np.testing.assert_allclose(img, np.broadcast_to(to_variant(want, img), img.shape), rtol=5e-3)
 
 
 @pytest.mark.parametrize("step", [1.0, 2.0, 4.0])

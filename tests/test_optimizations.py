@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from conftest import shared_file
-from helpers import MODES, ortho_z, perspective, preint_integrator, render, scene, write_tf
+from helpers import MODES, PATHS, ortho_z, perspective, preint_integrator, render, scene, write_tf
 from preint import synthetic
 from preint.macrogrid import cell_of, forward_cubes, minmax_grid
 
@@ -51,17 +51,25 @@ def bone(tmp_path_factory):
     return shared_file("headsq.nrrd"), tf
 
 
+@pytest.mark.parametrize("path", PATHS)
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("step", [1.0, 0.7])
-def test_skipping_leaves_the_image_unchanged(bone, mode, step):
+def test_skipping_leaves_the_image_unchanged(bone, mode, step, path):
+    """The same image, and something was skipped: the rays fetch the volume less than half
+    as often (counted per ray by the march)."""
     vol, tf = bone
     cam = perspective(24, origin=(0.5, -2.2, 0.4), target=(0.5, 0.5, 0.34))
     box = (1, 1, 93 * 1.5 / 204.8)
-    on = render(scene(vol, tf, preint_integrator(mode, step, empty_space_skipping=True), sensor=cam,
-                      medium={"bits": 12}, box=box))
-    off = render(scene(vol, tf, preint_integrator(mode, step, empty_space_skipping=False), sensor=cam,
-                       medium={"bits": 12}, box=box))
+    images, fetches = [], []
+    for skipping in (True, False):
+        sc = scene(vol, tf, preint_integrator(mode, step, empty_space_skipping=skipping, **PATHS[path]), sensor=cam,
+                   medium={"bits": 12}, box=box)
+        sc.integrator().count_fetches = True
+        images.append(render(sc))
+        fetches.append(float(np.sum(np.array(sc.integrator().last_fetches, dtype=np.float64))))
+    on, off = images
     assert on.std() > 0.01                    # the bone is there
+    assert fetches[0] < 0.5 * fetches[1], fetches
     np.testing.assert_allclose(on, off, atol=1e-5)
 
 

@@ -45,10 +45,11 @@ def ramp(tmp_path_factory):
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("step", [0.5, 2.0])
 def test_ramp_under_a_directional_light_is_the_closed_form(ramp, mode, step):
-    """A constant normal n = +z (facing the viewer), light l = -direction, view v = -ray:
+    """The shading model factors, in every mode at any step: a constant normal n = +z
+    (facing the viewer), light l = -direction, view v = -ray:
     I = (ka + kd E n.l) (I_0 - T L_bg) + ks E (n.h)^p (I_white - T L_bg) + T L_bg, with I_0
-    the unshaded image and I_white that of the same TF in white (its opacity-weighted
-    emission); every mode, any step."""
+    the mode's unshaded image and I_white that of the same TF in white (its opacity-weighted
+    emission).  The next test takes I_0, I_white and T from the numpy quadrature instead."""
     ka, kd, ks, p = 0.15, 0.6, 0.3, 12.0
     lit = render(ramp_scene(ramp, mode, step, shading="phong", ambient=ka, diffuse=kd, specular=ks, specular_power=p))
     plain = render(ramp_scene(ramp, mode, step))
@@ -58,6 +59,36 @@ def test_ramp_under_a_directional_light_is_the_closed_form(ramp, mode, step):
     h = (l + v) / np.linalg.norm(l + v)
     expected = (ka + kd * E * max(n @ l, 0)) * (plain - opacity) + ks * E * max(n @ h, 0) ** p * (white - opacity) + opacity
     assert np.abs(plain - opacity).max() > 0.05                      # the volume shows
+    np.testing.assert_allclose(lit, expected, atol=2e-4)
+
+
+PHONG = (0.15, 0.6, 0.3, 12.0)
+
+
+def closed_form(I_0, I_white, T_bg):
+    ka, kd, ks, p = PHONG
+    n, l, v = np.array([0, 0, 1.0]), -LIGHT, -VIEW
+    h = (l + v) / np.linalg.norm(l + v)
+    return (ka + kd * E * max(n @ l, 0)) * (I_0 - T_bg) + ks * E * max(n @ h, 0) ** p * (I_white - T_bg) + T_bg
+
+
+@pytest.mark.parametrize("step", [0.5, 2.0])
+def test_ramp_lit_against_the_quadrature(ramp, step):
+    """The closed form with I_0, I_white and T from the fine-step numpy quadrature (1/64
+    voxel, independent of the renderer): ``preint`` (the exact TF on cell segments, along
+    which s is linear on the ramp: exact) renders it to 2e-4 at both steps, and the shaded
+    quadrature itself (its own central-difference gradient and light) agrees with it."""
+    from preint import references
+    lights = [{"type": "directional", "direction": LIGHT.tolist(), "irradiance": [E] * 3}]
+    ref = lambda tf, **kw: references.fine_step_image(ramp_scene(ramp, "preint", step, tf=tf), 1 / 64, **kw)
+    plain, white = ref("tf.json"), ref("white.json")
+    T_bg = plain.T[..., None] * BG
+    expected = closed_form(plain.image, white.image, T_bg)
+    assert np.abs(plain.image - T_bg).max() > 0.05                         # the volume shows
+    shaded = ref("tf.json", shading=(PHONG, lights)).image
+    np.testing.assert_allclose(shaded, expected, atol=1e-3)
+    ka, kd, ks, p = PHONG
+    lit = render(ramp_scene(ramp, "preint", step, shading="phong", ambient=ka, diffuse=kd, specular=ks, specular_power=p))
     np.testing.assert_allclose(lit, expected, atol=2e-4)
 
 
