@@ -277,3 +277,12 @@ def test_negative_light_is_refused(homogeneous):
     params.update()
     assert "env: radiance.value must be finite and >= 0 (light is not negative), got -1" in message(
         lambda: mi.render(sc))
+
+
+def test_negative_numbers_with_an_exponent_are_numbers():
+    """argparse's own pattern takes -5e-1 for a flag; the program reads it as -0.5."""
+    from preint_cli.program import parser
+    args = parser().parse_args(["render", "v.npy", "-o", "o.png", "--clip", "1", "0", "0", "-5e-1",
+                                "--range", "-1e2", "2e2", "--azimuth", "-4.5e1", "--elevation", "-.5E+1"])
+    assert args.clip == [[1.0, 0.0, 0.0, -0.5]] and args.range == [-100.0, 200.0]
+    assert (args.azimuth, args.elevation) == (-45.0, -5.0)

@@ -2,6 +2,7 @@
 in a worker thread, with errors as one line and exit status 2."""
 import argparse
 import os
+import re
 import signal
 import sys
 import threading
@@ -11,8 +12,18 @@ from .errors import error_message
 from .output import remove_temp_files
 
 
+#: what argparse takes for a negative number rather than a flag: its own pattern misses an
+#: exponent (``--clip 1 0 0 -5e-1``, ``--range -1e2 2e2`` were refused as unknown flags)
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+
+
 class Parser(argparse.ArgumentParser):
-    """argparse with its errors as one line (``preint: error: ...``, exit 2), not a usage block."""
+    """argparse with its errors as one line (``preint: error: ...``, exit 2), not a usage
+    block, and negative numbers with an exponent read as numbers."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message):
         sys.stderr.write(f"preint: error: {message.splitlines()[0] if message else 'bad arguments'} "
@@ -25,12 +36,17 @@ class Parser(argparse.ArgumentParser):
 COMMANDS = {"render": render, "compare": compare, "animate": animate, "example": example, "presets": presets}
 
 
-def main(argv=None):
+def parser():
+    """The program's parser: each command's own, under one."""
     ap = Parser(prog="preint", description="Pre-integrated volume rendering with Mitsuba 3")
     sub = ap.add_subparsers(dest="command", required=True)
     for command in COMMANDS.values():
         command.add_parser(sub).set_defaults(func=command.run)
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None):
+    args = parser().parse_args(argv)
     return run_interruptible(lambda: args.func(args))
 
 
