@@ -148,10 +148,15 @@ def render_all(out):
             d["cube"]["interior"].update(medium)
             sc = mi.load_dict(d)
             integrator = sc.integrator()
-            if hasattr(integrator, "count_fetches"):
-                integrator.count_fetches = True
-            images[name] = np.array(mi.render(sc, seed=3), dtype=np.float32)
-            last = getattr(integrator, "last_fetches", None)
+            if hasattr(integrator, "render_measured"):      # this tree: the render returns its counts
+                img, stats = integrator.render_measured(sc, seed=3, count_fetches=True)
+                last = stats.fetches
+            else:                                           # older commits: set a flag, read an attribute
+                if hasattr(integrator, "count_fetches"):
+                    integrator.count_fetches = True
+                img = mi.render(sc, seed=3)
+                last = getattr(integrator, "last_fetches", None)
+            images[name] = np.array(img, dtype=np.float32)
             if last is not None:
                 fetches[name] = np.array(last, dtype=np.uint32)
             print(name, float(images[name].mean()), flush=True)

@@ -100,9 +100,10 @@ def test_cells_converge_to_the_fine_step_reference(ml, ml_reference, mode):
 def test_cells_with_skipping_give_the_same_image(ml):
     """Skipping is exact with cell-aligned segments too (the jump lies in an empty cube)."""
     sc = ml_scene(ml, "preint", 1.0, "cells", tf=2, empty_space_skipping=True)
-    a = render(sc)
+    a, stats = sc.integrator().render_measured(sc)
+    a = np.array(a)
     b = render(ml_scene(ml, "preint", 1.0, "cells", tf=2, empty_space_skipping=False))
-    assert sc.integrator().grid.empty_fraction > 0.2            # there is something to skip
+    assert stats.skipping and stats.empty_fraction > 0.2            # there is something to skip
     assert np.abs(a - b).max() < 1e-5 and a.max() > 0.35
 
 
@@ -138,12 +139,9 @@ def test_cubic_with_skipping_gives_the_same_image_and_counts_a_fetch_a_piece(ml)
     b = render(ml_scene(ml, "preint", 1.0, "cubic", tf=2, empty_space_skipping=False))
     assert np.abs(a - b).max() < 1e-5 and a.max() > 0.35
     c, d = (ml_scene(ml, "preint", 1.0, seg, empty_space_skipping=False) for seg in ("cells", "cubic"))
-    for sc in (c, d):
-        sc.integrator().count_fetches = True
-        render(sc)
+    f_c, f_d = (sc.integrator().render_measured(sc, count_fetches=True)[1].fetches for sc in (c, d))
     # cells: the entry sample and one a piece; cubic: one a piece (the cell's 8 voxels)
-    np.testing.assert_array_equal(np.array(d.integrator().last_fetches) + 1,
-                                  np.where(np.array(c.integrator().last_fetches) > 0, np.array(c.integrator().last_fetches), 1))
+    np.testing.assert_array_equal(f_d + 1, np.where(f_c > 0, f_c, 1))
 
 
 def test_cubic_refuses_lighting(ml):

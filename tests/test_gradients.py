@@ -150,7 +150,7 @@ def test_skipping_keeps_the_gradient_of_a_zero_extinction():
     w = weights()
     g_on = reverse(on, mi.traverse(on), "tf_extinction", w)
     g_off = reverse(off, mi.traverse(off), "tf_extinction", w)
-    assert on.integrator().grid.empty_fraction > 0.2
+    assert on.integrator().render_measured(on)[1].empty_fraction > 0.2
     assert abs(g_on[1]) > 1e-3 * np.abs(g_on).max()       # points 0.3 (kappa 0) ...
     np.testing.assert_allclose(g_on, g_off, rtol=1e-4, atol=1e-6 * np.abs(g_off).max())
     c_on = reverse(on, mi.traverse(on), "tf_color", w)

@@ -64,9 +64,9 @@ def test_skipping_leaves_the_image_unchanged(bone, mode, step, path):
     for skipping in (True, False):
         sc = scene(vol, tf, preint_integrator(mode, step, empty_space_skipping=skipping, **PATHS[path]), sensor=cam,
                    medium={"bits": 12}, box=box)
-        sc.integrator().count_fetches = True
-        images.append(render(sc))
-        fetches.append(float(np.sum(np.array(sc.integrator().last_fetches, dtype=np.float64))))
+        img, stats = sc.integrator().render_measured(sc, count_fetches=True)
+        images.append(np.array(img, dtype=np.float64))
+        fetches.append(float(np.sum(stats.fetches, dtype=np.float64)))
     on, off = images
     assert on.std() > 0.01                    # the bone is there
     assert fetches[0] < 0.5 * fetches[1], fetches
@@ -151,7 +151,7 @@ def test_automatic_skipping_decides_per_volume_and_tf(tmp_path):
         auto = scene(tmp_path / "v.npy", tf, preint_integrator("preint"), sensor=perspective(12))
         off = scene(tmp_path / "v.npy", tf, preint_integrator("preint", empty_space_skipping=False),
                     sensor=perspective(12))
-        img = render(auto)
-        assert auto.integrator().use_grid is expect
-        assert (auto.integrator().grid.empty_fraction >= 0.25) is expect
-        np.testing.assert_allclose(img, render(off), atol=1e-6)
+        img, stats = auto.integrator().render_measured(auto)
+        assert stats.skipping is expect
+        assert (stats.empty_fraction >= 0.25) is expect
+        np.testing.assert_allclose(np.array(img), render(off), atol=1e-6)

@@ -118,7 +118,7 @@ def march_brick(scene, spp, seed, T_in=None):
         sampler, spp = integ.prepare(sensor=sensor, seed=seed, spp=spp, aovs=[])
         ray, _, _ = integ.sample_rays(scene, sensor, sampler)
         u = sampler.next_1d() if integ.settings.jitter else None
-        L, T, _ = integ.radiance(scene, sampler, ray, mi.Bool(True), octants, u,
+        L, T, _, _ = integ.radiance(scene, sampler, ray, mi.Bool(True), octants, u,
                                  T_in=None if T_in is None else mi.Float(T_in))
         dr.eval(L, T)
     C = np.array(L, dtype=np.float32).reshape(-1, dr.width(T)).T

@@ -18,7 +18,7 @@ from .compositing import AdjointComposite, to_spectrum
 from .errors import PreintError
 from .macrogrid import GridCache
 from .march import Wavefront, composite, transmittance
-from .render import MAX_LANES, FilmIntegrator
+from .render import MAX_LANES, FilmIntegrator, Seen
 from .scene import background, find_tfmedium
 from .geometry import box_segment, brick_window, local_planes
 from .segments import SEGMENTS
@@ -247,8 +247,6 @@ class PreintIntegrator(FilmIntegrator):
         self.classifiers = ClassifierCache()
         self.grids = GridCache()
         self.light_grids_kept = {}       # light-transmittance grids by what they depend on
-        self.count_fetches = False       # diagnostics (bench): volume fetches per ray ...
-        self.fetches = [None]            # ... of the last render's camera rays, in fetches[0]
 
     # the settings as the integrator's attributes (read-only), for scripts and messages
     mode = property(lambda self: self.settings.mode)
@@ -256,10 +254,6 @@ class PreintIntegrator(FilmIntegrator):
     table_size = property(lambda self: self.settings.table_size)
     segments = property(lambda self: self.settings.segments)
     jitter = property(lambda self: self.settings.jitter)
-    #: the macro grid of the last render, whether it skipped with it, the fetches counted
-    grid = property(lambda self: self.grids.grid)
-    use_grid = property(lambda self: self.grids.used)
-    last_fetches = property(lambda self: self.fetches[0])
 
     def classifier(self, medium, lit, octants=range(8), ad=None):
         """(classifier, macro grid or None) for this medium: the tables and the grid are
@@ -342,7 +336,7 @@ class PreintIntegrator(FilmIntegrator):
         state is L itself; Backward / Forward replay the march (compositing.py) through the
         leaves of an ``adjoint.DiffTables``, then chain them to the parameters."""
         if mode == dr.ADMode.Primal:
-            L, _, _ = self.radiance(scene, sampler, ray, active)
+            L, _, _, _ = self.radiance(scene, sampler, ray, active)
             return L, mi.Bool(active), [], L
         vol = find_tfmedium(scene, "preint")
         adjoint.check_integrator(self.settings, scene)
@@ -354,7 +348,7 @@ class PreintIntegrator(FilmIntegrator):
                 tables = self.classifier(vol, False, ad=ad)
             if not backward:
                 ad.forward()
-            L, _, acc = self.radiance(scene, sampler, ray, active, tables=tables, acc=acc)
+            L, _, acc, _ = self.radiance(scene, sampler, ray, active, tables=tables, acc=acc)
         if backward:
             ad.backward()
             return L, mi.Bool(active), [], None
@@ -403,13 +397,13 @@ class PreintIntegrator(FilmIntegrator):
             scattering.warn_once(("area", id(scene)), f"{what[0]}: an area light does not light the volume (only "
                                  f"delta emitters do); it lights opaque surfaces and shows behind the volume")
 
-    def wavefront(self, scene, vol, cls, grid, ray, o_l, w_l, lit, ambient, clip=()):
+    def wavefront(self, scene, vol, cls, grid, ray, o_l, w_l, lit, ambient, clip=(), count_fetches=False):
         """The Wavefront of the camera rays ``ray``: the shader when the volume is lit, has
         isosurfaces or scatters (isosurfaces are shaded whether or not the volume is), the
         in-scattered light with its shadows."""
         st = self.settings
         wf = Wavefront(segments=st.segments, ert=st.ert_threshold, jitter=st.jitter, grid=grid,
-                       cubic_parts=st.cubic_parts, emission=st.emission, count_fetches=self.count_fetches, clip=clip)
+                       cubic_parts=st.cubic_parts, emission=st.emission, count_fetches=count_fetches, clip=clip)
         scatter = cls.scatter is not None
         if not (lit or st.iso or scatter):
             return wf
@@ -421,9 +415,11 @@ class PreintIntegrator(FilmIntegrator):
         return wf.replace(in_scatter=scattering.InScatter(scene, vol, ray, shadow,
                                                            self.light_grids(scene, vol, cls, shadow)))
 
-    def radiance(self, scene, sampler, ray, active, octants=range(8), u=None, tables=None, acc=None, T_in=None):
-        """(L, T, acc): radiance along the rays, the volume's transmittance along them, and
-        the compositor; ``octants``: the ray octants that can occur (empty-space skipping
+    def radiance(self, scene, sampler, ray, active, octants=range(8), u=None, tables=None, acc=None, T_in=None,
+                 count_fetches=False):
+        """(L, T, acc, seen): radiance along the rays, the volume's transmittance along them,
+        the compositor, and what the march saw (``render.Seen``: skipping, the fetches per
+        ray when ``count_fetches``); ``octants``: the ray octants that can occur (empty-space skipping
         derives those); ``u``: the jitter offsets, drawn from the sampler when not given.
         A derivative pass gives its (classifier, grid) ``tables`` and compositor ``acc``.
         A brick's medium (``distributed.py``): L is the volume's own light along the part
@@ -442,7 +438,7 @@ class PreintIntegrator(FilmIntegrator):
         blend_mode = self.settings.blend
         if not blend_mode.composites:     # a statistic of s: nothing skipped (blend.py)
             grid, acc = None, blend_mode()
-        wf = self.wavefront(scene, vol, cls, grid, ray, o_l, w_l, lit, ambient, clip)
+        wf = self.wavefront(scene, vol, cls, grid, ray, o_l, w_l, lit, ambient, clip, count_fetches)
         if wf.shader is not None:     # the volume's own factor went into the records
             ambient = 1.0
         if u is None:
@@ -452,8 +448,7 @@ class PreintIntegrator(FilmIntegrator):
             window, hit = brick_window(vol.brick, o_l, w_l, SEGMENTS[self.settings.segments].dual)
             inside &= hit
         acc, fetches = composite(cls, wf, o_l, w_l, t0, t1, inside, u, acc, window, T_in)
-        if self.count_fetches:
-            self.fetches[0] = fetches
+        seen = Seen(grid is not None, fetches if count_fetches else None)
         if not blend_mode.composites:
             # the classifier's control points when it has them (the exact TF, the default):
             # not uploaded again per render and per progress chunk
@@ -471,7 +466,7 @@ class PreintIntegrator(FilmIntegrator):
             L = T * background(scene, ray, active)
         if self.settings.emission or wf.in_scatter is not None:   # (lit segments leave the emission out if off)
             L += to_spectrum(C * ambient if ambient != 1.0 else C)
-        return L, T, acc
+        return L, T, acc, seen
 
     def light_grids(self, scene, vol, cls, shadow):
         """Per delta light its transmittance grid (shadows="grid"), rebuilt only when the

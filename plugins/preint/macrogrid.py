@@ -223,13 +223,11 @@ class GridCache:
 
     def __init__(self):
         self.grid = None
-        self.used = False                                # skipping in the last render
         self._grid_key = self._flags_key = None          # what the grid and its flags are for
 
     def get(self, settings, medium, classifier, classifier_key, octants=range(8)):
         """The grid to skip with in this render, or None (``settings.skipping``: on, off,
         or None for automatic: on when at least AUTO_EMPTY_FRACTION of the cells is empty)."""
-        self.used = False
         if settings.skipping is False:
             return None
         grid_key = (medium.data_key, settings.macro_cell, medium.voxel_edges)
@@ -241,5 +239,5 @@ class GridCache:
         if self._flags_key != (classifier_key, tuple(octants)):   # re-derive the empty cells (the
             self.grid.classify(classifier.positive_bins, octants)   # grid keeps what holds)
             self._flags_key = (classifier_key, tuple(octants))
-        self.used = bool(settings.skipping or self.grid.empty_fraction >= AUTO_EMPTY_FRACTION)
-        return self.grid if self.used else None
+        used = bool(settings.skipping or self.grid.empty_fraction >= AUTO_EMPTY_FRACTION)
+        return self.grid if used else None

@@ -8,6 +8,9 @@ own ``render`` methods are not reused as they are: alpha here is the volume's op
 1 - T (not 1 per hit), work is checked before it starts, many samples run in passes of
 bounded memory, and one sample a pixel skips the splat's scatter-add.
 """
+from dataclasses import dataclass
+from typing import NamedTuple, Optional
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -19,6 +22,27 @@ from .scene import find_tfmedium
 #: Samples per wavefront: more are rendered in several passes (each of whole samples per
 #: pixel), so that memory stays bounded whatever the film size and spp.
 MAX_LANES = 1 << 24
+
+
+class Seen(NamedTuple):
+    """What one wavefront's march saw: whether it skipped with the macro grid, and its
+    volume fetches per ray (``count_fetches``; None when not counted)."""
+    skipped: bool
+    fetches: Optional[object] = None
+
+
+@dataclass(frozen=True)
+class RenderStats:
+    """What a render measured (``render_measured``): samples per pixel and passes; whether
+    empty space was skipped, the macro grid's empty fraction for the TF and its cell
+    (voxels x, y, z; None when skipping was off); and with ``count_fetches`` the volume
+    fetches of each camera sample's ray (numpy, the last pass's; None otherwise)."""
+    spp: int
+    passes: int
+    skipping: bool
+    empty_fraction: Optional[float]
+    macro_cell: Optional[tuple]
+    fetches: Optional[np.ndarray]
 
 
 class PrimalCache:
@@ -64,6 +88,10 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """ADIntegrator.render, but alpha is the volume's opacity 1 - T, work is checked
         before it starts, large sample counts run in passes, and a non-finite image raises."""
+        return self.render_measured(scene, sensor, seed, spp, develop)[0]
+
+    def render_measured(self, scene, sensor=0, seed=0, spp=0, develop=True, count_fetches=False):
+        """(image, RenderStats): ``render``'s image and what the render measured."""
         if not develop:
             raise PreintError("develop: the preint integrator returns developed images only")
         if isinstance(sensor, int):
@@ -79,7 +107,7 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
         direct = spp == 1 and self.one_pixel_a_sample(film)      # one pass, each sample its pixel
         with dr.suspend_grad():
             block = None
-            done = 0
+            done = passes = 0
             while done < spp:
                 k = min(per_pass, spp - done)
                 sampler, k = self.prepare(sensor=sensor, seed=mi.sample_tea_32(seed, done)[0] if done else seed,
@@ -89,7 +117,8 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
                     block.set_coalesce(block.coalesce() and k >= 4)
                 ray, weight, pos = self.sample_rays(scene, sensor, sampler)
                 u = sampler.next_1d() if self.settings.jitter else None
-                L, T = self.radiance_in_chunks(scene, sampler, ray, u, octants, vol, done / spp, k / spp)
+                L, T, seen = self.radiance_in_chunks(scene, sampler, ray, u, octants, vol, done / spp, k / spp,
+                                                     count_fetches)
                 if keep:                   # a derivative pass follows: it needs L per sample
                     self.primal.keep(self.primal.key(scene, sensor, seed, spp, self.settings.jitter), ray, L)
                 if direct:
@@ -99,19 +128,23 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
                         block, film, pos, value=L * weight, weight=1.0, alpha=1.0 - T,
                         aovs=[], wavelengths=ray.wavelengths)
                 done += k
+                passes += 1
                 if done < spp:
                     dr.eval(block.tensor())
                 del sampler, ray, weight, pos, L, T, u
+            fetches = None if seen.fetches is None else np.array(seen.fetches)
             film.put_block(block)
             img = film.develop()
             bad = int(np.count_nonzero(~np.isfinite(np.asarray(img))))
             if bad:
                 raise PreintError(f"render: {bad} image value(s) are NaN or infinite; the radiance of an "
                                   f"emitter or surface behind the volume is the likely cause")
-            return img
+            grid = self.grids.grid if self.settings.skipping is not False else None
+            return img, RenderStats(spp, passes, seen.skipped, None if grid is None else grid.empty_fraction,
+                                    None if grid is None else tuple(grid.block), fetches)
 
-    def radiance_in_chunks(self, scene, sampler, ray, u, octants, vol, start, share):
-        """radiance() of every lane; with a ``progress`` callback (set by the CLI) and much
+    def radiance_in_chunks(self, scene, sampler, ray, u, octants, vol, start, share, count_fetches=False):
+        """(L, T, Seen) of every lane; with a ``progress`` callback (set by the CLI) and much
         work, lane ranges are marched one after another and progress reported as the
         fraction of the render done.  The rays and jitter are drawn once, before, so every
         lane's samples and its arithmetic are those of one wavefront: the image is the same
@@ -120,19 +153,24 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
         steps = float(dr.norm(vol.bbox.extents())) / (self.settings.step_size * vol.voxel_size)
         chunks = min(64, int(np.ceil(n * steps / self.PROGRESS_CHUNK)))
         if self.progress is None or n * steps <= self.PROGRESS_WORK or chunks < 2:
-            return self.radiance(scene, sampler, ray, mi.Bool(True), octants, u)[:2]
+            L, T, _, seen = self.radiance(scene, sampler, ray, mi.Bool(True), octants, u, count_fetches=count_fetches)
+            return L, T, seen
         dr.eval(ray, u)
         L, T = dr.zeros(mi.Spectrum, n), dr.zeros(mi.Float, n)
+        fetches = dr.zeros(mi.UInt32, n) if count_fetches else None
         bounds = np.linspace(0, n, chunks + 1).astype(np.int64)
         for j in range(chunks):
             idx = dr.arange(mi.UInt32, int(bounds[j]), int(bounds[j + 1]))
-            L_j, T_j, _ = self.radiance(scene, sampler, dr.gather(type(ray), ray, idx), mi.Bool(True), octants,
-                                        None if u is None else dr.gather(mi.Float, u, idx))
+            L_j, T_j, _, seen = self.radiance(scene, sampler, dr.gather(type(ray), ray, idx), mi.Bool(True), octants,
+                                              None if u is None else dr.gather(mi.Float, u, idx),
+                                              count_fetches=count_fetches)
             dr.scatter(L, L_j, idx)
             dr.scatter(T, T_j, idx)
+            if count_fetches:
+                dr.scatter(fetches, seen.fetches, idx)
             dr.eval(L, T)
             self.progress(start + share * (j + 1) / chunks)
-        return L, T
+        return L, T, Seen(seen.skipped, fetches)
 
     def derivative_rays(self, scene, params, sensor, seed, spp):
         """What a derivative pass needs, checked before it starts, and its samples:

@@ -37,6 +37,13 @@ def yes(ok):
     return "yes" if ok else "**no**"
 
 
+def save_plot(fig, out, name):
+    """A case's figure written into ``out`` as ``name``: the list of files its plot made."""
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, name), dpi=110)
+    return [name]
+
+
 T4 = mi.ScalarTransform4f
 
 

@@ -10,7 +10,7 @@ import numpy as np
 from preint import metrics, references
 
 from .common import (HEAD_CAM, ROOT, SHARED, T4, Case, head_scene, interleaved, log, make_scene, preint_int,
-    render, write_tf, yes)
+    render, save_plot, write_tf, yes)
 
 
 WALNUT_BOX = (1.0, 96 / 128, 114 / 128)
@@ -53,11 +53,7 @@ QUALITY_CANDIDATES = ("preint", "preint, cells", "preint, cubic", "preint_1d, cu
 
 def fetches_per_ray(sc):
     """Mean volume fetches per ray that meets the volume (the integrator counts them)."""
-    integrator = sc.integrator()
-    integrator.count_fetches = True
-    mi.render(sc)
-    f = np.array(integrator.last_fetches)
-    integrator.count_fetches = False
+    f = sc.integrator().render_measured(sc, count_fetches=True)[1].fetches
     return float(f[f > 0].mean())
 
 
@@ -377,9 +373,7 @@ def plot_quality(r, plt, out):
         row[0].legend(fontsize=8)
         row[0].set_title(f"{subject}, comb TF: error against step")
         row[1].set_title(f"{subject}, comb TF: error against time")
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "quality.png"), dpi=110)
-    return ["quality.png"]
+    return save_plot(fig, out, "quality.png")
 
 
 def rows_cubic_parts(r):

@@ -33,7 +33,7 @@ def case_ess(ctx):
             off = head_scene(tf, preint_int("preint", 1.0, empty_space_skipping=False), res)
             st = interleaved({"ess_on": lambda: mi.render(on), "ess_off": lambda: mi.render(off)}, 2 * ctx["reps"])
             diff = float(np.abs(render(on) - render(off)).max())
-            out["macro_cell_voxels_xyz"] = list(on.integrator().grid.block)   # the default (auto)
+            out["macro_cell_voxels_xyz"] = list(on.integrator().render_measured(on)[1].macro_cell)   # (auto)
             out["runs"][f"{label}, {res}x{res}"] = {
                 "timings": st, "max_abs_image_change": diff,
                 "frame_speedup": st["ess_off"]["median_s"] / st["ess_on"]["median_s"],
@@ -60,9 +60,9 @@ def case_ess_auto(ctx):
             ("bone-only CT head", lambda **kw: head_scene(bone, preint_int("preint", 1.0, **kw), ctx["res"]), ctx["res"])):
         scs = {"default": mk(), "off": mk(empty_space_skipping=False), "on": mk(empty_space_skipping=True)}
         st = interleaved({k: (lambda s=s: mi.render(s)) for k, s in scs.items()}, 2 * ctx["reps"])
+        stats = scs["default"].integrator().render_measured(scs["default"])[1]
         runs[label] = {"pixels": f"{res}x{res}", "timings": st,
-                       "default_uses_skipping": bool(scs["default"].integrator().use_grid),
-                       "empty_fraction": scs["default"].integrator().grid.empty_fraction,
+                       "default_uses_skipping": stats.skipping, "empty_fraction": stats.empty_fraction,
                        "default_over_off": st["default"]["median_s"] / st["off"]["median_s"],
                        "off_over_default": st["off"]["median_s"] / st["default"]["median_s"]}
     dense, head = runs["dense (128^3 blocks, smooth TF)"], runs["bone-only CT head"]

@@ -13,7 +13,7 @@ from preint import references, tables
 from preint.tf import TransferFunction
 
 from .common import (SHARED, SMOOTH, Case, head_scene, interleaved, log, make_scene, medium_of, preint_int,
-    render, write_tf, yes)
+    render, save_plot, write_tf, yes)
 
 
 def _t(sc, ctx):
@@ -308,9 +308,7 @@ def plot_scaling(r, plt, out):
             sel = [r for r in rows if r["axis"] == name and r["mode"] == mode]
             a.loglog([r["x"] for r in sel], [r["median_s"] for r in sel], "o-", label=mode)
         a.set_xlabel(name), a.set_ylabel("frame time [s]"), a.legend()
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "scaling.png"), dpi=110)
-    return ["scaling.png"]
+    return save_plot(fig, out, "scaling.png")
 
 
 def rows_warm_frames(r):

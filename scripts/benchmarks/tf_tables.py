@@ -11,7 +11,7 @@ import numpy as np
 from preint import tables
 from preint.tf import TransferFunction
 
-from .common import ROOT, SMOOTH, Case, head_scene, interleaved, medium_of, preint_int, yes
+from .common import ROOT, SMOOTH, Case, head_scene, interleaved, medium_of, preint_int, save_plot, yes
 
 
 def case_tables(ctx):
@@ -170,9 +170,7 @@ def plot_tables(r, plt, out):
         ax[1].loglog([r["N"] for r in sel], [r["bytes"] / 2**20 for r in sel], "o-", label=kind)
     ax[0].set_xlabel("N (entries per axis)"), ax[0].set_ylabel("build time [ms]"), ax[0].legend(fontsize=7)
     ax[1].set_xlabel("N"), ax[1].set_ylabel("memory [MiB]")
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "tables.png"), dpi=110)
-    return ["tables.png"]
+    return save_plot(fig, out, "tables.png")
 
 
 def rows_tf_edit(r):

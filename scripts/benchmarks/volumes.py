@@ -7,7 +7,7 @@ import time
 import mitsuba as mi
 import numpy as np
 
-from .common import ROOT, SHARED, Case, log, yes
+from .common import ROOT, SHARED, Case, log, save_plot, yes
 
 
 def case_big_volumes(ctx):
@@ -166,9 +166,7 @@ def plot_big_volumes(r, plt, out):
     ax[0].set_xlabel("voxels"), ax[0].set_ylabel("seconds (256² frames)"), ax[0].legend(fontsize=7)
     ax[1].set_xlabel("voxels"), ax[1].set_ylabel("GiB"), ax[1].legend(fontsize=7)
     ax[0].set_title("big volumes: time"), ax[1].set_title("big volumes: memory (one process each)")
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "big_volumes.png"), dpi=110)
-    return ["big_volumes.png"]
+    return save_plot(fig, out, "big_volumes.png")
 
 
 def rows_turntable(r):
