@@ -458,7 +458,8 @@ class DiffTables:
         self.linear = None        # the exact TF's leaves (kappa, [c_r, c_g, c_b]) per control point
         self.pre = None           # the leaf of pre's classified volume
         self.data_leaf = None
-        self._field = None
+        #: the field the derivative pass's march reads (the data leaf's), or None: the medium's
+        self.field = None
 
     # the classifier's side
     def table(self, kind, tf, n, d=None, max_bytes=tables.DEFAULT_MAX_TABLE_BYTES):
@@ -504,19 +505,18 @@ class DiffTables:
         return self.data_leaf.array if self.data_leaf is not None else dr.detach(self.vol.data.array)
 
     def __enter__(self):
-        """Point the medium's scalar field at the data leaf while the march runs."""
+        """The scalar field of the data leaf, for the pass's classifier to read (``field``),
+        when the voxels are differentiated; the medium's own field is left as it is."""
         if "data" in self.wrt and not self.pre_mode:
             from .texture import Field
-            self._field = self.vol.field
             with dr.resume_grad():            # (enable_grad is a no-op while suspended)
                 self.data_leaf = mi.TensorXf(dr.detach(self.vol.data))
                 dr.enable_grad(self.data_leaf)
-                self.vol.field = Field(self.data_leaf, "float32")
+                self.field = Field(self.data_leaf, "float32")
         return self
 
     def __exit__(self, *exc):
-        if self._field is not None:
-            self.vol.field, self._field = self._field, None
+        self.field = None
 
     # the chain
     PARAMS = ("tf_extinction", "tf_color", "extinction_scale")

@@ -92,11 +92,19 @@ class Classifier:
         tf = tf or medium.tf
         self.table = ad.table if ad is not None else tables.get_table
         self.refetch = ad is not None and (self.classifies_voxels or "data" in ad.wrt)
+        #: a derivative pass's field of the data leaf (``field``), or None
+        self.ad_field = ad.field if ad is not None else None
         #: the 1-D modes' means take their derivative in s in closed form (_linearised_means)
         self.linearised = ad is not None and "data" in ad.wrt
         #: the TF's evaluation (tfeval.py): what _tf reads and which form a segment takes
         self.tf_eval = tf_eval(self, tf, ad, max_table_bytes, cubic)
         self.tf_eval.prepare(self, tf, ad, max_table_bytes, cubic)
+
+    @property
+    def field(self):
+        """The scalar field the march reads: a derivative pass's data leaf, else the
+        medium's own (looked up each time: a new ``data`` gives the medium a new field)."""
+        return self.ad_field if self.ad_field is not None else self.medium.field
 
     def build(self, tf, max_table_bytes, ad, cubic):
         """The mode's own tables (none: post reads the TF)."""
@@ -129,7 +137,7 @@ class Classifier:
 
     def stored(self, p):
         """What a sample stores at p: the scalar."""
-        return self.medium.eval_scalar(p)
+        return self.field.eval(p)
 
     def value_at(self, p, s):
         """What a sample stores at p, where the scalar s is known."""
@@ -138,7 +146,7 @@ class Classifier:
     def corners(self, p):
         """The stored values of the 8 voxels of the cell around p (bit 0 of a corner's
         index is x, bit 1 y, bit 2 z): what one trilinear lookup reads."""
-        return self.medium.field.eval_fetch(p)
+        return self.field.eval_fetch(p)
 
     def _u(self, s):
         return mi.Point1f(tables.coord(s, self.n))
@@ -271,7 +279,7 @@ class Pre(Classifier):
         # 512^3 volume in ~1.8 s, where four strided scatters took ~4.5 s (measured)
         medium = self.medium
         medium.check_derived("classification pre", 16)
-        field = medium.field
+        field = self.field
         nz, ny, nx = field.local_shape
         j = dr.arange(mi.UInt32, 4 * nx * ny * nz)
         ch = j & 3
@@ -288,14 +296,14 @@ class Pre(Classifier):
         self.build(tf, None, ad, False)        # the voxels through the exact TF
 
     def stored(self, p):
-        v = self.vol_tex.eval(self.medium.field.local(p))
+        v = self.vol_tex.eval(self.field.local(p))
         return mi.Vector4f(v[0], v[1], v[2], v[3])
 
     def value_at(self, p, s):
         return self.stored(p)
 
     def corners(self, p):
-        return [mi.Vector4f(v[0], v[1], v[2], v[3]) for v in self.vol_tex.eval_fetch(self.medium.field.local(p))]
+        return [mi.Vector4f(v[0], v[1], v[2], v[3]) for v in self.vol_tex.eval_fetch(self.field.local(p))]
 
     def _segment(self, s_f, s_b, dt=None):
         length = self.d if dt is None else dt
