@@ -310,3 +310,19 @@ def test_cli_renders_and_animates_bricks_as_one_process(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     for k in range(2):
         assert np.abs(exr(two / f"f_{k:02d}.exr") - exr(one / f"f_{k:02d}.exr")).max() <= TOL
+
+
+@pytest.mark.parametrize("preset", [None, "Viridis"])
+def test_cli_bricks_map_a_preset_onto_the_volumes_range(tmp_path, preset):
+    """A volume rendered with a ParaView preset (the CLI's default colour map, or one named)
+    as bricks is the one-process image to 1e-5: the preset is mapped onto the whole
+    volume's range of s, not onto the one voxel the client's header load reads (which has
+    none: the render was refused)."""
+    np.save(tmp_path / "v.npy", volume((20, 24, 28)))
+    flags = ["--size", "40x32"] + ([] if preset is None else ["--preset", preset])
+    r = cli("render", tmp_path / "v.npy", "-o", tmp_path / "a.exr", *flags)
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = cli("render", tmp_path / "v.npy", "-o", tmp_path / "b.exr", "--bricks", 2, *flags)
+    assert r.returncode == 0, r.stderr[-2000:]
+    a, b = (np.asarray(mi.Bitmap(str(tmp_path / f))) for f in ("a.exr", "b.exr"))
+    assert a[..., :3].std() > 0.01 and np.abs(a - b).max() <= TOL

@@ -146,9 +146,17 @@ def peak_gib():
 
 
 # -- the client's side -------------------------------------------------------------
+#: The range of s a header load maps a preset onto before the bricks' ranges are known: one
+#: voxel has none (an empty range, which a preset refuses); the plan loads the header again
+#: with the whole volume's range once it has it, and renders with that one
+PLACEHOLDER_RANGE = (0.0, 1.0)
+
+
 def header_spec(s_range=None):
-    """A load that reads one voxel: the volume's shape, box and TF, for the client."""
-    return bricks.BrickSpec(None, 0, (0, 0, 0), (1, 1, 1), ((0, 1), (0, 1), (0, 1)), None, s_range)
+    """A load that reads one voxel: the volume's shape, box and TF, for the client (its TF
+    mapped onto ``s_range``, the whole volume's, when known)."""
+    return bricks.BrickSpec(None, 0, (0, 0, 0), (1, 1, 1), ((0, 1), (0, 1), (0, 1)), None,
+                            PLACEHOLDER_RANGE if s_range is None else s_range)
 
 
 def brick_need_gib(vol, spec, derived=0):
