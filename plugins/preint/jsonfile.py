@@ -6,21 +6,31 @@ import os
 import numpy as np
 
 from .errors import PreintError
+from .files import check_file
 
 
 MAX_JSON_BYTES = 64 * 2**20     # a TF or preset file larger than this is not a TF
 
 
+def _no_repeated_keys(pairs, name, path):
+    """A JSON object's dict, refusing a key given twice (json keeps the last without a word)."""
+    seen = set()
+    for k, _ in pairs:
+        if k in seen:
+            raise PreintError(f"{name}: {path} gives the key {json.dumps(k)[:40]} twice in one object")
+        seen.add(k)
+    return dict(pairs)
+
+
 def read_json(path, name="transfer_function"):
-    if not os.path.isfile(path):
-        raise PreintError(f"{name}: file not found: {path}")
+    check_file(name, path)
     size = os.path.getsize(path)
     if size > MAX_JSON_BYTES:
         raise PreintError(f"{name}: {path} has {size} bytes, over the {MAX_JSON_BYTES >> 20} MiB "
                           f"a transfer-function file may have")
     try:
         with open(path) as f:
-            return json.load(f)
+            return json.load(f, object_pairs_hook=lambda pairs: _no_repeated_keys(pairs, name, path))
     except (OSError, UnicodeDecodeError) as e:
         raise PreintError(f"{name}: cannot read {path}: {e}")
     except json.JSONDecodeError as e:

@@ -73,6 +73,11 @@ def read_volume_of(vol, props, p):
     return field, spacing, to_s
 
 
+#: Properties that place a preset's x range or opacity: refused with a TF that has neither
+#: (tensors, or the project's JSON, whose points are s itself and whose extinction is kappa)
+PRESET_ONLY = ("tf_range", "opacity_unit_distance", "rescale")
+
+
 def read_tf_of(vol, props, p, field, to_s):
     """TFMedium._read_tf: The TF: a file or preset, or three tensors.  A ParaView preset is mapped onto the
     data's range (or tf_range, raw values), its opacity per unit distance (default: one
@@ -102,7 +107,8 @@ def read_tf_of(vol, props, p, field, to_s):
         (lambda x: s0 + (s1 - s0) * (np.asarray(x, dtype=np.float64) - intercept) / slope)
     return TransferFunction.from_json(p.tf_path, p.preset, s_range, unit_distance,
                                       raw_of_s=lambda v: (np.asarray(v) - s0) / (s1 - s0),
-                                      color_space=p.tf_color_space, s_of_x=s_of_x)
+                                      color_space=p.tf_color_space, s_of_x=s_of_x,
+                                      preset_only=[k for k in PRESET_ONLY if k in props])
 
 
 class TFMedium(mi.Medium):

@@ -6,6 +6,7 @@ import mitsuba as mi
 import numpy as np
 
 from .errors import PreintError
+from .files import problem
 
 
 def _get(props, name, default, kind, required=False):
@@ -120,5 +121,6 @@ def resolve_path(path, name):
     if not os.path.isfile(resolved):
         # where it was looked for: the resolver's first folder (while a scene loads, its own)
         full = os.path.normpath(os.path.join(str(resolver[0]) if len(resolver) else os.getcwd(), resolved))
-        raise PreintError(f"{name}: file not found: {full}" + (f" (given as '{path}')" if path != full else ""))
+        line = problem(name, full) or f"{name}: file not found: {full}"
+        raise PreintError(line + (f" (given as '{path}')" if path != full else ""))
     return resolved

@@ -84,12 +84,13 @@ class TransferFunction:
     # -- construction -------------------------------------------------------
     @classmethod
     def from_json(cls, path, preset=None, s_range=(0.0, 1.0), unit_distance=1.0, raw_of_s=None,
-                  color_space=None, s_of_x=None):
+                  color_space=None, s_of_x=None, preset_only=()):
         """The project's JSON, or a ParaView preset (its x range mapped onto ``s_range``,
         opacity per ``unit_distance`` of world length; ``raw_of_s`` gives data values for a
         log scale).  ``color_space``: how the file's colours are encoded, ``srgb`` or
         ``linear``; None takes each format's own (presets: sRGB, as ParaView shows them;
-        the project's JSON: linear)."""
+        the project's JSON: linear).  ``preset_only``: the properties given that only a
+        preset takes (they are refused with the project's JSON, which they would not change)."""
         d = read_json(path)
         source = f"transfer_function {path}"
         if paraview.is_preset(d):
@@ -97,6 +98,9 @@ class TransferFunction:
                                    raw_of_s=raw_of_s, color_space=color_space or "srgb", s_of_x=s_of_x)
         if preset:
             raise PreintError(f"tf_preset: '{preset}' given, but {path} is not a ParaView preset file")
+        if preset_only:
+            raise PreintError(f"{preset_only[0]}: places a ParaView preset's range or opacity, but {path} is the "
+                              f"project's TF (points over s in [0, 1], extinction per unit length); leave it out")
         tf = cls.from_dict(d, source=source)
         if color_space == "srgb":
             tf = cls(tf.points, paraview.srgb_to_linear(tf.color), tf.extinction, source)

@@ -11,7 +11,7 @@ from . import volume_scene
 from .cluster import brick_plan, check_cluster, cluster_flags, dask_client, render_bricks
 from .errors import UsageError, error_message
 from .output import check_output, read_frame, unwritable, write_image, write_video
-from .scenes import check_scene, load_scene, load_variant
+from .scenes import check_scene, file_problem, load_scene, load_variant, save_scene
 
 
 MAX_FRAMES = 100000
@@ -113,8 +113,7 @@ def check_animate(args):
         if len(args.tf_sweep) < 2:
             raise UsageError(f"--tf-sweep: needs at least two TF files (keyframes), got {len(args.tf_sweep)}")
         for p in args.tf_sweep:
-            if not os.path.isfile(p):
-                raise UsageError(f"--tf-sweep: file not found: {p}")
+            file_problem("--tf-sweep", p)
         if args.frames is None:
             args.frames = 24
         if not 2 <= args.frames <= MAX_FRAMES:
@@ -124,7 +123,7 @@ def check_animate(args):
     if not 0 < args.fps <= 240:
         raise UsageError(f"--fps: must lie in (0, 240], got {args.fps:g}")
     if args.video:
-        check_output("--video", args.video, (".mp4", ".mkv", ".mov"))
+        check_output("--video", args.video, (".mp4", ".mkv", ".mov"), create=True)
         try:
             import imageio_ffmpeg  # noqa: F401
         except ImportError:
@@ -234,9 +233,9 @@ def runner(args):
 def run(args):
     """Many frames from one loaded scene: the camera (or the TF) changes through
     mi.traverse + params.update(); every runner's frames are written by one loop."""
+    mi = load_variant(args.variant)         # first: the checks of files use the library's
     check_animate(args)
     poses = camera_path(args.camera_path) if args.camera_path else None
-    mi = load_variant(args.variant)
     from tqdm import tqdm
     tf_of = tf_sweep(args.tf_sweep, args.frames) if args.tf_sweep else None   # files read before loading
     scene, source = load_scene(args, mi)
@@ -265,7 +264,10 @@ def run(args):
     bar.close()
     written = [frame_path(args.output, k) for k in range(n) if os.path.exists(frame_path(args.output, k))]
     if args.video and written:
+        os.makedirs(os.path.dirname(os.path.abspath(args.video)), exist_ok=True)     # checked above
         write_video(written, args.video, args.fps)
+    if not failed:
+        save_scene(args, source)
     print(f"preint: wrote {len(written)} of {n} frames ({args.output})"
           + (f" and {args.video}" if args.video and written else ""))
     if failed:

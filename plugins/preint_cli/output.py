@@ -16,7 +16,13 @@ def check_output(opt, path, exts, noun="", create=False):
     if os.path.splitext(path)[1].lower() not in exts:
         listed = exts[0] if len(exts) == 1 else ", ".join(exts[:-1]) + " or " + exts[-1]
         raise UsageError(f"{opt}: {noun + ' ' if noun else ''}must end in {listed}, got '{path}'")
+    if os.path.isdir(path):
+        raise UsageError(f"{opt}: {os.path.abspath(path)} is a folder; give a file name ending in {exts[0]}")
     folder = os.path.dirname(os.path.abspath(path))
+    name_max = os.pathconf(folder, "PC_NAME_MAX") if os.path.isdir(folder) else 255
+    if len(os.fsencode(os.path.basename(path))) > name_max:
+        raise UsageError(f"{opt}: the file name is {len(os.fsencode(os.path.basename(path)))} bytes long, over "
+                         f"the {name_max} a name may have here")
     if os.path.isdir(folder):
         why = unwritable(folder)
         if why:

@@ -5,19 +5,20 @@ from . import volume_scene
 from .cluster import brick_plan, check_cluster, cluster_flags, dask_client, render_bricks
 from .errors import UsageError
 from .output import check_output, write_image
-from .scenes import check_scene, load_scene, load_variant, parse_defines
+from .scenes import check_scene, load_scene, load_variant, parse_defines, save_scene
 
 
 def run(args):
     """Render a scene file, or a volume with ParaView's camera, to EXR or PNG."""
-    # Every check that needs no rendering comes first: a failed run writes nothing.
+    # Every check that needs no rendering comes first: a failed run writes nothing.  (The
+    # variant first: the checks of files use the library's.)
+    mi = load_variant(args.variant)
     check_scene(args)
     check_output("-o", args.output, (".exr", ".png"), "output")
     if args.spp is not None and args.spp < 1:
         raise UsageError(f"--spp: must be >= 1, got {args.spp}")
     parse_defines(args.define)
     check_cluster(args)
-    mi = load_variant(args.variant)
     scene, source = load_scene(args, mi)
     if args.bricks is not None:
         with dask_client(args, args.worker_gib) as client:
@@ -30,7 +31,8 @@ def run(args):
         img = mi.render(scene, spp=args.spp or 0)
         bar.close()
     write_image(img, args.output)
-    print(f"preint: wrote {args.output}")
+    save_scene(args, source)
+    print(f"preint: wrote {args.output}" + (f" and {args.save_scene}" if args.save_scene and source[0] == "xml" else ""))
 
 
 class ProgressBar:

@@ -37,11 +37,19 @@ def load_variant(variant):
     return mi
 
 
+def file_problem(name, path, shown=None):
+    """Refuse a path that is not a regular file in one line: missing, or what it is (a
+    folder, a FIFO, a device, a symbolic-link loop)."""
+    from preint.files import problem
+    line = problem(name, path, shown)
+    if line:
+        raise UsageError(line)
+
+
 def check_scene(args):
     """The scene file or volume and its flags, checked before anything is loaded."""
-    if not os.path.isfile(args.scene):
-        what = "volume" if volume_scene.is_volume(args.scene) else "scene"
-        raise UsageError(f"{what}: file not found: {os.path.abspath(args.scene)}")
+    file_problem("volume" if volume_scene.is_volume(args.scene) else "scene", args.scene,
+                 os.path.abspath(args.scene))
     try:
         volume_scene.check_flags(args)
     except volume_scene.FlagError as e:
@@ -53,7 +61,8 @@ def check_scene(args):
 def load_scene(args, mi):
     """(scene, source): the scene of a scene file (with -D defaults) or the one made from a
     volume and its flags (written to --save-scene when asked); ``source`` loads it again
-    elsewhere (a Dask worker): ("file", path, defines) or ("xml", text, {}).  With --bricks
+    elsewhere (a Dask worker): ("file", path, defines) or ("xml", text, {}).  ``save_scene``
+    writes it for --save-scene once the run has succeeded.  With --bricks
     the tfmedium reads one voxel of its file (the client never holds the volume)."""
     if not volume_scene.is_volume(args.scene):
         source = ("file", os.path.abspath(args.scene), parse_defines(args.define))
@@ -77,9 +86,14 @@ def load_scene(args, mi):
         raise UsageError(message + missing_volume_hint(args.scene, message)) from e
     import preint
     preint.check(scene)                     # the cube, film, step, emitters: before any work
-    if source[0] == "xml" and args.save_scene:
-        write_atomic(args.save_scene, lambda tmp: open(tmp, "w").write(source[1]))
     return scene, source
+
+
+def save_scene(args, source):
+    """--save-scene: the scene made from a volume and its flags, once the render has
+    succeeded (a failed or interrupted run leaves nothing behind)."""
+    if source[0] == "xml" and getattr(args, "save_scene", None):
+        write_atomic(args.save_scene, lambda tmp: open(tmp, "w").write(source[1]))
 
 
 def missing_volume_hint(scene, message):

@@ -101,8 +101,11 @@ def check_flags(args):
     args.shading = args.shading or "none"
     if args.range is not None and not (all(math.isfinite(v) for v in args.range) and args.range[0] < args.range[1]):
         raise FlagError(f"--range: needs finite LO < HI, got {args.range[0]:g} {args.range[1]:g}")
-    if args.tf is not None and not os.path.isfile(args.tf):
-        raise FlagError(f"--tf: file not found: {os.path.abspath(args.tf)}")
+    if args.tf is not None:
+        from preint.files import problem     # (the variant is set: the library imports)
+        line = problem("--tf", args.tf, os.path.abspath(args.tf))
+        if line:
+            raise FlagError(line)
     raw = (args.dimensions, args.dtype, args.byte_order, args.header_bytes)
     if any(v is not None for v in raw[1:]) and args.dimensions is None:
         raise FlagError("--dtype, --byte-order and --header-bytes: describe a raw file; give --dimensions too")

@@ -1,0 +1,116 @@
+"""Hostile inputs and first-hour frictions (issue 38): each refused in one line, exit 2,
+before any work and with nothing left behind, or made to work as a user expects."""
+import json
+import os
+import subprocess
+import sys
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from helpers import write_tf
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "preint_cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def one_line(r, *parts):
+    """Exit 2, one line on stderr naming each of ``parts``."""
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("preint: error: "), r.stderr[-2000:]
+    for part in parts:
+        assert part in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.fixture
+def volume(tmp_path):
+    np.save(tmp_path / "v.npy", np.linspace(0, 1, 8 ** 3, dtype=np.float32).reshape(8, 8, 8))
+    return tmp_path / "v.npy", write_tf(tmp_path / "tf.json", [0, 1], [[1, 0.5, 0.2]] * 2, [0, 4])
+
+
+def special_files(tmp_path):
+    """A folder, a FIFO, a device and a symbolic-link loop, each where a volume is named."""
+    os.mkdir(tmp_path / "folder.npy")
+    os.mkfifo(tmp_path / "fifo.npy")
+    os.symlink(tmp_path / "loop_b.npy", tmp_path / "loop_a.npy")
+    os.symlink(tmp_path / "loop_a.npy", tmp_path / "loop_b.npy")
+    return {"folder.npy": "is a folder", "fifo.npy": "is a FIFO", "/dev/zero": "is a device",
+            "loop_a.npy": "is a symbolic link that loops"}
+
+
+def test_a_path_that_is_no_regular_file_is_named_for_what_it_is(tmp_path, volume):
+    """As the volume of `preint render`, the TF of --tf, and a tfmedium's filename in a scene:
+    'file not found' only for what is missing; the others say what they are (reading a FIFO
+    or /dev/zero would block or never end)."""
+    _, tf = volume
+    for name, what in special_files(tmp_path).items():
+        path = name if name.startswith("/") else tmp_path / name
+        one_line(run("render", path, "-o", tmp_path / "o.png"), what)
+        one_line(run("render", volume[0], "--tf", path, "-o", tmp_path / "o.png"), "--tf", what)
+        scene = tmp_path / "s.xml"
+        scene.write_text(f'<scene version="3.0.0"><integrator type="preint"/><shape type="cube"><bsdf type="null"/>'
+                         f'<transform name="to_world"><scale value="0.5"/><translate value="0.5, 0.5, 0.5"/>'
+                         f'</transform><medium type="tfmedium" name="interior"><string name="filename" value="{path}"/>'
+                         f'<string name="transfer_function" value="{tf}"/></medium></shape></scene>')
+        one_line(run("render", scene, "-o", tmp_path / "o.png"), "filename", what)
+    one_line(run("render", tmp_path / "nothing.npy", "-o", tmp_path / "o.png"), "volume: file not found")
+    assert not (tmp_path / "o.png").exists()
+
+
+def test_a_key_given_twice_in_a_tf_file_is_refused(tmp_path, volume):
+    """JSON keeps the last of two equal keys without a word; a TF file that gives one twice
+    is refused, naming the key."""
+    text = '{"points": [0, 1], "color": [[1, 1, 1], [1, 1, 1]], "extinction": [1, 1], "extinction": [9, 9]}'
+    (tmp_path / "twice.json").write_text(text)
+    assert json.loads(text)["extinction"] == [9, 9]            # what json alone would take
+    one_line(run("render", volume[0], "--tf", tmp_path / "twice.json", "-o", tmp_path / "o.png"),
+             "twice.json", '"extinction" twice')
+
+
+@pytest.mark.parametrize("flags,prop", [(["--range", "0", "1"], "tf_range"), (["--rescale", "1", "-1024"], "rescale")])
+def test_preset_placement_with_the_projects_tf_is_refused(tmp_path, volume, flags, prop):
+    """--range / --rescale (tf_range, rescale) place a preset's x range; with the project's
+    JSON (points over s already) they changed nothing and were ignored: now one line, as with
+    a TF given as tensors."""
+    vol, tf = volume
+    one_line(run("render", vol, "--tf", tf, *flags, "-o", tmp_path / "o.png"), f"{prop}: places a ParaView preset",
+             "tf.json")
+    assert not (tmp_path / "o.png").exists()
+
+
+def test_outputs_checked_before_the_render(tmp_path, volume):
+    """An output that is a folder, or whose name no file system takes, is refused up front
+    (it failed after the whole render, naming the temporary file)."""
+    vol, tf = volume
+    os.mkdir(tmp_path / "out.png")
+    one_line(run("render", vol, "--tf", tf, "-o", tmp_path / "out.png"), "-o:", "is a folder")
+    one_line(run("render", vol, "--tf", tf, "-o", tmp_path / ("x" * 300 + ".png")), "-o:", "304 bytes long")
+
+
+def test_save_scene_is_written_only_when_the_render_succeeds(tmp_path, volume):
+    """--save-scene's file stayed behind when the render failed after the scene loaded (here:
+    more bricks than voxels); now nothing is written.  On success both files are there and
+    the scene renders the same image."""
+    vol, tf = volume
+    one_line(run("render", vol, "--tf", tf, "--bricks", 12, "--save-scene", tmp_path / "s.xml", "-o",
+                 tmp_path / "o.exr"), "--bricks")
+    assert not (tmp_path / "s.xml").exists() and not (tmp_path / "o.exr").exists()
+    r = run("render", vol, "--tf", tf, "--size", "16x12", "--save-scene", tmp_path / "s.xml", "-o", tmp_path / "o.exr")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert run("render", tmp_path / "s.xml", "-o", tmp_path / "again.exr").returncode == 0
+    a, b = (np.asarray(mi.Bitmap(str(tmp_path / f))) for f in ("o.exr", "again.exr"))
+    assert a[..., :3].max() > 0.05 and np.array_equal(a, b)
+
+
+def test_video_makes_its_folder(tmp_path, volume):
+    """--video into a folder that does not exist yet is made, as -o's frames folder is."""
+    pytest.importorskip("imageio_ffmpeg")
+    vol, tf = volume
+    r = run("animate", vol, "--tf", tf, "--size", "16x16", "--turntable", 2, "-o", tmp_path / "f" / "f_%02d.png",
+            "--video", tmp_path / "new" / "deeper" / "v.mp4")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (tmp_path / "new" / "deeper" / "v.mp4").stat().st_size > 0
