@@ -114,3 +114,49 @@ def test_video_makes_its_folder(tmp_path, volume):
             "--video", tmp_path / "new" / "deeper" / "v.mp4")
     assert r.returncode == 0, r.stderr[-2000:]
     assert (tmp_path / "new" / "deeper" / "v.mp4").stat().st_size > 0
+
+
+def nrrd_file(path, header_lines, body=b""):
+    path.write_bytes(("NRRD0004\n" + "\n".join(header_lines) + "\n\n").encode() + body)
+    return path
+
+
+NRRD_BASE = ["type: uchar", "dimension: 3", "sizes: 4 4 4", "encoding: raw"]
+
+
+@pytest.mark.parametrize("change,what", [
+    (("sizes: 4 4 4", "sizes: 4.5 4 4"), "'sizes: 4.5 4 4' must be whole numbers"),
+    (("dimension: 3", "dimension: 2"), "'dimension: 2' but 3 sizes"),
+    (("encoding: raw", "encoding: raw\nspacings: 1 2"), "'spacings' has 2 entries for 3 axes"),
+    (("encoding: raw", "encoding: raw\nline skip: 2000000000"), "'line skip: 2000000000' passes the end"),
+    (("encoding: raw", "encoding: gzip\nbyte skip: 5000000000"), "'byte skip: 5000000000' of a gzip stream"),
+])
+def test_nrrd_headers_that_lie_are_refused(tmp_path, volume, change, what):
+    """pynrrd read 'sizes: 4.5' as 4, took a dimension its sizes contradict and spacings of
+    too few axes; a 'line skip' of 2e9 looped for ever and a compressed 'byte skip' inflated
+    gigabytes before its refusal: each is one line now, at once."""
+    import gzip
+    lines = [ln.replace(*change) for ln in NRRD_BASE]
+    body = gzip.compress(bytes(64)) if "gzip" in change[1] else bytes(64)
+    path = nrrd_file(tmp_path / "v.nrrd", lines, body)
+    one_line(run("render", path, "--tf", volume[1], "-o", tmp_path / "o.png"), "v.nrrd", what)
+
+
+def test_nrrd_ascii_values_outside_the_type_are_refused(tmp_path, volume):
+    """uchar 300 wrapped to 44 (numpy's text reader); now refused, naming the value."""
+    path = nrrd_file(tmp_path / "a.nrrd", NRRD_BASE[:3] + ["encoding: ascii"], (" ".join(["7"] * 63 + ["300"])).encode())
+    one_line(run("render", path, "--tf", volume[1], "-o", tmp_path / "o.png"), "ASCII value 300", "uint8")
+
+
+def test_a_multi_member_gzip_nrrd_reads_as_its_voxels(tmp_path):
+    """A gzip stream of two members (``cat a.gz b.gz``: valid gzip, what parallel
+    compressors write) holds the whole volume: the medium reads the same voxels as the raw
+    file (it was refused as too short)."""
+    import gzip
+    v = (np.arange(4 ** 3) % 251).astype(np.uint8)
+    raw = nrrd_file(tmp_path / "raw.nrrd", NRRD_BASE, v.tobytes())
+    two = nrrd_file(tmp_path / "two.nrrd", [ln.replace("raw", "gzip") for ln in NRRD_BASE],
+                    gzip.compress(v[:40].tobytes()) + gzip.compress(v[40:].tobytes()))
+    from preint.volume import read_array
+    a, b = (np.asarray(read_array(str(p), need_spacing=False)[0]) for p in (raw, two))
+    assert np.array_equal(a, b) and np.array_equal(a.ravel(), v)

@@ -13,7 +13,6 @@ constant volume renders as that constant.
 """
 import bz2
 import os
-import stat
 import struct
 import zlib
 from dataclasses import dataclass
@@ -21,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import PreintError
+from .files import not_regular
 
 SUFFIXES = (".npy", ".nrrd", ".nhdr", ".vol", ".raw")
 #: Bytes a voxel costs while it is loaded and rendered besides the file's own values and
@@ -101,6 +101,7 @@ def _peek(path, ext, raw):
         return shape, dtype
     if ext in (".nrrd", ".nhdr"):
         import nrrd
+        check_nrrd_fields(path)
         header = nrrd.read_header(path)
         dt = np.dtype(nrrd.reader._determine_datatype(header))
         return tuple(int(v) for v in header["sizes"])[::-1], dt
@@ -116,18 +117,59 @@ def _peek(path, ext, raw):
 def check_regular(path, what="volume file"):
     """A file that exists, is readable and is a regular file: a FIFO would block and a
     device (/dev/zero) never end."""
-    try:
-        mode = os.stat(path).st_mode
-    except FileNotFoundError:
+    kind = not_regular(path)
+    if kind == "missing":
         raise PreintError(f"filename: {what} not found: {path}")
-    except OSError as e:
-        raise PreintError(f"filename: cannot read {what} {path}: {e.strerror or e}")
-    if not stat.S_ISREG(mode):
-        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) \
-            else "a folder" if stat.S_ISDIR(mode) else "not a regular file"
+    if kind is not None:
         raise PreintError(f"filename: {what} {path} is {kind}, not a regular file")
     if not os.access(path, os.R_OK):
         raise PreintError(f"filename: {what} is not readable: {path}")
+
+
+#: A NRRD header's text is read at most this far (a header is a few hundred bytes)
+MAX_NRRD_HEADER = 1 << 20
+#: Bytes a compressed NRRD's 'byte skip' may skip in the inflated stream (it is inflated to
+#: skip them: without a bound, a header could make it inflate gigabytes before any check)
+MAX_NRRD_BYTE_SKIP = 1 << 26
+
+
+def nrrd_fields(path):
+    """The NRRD header's fields as written ({field: text}, field names lower case): pynrrd
+    reads 'sizes: 16.5 16 16' as 16 16 16, and takes a 'dimension' the sizes contradict."""
+    fields = {}
+    with open(path, "rb") as f:
+        lines = f.read(MAX_NRRD_HEADER).split(b"\n")
+    if not lines[0].startswith(b"NRRD"):
+        return None                                    # not a NRRD file: pynrrd says so
+    for line in lines[1:]:
+        text = line.decode("latin-1").strip()
+        if not text:
+            break
+        if text.startswith("#") or ":=" in text:          # comments, key/value pairs
+            continue
+        key, sep, value = text.partition(":")
+        if sep:
+            fields[key.strip().lower()] = value.strip()
+    return fields
+
+
+def check_nrrd_fields(path):
+    """Refuse, naming the field, sizes that are not whole positive numbers, a dimension the
+    sizes do not have, and per-axis fields (spacings) of another count."""
+    fields = nrrd_fields(path)
+    if fields is None:
+        return
+    sizes = fields.get("sizes", "").split()
+    if not sizes or not all(s.isdigit() and int(s) > 0 for s in sizes):
+        raise PreintError(f"filename: {path}: NRRD 'sizes: {fields.get('sizes', '')[:60]}' must be whole numbers > 0")
+    dim = fields.get("dimension", "")
+    if not dim.isdigit() or int(dim) != len(sizes):
+        raise PreintError(f"filename: {path}: NRRD 'dimension: {dim[:20]}' but {len(sizes)} sizes "
+                          f"('sizes: {fields['sizes'][:60]}')")
+    for key in ("spacings", "thicknesses", "kinds", "centerings"):
+        if key in fields and len(fields[key].split()) != len(sizes):
+            raise PreintError(f"filename: {path}: NRRD '{key}' has {len(fields[key].split())} entries for "
+                              f"{len(sizes)} axes")
 
 
 _NRRD_CODECS = {"gzip": "gzip", "gz": "gzip", "bzip2": "bzip2", "bz2": "bzip2"}
@@ -170,15 +212,20 @@ def _read_nrrd(path, need_spacing):
 
 
 def _nrrd_data(f, path, enc, dtype, count, need, line_skip, byte_skip):
-    for _ in range(line_skip):
-        f.readline(1 << 20)
+    for k in range(line_skip):
+        if not f.readline(1 << 20):
+            raise PreintError(f"filename: {path}: NRRD 'line skip: {line_skip}' passes the end of the file "
+                              f"after {k} lines")
     if enc in _NRRD_CODECS:            # skips count in the inflated stream
         head = max(byte_skip, 0)
+        if head > MAX_NRRD_BYTE_SKIP:
+            raise PreintError(f"filename: {path}: NRRD 'byte skip: {byte_skip}' of a {enc} stream is over the "
+                              f"{MAX_NRRD_BYTE_SKIP >> 20} MiB it may skip (they are inflated to be skipped)")
         raw = _inflate(f, _NRRD_CODECS[enc], head + need, path)
         raw = raw[-need:] if byte_skip == -1 else raw[head:]
         data = np.frombuffer(bytes(raw[:need]), dtype)
     elif enc in _NRRD_TEXT:
-        data = np.fromfile(f, dtype, count=count, sep=" ")
+        data = _nrrd_text(f, path, dtype, count)
     else:
         if byte_skip == -1:
             f.seek(-need, os.SEEK_END)
@@ -195,18 +242,42 @@ def _nrrd_data(f, path, enc, dtype, count, need, line_skip, byte_skip):
     return data
 
 
+def _nrrd_text(f, path, dtype, count):
+    """ASCII voxels, read as numbers and refused where the type cannot hold them (numpy's
+    text reader wraps: uchar 300 came out 44)."""
+    v = np.fromfile(f, np.float64, count=count, sep=" ")
+    if np.issubdtype(dtype, np.integer):
+        info = np.iinfo(dtype)
+        bad = ~np.isfinite(v) | (v < info.min) | (v > info.max) | (v != np.round(v))
+        if np.any(bad):
+            raise PreintError(f"filename: {path}: ASCII value {v[np.argmax(bad)]:g} (value {int(np.argmax(bad))}) "
+                              f"is not a {dtype.name} (whole, {info.min} to {info.max})")
+    return v.astype(dtype)
+
+
 def _inflate(f, codec, limit, path):
-    """The decompressed stream, refused as soon as it passes ``limit`` bytes."""
-    d = zlib.decompressobj(zlib.MAX_WBITS | 32) if codec == "gzip" else bz2.BZ2Decompressor()
-    out = bytearray()
-    while not d.eof and len(out) <= limit:
-        chunk = f.read(1 << 20)
+    """The decompressed stream, refused as soon as it passes ``limit`` bytes.  A gzip or
+    bzip2 file may hold several members one after another (``cat a.gz b.gz``, parallel
+    compressors): each is inflated in turn; other bytes after the last are left alone."""
+    new = (lambda: zlib.decompressobj(zlib.MAX_WBITS | 32)) if codec == "gzip" else bz2.BZ2Decompressor
+    magic = b"\x1f\x8b" if codec == "gzip" else b"BZh"
+    d, out, pending = new(), bytearray(), b""
+    while len(out) <= limit:
+        chunk = pending or f.read(1 << 20)
+        pending = b""
         if not chunk:
             break
         try:
             out += d.decompress(chunk, limit + 1 - len(out))
         except (zlib.error, OSError, EOFError) as e:
             raise PreintError(f"filename: {path}: corrupt {codec} stream ({e})")
+        if d.eof:                                   # a member ends: another may follow
+            pending = d.unused_data
+            if len(pending) < len(magic):
+                pending += f.read(1 << 20)
+            if not pending.startswith(magic):
+                break
+            d = new()
     if len(out) > limit:
         raise PreintError(f"filename: {path}: its {codec} stream inflates beyond the {limit} bytes that its "
                           f"header's sizes and type need")
