@@ -160,3 +160,29 @@ def test_a_multi_member_gzip_nrrd_reads_as_its_voxels(tmp_path):
     from preint.volume import read_array
     a, b = (np.asarray(read_array(str(p), need_spacing=False)[0]) for p in (raw, two))
     assert np.array_equal(a, b) and np.array_equal(a.ravel(), v)
+
+
+def test_work_is_bounded_before_the_render(tmp_path, volume):
+    """A render whose samples x segments would take days is refused at once, naming spp."""
+    vol, tf = volume
+    r = run("render", vol, "--tf", tf, "--size", "4096x4096", "--spp", 1 << 20, "-o", tmp_path / "o.png")
+    one_line(r, "spp:", "segment steps, over")
+
+
+def test_empty_preset_and_a_sweep_beside_a_tf_are_refused(tmp_path, volume):
+    """--preset "" rendered the default preset without a word; animate --preset P
+    --tf-sweep A B dropped P."""
+    vol, tf = volume
+    one_line(run("render", vol, "--preset", "", "-o", tmp_path / "o.png"), "--preset: an empty name")
+    one_line(run("animate", vol, "--preset", "Viridis", "--tf-sweep", tf, tf, "-o", tmp_path / "f_%02d.png"),
+             "--preset", "would be ignored")
+
+
+def test_saved_scene_publishes_the_medium_as_volume(tmp_path, volume):
+    """--save-scene's medium has id="volume": its traverse keys are volume.tf_color, ...
+    (they were object_<address>.interior_medium..., new every run)."""
+    vol, tf = volume
+    r = run("render", vol, "--tf", tf, "--size", "8x8", "--save-scene", tmp_path / "s.xml", "-o", tmp_path / "o.png")
+    assert r.returncode == 0, r.stderr[-2000:]
+    keys = set(mi.traverse(mi.load_file(str(tmp_path / "s.xml"))).keys())
+    assert {"volume.tf_color", "volume.tf_extinction", "volume.tf_points"} <= keys, sorted(keys)

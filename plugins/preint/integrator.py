@@ -29,6 +29,9 @@ from .settings import CUBIC_PARTS, MIN_STEP, Settings  # noqa: F401  (MIN_STEP, 
 MAX_SEGMENTS = 1 << 22
 #: Shadow-ray steps a camera ray may take with shadows="rays" (segments squared)
 MAX_SHADOW_STEPS = float(1 << 28)
+#: Segment steps a render may take, samples x segments along the diagonal: about 10 hours
+#: at the ~1e9 steps a second measured on 2 cores (a render of a year was accepted)
+MAX_WORK = float(1 << 45)
 #: Light-transmittance grids kept (one per light, TF, data and step)
 MAX_LIGHT_GRIDS = 8
 
@@ -320,6 +323,11 @@ class PreintIntegrator(FilmIntegrator):
         if diag > MAX_SEGMENTS:
             raise PreintError(f"step_size: {st.step_size:g} voxels gives {diag:.3g} segments along the "
                               f"volume's diagonal, over {MAX_SEGMENTS}; use a larger step_size")
+        work = float(pixels) * spp * diag
+        if work > MAX_WORK:
+            raise PreintError(f"spp: {int(size[0])} x {int(size[1])} pixels x {spp} samples x {diag:.3g} segments along "
+                              f"the volume's diagonal = {work:.3g} segment steps, over {MAX_WORK:.3g} (about 10 hours "
+                              f"on 2 cores); lower spp or the film, or raise step_size")
         if st.scattering.scatters and not st.shadows.grid and diag * diag > MAX_SHADOW_STEPS:
             raise PreintError(f"shadows: 'rays' marches a shadow ray at each of {diag:.3g} samples along the "
                               f"volume's diagonal, {diag * diag:.3g} steps a ray, over {MAX_SHADOW_STEPS:.3g}; "

@@ -110,6 +110,9 @@ def check_animate(args):
     if args.frames is not None and args.tf_sweep is None:
         raise UsageError("--frames: only with --tf-sweep (a turntable takes its count, a camera path its poses)")
     if args.tf_sweep is not None:
+        for flag, value in (("--preset", getattr(args, "preset", None)), ("--tf", getattr(args, "tf", None))):
+            if value is not None:
+                raise UsageError(f"{flag}: the --tf-sweep keyframes are the frames' TFs; {flag} would be ignored")
         if len(args.tf_sweep) < 2:
             raise UsageError(f"--tf-sweep: needs at least two TF files (keyframes), got {len(args.tf_sweep)}")
         for p in args.tf_sweep:

@@ -84,6 +84,8 @@ def check_flags(args):
         return
     if args.define:
         raise FlagError("-D: fills a scene file's $defaults; a volume takes flags (--size, --preset, ...)")
+    if args.preset is not None and not args.preset.strip():
+        raise FlagError("--preset: an empty name (the presets: preint presets)")
     for name in ("azimuth", "elevation"):
         if not math.isfinite(getattr(args, name)):
             raise FlagError(f"--{name}: must be a finite number, got {getattr(args, name)}")
@@ -168,8 +170,8 @@ def medium_xml(args, path):
     lines = [f'<string name="filename" value={quoteattr(path)}/>']
     if args.tf:
         lines.append(f'<string name="transfer_function" value={quoteattr(os.path.abspath(args.tf))}/>')
-    if args.preset or not args.tf:
-        lines.append(f'<string name="tf_preset" value={quoteattr(args.preset or DEFAULT_PRESET)}/>')
+    if args.preset is not None or not args.tf:
+        lines.append(f'<string name="tf_preset" value={quoteattr(DEFAULT_PRESET if args.preset is None else args.preset)}/>')
     if args.range is not None:
         lines.append(f'<string name="tf_range" value="{args.range[0]!r} {args.range[1]!r}"/>')
     if args.rescale is not None:
@@ -232,9 +234,12 @@ def scene_xml(args, mi):
         lights = ['<emitter type="directional">', f'<vector name="direction" value="{vec(d)}"/>',
                   '<rgb name="irradiance" value="1, 1, 1"/>', '</emitter>']
     bg = vec(args.background_rgb)
-    box = ['<shape type="cube">', '<transform name="to_world">', '<scale value="0.5"/>',
-           '<translate value="0.5, 0.5, 0.5"/>', f'<scale value="{vec(ext)}"/>', '</transform>',
-           '<bsdf type="null"/>', '<medium type="tfmedium" name="interior">'] + med + ['</medium>', '</shape>']
+    # the medium at scene level with an id: mi.traverse keys are volume.tf_color, ... (inside
+    # its shape they were Mitsuba's object_<address>.interior_medium..., new every run)
+    box = ['<medium type="tfmedium" id="volume">'] + med + ['</medium>', '<shape type="cube">',
+           '<transform name="to_world">', '<scale value="0.5"/>', '<translate value="0.5, 0.5, 0.5"/>',
+           f'<scale value="{vec(ext)}"/>', '</transform>', '<bsdf type="null"/>', '<ref name="interior" id="volume"/>',
+           '</shape>']
     body = integrator + sensor + [f'<emitter type="constant"><rgb name="radiance" value="{bg}"/></emitter>'] \
         + lights + box
     comment = f"<!-- written by preint render {os.path.basename(path)}: ParaView's camera, see preint_cli/volume_scene.py -->"
