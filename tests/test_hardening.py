@@ -186,3 +186,23 @@ def test_saved_scene_publishes_the_medium_as_volume(tmp_path, volume):
     assert r.returncode == 0, r.stderr[-2000:]
     keys = set(mi.traverse(mi.load_file(str(tmp_path / "s.xml"))).keys())
     assert {"volume.tf_color", "volume.tf_extinction", "volume.tf_points"} <= keys, sorted(keys)
+
+
+def test_a_sweep_of_presets_renders_each_keyframe_as_a_render_of_it(tmp_path):
+    """A TF sweep read its preset files with other defaults than the medium (the range [0, 1]
+    of s, opacity per unit length): frames differed from renders of the same preset by up to
+    82/255.  Now the first and last frames are the renders of the first and last keyframe."""
+    np.save(tmp_path / "v.npy", np.linspace(0.1, 0.4, 8 ** 3, dtype=np.float32).reshape(8, 8, 8))
+    presets = []
+    for name, (c0, c1) in (("a", ([0, 0, 1], [1, 0, 0])), ("b", ([0, 1, 0], [1, 1, 1]))):
+        presets.append(tmp_path / f"{name}.json")
+        presets[-1].write_text(json.dumps([{"Name": name, "ColorSpace": "RGB", "RGBPoints": [0, *c0, 1, *c1],
+                                            "Points": [0, 0.05, 0.5, 0, 1, 0.6, 0.5, 0]}]))
+    flags = ["--size", "12x10"]
+    r = run("animate", tmp_path / "v.npy", *flags, "--tf-sweep", *presets, "--frames", 3, "-o", tmp_path / "f_%d.exr")
+    assert r.returncode == 0, r.stderr[-2000:]
+    for k, preset in ((0, presets[0]), (2, presets[1])):
+        assert run("render", tmp_path / "v.npy", *flags, "--tf", preset, "-o", tmp_path / "r.exr").returncode == 0
+        frame, ref = (np.asarray(mi.Bitmap(str(tmp_path / f))) for f in (f"f_{k}.exr", "r.exr"))
+        assert ref[..., :3].std() > 0.01
+        np.testing.assert_allclose(frame, ref, atol=1e-6)

@@ -81,14 +81,25 @@ PRESET_ONLY = ("tf_range", "opacity_unit_distance", "rescale")
 def read_tf_of(vol, props, p, field, to_s):
     """TFMedium._read_tf: The TF: a file or preset, or three tensors.  A ParaView preset is mapped onto the
     data's range (or tf_range, raw values), its opacity per unit distance (default: one
-    voxel) made extinction."""
+    voxel) made extinction (``tf_placement``, kept for the TF files read later: ``read_tf_file``)."""
     if p.tf_path is None:
         for name in ("tf_preset", "tf_range", "opacity_unit_distance", "tf_color_space", "rescale"):
             if name in props:
                 raise PreintError(f"{name}: applies to a ParaView preset file, but the TF is given "
                                   f"as tf_points / tf_color / tf_extinction")
+        vol.tf_placement = tf_placement(vol, p, field, to_s)
         albedo = tensor_prop(props, "tf_albedo") if "tf_albedo" in props else None
         return TransferFunction.from_tensors(*(tensor_prop(props, k) for k in vol.TF_KEYS), albedo=albedo)
+    vol.tf_placement = tf_placement(vol, p, field, to_s)
+    return TransferFunction.from_json(p.tf_path, p.preset, **vol.tf_placement,
+                                      preset_only=[k for k in PRESET_ONLY if k in props])
+
+
+def tf_placement(vol, p, field, to_s):
+    """How a TF file is placed on this volume (``TransferFunction.from_json``'s keywords): a
+    preset's x range onto the data's range of s (or tf_range's raw values, or a brick's whole
+    volume's), its opacity per unit distance (one voxel), Slicer's absolute values through
+    rescale, the file's colour space."""
     if p.tf_range is not None:
         s_range = tuple(float(v) for v in to_s(np.asarray(p.tf_range)))
         if not s_range[1] > s_range[0]:
@@ -105,10 +116,8 @@ def read_tf_of(vol, props, p, field, to_s):
     # an absolute (Slicer) preset's x is a data value: raw = (x - intercept) / slope
     s_of_x = None if p.tf_range is not None else \
         (lambda x: s0 + (s1 - s0) * (np.asarray(x, dtype=np.float64) - intercept) / slope)
-    return TransferFunction.from_json(p.tf_path, p.preset, s_range, unit_distance,
-                                      raw_of_s=lambda v: (np.asarray(v) - s0) / (s1 - s0),
-                                      color_space=p.tf_color_space, s_of_x=s_of_x,
-                                      preset_only=[k for k in PRESET_ONLY if k in props])
+    return dict(s_range=s_range, unit_distance=unit_distance, raw_of_s=lambda v: (np.asarray(v) - s0) / (s1 - s0),
+                color_space=p.tf_color_space, s_of_x=s_of_x)
 
 
 class TFMedium(mi.Medium):
@@ -344,6 +353,12 @@ class TFMedium(mi.Medium):
             self.bbox.expand(c)
 
     _read_tf = read_tf_of   # (module level: the class stays readable)
+
+    def read_tf_file(self, path, preset=None):
+        """A TF file (the project's JSON or a preset) read as this medium reads its own:
+        placed on its data's range and voxel (``tf_placement``): what a TF sweep's keyframes
+        must be to match a render of the same file."""
+        return TransferFunction.from_json(path, preset, **self.tf_placement)
 
     @staticmethod
     def _one_of(props, first, *others):

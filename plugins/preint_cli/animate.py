@@ -83,12 +83,13 @@ def frame_path(pattern, k):
     return pattern % k
 
 
-def tf_sweep(paths, frames):
+def tf_sweep(paths, frames, medium):
     """Frame k's TF along the keyframe TFs in ``paths`` (evenly, piecewise linear between
     consecutive keyframes, each blend exact on the union of their control points), as
-    (points, color, extinction) lists: what the medium's tf_* parameters take."""
-    from preint.tf import TransferFunction
-    keys = [TransferFunction.from_json(p) for p in paths]
+    (points, color, extinction) lists: what the medium's tf_* parameters take.  Each file is
+    read as the scene's ``medium`` reads its own (a preset placed on its data's range and
+    voxel), so that a keyframe's frame is the render of that file."""
+    keys = [medium.read_tf_file(p) for p in paths]
 
     def tf(k):
         u = k / max(frames - 1, 1) * (len(keys) - 1)
@@ -178,7 +179,8 @@ def frame_changes(mi, scene, poses, tf_of, args):
     return ((lambda k: {"tf": tf_of(k)}) if tf_of else (lambda k: {"to_world": pose(k)})), n
 
 
-# -- runners: each yields (k, image, error) for the frames asked, in any order ----------
+# -- runners: each gives (frames, the scene whose medium renders); frames(todo, change)
+# -- yields (k, image, error) for the frames asked, in any order --------------------------
 @contextlib.contextmanager
 def here(args, mi, scene, source):
     """Frames one after another in this process, on the loaded scene."""
@@ -192,7 +194,7 @@ def here(args, mi, scene, source):
                 yield k, mi.render(scene, spp=args.spp or 0, seed=k), None
             except Exception as e:                 # one failing frame is reported, the rest go on
                 yield k, None, e
-    yield frames
+    yield frames, scene
 
 
 @contextlib.contextmanager
@@ -207,7 +209,7 @@ def as_bricks(args, mi, scene, source):
                     yield k, render_bricks(plan, run_bricks, args.spp, seed=k, change=change(k)), None
                 except Exception as e:
                     yield k, None, e
-        yield frames
+        yield frames, plan.scene
 
 
 @contextlib.contextmanager
@@ -226,7 +228,7 @@ def on_dask(args, mi, scene, source):
             for future in as_completed(futures):
                 img, error = future.result()
                 yield futures[future], img, error
-        yield frames
+        yield frames, scene
 
 
 def runner(args):
@@ -240,16 +242,19 @@ def run(args):
     check_animate(args)
     poses = camera_path(args.camera_path) if args.camera_path else None
     from tqdm import tqdm
-    tf_of = tf_sweep(args.tf_sweep, args.frames) if args.tf_sweep else None   # files read before loading
     scene, source = load_scene(args, mi)
-    change, n = frame_changes(mi, scene, poses, tf_of, args)
+    from preint.scene import find_tfmedium
     folder = os.path.dirname(os.path.abspath(frame_path(args.output, 0)))
-    os.makedirs(folder, exist_ok=True)                                     # checked above
-    size = tuple(int(v) for v in scene.sensors()[0].film().size())
-    todo = [k for k in range(n) if not frame_done(frame_path(args.output, k), size)]   # resume
     failed = []
-    bar = tqdm(total=n, initial=n - len(todo), desc="animate", unit="frame", file=sys.stderr, disable=None)
-    with runner(args)(args, mi, scene, source) as frames:
+    with runner(args)(args, mi, scene, source) as (frames, placed):
+        # a sweep's keyframes placed as the medium that renders reads its TF (with bricks:
+        # the plan's, on the whole volume's range)
+        tf_of = tf_sweep(args.tf_sweep, args.frames, find_tfmedium(placed, "animate")) if args.tf_sweep else None
+        change, n = frame_changes(mi, scene, poses, tf_of, args)
+        os.makedirs(folder, exist_ok=True)                                 # checked above
+        size = tuple(int(v) for v in scene.sensors()[0].film().size())
+        todo = [k for k in range(n) if not frame_done(frame_path(args.output, k), size)]   # resume
+        bar = tqdm(total=n, initial=n - len(todo), desc="animate", unit="frame", file=sys.stderr, disable=None)
         for k, img, error in frames(todo, change):
             if error is None:
                 try:
