@@ -215,7 +215,7 @@ CASES = [
      [], 2, r"dimensions: expected 3 whole numbers, got '16.5 16 32'"),
     ("max-table-mib-nan", "bare Traceback", medium_scene("mt.xml", integrator='<float name="max_table_mib" value="nan"/>'),
      [], 2, r"max_table_mib: must be a finite number, got nan"),
-    ("spp-1e7", "'drjit.custom(...) (see above)'", "scene.xml", ["--spp", "10000000"], 2, r"spp: 10000000 samples per pixel, over 1048576"),
+    ("spp-1e7", "'drjit.custom(...) (see above)'", "scene.xml", ["--spp", "10000000"], 2, r"--spp: samples per pixel must lie in \[1, 1048576\], got 10000000"),
     ("res-0", "'(see above)'", "scene.xml", ["-D", "res=0"], 2, r"film: 0 x 0 pixels"),
     ("res-1e5", "'(see above)'", "scene.xml", ["-D", "res=100000"], 2, r"film: 100000 x 100000 = 10000000000 pixels, over 16777216"),
     ("unknown-property", "only 'Found 1 unreferenced property ...:'", medium_scene("u.xml", integrator='<float name="shade" value="1"/>'),

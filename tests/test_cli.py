@@ -73,7 +73,7 @@ def test_render_png_is_srgb(xml, tmp_path):
     (["-D", "mode=bogus"], "classification: unknown mode 'bogus'"),
     (["-D", "kappa_file=missing.json"], "transfer_function: file not found"),
     (["-D", "novalue"], "-D: expected name=value"),
-    (["--spp", "0"], "--spp: must be >= 1"),
+    (["--spp", "0"], "--spp: samples per pixel must lie in [1, 1048576], got 0"),
 ])
 def test_errors_exit_nonzero_without_output(xml, tmp_path, args, match):
     out = tmp_path / "fail.exr"

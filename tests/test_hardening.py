@@ -206,3 +206,17 @@ def test_a_sweep_of_presets_renders_each_keyframe_as_a_render_of_it(tmp_path):
         frame, ref = (np.asarray(mi.Bitmap(str(tmp_path / f))) for f in (f"f_{k}.exr", "r.exr"))
         assert ref[..., :3].std() > 0.01
         np.testing.assert_allclose(frame, ref, atol=1e-6)
+
+
+def test_numbers_beyond_what_the_scene_holds_name_their_flag(tmp_path, volume):
+    """--spp 10^20 reached Mitsuba's XML parser ('could not parse integer value'), 3e9 its
+    sampler (rounded up, then refused); --background 1e39 became inf and was blamed on the
+    emitter.  Each names its flag now, before anything loads."""
+    vol, tf = volume
+    one_line(run("render", vol, "--tf", tf, "--spp", "99999999999999999999", "-o", tmp_path / "o.png"),
+             "--spp: samples per pixel must lie in [1, 1048576]")
+    r = run("render", vol, "--tf", tf, "--spp", 3000000000, "-o", tmp_path / "o.png")
+    assert "rounding" not in r.stderr
+    one_line(r, "--spp:")
+    one_line(run("render", vol, "--tf", tf, "--background", "1e39,0,0", "-o", tmp_path / "o.png"), "--background",
+             "at most 1e+38")

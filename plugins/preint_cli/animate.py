@@ -11,7 +11,7 @@ from . import volume_scene
 from .cluster import brick_plan, check_cluster, cluster_flags, dask_client, render_bricks
 from .errors import UsageError, error_message
 from .output import check_output, read_frame, unwritable, write_image, write_video
-from .scenes import check_scene, file_problem, load_scene, load_variant, save_scene
+from .scenes import check_scene, check_spp, file_problem, load_scene, load_variant, save_scene
 
 
 MAX_FRAMES = 100000
@@ -122,8 +122,7 @@ def check_animate(args):
             args.frames = 24
         if not 2 <= args.frames <= MAX_FRAMES:
             raise UsageError(f"--frames: must lie in [2, {MAX_FRAMES}], got {args.frames}")
-    if args.spp is not None and args.spp < 1:
-        raise UsageError(f"--spp: must be >= 1, got {args.spp}")
+    check_spp(args.spp)
     if not 0 < args.fps <= 240:
         raise UsageError(f"--fps: must lie in (0, 240], got {args.fps:g}")
     if args.video:

@@ -5,7 +5,7 @@ from . import volume_scene
 from .cluster import brick_plan, check_cluster, cluster_flags, dask_client, render_bricks
 from .errors import UsageError
 from .output import check_output, write_image
-from .scenes import check_scene, load_scene, load_variant, parse_defines, save_scene
+from .scenes import check_scene, check_spp, load_scene, load_variant, parse_defines, save_scene
 
 
 def run(args):
@@ -15,8 +15,7 @@ def run(args):
     mi = load_variant(args.variant)
     check_scene(args)
     check_output("-o", args.output, (".exr", ".png"), "output")
-    if args.spp is not None and args.spp < 1:
-        raise UsageError(f"--spp: must be >= 1, got {args.spp}")
+    check_spp(args.spp)
     parse_defines(args.define)
     check_cluster(args)
     scene, source = load_scene(args, mi)

@@ -46,6 +46,16 @@ def file_problem(name, path, shown=None):
         raise UsageError(line)
 
 
+#: --spp's largest value: the integrator's (a larger one reached Mitsuba's XML parser, which
+#: could not read it, or its sampler, which rounded it up)
+MAX_SPP = 1 << 20
+
+
+def check_spp(spp):
+    if spp is not None and not 1 <= spp <= MAX_SPP:
+        raise UsageError(f"--spp: samples per pixel must lie in [1, {MAX_SPP}], got {str(spp)[:30]}")
+
+
 def check_scene(args):
     """The scene file or volume and its flags, checked before anything is loaded."""
     file_problem("volume" if volume_scene.is_volume(args.scene) else "scene", args.scene,

@@ -128,14 +128,20 @@ def parse_size(text):
     return w, h
 
 
+#: Largest magnitude a flag's number may have: the scene holds it as float32 (1e39 became inf)
+MAX_FLAG_NUMBER = 1e38
+
+
 def parse_numbers(flag, text, count, lo=None):
     try:
         v = [float(x) for x in text.split(",")]
     except ValueError:
         v = []
-    if len(v) != count or not all(math.isfinite(x) for x in v) or (lo is not None and min(v) < lo):
+    if len(v) != count or not all(math.isfinite(x) and abs(x) <= MAX_FLAG_NUMBER for x in v) \
+            or (lo is not None and min(v) < lo):
         bound = f", each >= {lo:g}" if lo is not None else ""
-        raise FlagError(f"{flag}: expected {count} comma-separated finite numbers{bound}, got '{text}'")
+        raise FlagError(f"{flag}: expected {count} comma-separated finite numbers{bound} (at most "
+                        f"{MAX_FLAG_NUMBER:g} in magnitude), got '{text[:60]}'")
     return v
 
 
