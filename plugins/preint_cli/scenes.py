@@ -125,7 +125,7 @@ def missing_volume_hint(scene, message):
 def load_source(mi, source):
     """The scene; a sampler whose sample_count Mitsuba rounded up from 0 or less (it warns
     "rounding to 1" only then: 1 is square) is refused, where it rendered 1 spp."""
-    kind, value, defines = source
+    from preint.frames import load_source as load
 
     class Warnings(mi.Appender):
         def __init__(self):
@@ -141,7 +141,7 @@ def load_source(mi, source):
     warnings, logger = Warnings(), mi.logger()
     logger.add_appender(warnings)
     try:
-        scene = mi.load_file(value, **defines) if kind == "file" else mi.load_string(value)
+        scene = load(source)
     finally:
         logger.remove_appender(warnings)
     for text in warnings.seen:
