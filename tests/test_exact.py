@@ -9,7 +9,7 @@ import pytest
 
 import test_gradients as grad
 from helpers import MODES, UNIT_CUBE, ortho_z, perspective, preint_integrator, render, rel_rmse, scene, write_tf
-from preint import exact, tables
+from preint import exact, tables, weights
 from preint.tf import TransferFunction
 
 RNG = np.random.default_rng(11)
@@ -59,16 +59,16 @@ def test_psi_has_its_closed_forms():
     erf(sqrt(tau_b / 2)) (a Gaussian integral)."""
     from math import erf, pi, sqrt
     for tau in (1e-3, 0.3, 2.0, 17.0, 300.0):
-        psi, _ = exact.moments(tau, tau)
+        psi, _ = weights.moments(tau, tau)
         assert abs(psi - (-np.expm1(-tau)) / tau) <= 1e-12 * max(1.0, 1.0 / tau)
-        psi0, _ = exact.moments(0.0, tau)
+        psi0, _ = weights.moments(0.0, tau)
         assert abs(psi0 - sqrt(pi / (2 * tau)) * erf(sqrt(tau / 2))) <= 1e-12
 
 
 @pytest.mark.parametrize("lo, hi", [(1e-6, 1e-2), (1e-2, 1.0), (1.0, 4.0), (4.0, 60.0), (60.0, 5e3)])
 def test_part_weights_match_quadrature(lo, hi):
-    """R = (1 - psi) / alpha and M = int u^2 dA / alpha on the device (quadrature below
-    sigma = 4, the 257^2 table above) against trapezoids of exp(-Lambda) in float64."""
+    """R = (1 - psi) / alpha and M = int u^2 dA / alpha on the device (one lookup of
+    the residual table) against trapezoids of exp(-Lambda) in float64."""
     n = 400
     sigma = np.exp(RNG.uniform(np.log(lo), np.log(hi), n))
     r = np.concatenate([RNG.uniform(0, 1, n - n // 4), RNG.uniform(0, 0.01, n // 4)])
@@ -81,7 +81,7 @@ def test_part_weights_match_quadrature(lo, hi):
     s = tau_f.astype(np.float64) + tau_b
     alpha = -np.expm1(-s / 2)
     R_ref, M_ref = (1 - psi) / alpha, (2 * psi1 - (1 - alpha)) / alpha
-    a, z, R, M = exact.part(*device(tau_f, tau_b), mi.Float(1.0))
+    a, z, R, M = weights.part(*device(tau_f, tau_b), mi.Float(1.0))
     assert np.abs(np.array(a) / alpha - 1).max() < 1e-6
     assert np.abs(np.array(R) - R_ref).max() < 5e-5
     assert np.abs(np.array(M) - M_ref).max() < 5e-5

@@ -18,7 +18,8 @@ an entry of ``BLENDS``.
 import drjit as dr
 import mitsuba as mi
 
-from .exact import _cubic, _extrema, one_minus_exp
+from .exact import _cubic, _extrema
+from .weights import one_minus_exp
 
 
 class Integral:

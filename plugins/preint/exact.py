@@ -11,11 +11,8 @@ parameter u, and with tau_f = kappa_f D_i, tau_b = kappa_b D_i
 (Moreland & Angel 2004, partial pre-integration).  ``psi`` depends on the two optical depths
 only, never on the TF, so one table serves every TF and a TF edit rebuilds nothing but the
 control-point arrays.  A part uses the *front weight* R = (1 - psi) / alpha in [0, 1]
-(C = alpha (c_b + R (c_f - c_b))): by Gauss-Legendre quadrature of 1 - exp(-Lambda) for a
-thin part (where 1 - psi itself would lose every digit to float32), from a table over
-x = sqrt(tau) / (1 + sqrt(tau)) of each end for a thick one.  Lighting needs the second
-moment M = int u^2 dA / alpha beside it (dA = Lambda' exp(-Lambda) du): the back-weighted
-emission of a part.
+(C = alpha (c_b + R (c_f - c_b))) and, for lighting, the second moment M = int u^2 dA / alpha
+(dA = Lambda' exp(-Lambda) du): one lookup of a TF-independent table (``weights.py``).
 
 The 1-D modes use the same walk: the mean of their integrands over [s_f, s_b] is the
 length-weighted sum of closed-form means over the linear parts.
@@ -24,11 +21,10 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-#: Grid of the front-weight table over x = sqrt(tau) / (1 + sqrt(tau)) per end (R ~ 1 - c (1 - x)
-#: at large depths, linear in x): 257^2 x 2 floats, 0.5 MiB, built once per process.
-WEIGHT_SIZE = 257
-#: Below this total optical depth sigma a part's weights come from Gauss-Legendre quadrature
-#: (the integrands are smooth there, and the table's corner at sigma = 0 is direction-dependent)
+from .weights import one_minus_exp, part
+
+#: Below this optical depth a curved part's colour is integrated over its exact profile
+#: (``full_curved_part``); above, the part is nearly opaque and its colour is its front's
 QUADRATURE_DEPTH = 4.0
 #: Safeguarded Newton steps that find a control-point crossing on a monotone cubic part
 ROOT_STEPS = 8
@@ -42,109 +38,10 @@ SKIP_BINS = 4096
 MAX_INDEX_BINS = 1 << 16
 
 
-# -- the TF-independent table ------------------------------------------------------------
 def _gauss_legendre(n):
     """n-point Gauss-Legendre rule on [0, 1]: ((node, weight), ...) as Python floats."""
     x, w = np.polynomial.legendre.leggauss(n)
     return tuple((float(u), float(v)) for u, v in zip((x + 1) / 2, w / 2))
-
-
-def _gauss_panels():
-    """Nodes and weights on [0, 1]: Gauss-Legendre on geometric panels towards u = 0, where
-    exp(-Lambda) concentrates for large optical depths."""
-    x, w = np.polynomial.legendre.leggauss(10)
-    # the table's largest finite depth is 255^2: exp(-Lambda) lives on u > 1e-6 there
-    edges = np.concatenate([[0.0], 2.0 ** -np.arange(22, -1, -1.0)])
-    nodes, weights = [], []
-    for a, b in zip(edges[:-1], edges[1:]):
-        nodes.append(a + (b - a) * (x + 1) / 2)
-        weights.append((b - a) / 2 * w)
-    return np.concatenate(nodes), np.concatenate(weights)
-
-
-def moments(tau_f, tau_b):
-    """(psi, psi_1) = int_0^1 u^k exp(-Lambda(u)) du, k = 0, 1, in float64 (numpy): the
-    reference the table is built from."""
-    u, w = _gauss_panels()
-    tau_f, tau_b = np.asarray(tau_f, np.float64)[..., None], np.asarray(tau_b, np.float64)[..., None]
-    e = np.exp(-(tau_f * u + (tau_b - tau_f) * u * u / 2)) * w
-    return e.sum(-1), (e * u).sum(-1)
-
-
-def weights(tau_f, tau_b):
-    """(R, M) = ((1 - psi) / alpha, int u^2 dA / alpha) of a part with end depths tau_f, tau_b
-    (numpy, float64; M from int u^2 Lambda' e^-Lambda = 2 psi_1 - zeta)."""
-    tau_f, tau_b = np.broadcast_arrays(np.asarray(tau_f, np.float64), np.asarray(tau_b, np.float64))
-    sigma = tau_f + tau_b
-    psi, psi1 = moments(tau_f, tau_b)
-    alpha = -np.expm1(-sigma / 2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        R, M = (1 - psi) / alpha, (2 * psi1 - (1 - alpha)) / alpha
-    small = sigma < 1e-6          # the limits of a transparent part
-    r = np.where(sigma > 0, tau_f / np.maximum(sigma, 1e-300), 0.5)
-    R, M = np.where(small, (1 + r) / 3, R), np.where(small, r / 6 + (1 - r) / 2, M)
-    return np.clip(R, 0, 1), np.clip(M, 0, 1)
-
-
-_weight_table = None
-
-
-def _depth(x):
-    """tau at table coordinate x = sqrt(tau) / (1 + sqrt(tau)) (x = 1: infinite)."""
-    with np.errstate(divide="ignore", over="ignore"):
-        return np.where(x < 1, (x / np.maximum(1 - x, 1e-300)) ** 2, np.inf)
-
-
-def weight_table():
-    """(G, G, 2) [R, M], rows the front's x, columns the back's; R = 1, M = 0 where either end
-    is opaque (all the emission at the part's front)."""
-    global _weight_table
-    if _weight_table is None:
-        g = np.linspace(0.0, 1.0, WEIGHT_SIZE)
-        tau_f, tau_b = np.meshgrid(_depth(g), _depth(g), indexing="ij")
-        finite = np.isfinite(tau_f) & np.isfinite(tau_b)
-        R, M = weights(np.where(finite, tau_f, 1.0), np.where(finite, tau_b, 1.0))
-        t = np.stack([np.where(finite, R, 1.0), np.where(finite, M, 0.0)], axis=-1).astype(np.float32)
-        _weight_table = mi.Texture2f(mi.TensorXf(t), filter_mode=dr.FilterMode.Linear,
-                                     wrap_mode=dr.WrapMode.Clamp)
-    return _weight_table
-
-
-#: Gauss-Legendre nodes and weights on [0, 1] for thin parts
-_GL6 = _gauss_legendre(6)
-
-
-def one_minus_exp(x):
-    """1 - exp(-x) for x >= 0 without float32's cancellation at small x (series below 0.1,
-    truncated at x^5 / 720 relative: 1e-8; above, 1 - exp(-x) loses at most 6e-7)."""
-    series = x * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0)))))
-    return dr.select(x < 0.1, series, 1.0 - dr.exp(-x))
-
-
-def part(kappa_f, kappa_b, D, thin=True):
-    """(alpha, zeta, R, M) of a part of length D with kappa linear from kappa_f to kappa_b;
-    ``thin=False``: the table's R and M only (a caller that integrates thin parts itself)."""
-    tau_f, tau_b = kappa_f * D, kappa_b * D
-    sigma = tau_f + tau_b
-    alpha = one_minus_exp(0.5 * sigma)
-    h = (WEIGHT_SIZE - 1) / WEIGHT_SIZE
-    # (clamped: sqrt's derivative is infinite at 0, and an empty part's tangent must stay 0)
-    x = lambda tau: (dr.sqrt(dr.maximum(tau, 1e-20)) / (1.0 + dr.sqrt(dr.maximum(tau, 1e-20)))) * h + 0.5 / WEIGHT_SIZE
-    w = weight_table().eval(mi.Point2f(x(tau_b), x(tau_f)))
-    if not thin:
-        return alpha, 1.0 - alpha, w[0], w[1]
-    # thin: A = 1 - psi = int (1 - e^-Lambda) and int u^2 dA by quadrature (no cancellation)
-    A, U2 = mi.Float(0.0), mi.Float(0.0)
-    for u, wq in _GL6:
-        lam = u * (tau_f + 0.5 * u * (tau_b - tau_f))
-        A += wq * one_minus_exp(lam)
-        U2 += (wq * u * u) * (tau_f + u * (tau_b - tau_f)) * dr.exp(-lam)
-    inv = dr.rcp(dr.maximum(alpha, 1e-30))
-    r = dr.select(sigma > 0.0, tau_f / dr.maximum(sigma, 1e-30), 0.5)
-    R_q = dr.select(sigma > 1e-7, A * inv, (1.0 + r) / 3.0)
-    M_q = dr.select(sigma > 1e-7, U2 * inv, r / 6.0 + 0.5 * (1.0 - r))
-    thin = sigma < QUADRATURE_DEPTH
-    return alpha, 1.0 - alpha, dr.select(thin, R_q, w[0]), dr.select(thin, M_q, w[1])
 
 
 # -- closed-form means over a linear part (the 1-D modes) -----------------------------------
@@ -275,6 +172,15 @@ class LinearTF:
         return (dr.gather(mi.Float, self.X, kk), dr.gather(mi.Float, self.kappa, kk),
                 dr.gather(mi.Color3f, self.color, kk), (k >= 0) & (k < self.P))
 
+    def span(self, j):
+        """(x_j, kappa_j, c_j, x_j+1, kappa_j+1, c_j+1): interval j's ends, one gather."""
+        if self.records is not None:
+            r = dr.gather(mi.ArrayXf, self.records, j, shape=(10, dr.width(j)))
+            return r[0], r[1], mi.Color3f(r[2], r[3], r[4]), r[5], r[6], mi.Color3f(r[7], r[8], r[9])
+        x0, k0, c0, _ = self.point(mi.Int32(j))
+        x1, k1, c1, _ = self.point(mi.Int32(j) + 1)
+        return x0, k0, c0, x1, k1, c1
+
     # -- the walk --------------------------------------------------------------------
     def walk(self, s_f, s_b, D, add, state):
         """Fold ``add(state, (kappa_a, c_a), (kappa_b, c_b), D_i, u_a, u_b)`` over the linear
@@ -288,6 +194,10 @@ class LinearTF:
         inv = dr.select(ds != 0.0, dr.rcp(dr.select(ds != 0.0, ds, 1.0)), 0.0)
         kf, cf = self.at(j_f, s_f)
         kb, cb = self(s_b)
+        # the common case: no control point strictly between s_f and s_b, one part, no walk
+        x, _, _, valid = self.point(k)
+        crosses = valid & dr.select(up, x < s_b, x > s_b)
+        one = add(state, (kf, cf), (kb, cb), D, mi.Float(0.0), mi.Float(1.0))
 
         def body(k, a, ka, ca, u_a, active, state):
             x, k_x, c_x, valid = self.point(k)
@@ -300,8 +210,9 @@ class LinearTF:
             state = tuple(dr.select(active, n_, o_) for n_, o_ in zip(new, state))
             return k + step, b, k_b, c_b, u_b, active & cross, state
 
-        loop = (k, s_f, kf, cf, mi.Float(0.0), dr.full(mi.Bool, True, dr.width(s_f)), tuple(state))
-        return self._loop(loop, body, self.crossable + 1, "exact TF parts")
+        loop = (k, s_f, kf, cf, mi.Float(0.0), mi.Bool(crosses), tuple(state))
+        walked = self._loop(loop, body, self.crossable + 1, "exact TF parts")
+        return tuple(dr.select(crosses, w_, o_) for w_, o_ in zip(walked, one))
 
     def _loop(self, loop, body, bound, label):
         """Run ``body`` while loop[-2] (active): a symbolic loop, or in a derivative pass
@@ -312,15 +223,30 @@ class LinearTF:
             return loop[-1]
         return dr.while_loop(loop, lambda *l: l[-2], lambda *l: body(*l), label=label)[-1]
 
-    def walk_cubic(self, p, D, K, add, state):
+    def walk_cubic(self, p, D, K, add, state, curved=False):
         """``walk`` along a cell piece whose s is the cubic p(u) = sum p_k u^k, u in [0, 1],
         over length D: cut at the cubic's extrema (each part monotone), at u = j / K, and at
         the control points it crosses -- found on the cubic itself (safeguarded Newton), so
         that a narrow TF peak lands where the cubic puts it; s is taken linear only between
-        these cuts."""
+        these cuts.  A piece whose s-range holds no control point (the common case) is one
+        part and never walks, with K = 1 where it is monotone or ``curved`` (``add``
+        integrates a thin part over its exact profile, which need not be monotone)."""
         p0, p1, p2, p3 = p
         value, slope = _cubic(p)
         e_lo, e_hi = _extrema(p)
+        fast, fast_state = self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved)
+        if self.unrolled:          # a derivative pass: every lane through both (no branch to tape)
+            return tuple(dr.select(fast, f_, w_) for f_, w_ in zip(fast_state, self._walk_cubic(
+                p, value, slope, e_lo, e_hi, D, K, add, state, ~fast)))
+        # the primal: the walk only in the SIMD packets that have a lane left for it
+        return dr.if_stmt((tuple(state), tuple(fast_state)), fast, lambda _, f_: f_,
+                          lambda st, _: self._walk_cubic(p, value, slope, e_lo, e_hi, D, K, add, st,
+                                                         dr.full(mi.Bool, True, dr.width(st[-1]))),
+                          label="exact TF cubic walk")
+
+    def _walk_cubic(self, p, value, slope, e_lo, e_hi, D, K, add, state, active):
+        """``walk_cubic``'s walk for the lanes ``active``."""
+        p0, p1, p2, p3 = p
 
         def next_break(u):
             grid = (dr.floor(u * K + 1e-4) + 1.0) / K
@@ -378,10 +304,43 @@ class LinearTF:
                     dr.select(cross, k_e, n_k), dr.select(cross, c_e, n_c),
                     dr.select(cross, k + step, k_next), active & more, state)
 
-        loop = (mi.Float(0.0), s0, k0, c0, u_e, s_e, j_e, k_e, c_e, k,
-                dr.full(mi.Bool, True, dr.width(s0)), tuple(state))
+        loop = (mi.Float(0.0), s0, k0, c0, u_e, s_e, j_e, k_e, c_e, k, active, tuple(state))
         # bound: every crossable point up to three times (three monotone parts), K grid cuts
         return self._loop(loop, body, 3 * self.crossable + K + 3, "exact TF cubic parts")
+
+    def _one_interval(self, p, value, e_lo, e_hi, D, K, add, state, curved):
+        """(fast, state): the piece as one part where its s-range [s_lo, s_hi] holds no control
+        point strictly inside -- kappa and c are then linear in s over the whole piece, and the
+        interval's ends (one gather) give them at any s -- and where one part integrates it
+        as the walk would: K = 1, and a monotone s or a thin part of a ``curved`` fold."""
+        if K != 1:
+            return mi.Bool(False), state
+        p0, p1, p2, p3 = p
+        s1 = value(mi.Float(1.0))
+        has = lambda e: e < 1.5
+        v_lo, v_hi = value(dr.select(has(e_lo), e_lo, 0.0)), value(dr.select(has(e_hi), e_hi, 0.0))
+        s_lo = dr.minimum(dr.minimum(p0, s1), dr.minimum(v_lo, v_hi))
+        s_hi = dr.maximum(dr.maximum(p0, s1), dr.maximum(v_lo, v_hi))
+        x0, k0, c0, x1, k1, c1 = self.span(self.interval(s_lo))
+        one = dr.select(s_lo < x0, s_hi <= x0, (s_hi <= x1) | (s_lo >= x1))
+        inside = (s_lo >= x0) & (s_hi <= x1) & (x1 > x0)
+        inv = dr.select(inside, dr.rcp(dr.select(inside, x1 - x0, 1.0)), 0.0)
+        g, g_c = (k1 - k0) * inv, (c1 - c0) * inv                  # d kappa / ds, d c / ds
+        outside = dr.select(s_lo < x0, 0.0, 1.0)          # beyond the TF's ends: its end values
+
+        def at(s_):
+            w = dr.select(inside, dr.clip((s_ - x0) * inv, 0.0, 1.0), outside)
+            return dr.lerp(k0, k1, w), dr.lerp(c0, c1, w)
+        (ka, ca), (kb, cb) = at(p0), at(s1)
+        # the exact optical depth: the chord's kappa profile scaled to the mean of kappa(s(u))
+        dev = -p2 / 6.0 - p3 / 4.0                  # mean s - the chord's mean
+        mean = 0.5 * (ka + kb)
+        f = dr.select(mean > 0.0, dr.maximum(1.0 + g * dev / dr.maximum(mean, 1e-30), 0.0), 1.0)
+        monotone = ~has(e_lo)
+        if curved:
+            monotone |= D * mean * f < QUADRATURE_DEPTH
+        curve = Curve(p1, p2, p3, ka, g, ca, g_c)
+        return one & monotone, add(state, (ka * f, ca), (kb * f, cb), D, mi.Float(0.0), mi.Float(1.0), curve)
 
 
 # -- what each mode folds over the parts -----------------------------------------------------
@@ -496,7 +455,7 @@ def full_curved_part(f, b, D, curve):
     (optical depth < QUADRATURE_DEPTH: near an extremum of s(t), s is quadratic in t at every scale, and
     no linear profile holds the colour's distribution), else the linear profile's closed form
     (an opaque part's colour is its front's)."""
-    alpha, _, R, _ = part(f[0], b[0], D, thin=False)
+    alpha, _, R, _ = part(f[0], b[0], D)
     C_lin = alpha * (b[1] + R * (f[1] - b[1]))
     tau1 = D * curve.depth(1.0)
     # the emission's weights kappa e^-tau at the nodes, normalised to the exact alpha: C is
@@ -518,7 +477,7 @@ def piece(ltf, cubic, D, K, linear_part, curved_part=None):
     by ``curved_part(f, b, D_i, curve)`` or else ``linear_part(f, b, D_i)``."""
     def add(state, f, b, D_i, u_a, u_b, curve):
         return _over(state, *(curved_part(f, b, D_i, curve) if curved_part is not None else linear_part(f, b, D_i)))
-    C, T = ltf.walk_cubic(cubic, D, K, add, (mi.Color3f(0.0), mi.Float(1.0)))
+    C, T = ltf.walk_cubic(cubic, D, K, add, (mi.Color3f(0.0), mi.Float(1.0)), curved=curved_part is not None)
     return C, 1.0 - T
 
 
