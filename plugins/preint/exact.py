@@ -36,6 +36,9 @@ SKIP_BINS = 4096
 #: Largest index from s to the control-point interval (uint32 entries, 256 KiB): with the
 #: points at least two bins apart a lookup is two reads; closer points take a binary search.
 MAX_INDEX_BINS = 1 << 16
+#: Floats of a control point's record (10 used): a power of two, so that a gather of one is a
+#: packet gather
+RECORD = 16
 
 
 def _gauss_legendre(n):
@@ -96,11 +99,13 @@ class LinearTF:
         if self.M:
             first = np.searchsorted(points, np.arange(self.M) / self.M, side="right") - 1
             self.first = mi.UInt32(np.clip(first, 0, self.P - 2).astype(np.uint32))
-        # the primal's records: point j and j + 1 side by side [p, kappa, c] x 2, one gather
+        # the primal's records: point j and j + 1 side by side [p, kappa, c] x 2, padded to
+        # RECORD floats, one packet gather (a power of two: one vector load a lane)
         self.records = None
         if kappa is None:
             r = np.concatenate([points[:, None], k[:, None], c], axis=1)
             r2 = np.concatenate([r, r[np.minimum(np.arange(self.P) + 1, self.P - 1)]], axis=1)
+            r2 = np.concatenate([r2, np.zeros((self.P, RECORD - 10))], axis=1)
             self.records = mi.Float(r2.astype(np.float32).ravel())
 
     # -- evaluation ------------------------------------------------------------------
@@ -129,7 +134,7 @@ class LinearTF:
     def at(self, j, s):
         """(kappa, c) at s in interval j (the end values held outside the points)."""
         if self.records is not None:
-            r = dr.gather(mi.ArrayXf, self.records, j, shape=(10, dr.width(j)))
+            r = dr.gather(mi.ArrayXf, self.records, j, shape=(RECORD, dr.width(j)))
             w = dr.clip((s - r[0]) / (r[5] - r[0]), 0.0, 1.0)
             return dr.lerp(r[1], r[6], w), mi.Color3f(dr.lerp(r[2], r[7], w), dr.lerp(r[3], r[8], w),
                                                       dr.lerp(r[4], r[9], w))
@@ -157,7 +162,10 @@ class LinearTF:
     def beyond(self, j, s, up):
         """The index of the first control point strictly beyond s (in interval j) upwards
         (P if none) or downwards (-1 if none)."""
-        x_j, x_j1 = dr.gather(mi.Float, self.X, j), dr.gather(mi.Float, self.X, j + 1)
+        return self._beyond(j, dr.gather(mi.Float, self.X, j), dr.gather(mi.Float, self.X, j + 1), s, up)
+
+    def _beyond(self, j, x_j, x_j1, s, up):
+        """``beyond`` with interval j's ends x_j, x_j1 known."""
         j = mi.Int32(j)
         k_up = dr.select(s < x_j, j, dr.select(x_j1 > s, j + 1, self.P))
         k_dn = dr.select(s > x_j1, j + 1, dr.select(x_j < s, j, j - 1))
@@ -167,7 +175,7 @@ class LinearTF:
         """(p_k, kappa_k, c_k) of control point k (clamped to the points), and whether k is one."""
         kk = mi.UInt32(dr.clip(k, 0, self.P - 1))
         if self.records is not None:
-            r = dr.gather(mi.ArrayXf, self.records, kk, shape=(10, dr.width(kk)))
+            r = dr.gather(mi.ArrayXf, self.records, kk, shape=(RECORD, dr.width(kk)))
             return r[0], r[1], mi.Color3f(r[2], r[3], r[4]), (k >= 0) & (k < self.P)
         return (dr.gather(mi.Float, self.X, kk), dr.gather(mi.Float, self.kappa, kk),
                 dr.gather(mi.Color3f, self.color, kk), (k >= 0) & (k < self.P))
@@ -175,7 +183,7 @@ class LinearTF:
     def span(self, j):
         """(x_j, kappa_j, c_j, x_j+1, kappa_j+1, c_j+1): interval j's ends, one gather."""
         if self.records is not None:
-            r = dr.gather(mi.ArrayXf, self.records, j, shape=(10, dr.width(j)))
+            r = dr.gather(mi.ArrayXf, self.records, j, shape=(RECORD, dr.width(j)))
             return r[0], r[1], mi.Color3f(r[2], r[3], r[4]), r[5], r[6], mi.Color3f(r[7], r[8], r[9])
         x0, k0, c0, _ = self.point(mi.Int32(j))
         x1, k1, c1, _ = self.point(mi.Int32(j) + 1)
@@ -188,31 +196,46 @@ class LinearTF:
         the part's ends as fractions of the segment), front to back."""
         up = s_b > s_f
         j_f = self.interval(s_f)
-        k = self.beyond(j_f, s_f, up)
-        step = dr.select(up, mi.Int32(1), mi.Int32(-1))
-        ds = s_b - s_f
-        inv = dr.select(ds != 0.0, dr.rcp(dr.select(ds != 0.0, ds, 1.0)), 0.0)
-        kf, cf = self.at(j_f, s_f)
-        kb, cb = self(s_b)
-        # the common case: no control point strictly between s_f and s_b, one part, no walk
-        x, _, _, valid = self.point(k)
-        crosses = valid & dr.select(up, x < s_b, x > s_b)
-        one = add(state, (kf, cf), (kb, cb), D, mi.Float(0.0), mi.Float(1.0))
+        x0, k0, c0, x1, k1, c1 = self.span(j_f)
+        # the common case: no control point strictly between s_f and s_b (the first beyond s_f
+        # either way is an end of its interval), one part from the interval's ends, no walk
+        between = lambda x: dr.select(up, (x > s_f) & (x < s_b), (x < s_f) & (x > s_b))
+        crosses = between(x0) | between(x1)
+        inv_x = dr.select(x1 > x0, dr.rcp(dr.select(x1 > x0, x1 - x0, 1.0)), 0.0)
+        at = lambda s_: (lambda w: (dr.lerp(k0, k1, w), dr.lerp(c0, c1, w)))(dr.clip((s_ - x0) * inv_x, 0.0, 1.0))
+        kf, cf = at(s_f)
+        one = add(state, (kf, cf), at(s_b), D, mi.Float(0.0), mi.Float(1.0))
 
-        def body(k, a, ka, ca, u_a, active, state):
-            x, k_x, c_x, valid = self.point(k)
-            cross = valid & dr.select(up, x < s_b, x > s_b)
-            b = dr.select(cross, x, s_b)
-            k_b = dr.select(cross, k_x, kb)
-            c_b = dr.select(cross, c_x, cb)
-            u_b = dr.select(cross, (b - s_f) * inv, 1.0)
-            new = add(state, (ka, ca), (k_b, c_b), D * (u_b - u_a), u_a, u_b)
-            state = tuple(dr.select(active, n_, o_) for n_, o_ in zip(new, state))
-            return k + step, b, k_b, c_b, u_b, active & cross, state
+        def walked(state, active):
+            k = self._beyond(j_f, x0, x1, s_f, up)
+            step = dr.select(up, mi.Int32(1), mi.Int32(-1))
+            ds = s_b - s_f
+            inv = dr.select(ds != 0.0, dr.rcp(dr.select(ds != 0.0, ds, 1.0)), 0.0)
+            kb, cb = self(s_b)
 
-        loop = (k, s_f, kf, cf, mi.Float(0.0), mi.Bool(crosses), tuple(state))
-        walked = self._loop(loop, body, self.crossable + 1, "exact TF parts")
-        return tuple(dr.select(crosses, w_, o_) for w_, o_ in zip(walked, one))
+            def body(k, a, ka, ca, u_a, active, state):
+                x, k_x, c_x, valid = self.point(k)
+                cross = valid & dr.select(up, x < s_b, x > s_b)
+                b = dr.select(cross, x, s_b)
+                k_b = dr.select(cross, k_x, kb)
+                c_b = dr.select(cross, c_x, cb)
+                u_b = dr.select(cross, (b - s_f) * inv, 1.0)
+                new = add(state, (ka, ca), (k_b, c_b), D * (u_b - u_a), u_a, u_b)
+                state = tuple(dr.select(active, n_, o_) for n_, o_ in zip(new, state))
+                return k + step, b, k_b, c_b, u_b, active & cross, state
+
+            loop = (k, s_f, kf, cf, mi.Float(0.0), active, tuple(state))
+            return self._loop(loop, body, self.crossable + 1, "exact TF parts")
+        return self._branch(~crosses, one, walked, state, "exact TF walk")
+
+    def _branch(self, fast, fast_state, walked, state, label):
+        """``fast_state`` where ``fast``, else ``walked(state, active)``: in the primal only in
+        the SIMD packets that have a lane left for it (a symbolic branch); in a derivative pass
+        every lane through both (no branch to tape)."""
+        if self.unrolled:
+            return tuple(dr.select(fast, f_, w_) for f_, w_ in zip(fast_state, walked(state, ~fast)))
+        return dr.if_stmt((tuple(state), tuple(fast_state)), fast, lambda _, f_: f_,
+                          lambda st, _: walked(st, dr.full(mi.Bool, True, dr.width(st[-1]))), label=label)
 
     def _loop(self, loop, body, bound, label):
         """Run ``body`` while loop[-2] (active): a symbolic loop, or in a derivative pass
@@ -235,14 +258,8 @@ class LinearTF:
         value, slope = _cubic(p)
         e_lo, e_hi = _extrema(p)
         fast, fast_state = self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved)
-        if self.unrolled:          # a derivative pass: every lane through both (no branch to tape)
-            return tuple(dr.select(fast, f_, w_) for f_, w_ in zip(fast_state, self._walk_cubic(
-                p, value, slope, e_lo, e_hi, D, K, add, state, ~fast)))
-        # the primal: the walk only in the SIMD packets that have a lane left for it
-        return dr.if_stmt((tuple(state), tuple(fast_state)), fast, lambda _, f_: f_,
-                          lambda st, _: self._walk_cubic(p, value, slope, e_lo, e_hi, D, K, add, st,
-                                                         dr.full(mi.Bool, True, dr.width(st[-1]))),
-                          label="exact TF cubic walk")
+        walked = lambda st, active: self._walk_cubic(p, value, slope, e_lo, e_hi, D, K, add, st, active)
+        return self._branch(fast, fast_state, walked, state, "exact TF cubic walk")
 
     def _walk_cubic(self, p, value, slope, e_lo, e_hi, D, K, add, state, active):
         """``walk_cubic``'s walk for the lanes ``active``."""
@@ -460,13 +477,14 @@ def full_curved_part(f, b, D, curve):
     tau1 = D * curve.depth(1.0)
     # the emission's weights kappa e^-tau at the nodes, normalised to the exact alpha: C is
     # alpha times their weighted mean colour (exact for a constant c at any depth)
-    C_q, W = mi.Color3f(0.0), mi.Float(0.0)
+    # (c is linear in s on the part: the weighted mean colour is c at the weighted mean of s)
+    S, W = mi.Float(0.0), mi.Float(0.0)
     for v, w in _GL5:
         ds = curve.ds(v)
         weight = w * dr.maximum(curve.kappa_a + curve.g * ds, 0.0) * dr.exp(-D * curve.depth(v))
-        C_q += weight * (curve.c_a + curve.g_c * ds)
+        S += weight * ds
         W += weight
-    C_q *= alpha / dr.maximum(W, 1e-30)
+    C_q = alpha * (curve.c_a + curve.g_c * (S / dr.maximum(W, 1e-30)))
     thin = (tau1 < QUADRATURE_DEPTH) & (W > 0.0)
     return dr.select(thin, C_q, C_lin), alpha
 

@@ -58,26 +58,21 @@ def case_throughput(ctx):
             "target": ">= 0.9 x the baseline", "pass": all(r >= 0.9 for r in ratios.values())}
 
 
-def case_vtk(ctx):
-    """VTK's vtkFixedPointVolumeRayCastMapper on the same volume, view and sample distance."""
-    try:
-        import vtk
-        from vtk.util import numpy_support
-    except ImportError:
-        return {"skipped": "pip vtk is not installed (pip install -e .[bench])"}
-    data = np.load(ctx["ml_path"])
+def _vtk_frames(vtk, numpy_support, data, path, tf_path, res, reps):
+    """VTK's fixed-point caster and the defaults on one volume (float32 in [0, 1], the unit
+    cube), looking down z orthographically, both at one voxel (the shortest edge)."""
     nz, ny, nx = data.shape
-    res = ctx["res"]
-    tf = TransferFunction(**SMOOTH)
+    tf = TransferFunction.from_json(tf_path)
     img = vtk.vtkImageData()
     img.SetDimensions(nx, ny, nz)
-    img.SetSpacing(1.0, 1.0, 1.0)
+    n = max(nx, ny, nz)
+    img.SetSpacing(n / nx, n / ny, n / nz)            # the unit cube, scaled: one voxel = 1
     img.GetPointData().SetScalars(numpy_support.numpy_to_vtk(data.ravel(), deep=True, array_type=vtk.VTK_FLOAT))
-    voxel = 1.0 / nx
+    voxel = 1.0 / n
     ctf, otf = vtk.vtkColorTransferFunction(), vtk.vtkPiecewiseFunction()
-    for s, c, k in zip(tf.points, tf.color, tf.extinction):
-        ctf.AddRGBPoint(float(s), *map(float, c))
-        otf.AddPoint(float(s), float(1 - np.exp(-k * voxel)))   # opacity per voxel
+    for s_, c, k in zip(tf.points, tf.color, tf.extinction):
+        ctf.AddRGBPoint(float(s_), *map(float, c))
+        otf.AddPoint(float(s_), float(1 - np.exp(-k * voxel)))   # opacity per voxel
     prop = vtk.vtkVolumeProperty()
     prop.SetColor(ctf)
     prop.SetScalarOpacity(otf)
@@ -99,24 +94,44 @@ def case_vtk(ctx):
     win.SetSize(res, res)
     win.AddRenderer(ren)
     cam = ren.GetActiveCamera()
-    c = ((nx - 1) / 2, (ny - 1) / 2, (nz - 1) / 2)
+    c = ((n - 1) / 2,) * 3
     cam.ParallelProjectionOn()
     cam.SetFocalPoint(*c)
-    cam.SetPosition(c[0], c[1], c[2] + 3 * nz)
+    cam.SetPosition(c[0], c[1], c[2] + 3 * n)
     cam.SetViewUp(0, 1, 0)
-    cam.SetParallelScale(ny / 2)
+    cam.SetParallelScale(n / 2)
     ren.ResetCameraClippingRange()
-    sc = make_scene(ctx["ml_path"], ctx["tf_smooth"], preint_int("preint", 1.0), res)
+    sc = make_scene(path, tf_path, {"type": "preint"}, res)
 
     def vtk_frame():
         cam.Azimuth(1e-3)      # a new view each frame: nothing cached
         win.Render()
 
-    st = interleaved({"vtk_fixed_point": vtk_frame, "preint": lambda: mi.render(sc)}, ctx["reps"])
-    ratio = st["vtk_fixed_point"]["median_s"] / st["preint"]["median_s"]
-    return {"volume": f"Marschner-Lobb {nx}^3", "pixels": f"{res}x{res}", "sample_distance_voxels": 1,
-            "vtk_version": vtk.vtkVersion.GetVTKVersion(), "timings": st,
-            "preint_speedup_over_vtk": ratio, "target": "faster per frame than VTK", "pass": ratio > 1.0}
+    st = interleaved({"vtk_fixed_point": vtk_frame, "preint": lambda: mi.render(sc)}, reps)
+    return {"shape": [nz, ny, nx], "timings": st,
+            "preint_speedup_over_vtk": st["vtk_fixed_point"]["median_s"] / st["preint"]["median_s"]}
+
+
+def case_vtk(ctx):
+    """VTK's vtkFixedPointVolumeRayCastMapper against the defaults ({"type": "preint"}) on the
+    same volume, view and sample distance: Marschner-Lobb and the CT head (float32)."""
+    try:
+        import vtk
+        from vtk.util import numpy_support
+    except ImportError:
+        return {"skipped": "pip vtk is not installed (pip install -e .[bench])"}
+    from .default_cost import head_float32
+    volumes = [(f"Marschner-Lobb {ctx['ml_n']}^3", ctx["ml_path"])]
+    head = head_float32(ctx)
+    if head is not None:
+        volumes.append(("CT head", head))
+    rows = {}
+    for name, path in volumes:
+        rows[name] = _vtk_frames(vtk, numpy_support, np.load(path), path, ctx["tf_smooth"], ctx["res"], ctx["reps"])
+        log(f"  vtk, {name}: preint {rows[name]['preint_speedup_over_vtk']:.2f}x faster")
+    return {"pixels": f"{ctx['res']}x{ctx['res']}", "sample_distance_voxels": 1, "integrator": {"type": "preint"},
+            "vtk_version": vtk.vtkVersion.GetVTKVersion(), "rows": rows,
+            "target": "faster per frame than VTK", "pass": all(r["preint_speedup_over_vtk"] > 1.0 for r in rows.values())}
 
 
 def case_scaling(ctx):
@@ -290,11 +305,12 @@ def rows_vtk(r):
     L = []
     if "skipped" in r:
         L.append(f"| VTK fixed-point ray caster | skipped: {r['skipped']} | faster | - |")
-    else:
-        t = r["timings"]
-        L.append(f"| VTK {r['vtk_version']} vtkFixedPointVolumeRayCastMapper, same volume/view/sample distance | "
-                 f"VTK {t['vtk_fixed_point']['median_s'] * 1e3:.0f} ms, preint {t['preint']['median_s'] * 1e3:.0f} ms "
-                 f"per frame: {r['preint_speedup_over_vtk']:.2f}x | faster | {yes(r['pass'])} |")
+    for name, row in r.get("rows", {}).items():
+        t = row["timings"]
+        L.append(f"| VTK {r['vtk_version']} vtkFixedPointVolumeRayCastMapper against the defaults, {name}, "
+                 f"{r['pixels']}, same view and sample distance | VTK {t['vtk_fixed_point']['median_s'] * 1e3:.0f} ms, "
+                 f"preint {t['preint']['median_s'] * 1e3:.0f} ms per frame: {row['preint_speedup_over_vtk']:.2f}x | "
+                 f"faster | {yes(row['preint_speedup_over_vtk'] > 1.0)} |")
     return L
 
 

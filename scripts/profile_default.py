@@ -1,0 +1,153 @@
+"""Where a default frame's time goes (issue 36): frame times per segment kind against the
+minimal marcher, the cost of each phase of a cubic piece by ablation, and the share of
+pieces (SIMD lanes) that walk the control points.
+
+    python scripts/profile_default.py [--res 384] [--reps 5] [--out results/profile_default.md]
+
+The scene is the issue's: a smooth random 128^3 volume (Gaussian-filtered noise, seed 1), a
+5-point TF, a perspective 384^2 view, ERT off.  An ablation replaces one phase by a stand-in
+of no cost (its image is wrong; only its time is read): "no walk" integrates every piece as
+one part, "no weights" gives every part constant weights R, M (no table lookup), "no curved
+quadrature" integrates a thin curved part as its chord.  Each ablation runs in its own
+process (it patches the package), interleaved with the unpatched defaults there, so its row
+is a ratio measured side by side.
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ABLATIONS = ("no walk", "no weights", "no curved quadrature")
+
+
+def smooth_volume(path, n=128, seed=1):
+    """Gaussian-filtered white noise (correlation length ~n / 10), normalised to [0, 1]."""
+    z = np.random.default_rng(seed).standard_normal((n, n, n))
+    k = np.fft.fftfreq(n)
+    k2 = k[:, None, None] ** 2 + k[None, :, None] ** 2 + k[None, None, :] ** 2
+    v = np.real(np.fft.ifftn(np.fft.fftn(z) * np.exp(-2.0 * k2 * (n / 10.0) ** 2)))
+    np.save(path, ((v - v.min()) / (v.max() - v.min())).astype(np.float32))
+
+
+def patch(ablation):
+    """Replace one phase of a cubic piece by a stand-in of no cost (see the module's doc)."""
+    import drjit as dr
+    from preint import classify, exact, weights
+    if ablation == "no walk":
+        def walk_cubic(self, p, D, K, add, state, curved=False):
+            value, _ = exact._cubic(p)
+            e_lo, e_hi = exact._extrema(p)
+            return self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved)[1]
+        exact.LinearTF.walk_cubic = walk_cubic
+    elif ablation == "no weights":
+        def part(kappa_f, kappa_b, D):
+            a = weights.one_minus_exp(0.5 * (kappa_f + kappa_b) * D)
+            return a, 1.0 - a, dr.full(type(a), 0.5, dr.width(a)), dr.full(type(a), 0.3, dr.width(a))
+        exact.part = part
+    elif ablation == "no curved quadrature":
+        def curved(f, b, D, curve):
+            alpha, _, R, _ = exact.part(f[0], b[0], D)
+            return alpha * (b[1] + R * (f[1] - b[1])), alpha
+        classify.Preint.curved_part = staticmethod(curved)
+
+
+def walk_share(sc):
+    """The share of cubic pieces whose s-range holds a control point or that need the
+    monotone split (they walk), counted in the fast path's test (a scatter_add per piece)."""
+    import drjit as dr
+    import mitsuba as mi
+    from preint import exact
+    counts = dr.zeros(mi.UInt32, 2)
+    orig = exact.LinearTF._one_interval
+
+    def counted(self, *args):
+        fast, state = orig(self, *args)
+        dr.scatter_add(counts, mi.UInt32(1), dr.select(fast, mi.UInt32(0), mi.UInt32(1)))
+        return fast, state
+    exact.LinearTF._one_interval = counted
+    try:
+        mi.render(sc)
+        dr.eval(counts)
+    finally:
+        exact.LinearTF._one_interval = orig
+    c = np.array(counts, np.float64)
+    return float(c[1] / max(c.sum(), 1.0)), int(c.sum())
+
+
+def one_process(args):
+    """Run in a child: the scenes, the timings (and the ablation, if any) as JSON on stdout."""
+    import mitsuba as mi
+    mi.set_variant("llvm_ad_rgb")
+    sys.path.insert(0, os.path.join(ROOT, "scripts"))
+    from benchmarks.common import T4, interleaved, make_scene, medium_of, write_tf
+    from benchmarks.default_cost import _baseline
+    import preint  # noqa: F401
+    tmp = tempfile.mkdtemp(prefix="preint-profile-")
+    vol, tf = os.path.join(tmp, "smooth.npy"), os.path.join(tmp, "tf5.json")
+    smooth_volume(vol)
+    write_tf(tf, [0, 0.3, 0.5, 0.7, 1.0], [[0, 0, 0], [1, .3, .1], [1, .9, .2], [.2, .6, 1], [1, 1, 1]], [0, 3, 10, 4, 12])
+    sensor = {"type": "perspective", "fov": 35,
+              "to_world": T4().look_at(origin=[1.8, 1.4, 2.4], target=[0.5, 0.5, 0.5], up=[0, 1, 0])}
+    kinds = {"default": {}, "exact cells": {"segments": "cells"}, "exact even": {"segments": "even"},
+             "table even": {"segments": "even", "tf_eval": "table"}}
+    make = lambda kw: make_scene(vol, tf, dict({"type": "preint", "ert_threshold": 0.0}, **kw), args.res, sensor=sensor)
+    if args.child == "kinds":
+        scenes = {k: make(v) for k, v in kinds.items()}
+        cases = {"minimal marcher": _baseline(scenes["default"], medium_of(scenes["default"]))}
+        cases.update({k: (lambda sc: lambda: mi.render(sc))(sc) for k, sc in scenes.items()})
+        st = interleaved(cases, args.reps)
+        share, pieces = walk_share(scenes["default"])
+        return {"median_s": {k: v["median_s"] for k, v in st.items()}, "walk_share": share, "pieces": pieces}
+    base, abl = make({}), make({})
+    mi.render(base)                   # the unpatched kernel first (its own cache entry)
+    import drjit as dr
+    dr.eval()
+    st0 = interleaved({"default": lambda: mi.render(base)}, args.reps)
+    patch(args.child)
+    st1 = interleaved({"ablated": lambda: mi.render(abl)}, args.reps)
+    return {"default_s": st0["default"]["median_s"], "ablated_s": st1["ablated"]["median_s"]}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--res", type=int, default=384)
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--out", default=os.path.join(ROOT, "results", "profile_default.md"))
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        print(json.dumps(one_process(args)))
+        return 0
+    run = lambda child: json.loads(subprocess.run(
+        [sys.executable, os.path.abspath(__file__), "--child", child, "--res", str(args.res), "--reps", str(args.reps)],
+        check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1])
+    kinds = run("kinds")
+    ablations = {a: run(a) for a in ABLATIONS}
+    base = kinds["median_s"]["minimal marcher"]
+    L = ["# Where a default frame's time goes", "",
+         f"Generated by `python scripts/profile_default.py` (the issue's scene: smooth random 128^3, 5-point TF, "
+         f"perspective {args.res}^2, ERT off; medians of {args.reps} interleaved frames). Do not edit by hand.", "",
+         "| configuration | frame | / minimal marcher |", "|---|---|---|"]
+    for k, v in kinds["median_s"].items():
+        L.append(f"| {k} | {v * 1e3:.0f} ms | {v / base:.2f}x |")
+    L += ["", f"Cubic pieces of a default frame: {kinds['pieces']}; walking the control points "
+          f"(s-range holding one, or a thick non-monotone piece): {100 * kinds['walk_share']:.1f} %.", "",
+          "| phase (ablated in its own process) | default | without the phase | the phase's share |", "|---|---|---|---|"]
+    for a, r in ablations.items():
+        L.append(f"| {a} | {r['default_s'] * 1e3:.0f} ms | {r['ablated_s'] * 1e3:.0f} ms | "
+                 f"{100 * (1 - r['ablated_s'] / r['default_s']):.0f} % |")
+    text = "\n".join(L) + "\n"
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as f:
+        f.write(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
