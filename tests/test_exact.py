@@ -2,6 +2,8 @@
 quadrature, each mode's exact segment against its own definition integrated in float64,
 cubic cell pieces against a fine quadrature of the cubic, rendered images against a 1-D
 closed form, TF edits that build no table, gradients against finite differences."""
+import os
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -85,6 +87,28 @@ def test_part_weights_match_quadrature(lo, hi):
     assert np.abs(np.array(a) / alpha - 1).max() < 1e-6
     assert np.abs(np.array(R) - R_ref).max() < 5e-5
     assert np.abs(np.array(M) - M_ref).max() < 5e-5
+
+
+def test_weight_table_cache_is_the_build_or_is_rebuilt(tmp_path, monkeypatch):
+    """The table read from the cache folder is the one built, bit for bit; a damaged or
+    mis-shaped file there is rebuilt (and replaced), never used."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    path = weights.cache_path()
+    assert path.startswith(str(tmp_path))
+    built = weights.table_values()
+    first = weights.cached_table_values()                  # builds and writes
+    assert os.path.isfile(path) and np.array_equal(first.view(np.uint32), built.view(np.uint32))
+    again = weights.cached_table_values()                  # reads
+    assert np.array_equal(again.view(np.uint32), built.view(np.uint32))
+    for damage in (b"not a numpy file", None):
+        if damage is None:
+            np.save(path, np.zeros((3, 3, 2), np.float32))
+        else:
+            with open(path, "wb") as f:
+                f.write(damage)
+        t = weights.cached_table_values()
+        assert np.array_equal(t.view(np.uint32), built.view(np.uint32))
+        assert np.array_equal(np.load(path).view(np.uint32), built.view(np.uint32))
 
 
 # -- segments on which s is linear ---------------------------------------------------------

@@ -20,12 +20,16 @@ and keeps a finite slope at r = 0, where a derivative pass differentiates it.  M
 against float64 quadrature (513^2 entries): |dR|, |dM| <= 1.2e-6 for sigma < 1, <= 7e-6 up
 to 60, <= 1.7e-5 up to 5e3.  No quadrature and one exponential per part.
 """
+import hashlib
+import inspect
+import os
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 #: Entries per axis of the weight table: 513^2 records of 4 floats (an entry and its neighbour),
-#: 4 MiB, built once per process (~1 s)
+#: 4 MiB on the device; built once (~1 s) and kept in the user's cache folder (``cache_path``)
 WEIGHT_SIZE = 513
 #: The split's coordinate Y is sqrt(r) above r ~ SPLIT_C^2 and linear in r below
 SPLIT_C = 0.1
@@ -103,12 +107,44 @@ def table_values(G=WEIGHT_SIZE):
     return np.stack([R - R0, M - M0], axis=-1).astype(np.float32)
 
 
+def cache_path():
+    """Where the table is kept between processes: the user's cache folder ($XDG_CACHE_HOME or
+    ~/.cache), named by a hash of the code that builds it (a changed build is a new file)."""
+    code = "".join(inspect.getsource(f) for f in (_gauss_panels, moments, weights, series, table_values))
+    key = hashlib.sha1(f"{WEIGHT_SIZE} {SPLIT_C} {code}".encode()).hexdigest()[:16]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "mitsuba-preint", f"weights-{key}.npy")
+
+
+def cached_table_values():
+    """``table_values()``, read from ``cache_path()`` when a valid copy is there (its build
+    takes ~1 s, a read ~2 ms), else built and written there atomically (where it can be: a
+    read-only home only costs the build)."""
+    path = cache_path()
+    try:
+        t = np.load(path, allow_pickle=False)
+        if t.shape == (WEIGHT_SIZE, WEIGHT_SIZE, 2) and t.dtype == np.float32 and np.isfinite(t).all():
+            return t
+    except (OSError, ValueError, EOFError):
+        pass
+    t = table_values()
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "wb") as f:
+            np.save(f, t)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return t
+
+
 def weight_table():
     """The residual table as records of 4 floats, [R, M] at (X, Y) then at (X, Y + 1) (clamped):
-    a bilinear lookup is two packet gathers (built on first use)."""
+    a bilinear lookup is two packet gathers (on first use: from the cache, or built)."""
     global _weight_table
     if _weight_table is None:
-        t = table_values()
+        t = cached_table_values()
         pairs = np.concatenate([t, t[:, np.minimum(np.arange(t.shape[1]) + 1, t.shape[1] - 1)]], axis=-1)
         _weight_table = mi.Float(np.ascontiguousarray(pairs).ravel())
         dr.make_opaque(_weight_table)
