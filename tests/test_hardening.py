@@ -220,3 +220,21 @@ def test_numbers_beyond_what_the_scene_holds_name_their_flag(tmp_path, volume):
     one_line(r, "--spp:")
     one_line(run("render", vol, "--tf", tf, "--background", "1e39,0,0", "-o", tmp_path / "o.png"), "--background",
              "at most 1e+38")
+
+
+@pytest.mark.parametrize("name", ["v.npz", "v.nii.gz", "v.mha", "scan"])
+def test_an_unsupported_volume_format_is_named(tmp_path, name):
+    """A file that is neither a volume format nor XML: its format named (Mitsuba's XML parser
+    said 'No document element found'); an XML scene under another name still loads."""
+    p = tmp_path / name
+    if name.endswith(".npz"):
+        np.savez(p, a=np.zeros((4, 4, 4), np.float32))
+    else:
+        p.write_bytes(b"\x1f\x8b\x08\x00 not xml")
+    fmt = "(no suffix)" if name == "scan" else name[1:]
+    one_line(run("render", p, "-o", tmp_path / "o.png"), f"unsupported format '{fmt}'", ".npy", "XML")
+    assert not (tmp_path / "o.png").exists()
+    odd = tmp_path / "scene.txt"
+    odd.write_text('\n  <scene version="3.0.0"/>')
+    line = one_line(run("render", odd, "-o", tmp_path / "o.png"))
+    assert "tfmedium" in line and "unsupported format" not in line

@@ -56,10 +56,31 @@ def check_spp(spp):
         raise UsageError(f"--spp: samples per pixel must lie in [1, {MAX_SPP}], got {str(spp)[:30]}")
 
 
+def format_of(path):
+    """The file's format as its name says it ('.nii.gz', '.npz', ...)."""
+    name = os.path.basename(path).lower()
+    stem, ext = os.path.splitext(name)
+    return os.path.splitext(stem)[1] + ext if ext in (".gz", ".bz2", ".xz") else ext
+
+
+def check_format(path):
+    """A file that is neither a volume (by its suffix) nor XML (its first character is '<'):
+    refused naming its format, instead of Mitsuba's XML parser failing on it."""
+    if volume_scene.is_volume(path) or format_of(path) == ".xml":
+        return
+    with open(path, "rb") as f:
+        head = f.read(256).lstrip(b"\xef\xbb\xbf \t\r\n")
+    if not head.startswith(b"<"):
+        fmt = format_of(path) or "(no suffix)"
+        raise UsageError(f"{path}: unsupported format '{fmt}': a volume is {', '.join(volume_scene.VOLUME_SUFFIXES)} "
+                         f"and a scene Mitsuba XML (convert e.g. a .npz or NIfTI volume with numpy.save to .npy)")
+
+
 def check_scene(args):
     """The scene file or volume and its flags, checked before anything is loaded."""
     file_problem("volume" if volume_scene.is_volume(args.scene) else "scene", args.scene,
                  os.path.abspath(args.scene))
+    check_format(args.scene)
     try:
         volume_scene.check_flags(args)
     except volume_scene.FlagError as e:
