@@ -238,3 +238,31 @@ def test_an_unsupported_volume_format_is_named(tmp_path, name):
     odd.write_text('\n  <scene version="3.0.0"/>')
     line = one_line(run("render", odd, "-o", tmp_path / "o.png"))
     assert "tfmedium" in line and "unsupported format" not in line
+
+
+def _saved(tmp_path, volume, *flags):
+    """(extent, tf_extinction) of the scene --save-scene wrote for these flags."""
+    from preint.scene import find_tfmedium
+    out = tmp_path / "s.xml"
+    r = run("render", volume, "--size", "8x8", "-o", tmp_path / "o.png", "--save-scene", out, *flags)
+    assert r.returncode == 0, r.stderr
+    sc = mi.load_file(str(out))
+    params = mi.traverse(sc)
+    key = next(k for k in params.keys() if k.endswith("tf_extinction"))
+    return np.array(find_tfmedium(sc, "s").extent, np.float64), np.array(params[key], np.float64)
+
+
+def test_spacing_and_opacity_unit_distance_flags(tmp_path):
+    """--spacing stretches the box as the voxel edges say (1 1 2: z twice x); the default
+    preset's opacities hold per voxel, and per D of world length with --opacity-unit-distance D
+    (kappa D = -ln(1 - o): kappa scales by one voxel's length / D); bad values are refused."""
+    v = tmp_path / "v.npy"
+    np.save(v, np.random.default_rng(0).random((16, 16, 16)).astype(np.float32))
+    ext0, k0 = _saved(tmp_path, v)
+    ext1, _ = _saved(tmp_path, v, "--spacing", 1, 1, 2)
+    assert np.allclose(ext0, ext0[0]) and np.allclose(ext1 / ext1[0], [1, 1, 2])
+    _, k2 = _saved(tmp_path, v, "--opacity-unit-distance", 0.25)
+    voxel = ext0[0] / 16
+    assert np.allclose(k2, k0 * voxel / 0.25, rtol=1e-5, atol=1e-7) and k0.max() > 0
+    one_line(run("render", v, "--spacing", 1, 0, 2, "-o", tmp_path / "o.png"), "--spacing", "1 0 2")
+    one_line(run("render", v, "--opacity-unit-distance", "nan", "-o", tmp_path / "o.png"), "--opacity-unit-distance")

@@ -39,6 +39,11 @@ def add_flags(p):
     g.add_argument("--rescale", nargs=2, type=float, metavar=("SLOPE", "INTERCEPT"),
                    help="data value = SLOPE raw + INTERCEPT, where a 3D Slicer preset's absolute values "
                         "(HU) are read (e.g. 1 -1024 for CT stored with an offset)")
+    g.add_argument("--spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="voxel spacing (replaces the file's; default: the file's, else 1 1 1)")
+    g.add_argument("--opacity-unit-distance", type=float, metavar="D",
+                   help="a preset's opacities hold per D of world length, as ParaView's Scalar Opacity "
+                        "Unit Distance (default: one voxel)")
     g.add_argument("--crop", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
                    help="keep this part of the volume's box (fractions along each axis)")
     g.add_argument("--clip", nargs=4, type=float, action="append", metavar=("A", "B", "C", "D"),
@@ -101,6 +106,11 @@ def check_flags(args):
     if args.light and args.shading != "phong":
         raise FlagError("--light: lights the volume only with --shading phong (given --shading none)")
     args.shading = args.shading or "none"
+    if args.spacing is not None and not all(math.isfinite(v) and 0 < v <= 1e30 for v in args.spacing):
+        raise FlagError(f"--spacing: needs 3 finite numbers in (0, 1e30], got {' '.join(f'{v:g}' for v in args.spacing)}")
+    d = args.opacity_unit_distance
+    if d is not None and not (math.isfinite(d) and 0 < d <= 1e30):
+        raise FlagError(f"--opacity-unit-distance: must lie in (0, 1e30] (world length), got {d:g}")
     if args.range is not None and not (all(math.isfinite(v) for v in args.range) and args.range[0] < args.range[1]):
         raise FlagError(f"--range: needs finite LO < HI, got {args.range[0]:g} {args.range[1]:g}")
     if args.tf is not None:
@@ -184,6 +194,10 @@ def medium_xml(args, path):
         lines.append(f'<string name="rescale" value="{args.rescale[0]!r} {args.rescale[1]!r}"/>')
     if args.crop is not None:
         lines.append(f'<string name="crop" value="{" ".join(repr(v) for v in args.crop)}"/>')
+    if args.spacing is not None:
+        lines.append(f'<string name="spacing" value="{" ".join(repr(v) for v in args.spacing)}"/>')
+    if args.opacity_unit_distance is not None:
+        lines.append(f'<float name="opacity_unit_distance" value="{args.opacity_unit_distance!r}"/>')
     if args.bits is not None:
         lines.append(f'<integer name="bits" value="{args.bits}"/>')
     if args.dimensions is not None:
