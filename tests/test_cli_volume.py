@@ -286,3 +286,16 @@ def test_negative_numbers_with_an_exponent_are_numbers():
                                 "--range", "-1e2", "2e2", "--azimuth", "-4.5e1", "--elevation", "-.5E+1"])
     assert args.clip == [[1.0, 0.0, 0.0, -0.5]] and args.range == [-100.0, 200.0]
     assert (args.azimuth, args.elevation) == (-45.0, -5.0)
+
+
+def test_the_default_background_shows_as_paraviews(tmp_path):
+    """ParaView's background (0.32, 0.34, 0.43) is a display colour: a PNG of an empty volume
+    shows it as ParaView does, round(255 x) = (82, 87, 110) (it showed (153, 157, 175): the
+    display values taken as linear and encoded again)."""
+    v = tmp_path / "v.npy"
+    np.save(v, np.zeros((4, 4, 4), np.float32))
+    tf = write_tf(tmp_path / "tf.json", [0, 1], [[1, 1, 1]] * 2, [0, 0])
+    r = run("render", v, "--tf", tf, "--size", "6x6", "-o", tmp_path / "bg.png")
+    assert r.returncode == 0, r.stderr
+    px = np.array(mi.Bitmap(str(tmp_path / "bg.png")))[0, 0, :3].astype(int)
+    assert np.abs(px - [82, 87, 110]).max() <= 1, px

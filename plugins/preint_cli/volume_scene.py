@@ -19,7 +19,11 @@ import numpy as np
 VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".npy", ".vol", ".raw")
 #: ParaView's defaults: the view angle, the background, the colour map
 VIEW_ANGLE = 30.0
-BACKGROUND = (0.32, 0.34, 0.43)
+#: ParaView's default background as ParaView shows it: display (sRGB-encoded) values
+BACKGROUND_DISPLAY = (0.32, 0.34, 0.43)
+#: ... made linear, the render's colour space (sRGB's decoding; every value is above its
+#: linear toe): a PNG then shows ParaView's (82, 87, 110), not (153, 157, 175)
+BACKGROUND = tuple(round(((v + 0.055) / 1.055) ** 2.4, 6) for v in BACKGROUND_DISPLAY)
 DEFAULT_PRESET = "Cool to Warm"
 MAX_SIZE = 16384
 
@@ -54,7 +58,7 @@ def add_flags(p):
     g.add_argument("--zoom", type=float, default=1.0, metavar="F")
     g.add_argument("--ortho", action="store_true", help="an orthographic camera")
     g.add_argument("--background", default=",".join(f"{v:g}" for v in BACKGROUND), metavar="R,G,B",
-                   help="linear RGB (default ParaView's)")
+                   help="linear RGB (default ParaView's background as it shows it, made linear)")
     g.add_argument("--classification", default=None,
                    help="post, pre, preint, preint_nosa, preint_1d (default preint; checked by the integrator)")
     g.add_argument("--blend", default=None,
