@@ -299,3 +299,20 @@ def test_the_default_background_shows_as_paraviews(tmp_path):
     assert r.returncode == 0, r.stderr
     px = np.array(mi.Bitmap(str(tmp_path / "bg.png")))[0, 0, :3].astype(int)
     assert np.abs(px - [82, 87, 110]).max() <= 1, px
+
+
+def test_the_headlight_turns_with_a_turntable(tmp_path):
+    """preint render VOLUME's headlight is set from the view: in a turntable it turns with the
+    camera, so frame k is the render from that azimuth (the back of a volume was dark: the
+    light stayed where the first frame put it)."""
+    v = tmp_path / "half.npy"
+    np.save(v, np.concatenate([np.full((16, 16, 8), 0.3), np.full((16, 16, 8), 0.7)], axis=2).astype(np.float32))
+    common = ("--shading", "phong", "--background", "0.1,0.1,0.1", "--size", "32x32")
+    r = run("animate", v, *common, "--turntable", 2, "-o", tmp_path / "f_%02d.png")
+    assert r.returncode == 0, r.stderr
+    for k, azimuth in ((0, 0), (1, 180)):
+        r = run("render", v, *common, "--azimuth", azimuth, "-o", tmp_path / f"r_{k}.png")
+        assert r.returncode == 0, r.stderr
+        frame, still = (np.array(mi.Bitmap(str(tmp_path / f"{n}_{k:02d}.png" if n == "f" else tmp_path / f"r_{k}.png")),
+                                 dtype=np.float64) for n in ("f", "r"))
+        assert np.abs(frame - still).max() <= 1.0, (k, np.abs(frame - still).max())

@@ -22,19 +22,43 @@ def as_transform(matrix):
     return mi.ScalarTransform4f(mi.ScalarMatrix4f(np.array(matrix, dtype=np.float32)))
 
 
+#: An emitter with this id is placed relative to the camera (``preint render VOLUME``'s
+#: headlight or ``--light``): it turns with the sensor from frame to frame
+HEADLIGHT = "headlight"
+
+
+def _rotation(M):
+    """The rotation of a 4x4 transform (its 3x3 block's columns normalised: a sensor's
+    to_world may scale its axes)."""
+    R = np.array(M, dtype=np.float64).reshape(4, 4)[:3, :3]
+    return R / np.linalg.norm(R, axis=0, keepdims=True)
+
+
 class FrameParams:
-    """What changes between frames, through mi.traverse: the first sensor's to_world, or the
-    tfmedium's tf_points / tf_color / tf_extinction / tf_albedo."""
+    """What changes between frames, through mi.traverse: the first sensor's to_world (and the
+    headlight's, turned with it), or the tfmedium's tf_points / tf_color / tf_extinction /
+    tf_albedo."""
 
     def __init__(self, scene):
         self.sensor = mi.traverse(scene.sensors()[0])
         self.scene = mi.traverse(scene)
         self.tf_prefix = next((k[:-len("tf_points")] for k in self.scene.keys() if k.endswith("tf_points")), None)
+        key = HEADLIGHT + ".to_world"
+        self.light = None
+        if key in self.scene.keys() and "to_world" in self.sensor.keys():
+            self.light = (key, np.array(self.scene[key].matrix, np.float64).reshape(4, 4),
+                          _rotation(self.sensor["to_world"].matrix))
 
     def apply(self, change):
         if "to_world" in change:
             self.sensor["to_world"] = as_transform(change["to_world"])
             self.sensor.update()
+            if self.light is not None:        # the camera's turn since the first frame, applied to the light
+                key, L0, R0 = self.light
+                T = np.eye(4)
+                T[:3, :3] = _rotation(change["to_world"]) @ R0.T
+                self.scene[key] = as_transform((T @ L0).tolist())
+                self.scene.update()
         tf = change.get("tf")
         if tf is not None:
             for name, v in zip(("tf_points", "tf_color", "tf_extinction", "tf_albedo"), tf):

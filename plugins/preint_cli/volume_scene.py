@@ -255,7 +255,8 @@ def scene_xml(args, mi):
         R = rotation(up, az)
         d = R @ view
         d = rotation(np.cross(d, R @ up), el) @ d
-        lights = ['<emitter type="directional">', f'<vector name="direction" value="{vec(d)}"/>',
+        # id "headlight": set from the view, it turns with the camera in animations (frames.py)
+        lights = ['<emitter type="directional" id="headlight">', f'<vector name="direction" value="{vec(d)}"/>',
                   '<rgb name="irradiance" value="1, 1, 1"/>', '</emitter>']
     bg = vec(args.background_rgb)
     # the medium at scene level with an id: mi.traverse keys are volume.tf_color, ... (inside
