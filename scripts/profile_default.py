@@ -84,8 +84,7 @@ def one_process(args):
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
     sys.path.insert(0, os.path.join(ROOT, "scripts"))
-    from benchmarks.common import T4, interleaved, make_scene, medium_of, write_tf
-    from benchmarks.default_cost import _baseline
+    from benchmarks.common import T4, baseline_frame, interleaved, make_scene, medium_of, write_tf
     import preint  # noqa: F401
     tmp = tempfile.mkdtemp(prefix="preint-profile-")
     vol, tf = os.path.join(tmp, "smooth.npy"), os.path.join(tmp, "tf5.json")
@@ -98,7 +97,7 @@ def one_process(args):
     make = lambda kw: make_scene(vol, tf, dict({"type": "preint", "ert_threshold": 0.0}, **kw), args.res, sensor=sensor)
     if args.child == "kinds":
         scenes = {k: make(v) for k, v in kinds.items()}
-        cases = {"minimal marcher": _baseline(scenes["default"], medium_of(scenes["default"]))}
+        cases = {"minimal marcher": baseline_frame("profile_default", scenes["default"], medium_of(scenes["default"]))}
         cases.update({k: (lambda sc: lambda: mi.render(sc))(sc) for k, sc in scenes.items()})
         st = interleaved(cases, args.reps)
         share, pieces = walk_share(scenes["default"])

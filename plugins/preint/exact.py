@@ -133,15 +133,8 @@ class LinearTF:
 
     def at(self, j, s):
         """(kappa, c) at s in interval j (the end values held outside the points)."""
-        if self.records is not None:
-            r = dr.gather(mi.ArrayXf, self.records, j, shape=(RECORD, dr.width(j)))
-            w = dr.clip((s - r[0]) / (r[5] - r[0]), 0.0, 1.0)
-            return dr.lerp(r[1], r[6], w), mi.Color3f(dr.lerp(r[2], r[7], w), dr.lerp(r[3], r[8], w),
-                                                      dr.lerp(r[4], r[9], w))
-        x0, x1 = dr.gather(mi.Float, self.X, j), dr.gather(mi.Float, self.X, j + 1)
+        x0, k0, c0, x1, k1, c1 = self.span(j)
         w = dr.clip((s - x0) / (x1 - x0), 0.0, 1.0)
-        k0, k1 = dr.gather(mi.Float, self.kappa, j), dr.gather(mi.Float, self.kappa, j + 1)
-        c0, c1 = dr.gather(mi.Color3f, self.color, j), dr.gather(mi.Color3f, self.color, j + 1)
         return dr.lerp(k0, k1, w), dr.lerp(c0, c1, w)
 
     def __call__(self, s):
@@ -254,7 +247,6 @@ class LinearTF:
         these cuts.  A piece whose s-range holds no control point (the common case) is one
         part and never walks, with K = 1 where it is monotone or ``curved`` (``add``
         integrates a thin part over its exact profile, which need not be monotone)."""
-        p0, p1, p2, p3 = p
         value, slope = _cubic(p)
         e_lo, e_hi = _extrema(p)
         fast, fast_state = self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved)

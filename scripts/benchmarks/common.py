@@ -111,6 +111,27 @@ def make_scene(volume, tf, integrator, res, sensor="ortho", medium=None, box=Non
                          **(emitters or {})})
 
 
+def baseline_frame(case, sc, med, table=None):
+    """A frame of the minimal marcher (``scripts/baseline_marcher.py``) over the scene's rays
+    that hit the box, as a callable: post (one fetch and one 256-entry TF read a step), or the
+    2-D ``table`` (preint); the step is the medium's voxel.  The marcher reads s from a
+    float32 texture's one channel (a byte layout's texels are q, and 16-bit ones two
+    channels: texture.py): another layout stops ``case``."""
+    import drjit as dr
+    from baseline_marcher import march
+    from preint import references, tables
+    if med.field.layout != "float32":
+        raise SystemExit(f"{case}: the baseline marcher needs float32 texels, the volume has {med.field.layout}")
+    tf_tex = mi.Texture1f(mi.TensorXf(tables.get_table("tf", med.tf, 256)))
+    o, w, _ = references.camera_rays(sc)
+    t0, t1 = references.box_interval(o, w)
+    hit = t1 > t0
+    O = mi.Point3f(*[o[hit, k].astype(np.float32) for k in range(3)])
+    W = mi.Vector3f(*[w[hit, k].astype(np.float32) for k in range(3)])
+    T0, T1 = mi.Float(t0[hit].astype(np.float32)), mi.Float(t1[hit].astype(np.float32))
+    return lambda: dr.eval(*march(med.s_tex, tf_tex, O, W, T0, T1, med.voxel_size, 256, table))
+
+
 def render(sc, **kw):
     return np.array(mi.render(sc, **kw), dtype=np.float64)
 

@@ -5,13 +5,12 @@ and the CT head, in perspective and orthographic, every configuration of a row i
 in one process."""
 import os
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from preint import references, tables, volume
+from preint import volume
 
-from .common import SHARED, Case, T4, interleaved, log, make_scene, medium_of, yes
+from .common import SHARED, Case, T4, baseline_frame, interleaved, log, make_scene, medium_of, yes
 
 #: The rows' configurations: name -> integrator properties (ERT off unless named, skipping as
 #: the default decides)
@@ -54,19 +53,6 @@ def _volumes(ctx):
     return out
 
 
-def _baseline(sc, med):
-    """The minimal marcher's frame over the scene's rays (post: one fetch, one TF read a voxel)."""
-    from baseline_marcher import march
-    tf_tex = mi.Texture1f(mi.TensorXf(tables.get_table("tf", med.tf, 256)))
-    o, w, _ = references.camera_rays(sc)
-    t0, t1 = references.box_interval(o, w)
-    hit = t1 > t0
-    O = mi.Point3f(*[o[hit, k].astype(np.float32) for k in range(3)])
-    W = mi.Vector3f(*[w[hit, k].astype(np.float32) for k in range(3)])
-    T0, T1 = mi.Float(t0[hit].astype(np.float32)), mi.Float(t1[hit].astype(np.float32))
-    return lambda: dr.eval(*march(med.s_tex, tf_tex, O, W, T0, T1, med.voxel_size, 256))
-
-
 def case_default_cost(ctx):
     res = ctx["res"]
     rows = []
@@ -76,10 +62,7 @@ def case_default_cost(ctx):
                                     sensor=sensor) for k, v in KINDS.items()}
             scenes.update({k: make_scene(path, ctx["tf_smooth"], dict({"type": "preint", "ert_threshold": 0.0}, **v),
                                          res, sensor=sensor, emitters=SUN) for k, v in LIT.items()})
-            med = medium_of(scenes["default"])
-            if med.field.layout != "float32":
-                raise SystemExit(f"default_cost: the minimal marcher needs float32 texels, {path} has {med.field.layout}")
-            cases = {"minimal marcher": _baseline(scenes["default"], med)}
+            cases = {"minimal marcher": baseline_frame("default_cost", scenes["default"], medium_of(scenes["default"]))}
             cases.update({k: (lambda sc: lambda: mi.render(sc))(sc) for k, sc in scenes.items()})
             st = interleaved(cases, ctx["reps"])
             base = st["minimal marcher"]["median_s"]

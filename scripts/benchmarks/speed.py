@@ -5,14 +5,13 @@ import os
 import statistics
 import sys
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 from preint import references, tables
 from preint.tf import TransferFunction
 
-from .common import (SHARED, SMOOTH, Case, head_scene, interleaved, log, make_scene, medium_of, preint_int,
+from .common import (SHARED, Case, baseline_frame, head_scene, interleaved, log, make_scene, medium_of, preint_int,
     render, save_plot, write_tf, yes)
 
 
@@ -23,29 +22,17 @@ def _t(sc, ctx):
 
 def case_throughput(ctx):
     """Production integrator vs the minimal marcher: same volume, rays, step (post, preint)."""
-    from baseline_marcher import march
     n_vox, res = ctx["ml_n"], ctx["res"]
     vol, tf = ctx["ml_path"], ctx["tf_smooth"]
     scenes = {m: make_scene(vol, tf, preint_int(m, 1.0, ert_threshold=0.0, empty_space_skipping=False), res)
               for m in ("post", "preint")}
     med = medium_of(scenes["post"])
-    # the minimal marcher reads s from a float32 texture's one channel (a byte layout's
-    # texels are q, and 16-bit ones two channels: texture.py)
-    if med.field.layout != "float32":
-        raise SystemExit(f"throughput: the baseline marcher needs float32 texels, {vol} has {med.field.layout}")
-    n = 256
-    tf_tex = mi.Texture1f(mi.TensorXf(tables.get_table("tf", med.tf, n)))
     d = med.voxel_size
-    table = mi.Texture2f(mi.TensorXf(tables.get_table("full2d", med.tf, n, d)))
+    table = mi.Texture2f(mi.TensorXf(tables.get_table("full2d", med.tf, 256, d)))
     o, w, _ = references.camera_rays(scenes["post"])
     t0, t1 = references.box_interval(o, w)
-    O = mi.Point3f(*[o[:, k].astype(np.float32) for k in range(3)])
-    Wd = mi.Vector3f(*[w[:, k].astype(np.float32) for k in range(3)])
-    T0, T1 = mi.Float(t0.astype(np.float32)), mi.Float(t1.astype(np.float32))
-    samples = float(np.sum(np.ceil((t1 - t0) / d - 1e-4)))
-
-    def base(tab):
-        return lambda: dr.eval(*march(med.s_tex, tf_tex, O, Wd, T0, T1, d, n, tab))
+    samples = float(np.sum(np.ceil((t1 - t0)[t1 > t0] / d - 1e-4)))
+    base = lambda tab: baseline_frame("throughput", scenes["post"], med, tab)
 
     cases = {"baseline_post": base(None), "preint_post": lambda: mi.render(scenes["post"]),
              "baseline_preint": base(table), "preint_preint": lambda: mi.render(scenes["preint"])}
