@@ -17,7 +17,9 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(PY) scripts/demo.py
 
+# (the viewer's browser tests use Debian's Chromium: installed here when run as root)
 test: setup
+	@bash scripts/check_chromium.sh
 	$(PY) -m pytest -q tests
 
 # every figure under results/fig_*/ (needs ../shared/data for the CT head's; installs the

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from helpers import write_tf
-from preint_cli import volume_scene
+from preint import volume_scene
 
 KAPPA, COLOR, BG = 2.0, [0.8, 0.4, 0.2], 0.25
 

@@ -10,7 +10,7 @@ import mitsuba as mi
 
 from .errors import PreintError
 
-__all__ = ["PreintError", "check", "register", "registered_variant"]
+__all__ = ["PreintError", "check", "register", "registered_variant", "view"]
 
 __version__ = "0.1.0"
 #: in import order: a module is reloaded after those it binds variant types from
@@ -63,6 +63,15 @@ def check(scene, params=None, sensor=0, spp=0):
         adjoint.check_parameters(params)
         if adjoint.wanted(vol):
             adjoint.check_integrator(integrator.settings, scene)
+
+
+def view(volume, **options):
+    """The interactive viewer of ``volume`` (a file) with ``preint render``'s volume options
+    as keywords (``preset="CT-Bone"``, ``size="384x384"``, ...): served on 127.0.0.1 with a
+    token, shown inline in Jupyter; returns a :class:`preint.viewer.Viewer` (``.scene()``,
+    ``.image()``, ``.tf``, ``.url``, ``.stop()``).  Needs the ``view`` extra (trame)."""
+    from .viewer import Viewer
+    return Viewer(volume, **options)
 
 
 def registered_variant():

@@ -96,6 +96,13 @@ class LinearTF:
         gap = float(np.diff(points).min())
         M = 1 << int(np.ceil(np.log2(max(2.0 / gap, 1.0)))) if gap > 0 else MAX_INDEX_BINS * 2
         self.M = M if M <= MAX_INDEX_BINS else None
+        # the counts enter the kernels as opaque values, not literals: a TF of another size
+        # (an edit in the viewer, another preset) reuses the compiled kernel (it compiled anew,
+        # seconds per TF)
+        self._P = dr.opaque(mi.Int32, self.P)
+        self._last = dr.opaque(mi.UInt32, self.P - 2)
+        if self.M:
+            self._M, self._M_last = dr.opaque(mi.Float, self.M), dr.opaque(mi.Float, self.M - 1)
         if self.M:
             first = np.searchsorted(points, np.arange(self.M) / self.M, side="right") - 1
             self.first = mi.UInt32(np.clip(first, 0, self.P - 2).astype(np.uint32))
@@ -115,9 +122,9 @@ class LinearTF:
         if P == 2:
             return mi.UInt32(0)
         if self.M:
-            m = mi.UInt32(dr.clip(s * self.M, 0.0, self.M - 1))
+            m = mi.UInt32(dr.clip(s * self._M, 0.0, self._M_last))
             j = dr.gather(mi.UInt32, self.first, m)
-            nxt = dr.minimum(j + 1, P - 2)
+            nxt = dr.minimum(j + 1, self._last)
             return dr.select(dr.gather(mi.Float, X, nxt) <= s, nxt, j)
         # the largest j <= P - 2 with X[j] <= s (0 below X[0]), by halving steps from the
         # power of two above P - 2: its bound is opaque, so TFs whose counts share that power
@@ -160,18 +167,18 @@ class LinearTF:
     def _beyond(self, j, x_j, x_j1, s, up):
         """``beyond`` with interval j's ends x_j, x_j1 known."""
         j = mi.Int32(j)
-        k_up = dr.select(s < x_j, j, dr.select(x_j1 > s, j + 1, self.P))
+        k_up = dr.select(s < x_j, j, dr.select(x_j1 > s, j + 1, self._P))
         k_dn = dr.select(s > x_j1, j + 1, dr.select(x_j < s, j, j - 1))
         return dr.select(up, k_up, k_dn)
 
     def point(self, k):
         """(p_k, kappa_k, c_k) of control point k (clamped to the points), and whether k is one."""
-        kk = mi.UInt32(dr.clip(k, 0, self.P - 1))
+        kk = mi.UInt32(dr.clip(k, 0, self._P - 1))
         if self.records is not None:
             r = dr.gather(mi.ArrayXf, self.records, kk, shape=(RECORD, dr.width(kk)))
-            return r[0], r[1], mi.Color3f(r[2], r[3], r[4]), (k >= 0) & (k < self.P)
+            return r[0], r[1], mi.Color3f(r[2], r[3], r[4]), (k >= 0) & (k < self._P)
         return (dr.gather(mi.Float, self.X, kk), dr.gather(mi.Float, self.kappa, kk),
-                dr.gather(mi.Color3f, self.color, kk), (k >= 0) & (k < self.P))
+                dr.gather(mi.Color3f, self.color, kk), (k >= 0) & (k < self._P))
 
     def span(self, j):
         """(x_j, kappa_j, c_j, x_j+1, kappa_j+1, c_j+1): interval j's ends, one gather."""

@@ -83,7 +83,12 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
         # which mean nothing here and must stay "unreferenced" when given
         mi.CppADIntegrator.__init__(self, props)
         self.primal = PrimalCache()
-        self.progress = None          # callable(fraction done), set by the CLI for long renders
+        # callable(fraction done), set by the CLI for long renders; an exception it raises stops
+        # the render (the viewer cancels a stale frame so)
+        self.progress = None
+        # with ``progress``: march every render in this many lane ranges (the viewer: a frame it
+        # can cancel between them); None: chunks only for renders of much work
+        self.progress_chunks = None
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """ADIntegrator.render, but alpha is the volume's opacity 1 - T, work is checked
@@ -152,7 +157,11 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
         n = dr.width(ray.o)
         steps = float(dr.norm(vol.bbox.extents())) / (self.settings.step_size * vol.voxel_size)
         chunks = min(64, int(np.ceil(n * steps / self.PROGRESS_CHUNK)))
-        if self.progress is None or n * steps <= self.PROGRESS_WORK or chunks < 2:
+        if self.progress_chunks is not None:
+            chunks = min(int(self.progress_chunks), n)
+        elif n * steps <= self.PROGRESS_WORK:
+            chunks = 1
+        if self.progress is None or chunks < 2:
             L, T, _, seen = self.radiance(scene, sampler, ray, mi.Bool(True), octants, u, count_fetches=count_fetches)
             return L, T, seen
         dr.eval(ray, u)

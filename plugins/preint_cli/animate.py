@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from . import volume_scene
+from . import volume_flags
 from .cluster import brick_plan, check_cluster, cluster_flags, dask_client, render_bricks
 from .errors import UsageError, error_message
 from .output import check_output, read_frame, unwritable, write_image, write_video
@@ -296,5 +296,5 @@ def add_parser(sub):
     a.add_argument("-D", dest="define", action="append", metavar="name=value")
     cluster_flags(a)
     a.add_argument("--variant", default="llvm_ad_rgb")
-    volume_scene.add_flags(a)
+    volume_flags.add_flags(a)
     return a

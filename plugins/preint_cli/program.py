@@ -7,7 +7,7 @@ import signal
 import sys
 import threading
 
-from . import animate, compare, example, presets, render
+from . import animate, compare, example, presets, render, view
 from .errors import error_message
 from .output import remove_temp_files
 
@@ -33,7 +33,8 @@ class Parser(argparse.ArgumentParser):
 
 #: The commands, each a module with ``add_parser(subparsers)`` and ``run(args)``: a new
 #: command is a module and an entry
-COMMANDS = {"render": render, "compare": compare, "animate": animate, "example": example, "presets": presets}
+COMMANDS = {"render": render, "compare": compare, "animate": animate, "view": view, "example": example,
+            "presets": presets}
 
 
 def parser():

@@ -1,7 +1,7 @@
 """``preint render``: a scene file, or a volume with ParaView's camera, to EXR or PNG."""
 import sys
 
-from . import volume_scene
+from . import volume_flags
 from .cluster import brick_plan, check_cluster, cluster_flags, dask_client, render_bricks
 from .errors import UsageError
 from .output import check_output, write_image
@@ -65,5 +65,5 @@ def add_parser(sub):
                    help="fill an XML $name default (repeatable)")
     r.add_argument("--variant", default="llvm_ad_rgb")
     cluster_flags(r)
-    volume_scene.add_flags(r)
+    volume_flags.add_flags(r)
     return r

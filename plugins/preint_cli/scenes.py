@@ -3,7 +3,6 @@
 import os
 import re
 
-from . import volume_scene
 from .errors import UsageError, error_message
 from .output import check_output, write_atomic
 
@@ -66,6 +65,7 @@ def format_of(path):
 def check_format(path):
     """A file that is neither a volume (by its suffix) nor XML (its first character is '<'):
     refused naming its format, instead of Mitsuba's XML parser failing on it."""
+    from preint import volume_scene         # (the variant is set: the library imports)
     if volume_scene.is_volume(path) or format_of(path) == ".xml":
         return
     with open(path, "rb") as f:
@@ -78,6 +78,7 @@ def check_format(path):
 
 def check_scene(args):
     """The scene file or volume and its flags, checked before anything is loaded."""
+    from preint import volume_scene
     file_problem("volume" if volume_scene.is_volume(args.scene) else "scene", args.scene,
                  os.path.abspath(args.scene))
     check_format(args.scene)
@@ -95,6 +96,7 @@ def load_scene(args, mi):
     elsewhere (a Dask worker): ("file", path, defines) or ("xml", text, {}).  ``save_scene``
     writes it for --save-scene once the run has succeeded.  With --bricks
     the tfmedium reads one voxel of its file (the client never holds the volume)."""
+    from preint import volume_scene
     if not volume_scene.is_volume(args.scene):
         source = ("file", os.path.abspath(args.scene), parse_defines(args.define))
     else:

@@ -1,4 +1,6 @@
-"""``preint render VOLUME``: a scene made from a volume file and flags, ParaView's way.
+"""The scene of a volume file, ParaView's way: what ``preint render VOLUME`` and ``preint view``
+render (the command line's flags are ``preint_cli.volume_flags``; the options here are any
+object with their names as attributes, an ``argparse.Namespace`` or the viewer's).
 
 The camera follows ParaView's (VTK's) conventions: it starts on +z of the volume's centre
 looking down -z with +y up, at the distance where the box's bounding sphere fills a 30
@@ -28,54 +30,33 @@ DEFAULT_PRESET = "Cool to Warm"
 MAX_SIZE = 16384
 
 
+#: Every option and its default, as ``preint render``'s flags give them (``preint_cli.volume_flags``;
+#: a test checks that the two agree)
+DEFAULTS = dict(preset=None, tf=None, range=None, rescale=None, spacing=None, opacity_unit_distance=None,
+                crop=None, clip=None, size="512x512", azimuth=0.0, elevation=0.0, zoom=1.0, pan=None, ortho=False,
+                background=None, classification=None, blend=None, step=1.0, shading=None, light=None, bits=None,
+                dimensions=None, dtype=None, byte_order=None, header_bytes=None, save_scene=None)
+
+
+def options(path, spp=None, **given):
+    """The options of the volume at ``path`` as an object (attribute per option), the
+    defaults filled in: what ``check_flags`` and ``scene_xml`` take from Python (the
+    command line gives its ``argparse.Namespace``).  An unknown name is refused."""
+    import types
+    unknown = sorted(set(given) - set(DEFAULTS))
+    if unknown:
+        raise FlagError(f"{unknown[0]}: not an option of a volume scene (have: {', '.join(DEFAULTS)})")
+    values = {**DEFAULTS, **given}
+    flags = [("--" + name.replace("_", "-"), name, default) for name, default in DEFAULTS.items()]
+    return types.SimpleNamespace(scene=str(path), spp=spp, define=None, volume_flags=flags, **values)
+
+
+#: --shading's values: whether each lights the volume
+LIT = {"none": False, "phong": True}
+
+
 class FlagError(ValueError):
     """A bad flag, found before anything is loaded (the CLI prints it as one line)."""
-
-
-def add_flags(p):
-    """The volume flags of ``render`` and ``animate``."""
-    g = p.add_argument_group("a volume file instead of a scene (.nrrd, .nhdr, .npy, .vol, .raw)")
-    tf = g.add_mutually_exclusive_group()
-    tf.add_argument("--preset", help=f"a library preset by name (`preint presets`; default '{DEFAULT_PRESET}')")
-    tf.add_argument("--tf", metavar="FILE.json", help="a TF file (points/color/extinction or a ParaView preset)")
-    g.add_argument("--range", nargs=2, type=float, metavar=("LO", "HI"),
-                   help="the preset's range in the data's raw values (default: the data's range)")
-    g.add_argument("--rescale", nargs=2, type=float, metavar=("SLOPE", "INTERCEPT"),
-                   help="data value = SLOPE raw + INTERCEPT, where a 3D Slicer preset's absolute values "
-                        "(HU) are read (e.g. 1 -1024 for CT stored with an offset)")
-    g.add_argument("--spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
-                   help="voxel spacing (replaces the file's; default: the file's, else 1 1 1)")
-    g.add_argument("--opacity-unit-distance", type=float, metavar="D",
-                   help="a preset's opacities hold per D of world length, as ParaView's Scalar Opacity "
-                        "Unit Distance (default: one voxel)")
-    g.add_argument("--crop", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
-                   help="keep this part of the volume's box (fractions along each axis)")
-    g.add_argument("--clip", nargs=4, type=float, action="append", metavar=("A", "B", "C", "D"),
-                   help="keep A x + B y + C z + D >= 0 (world space; up to 6 times)")
-    g.add_argument("--size", default="512x512", metavar="WxH", help="image size (default 512x512)")
-    g.add_argument("--azimuth", type=float, default=0.0, metavar="DEG")
-    g.add_argument("--elevation", type=float, default=0.0, metavar="DEG")
-    g.add_argument("--zoom", type=float, default=1.0, metavar="F")
-    g.add_argument("--ortho", action="store_true", help="an orthographic camera")
-    g.add_argument("--background", default=",".join(f"{v:g}" for v in BACKGROUND), metavar="R,G,B",
-                   help="linear RGB (default ParaView's background as it shows it, made linear)")
-    g.add_argument("--classification", default=None,
-                   help="post, pre, preint, preint_nosa, preint_1d (default preint; checked by the integrator)")
-    g.add_argument("--blend", default=None,
-                   help="composite (default), mip, minip, average: the maximum / minimum / mean of the scalar "
-                        "along the ray, classified once")
-    g.add_argument("--step", type=float, default=1.0, metavar="S", help="step in voxels (default 1)")
-    g.add_argument("--shading", choices=("none", "phong"), default=None, help="default: none, or phong with --light")
-    g.add_argument("--light", metavar="AZ,EL", help="a directional light at these angles from the view direction, "
-                   "degrees, shading the volume (implies --shading phong; default: a headlight with phong)")
-    g.add_argument("--bits", type=int, help="significant bits of integer data (e.g. 12)")
-    g.add_argument("--dimensions", nargs=3, type=int, metavar=("X", "Y", "Z"), help="a raw file's voxels")
-    g.add_argument("--dtype", help="a raw file's voxel type (uint8, uint16, float32, ...)")
-    g.add_argument("--byte-order", choices=("little", "big"), help="a raw file's byte order")
-    g.add_argument("--header-bytes", type=int, help="bytes before a raw file's voxels")
-    g.add_argument("--save-scene", metavar="S.xml", help="also write the scene as Mitsuba XML")
-    # (flag, attribute, default) of each: a scene file takes none of them
-    p.set_defaults(volume_flags=[(a.option_strings[0], a.dest, a.default) for a in g._group_actions])
 
 
 def is_volume(path):
@@ -95,6 +76,9 @@ def check_flags(args):
         raise FlagError("-D: fills a scene file's $defaults; a volume takes flags (--size, --preset, ...)")
     if args.preset is not None and not args.preset.strip():
         raise FlagError("--preset: an empty name (the presets: preint presets)")
+    if getattr(args, "pan", None) is not None and not all(math.isfinite(v) and abs(v) <= 1e3 for v in args.pan):
+        raise FlagError(f"--pan: needs 2 finite numbers in [-1000, 1000] (box radii), got "
+                        f"{' '.join(f'{v:g}' for v in args.pan)}")
     for name in ("azimuth", "elevation"):
         if not math.isfinite(getattr(args, name)):
             raise FlagError(f"--{name}: must be a finite number, got {getattr(args, name)}")
@@ -103,13 +87,17 @@ def check_flags(args):
     if not (math.isfinite(args.step) and args.step > 0):
         raise FlagError(f"--step: must be > 0 (voxels), got {args.step:g}")
     args.size_wh = parse_size(args.size)
-    args.background_rgb = parse_numbers("--background", args.background, 3, lo=0.0)
+    args.background_rgb = BACKGROUND if args.background is None else \
+        parse_numbers("--background", args.background, 3, lo=0.0)
     args.light_angles = parse_numbers("--light", args.light, 2) if args.light else None
     if args.light and args.shading is None:        # a light is asked for: it shades the volume
         args.shading = "phong"
-    if args.light and args.shading != "phong":
-        raise FlagError("--light: lights the volume only with --shading phong (given --shading none)")
     args.shading = args.shading or "none"
+    if args.shading not in LIT:
+        raise FlagError(f"--shading: one of {', '.join(LIT)}, got {str(args.shading)[:30]}")
+    args.lit = LIT[args.shading]                   # read once: the rest asks args.lit
+    if args.light and not args.lit:
+        raise FlagError("--light: lights the volume only with --shading phong (given --shading none)")
     if args.spacing is not None and not all(math.isfinite(v) and 0 < v <= 1e30 for v in args.spacing):
         raise FlagError(f"--spacing: needs 3 finite numbers in (0, 1e30], got {' '.join(f'{v:g}' for v in args.spacing)}")
     d = args.opacity_unit_distance
@@ -168,9 +156,11 @@ def rotation(axis, degrees):
     return np.eye(3) + math.sin(t) * K + (1 - math.cos(t)) * K @ K
 
 
-def camera(box_min, box_max, azimuth=0.0, elevation=0.0, zoom=1.0, ortho=False):
+def camera(box_min, box_max, azimuth=0.0, elevation=0.0, zoom=1.0, ortho=False, pan=None):
     """(origin, target, up, view angle in degrees or parallel scale) of ParaView's camera
-    reset onto the box, turned by azimuth then elevation, zoomed."""
+    reset onto the box, turned by azimuth then elevation, zoomed; ``pan`` (dx, dy) moves the
+    camera and its focal point along the view's right and up by these multiples of the box's
+    bounding radius (the viewer's shift-drag)."""
     lo, hi = np.asarray(box_min, np.float64), np.asarray(box_max, np.float64)
     focal = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo))
@@ -182,7 +172,11 @@ def camera(box_min, box_max, azimuth=0.0, elevation=0.0, zoom=1.0, ortho=False):
     R = rotation(-right, elevation)              # vtkCamera::Elevation: about -(camera x axis)
     offset, up = R @ offset, R @ up
     scale = radius / zoom if ortho else VIEW_ANGLE / zoom
-    return focal + offset, focal, up / np.linalg.norm(up), scale
+    up = up / np.linalg.norm(up)
+    if pan is not None and any(pan):
+        right = np.cross(-offset, up)
+        focal = focal + radius * (pan[0] * right / np.linalg.norm(right) + pan[1] * up)
+    return focal + offset, focal, up, scale
 
 
 def medium_xml(args, path):
@@ -223,7 +217,7 @@ def scene_xml(args, mi):
     integrator = ['<integrator type="preint">', f'<float name="step_size" value="{args.step!r}"/>']
     clip = " ".join(repr(v) for plane in args.clip for v in plane) if args.clip else None
     for name, value in (("classification", args.classification), ("blend", args.blend), ("clip_planes", clip),
-                        ("shading", None if args.shading == "none" else args.shading)):
+                        ("shading", "phong" if args.lit else None)):
         if value is not None:        # given: the integrator checks it (and its combinations)
             integrator.append(f'<string name="{name}" value={quoteattr(value)}/>')
     integrator.append('</integrator>')
@@ -231,7 +225,8 @@ def scene_xml(args, mi):
     med = medium_xml(args, path)
     medium = mi.load_string('<medium version="3.0.0" type="tfmedium">' + "".join(med) + "</medium>")
     ext = [float(v) for v in medium.extent]
-    origin, target, up, scale = camera([0, 0, 0], ext, args.azimuth, args.elevation, args.zoom, args.ortho)
+    origin, target, up, scale = camera([0, 0, 0], ext, args.azimuth, args.elevation, args.zoom, args.ortho,
+                                       getattr(args, "pan", None))
     w, h = args.size_wh
     vec = lambda v: ", ".join(repr(float(x)) for x in v)
     if args.ortho:   # Mitsuba's orthographic film spans x in [-1, 1]: scale by the half-width
@@ -249,7 +244,7 @@ def scene_xml(args, mi):
                '<film type="hdrfilm">', f'<integer name="width" value="{w}"/>', f'<integer name="height" value="{h}"/>',
                '<rfilter type="box"/>', '</film>', '</sensor>']
     lights = []
-    if args.shading == "phong":     # a headlight unless --light: angles from the view direction
+    if args.lit:     # a headlight unless --light: angles from the view direction
         az, el = args.light_angles or (0.0, 0.0)
         view = (target - origin) / np.linalg.norm(target - origin)
         R = rotation(up, az)
