@@ -220,7 +220,7 @@ def test_browser_drives_the_viewer(volume, tmp_path):
             with pytest.raises(urllib.error.HTTPError) as e:
                 urllib.request.urlopen(bad, timeout=10)
             assert e.value.code == 403
-        ws = urllib.request.Request(base.replace("http", "http") + "ws", headers={
+        ws = urllib.request.Request(base + "ws", headers={
             "Connection": "Upgrade", "Upgrade": "websocket", "Sec-WebSocket-Version": "13",
             "Sec-WebSocket-Key": base64.b64encode(os.urandom(16)).decode()})
         with pytest.raises(urllib.error.HTTPError) as e:

@@ -129,7 +129,7 @@ class LinearTF:
         # the largest j <= P - 2 with X[j] <= s (0 below X[0]), by halving steps from the
         # power of two above P - 2: its bound is opaque, so TFs whose counts share that power
         # share the kernel (dr.binary_search's literal bounds compiled one per TF)
-        last = dr.opaque(mi.UInt32, P - 2)
+        last = self._last
         j, step = mi.UInt32(0), 1 << max(int(P - 2).bit_length() - 1, 0)
         while step:
             cand = j + step

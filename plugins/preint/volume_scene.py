@@ -186,14 +186,10 @@ def medium_xml(args, path):
         lines.append(f'<string name="transfer_function" value={quoteattr(os.path.abspath(args.tf))}/>')
     if args.preset is not None or not args.tf:
         lines.append(f'<string name="tf_preset" value={quoteattr(DEFAULT_PRESET if args.preset is None else args.preset)}/>')
-    if args.range is not None:
-        lines.append(f'<string name="tf_range" value="{args.range[0]!r} {args.range[1]!r}"/>')
-    if args.rescale is not None:
-        lines.append(f'<string name="rescale" value="{args.rescale[0]!r} {args.rescale[1]!r}"/>')
-    if args.crop is not None:
-        lines.append(f'<string name="crop" value="{" ".join(repr(v) for v in args.crop)}"/>')
-    if args.spacing is not None:
-        lines.append(f'<string name="spacing" value="{" ".join(repr(v) for v in args.spacing)}"/>')
+    for name, values in (("tf_range", args.range), ("rescale", args.rescale), ("crop", args.crop),
+                         ("spacing", args.spacing)):
+        if values is not None:
+            lines.append(f'<string name="{name}" value="{" ".join(repr(v) for v in values)}"/>')
     if args.opacity_unit_distance is not None:
         lines.append(f'<float name="opacity_unit_distance" value="{args.opacity_unit_distance!r}"/>')
     if args.bits is not None:

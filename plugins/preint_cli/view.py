@@ -12,7 +12,7 @@ from .scenes import check_scene, load_variant
 
 def run(args):
     """Check everything, then serve the viewer until interrupted (Ctrl-C)."""
-    mi = load_variant(args.variant)
+    load_variant(args.variant)
     check_scene(args)
     from preint import volume_scene
     if not volume_scene.is_volume(args.scene):
@@ -29,8 +29,7 @@ def run(args):
     except ImportError as e:
         raise UsageError(f"preint view needs the viewer's packages ({e.name}): pip install 'mitsuba-preint[view]'")
     from preint.viewer.session import Session
-    session = Session(args, work_dir=save_dir)       # the volume loads here: its errors come before serving
-    del mi
+    session = Session(args)       # the volume loads here: its errors come before serving
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"preint view: warning: serving on {args.host}: anyone on the network with the URL can drive it",
               file=sys.stderr)

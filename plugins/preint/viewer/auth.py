@@ -14,12 +14,7 @@ def allowed(request, token, port):
     for name in ("token", trame_auth.SECRET_PARAM):
         if trame_auth.check_secret(token, request.query.get(name)):
             return True
-    headers = {k: v for k, v in request.headers.items()}
-    cookie = trame_auth.parse_cookie_header(headers.get("Cookie")).get(trame_auth.cookie_name(request.host, port))
-    if cookie is None:
-        return False
-    _, dot, mac = cookie.partition(".")
-    return bool(dot) and trame_auth.check_secret(trame_auth.cookie_mac(token), mac)
+    return trame_auth.check_cookie(token, request.headers, port)     # its HMAC, from the page's own origin
 
 
 def protect(wslink_server, get_token):

@@ -57,7 +57,7 @@ class Session:
     page's worker); the page changes state through ``update`` and ``set_tf`` from any
     thread, each change bumping ``generation`` (which cancels a final frame in flight)."""
 
-    def __init__(self, opts, work_dir=None):
+    def __init__(self, opts):
         volume_scene.check_flags(opts)
         self.opts = copy.copy(opts)
         self.opts.spp, self.opts.save_scene = None, None
@@ -65,7 +65,6 @@ class Session:
         self.render_lock = threading.Lock()
         self.generation = 0
         self.tmp = tempfile.mkdtemp(prefix="preint-view-")
-        self.work_dir = work_dir
         self.preview_side = PREVIEW_START
         self.preview_times = []
         self._final_cache = (None, None)          # (XML text, scene)
@@ -75,11 +74,12 @@ class Session:
         self.tf = self._initial_tf()
 
     # -- the scene -----------------------------------------------------------------------
-    def xml(self, for_saving=None):
-        """The scene XML of the current state.  An edited TF goes in as a JSON file (the
-        project's: points over s, linear colour, extinction): ``for_saving`` names it, else a
-        file of the session's own."""
+    def xml(self, for_saving=None, **options):
+        """The scene XML of the current state (``options`` replacing some).  An edited TF goes
+        in as a JSON file (the project's: points over s, linear colour, extinction):
+        ``for_saving`` names it, else a file of the session's own."""
         o = copy.copy(self.opts)
+        o.__dict__.update(options)
         if self.edited:
             path = for_saving or os.path.join(self.tmp, "tf-" + self.tf_key() + ".json")
             if not os.path.exists(path) or for_saving:
@@ -103,11 +103,10 @@ class Session:
     def _initial_tf(self):
         """The editor's TF of the medium as loaded: the preset's own nodes, or the file's points."""
         u = self.placement["unit_distance"]
-        if self.opts.tf is None or self._file_preset() is not None:
-            preset = self._file_preset() if self.opts.tf else \
-                paraview.library()[paraview.find_preset(self.opts.preset or volume_scene.DEFAULT_PRESET)[1]]
-            if not preset.get("UseLogScale"):
-                return EditorTF.from_preset(preset, self.placement)
+        preset = self._file_preset() if self.opts.tf else \
+            paraview.library()[paraview.find_preset(self.opts.preset or volume_scene.DEFAULT_PRESET)[1]]
+        if preset is not None and not preset.get("UseLogScale"):
+            return EditorTF.from_preset(preset, self.placement)
         return EditorTF.from_tf(TransferFunction.from_tensors(self.params.scene[self.params.tf_prefix + "tf_points"],
                                                               self.params.scene[self.params.tf_prefix + "tf_color"],
                                                               self.params.scene[self.params.tf_prefix + "tf_extinction"]),
@@ -139,8 +138,10 @@ class Session:
         return (a, b) if b > a else (a, a + 1.0)
 
     # -- changes from the page ---------------------------------------------------------
-    #: option -> check (value -> value, raising PreintError); those that reload the scene
-    RELOAD = ("classification", "blend", "step", "shading", "light", "crop", "preset")
+    #: the options that change the scene itself (its emitters, medium, TF), not only the
+    #: integrator (which every frame builds from the options): a change reloads the scene (a
+    #: preset always: it replaces an edited TF, even the preset's own)
+    RELOAD = ("shading", "light", "crop", "preset")
 
     def update(self, **changes):
         """Set options (camera: azimuth, elevation, zoom, pan; and RELOAD's), each checked
@@ -166,7 +167,7 @@ class Session:
             old, self.opts = self.opts, o
             self.generation += 1
             try:
-                if any(k in self.RELOAD for k in changes):
+                if "preset" in changes or any(getattr(old, k) != getattr(o, k) for k in self.RELOAD if k in changes):
                     if "preset" in changes:
                         self.edited = False
                     self._load_preview()
@@ -309,14 +310,10 @@ class Session:
         """The final frame at ``scale`` times the view's size, as PNG."""
         if not (isinstance(scale, int) and 1 <= scale and max(self.size()) * scale <= MAX_SAVE):
             raise PreintError(f"scale: Save PNG writes at most {MAX_SAVE} pixels a side, got scale {scale}")
+        w, h = self.size()
         with self.lock:
-            text = self.xml()
-        if scale != 1:
-            w, h = self.size()
-            text = text.replace(f'<integer name="width" value="{w}"/>', f'<integer name="width" value="{w * scale}"/>')
-            text = text.replace(f'<integer name="height" value="{h}"/>', f'<integer name="height" value="{h * scale}"/>')
-        img = mi.render(mi.load_string(text))
-        mi.Bitmap(img).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True).write(path)
+            text = self.xml(size_wh=(w * scale, h * scale))
+        srgb8(np.array(mi.render(mi.load_string(text)), np.float32)).write(path)
         return path
 
     def close(self):
@@ -324,10 +321,15 @@ class Session:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
+def srgb8(image):
+    """A linear RGB frame as an 8-bit sRGB-encoded bitmap (what a PNG holds)."""
+    return mi.Bitmap(np.ascontiguousarray(image[..., :3])).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8,
+                                                                   srgb_gamma=True)
+
+
 def encode(image, fmt="jpeg", quality=85):
     """A linear RGB frame as sRGB-encoded PNG or JPEG bytes (Mitsuba's own writer)."""
-    bmp = mi.Bitmap(np.ascontiguousarray(image[..., :3])).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8,
-                                                                  srgb_gamma=True)
+    bmp = srgb8(image)
     stream = mi.MemoryStream()
     bmp.write(stream, mi.Bitmap.FileFormat.JPEG if fmt == "jpeg" else mi.Bitmap.FileFormat.PNG,
               quality if fmt == "jpeg" else -1)
