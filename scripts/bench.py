@@ -20,19 +20,19 @@ import time
 
 import numpy as np
 
-from benchmarks import default_cost, features, quality, skipping, speed, tf_tables, volumes
+from benchmarks import default_cost, features, quality, skipping, speed, tf_tables, viewer, volumes
 from benchmarks.common import ROOT, SMOOTH, log, write_tf
 
 from preint import synthetic
 
 OUT = os.path.join(ROOT, "results", "bench")
 #: every case by name, from its family's registry (a new case: an entry in its family's CASES)
-CASES = {name: case for family in (speed, default_cost, quality, tf_tables, skipping, features, volumes)
+CASES = {name: case for family in (speed, default_cost, quality, tf_tables, skipping, features, volumes, viewer)
          for name, case in family.CASES.items()}
 #: the order of the summary table's rows (and of the plots)
 REPORT = ("throughput", "default_cost", "warm_frames", "against_base", "vtk", "quality", "tables", "scattering", "gradients", "volpath",
           "cubic_parts", "volume_properties", "ert", "ess", "big_volumes", "turntable", "ess_auto", "colormaps",
-          "defaults", "tf_edit")
+          "defaults", "tf_edit", "view")
 PLOTS = ("quality", "scaling", "tables", "big_volumes")
 
 

@@ -91,6 +91,19 @@ def test_preview_is_the_table_path_close_to_final(volume):
     assert np.abs(preview.image - final.image).mean() < 0.01
 
 
+def test_preview_films_take_few_sizes():
+    """The preview's film follows the measured time but takes one of a few sizes (a film of
+    another size compiles new kernels, which cost more than the frame)."""
+    from preint.viewer import session as S
+    s = S.Session.__new__(S.Session)
+    s.preview_times, s.opts = [], volume_scene.options("v.npy", size="800x600")
+    s.size = lambda: (800, 600)
+    for per_pixel, want in ((1e-6, 256), (4e-7, 384), (1e-9, 800), (1.0, 64)):
+        s.preview_times = [per_pixel] * 5
+        s._adapt(per_pixel, 1)
+        assert s.preview_side == want and (want in S.PREVIEW_SIDES or want == 800)
+
+
 def test_hostile_messages_are_refused_in_the_page(volume):
     """NaN cameras, 10^6 control points, a 10^52 film, unknown options: a message in the page,
     nothing changed, the session still renders."""
@@ -298,6 +311,25 @@ def test_browser_drives_the_viewer(volume, tmp_path):
             page.wait_for_function(FINAL_AFTER, arg=n, timeout=180000)
             xml3, ref3 = saved_render()
             assert np.array_equal(page_pixels(), ref3) and 'value="Inferno"' in (save / xml3).read_text()
+            # a second tab: it shows the same view, and a drag there moves both
+            tab = browser.new_page()
+            tab.goto(url)
+            tab.wait_for_function("n => { const e = document.querySelector('[aria-label=\"Render status\"]'); "
+                                  "return e && +e.dataset.frame >= n; }", arg=frame(), timeout=60000)
+            assert tab.get_by_label("Volume view").get_attribute("src") == page.get_by_label("Volume view").get_attribute("src")
+            n = frame()
+            box2 = tab.get_by_label("Volume view").bounding_box()
+            tab.mouse.move(box2["x"] + 40, box2["y"] + 30)
+            tab.mouse.down()
+            for k in range(6):
+                tab.mouse.move(box2["x"] + 40 - 6 * k, box2["y"] + 30 + 2 * k)
+                time.sleep(0.02)
+            tab.mouse.up()
+            page.wait_for_function(FINAL_AFTER, arg=n, timeout=120000)
+            xml4, ref4 = saved_render()
+            assert np.array_equal(page_pixels(), ref4) and not np.array_equal(ref4, ref3)
+            assert tab.get_by_label("Volume view").get_attribute("src") == page.get_by_label("Volume view").get_attribute("src")
+            tab.close()
             # a hostile message: refused in the page, the server keeps running
             page.evaluate("window.trame.trigger('drag', [NaN, 0, false, 100, 100])")
             page.wait_for_function("() => document.querySelector('[aria-label=\"Viewer message\"]')"

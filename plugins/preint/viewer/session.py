@@ -29,6 +29,9 @@ from .editor import EditorTF
 MAX_SAVE = 8192
 #: Preview films: the longest side's bounds, and the time a preview aims at
 PREVIEW_MIN, PREVIEW_START, PREVIEW_TARGET_S = 64, 256, 0.1
+#: ... and the sides a preview film takes (each about twice the pixels of the one before):
+#: a film of another size compiles new kernels (~150 ms here), so the sizes are few
+PREVIEW_SIDES = (64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096)
 #: A final frame is marched in this many lane ranges: a newer input waits at most one
 FINAL_CHUNKS = 8
 #: What the page may choose among (the integrator checks the rest)
@@ -67,6 +70,7 @@ class Session:
         self.tmp = tempfile.mkdtemp(prefix="preint-view-")
         self.preview_side = PREVIEW_START
         self.preview_times = []
+        self._preview_films = set()               # the film sizes rendered (compiled) so far
         self._final_cache = (None, None)          # (XML text, scene)
         self._preview_integrator = (None, None)   # (its properties, the integrator)
         self.edited = False
@@ -235,15 +239,19 @@ class Session:
             t0 = time.perf_counter()
             img = np.array(mi.render(self.scene, sensor=sensor, integrator=integrator), np.float32)
         seconds = time.perf_counter() - t0
-        self._adapt(seconds, max(w, h))
+        if (w, h) in self._preview_films:        # (a film's first frame compiled: not its cost)
+            self._adapt(seconds, w * h)
+        self._preview_films.add((w, h))
         return Frame(img, "preview", seconds, generation)
 
-    def _adapt(self, seconds, side):
-        """The next preview's film from the last ones' times (their median scaled to the target)."""
-        self.preview_times = (self.preview_times + [seconds / (side * side)])[-5:]
+    def _adapt(self, seconds, pixels):
+        """The next preview's film from the last ones' times (their median scaled to the
+        target), the largest of PREVIEW_SIDES that meets it."""
+        self.preview_times = (self.preview_times + [seconds / pixels])[-5:]
         per_pixel = float(np.median(self.preview_times))
         want = math.sqrt(PREVIEW_TARGET_S / max(per_pixel, 1e-12))
-        self.preview_side = int(min(max(want, PREVIEW_MIN), max(self.size())))
+        fits = [side for side in PREVIEW_SIDES if side <= want]
+        self.preview_side = min(fits[-1] if fits else PREVIEW_MIN, max(self.size()))
 
     def _integrator_dict(self, preview):
         o = self.opts
