@@ -176,7 +176,8 @@ def run_cli(*args):
 
 
 def test_bad_input_fails_before_serving(volume, tmp_path):
-    """A port in use, a scene file, an unknown preset: one line, exit 2, nothing served."""
+    """A port in use, an unknown preset, a scene file without a sensor or with a volume's
+    flag: one line, exit 2, nothing served."""
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
@@ -189,7 +190,83 @@ def test_bad_input_fails_before_serving(volume, tmp_path):
     xml = tmp_path / "s.xml"
     xml.write_text("<scene version='3.0.0'/>")
     r = run_cli("view", xml, "--no-browser")
-    assert r.returncode == 2 and "takes a volume file" in r.stderr
+    assert r.returncode == 2 and "has no <sensor>" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("view", xml, "--no-browser", "--azimuth", "10")
+    assert r.returncode == 2 and "--azimuth: applies to a volume file" in r.stderr
+
+
+# -- a scene file ---------------------------------------------------------------------------
+def saved_scene(volume, folder, **flags):
+    """``preint render VOLUME --save-scene`` into ``folder``, the volume beside it by a relative name."""
+    shutil.copy(volume, folder / "vol.npy")
+    xml = folder / "scene.xml"
+    extra = [x for k, v in flags.items() for x in (("--" + k,) if v is True else ("--" + k, str(v)))]
+    r = run_cli("render", folder / "vol.npy", "--size", "64x48", "--save-scene", xml, "-o", folder / "s.png", *extra)
+    assert r.returncode == 0, r.stderr
+    xml.write_text(xml.read_text().replace(str(folder / "vol.npy"), "vol.npy"))
+    return xml
+
+
+@pytest.mark.parametrize("ortho", [False, True])
+def test_scene_file_view_turns_the_files_camera(volume, tmp_path, ortho):
+    """preint view SCENE.xml: unedited, the final frame is the file's render (bits); turned,
+    zoomed and panned, it is ParaView's camera of the volume viewer with the angles added (an
+    independent construction: look_at of the orbit's closed form); saved elsewhere, the scene
+    still finds its relative volume and renders the final frame."""
+    from preint.viewer.scene_file import FileSession
+    a = tmp_path / "a"
+    a.mkdir()
+    xml = saved_scene(volume, a, azimuth=20, **({"ortho": True} if ortho else {}))
+    s = FileSession(str(xml))
+    assert np.array_equal(s.render_final().image, np.array(mi.render(mi.load_file(str(xml))), np.float32))
+    s.update(azimuth=30.0, elevation=10.0, zoom=1.3, pan=(0.1, -0.2))
+    final = s.render_final().image
+    v = session(volume, azimuth=50.0, elevation=10.0, zoom=1.3, pan=(0.1, -0.2), ortho=ortho)
+    assert np.abs(final - v.render_final().image).max() < 1e-3
+    preview = s.render_preview().image
+    assert preview.shape == final.shape and np.abs(preview - final).mean() < 0.01
+    b = tmp_path / "b"
+    b.mkdir()
+    s.set_tf(s.tf.with_widget_nodes(*s.tf.widget_nodes(s.raw_of_s)[:1],
+                                    [[x, 0.5 * o] + rest for x, o, *rest in s.tf.widget_nodes(s.raw_of_s)[1]],
+                                    s.s_of_raw))
+    edited = s.render_final().image
+    s.save_scene(str(b / "saved.xml"))
+    assert (b / "saved.tf.json").is_file() and "transfer_function" in (b / "saved.xml").read_text()
+    out = b / "saved.png"
+    r = run_cli("render", b / "saved.xml", "-o", out)
+    assert r.returncode == 0, r.stderr
+    ref = np.array(mi.render(mi.load_file(str(b / "saved.xml"))), np.float32)
+    assert np.array_equal(edited, ref) and not np.array_equal(edited, final)
+    s.close()
+
+
+def test_scene_file_view_refuses_what_it_cannot_change(volume, tmp_path):
+    """A scene file's lights are its own; a non-preint integrator takes no preint options;
+    the scene needs one tfmedium of its own and a sensor the viewer can turn; Python's
+    preint.view takes no volume options with a scene."""
+    import preint
+    from preint.viewer.scene_file import FileSession
+    xml = saved_scene(volume, tmp_path)
+    s = FileSession(str(xml))
+    with pytest.raises(preint.PreintError, match="shading"):
+        s.update(shading="phong")
+    s.update(blend="mip")
+    assert 'name="blend" value="mip"' in s.xml()
+    text = xml.read_text()
+    other = tmp_path / "volpath.xml"
+    other.write_text(text.replace('<integrator type="preint">', '<integrator type="volpath">')
+                     .replace('<float name="step_size" value="1.0"/>', ""))
+    with pytest.raises(preint.PreintError, match="blend: the scene's integrator is 'volpath'"):
+        FileSession(str(other)).update(blend="mip")
+    for bad, match in ((text.replace('type="perspective"', 'type="thinlens"'), "sensor: preint view turns"),
+                       (text.replace('type="tfmedium"', 'type="homogeneous"'), "found 0"),
+                       ("<scene version='3.0.0'><sensor", "not XML")):
+        other.write_text(bad)
+        with pytest.raises(preint.PreintError, match=match):
+            FileSession(str(other))
+    with pytest.raises(preint.PreintError, match="zoom: applies to a volume file"):
+        preint.view(str(xml), zoom=2.0)
 
 
 # -- in a real browser ------------------------------------------------------------------------

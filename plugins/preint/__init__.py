@@ -66,8 +66,9 @@ def check(scene, params=None, sensor=0, spp=0):
 
 
 def view(volume, **options):
-    """The interactive viewer of ``volume`` (a file) with ``preint render``'s volume options
-    as keywords (``preset="CT-Bone"``, ``size="384x384"``, ...): served on 127.0.0.1 with a
+    """The interactive viewer of ``volume`` (a volume file, with ``preint render``'s volume
+    options as keywords: ``preset="CT-Bone"``, ``size="384x384"``, ...; or a Mitsuba scene
+    file with one tfmedium, its camera, film and TF the start): served on 127.0.0.1 with a
     token, shown inline in Jupyter; returns a :class:`preint.viewer.Viewer` (``.scene()``,
     ``.image()``, ``.tf``, ``.url``, ``.stop()``).  Needs the ``view`` extra (trame)."""
     from .viewer import Viewer

@@ -1,4 +1,4 @@
-"""``preint view VOLUME [flags]``: the interactive viewer in the browser (``preint.viewer``)."""
+"""``preint view VOLUME [flags] | SCENE.xml``: the interactive viewer in the browser (``preint.viewer``)."""
 import errno
 import os
 import secrets
@@ -15,9 +15,6 @@ def run(args):
     load_variant(args.variant)
     check_scene(args)
     from preint import volume_scene
-    if not volume_scene.is_volume(args.scene):
-        raise UsageError(f"{args.scene}: preint view takes a volume file ({', '.join(volume_scene.VOLUME_SUFFIXES)}); "
-                         f"viewing a scene file is not supported yet (render it with preint render)")
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port: must lie in [0, 65535], got {args.port}")
     save_dir = os.path.abspath(args.save_dir)
@@ -28,8 +25,12 @@ def run(args):
         from preint.viewer.app import ViewerApp
     except ImportError as e:
         raise UsageError(f"preint view needs the viewer's packages ({e.name}): pip install 'mitsuba-preint[view]'")
-    from preint.viewer.session import Session
-    session = Session(args)       # the volume loads here: its errors come before serving
+    if volume_scene.is_volume(args.scene):
+        from preint.viewer.session import Session
+        session = Session(args)       # the volume loads here: its errors come before serving
+    else:
+        from preint.viewer.scene_file import FileSession
+        session = FileSession(args.scene)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"preint view: warning: serving on {args.host}: anyone on the network with the URL can drive it",
               file=sys.stderr)
@@ -60,7 +61,8 @@ def check_port(host, port):
 
 def add_parser(sub):
     v = sub.add_parser("view", help="view a volume interactively in the browser: orbit, TF editor, presets")
-    v.add_argument("scene", help="a volume (.nrrd, .nhdr, .npy, .vol, .raw)")
+    v.add_argument("scene", help="a volume (.nrrd, .nhdr, .npy, .vol, .raw) or a Mitsuba scene file with one "
+                                 "tfmedium (its camera, TF, crop and preint options become editable)")
     v.add_argument("--port", type=int, default=0, help="port (default 0: a free one, printed)")
     v.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
     v.add_argument("--no-browser", action="store_true", help="print the URL only")

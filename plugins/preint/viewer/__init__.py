@@ -13,15 +13,22 @@ class Viewer:
     page inline; ``scene()``, ``image()`` and ``tf`` give its current state to Python."""
 
     def __init__(self, volume, host="127.0.0.1", port=0, save_dir=".", **options):
+        """``volume``: a volume file (with ``volume_scene``'s options) or a scene file."""
         from .. import volume_scene
         from .app import ViewerApp
+        from ..errors import PreintError
+        from .scene_file import FileSession
         from .session import Session
-        opts = volume_scene.options(volume, **options)
-        try:
-            self.session = Session(opts)
-        except volume_scene.FlagError as e:
-            from ..errors import PreintError
-            raise PreintError(str(e)) from None
+        if not volume_scene.is_volume(str(volume)):
+            if options:
+                raise PreintError(f"{sorted(options)[0]}: applies to a volume file, not to the scene {volume} "
+                                  f"(its own camera, film and TF are the viewer's start)")
+            self.session = FileSession(str(volume))
+        else:
+            try:
+                self.session = Session(volume_scene.options(volume, **options))
+            except volume_scene.FlagError as e:
+                raise PreintError(str(e)) from None
         self.app = ViewerApp(self.session, secrets.token_urlsafe(24), save_dir=save_dir, host=host, port=port)
         self.thread = threading.Thread(target=self.app.start, name="preint-view-server", daemon=True)
         self.thread.start()

@@ -61,7 +61,7 @@ class Session:
     thread, each change bumping ``generation`` (which cancels a final frame in flight)."""
 
     def __init__(self, opts):
-        volume_scene.check_flags(opts)
+        self._check(opts)
         self.opts = copy.copy(opts)
         self.opts.spp, self.opts.save_scene = None, None
         self.lock = threading.Lock()
@@ -91,12 +91,16 @@ class Session:
             o.tf, o.preset, o.range, o.rescale, o.opacity_unit_distance = path, None, None, None, None
         return volume_scene.scene_xml(o, mi)
 
+    def _preview_xml(self):
+        """The scene XML previews load: the options', the TF unedited (set through mi.traverse)."""
+        return volume_scene.scene_xml(self.opts, mi)
+
     def _load_preview(self):
         """The scene previews render, loaded again when what is not camera or TF changes."""
-        text = volume_scene.scene_xml(self.opts, mi)
-        scene = mi.load_string(text)
+        scene = mi.load_string(self._preview_xml())
         # the film, step, cube and emitters checked before any frame (preint.check's, for the preint integrator)
-        scene.integrator().check_render(scene, scene.sensors()[0], 0)
+        if hasattr(scene.integrator(), "check_render"):      # (a scene file's may be Mitsuba's own)
+            scene.integrator().check_render(scene, scene.sensors()[0], 0)
         self.scene, self.params = scene, frames.FrameParams(scene)
         self.medium = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None)
         self.extent = [float(v) for v in self.medium.extent]
@@ -107,8 +111,7 @@ class Session:
     def _initial_tf(self):
         """The editor's TF of the medium as loaded: the preset's own nodes, or the file's points."""
         u = self.placement["unit_distance"]
-        preset = self._file_preset() if self.opts.tf else \
-            paraview.library()[paraview.find_preset(self.opts.preset or volume_scene.DEFAULT_PRESET)[1]]
+        preset = self._initial_preset()
         if preset is not None and not preset.get("UseLogScale"):
             return EditorTF.from_preset(preset, self.placement)
         return EditorTF.from_tf(TransferFunction.from_tensors(self.params.scene[self.params.tf_prefix + "tf_points"],
@@ -116,7 +119,10 @@ class Session:
                                                               self.params.scene[self.params.tf_prefix + "tf_extinction"]),
                                 u)
 
-    def _file_preset(self):
+    def _initial_preset(self):
+        """The preset (its ParaView record) the medium was loaded with, or None (a TF of points)."""
+        if not self.opts.tf:
+            return paraview.library()[paraview.find_preset(self.opts.preset or volume_scene.DEFAULT_PRESET)[1]]
         with open(self.opts.tf) as f:
             d = json.load(f)
         return paraview.pick(d, self.opts.preset, self.opts.tf) if paraview.is_preset(d) else None
@@ -159,14 +165,7 @@ class Session:
             o.shading = "phong"
         if "preset" in changes:
             o.tf = None
-        try:
-            volume_scene.check_flags(o)
-        except volume_scene.FlagError as e:
-            raise PreintError(str(e))
-        if o.classification is not None and o.classification not in CLASSIFICATIONS:
-            raise PreintError(f"classification: one of {', '.join(CLASSIFICATIONS)}, got {str(o.classification)[:30]}")
-        if o.blend is not None and o.blend not in BLENDS:
-            raise PreintError(f"blend: one of {', '.join(BLENDS)}, got {str(o.blend)[:30]}")
+        self._check(o)
         with self.lock:
             old, self.opts = self.opts, o
             self.generation += 1
@@ -181,6 +180,17 @@ class Session:
                 self.opts = old
                 self._load_preview()
                 raise
+
+    def _check(self, o):
+        """Options checked as ``preint render``'s flags are (one line naming the option)."""
+        try:
+            volume_scene.check_flags(o)
+        except volume_scene.FlagError as e:
+            raise PreintError(str(e))
+        if o.classification is not None and o.classification not in CLASSIFICATIONS:
+            raise PreintError(f"classification: one of {', '.join(CLASSIFICATIONS)}, got {str(o.classification)[:30]}")
+        if o.blend is not None and o.blend not in BLENDS:
+            raise PreintError(f"blend: one of {', '.join(BLENDS)}, got {str(o.blend)[:30]}")
 
     def set_tf(self, tf):
         """The editor's new TF (an EditorTF), checked by building the renderer's."""
@@ -204,20 +214,18 @@ class Session:
 
     # -- frames ----------------------------------------------------------------------------
     def _sensor(self, w, h):
-        """The camera of the options as a sensor with a w x h film (ParaView's, as the XML)."""
+        """(sensor, camera to_world): the camera of the options as a sensor with a w x h film
+        (ParaView's, as the XML)."""
         o = self.opts
         origin, target, up, scale = volume_scene.camera([0, 0, 0], self.extent, o.azimuth, o.elevation, o.zoom,
                                                         o.ortho, o.pan)
         look = mi.ScalarTransform4f().look_at(origin=[float(v) for v in origin], target=[float(v) for v in target],
                                               up=[float(v) for v in up])
-        film = {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}}
-        sampler = {"type": "stratified", "sample_count": 1, "jitter": False}
         if o.ortho:
             half_w = scale * w / h
-            return mi.load_dict({"type": "orthographic", "to_world": look @ mi.ScalarTransform4f().scale(
-                [half_w, half_w, 1]), "film": film, "sampler": sampler}), look
-        return mi.load_dict({"type": "perspective", "fov": scale, "fov_axis": "y", "to_world": look, "film": film,
-                             "sampler": sampler}), look
+            return preview_sensor({"type": "orthographic", "to_world": look @ mi.ScalarTransform4f().scale(
+                [half_w, half_w, 1])}, w, h), look
+        return preview_sensor({"type": "perspective", "fov": scale, "fov_axis": "y", "to_world": look}, w, h), look
 
     def size(self):
         return self.opts.size_wh
@@ -327,6 +335,12 @@ class Session:
     def close(self):
         import shutil
         shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def preview_sensor(d, w, h):
+    """The sensor of ``d`` with a w x h film and one sample a pixel at its centre."""
+    return mi.load_dict(dict(d, film={"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
+                             sampler={"type": "stratified", "sample_count": 1, "jitter": False}))
 
 
 def srgb8(image):
