@@ -166,7 +166,7 @@ def test_python_view_gives_its_state(volume):
         assert "<iframe" in v._repr_html_()
     finally:
         v.stop()
-    with pytest.raises(preint.PreintError, match="zoom"):
+    with pytest.raises(preint.PreintError, match=r"^zoom: must lie in \[0.001, 1000\], got 0$"):   # Python's name, not --zoom
         preint.view(volume, zoom=0.0)
 
 

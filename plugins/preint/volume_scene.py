@@ -13,6 +13,7 @@ render loads that very text, so the saved scene renders the same image.
 """
 import math
 import os
+import re
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
@@ -56,7 +57,15 @@ LIT = {"none": False, "phong": True}
 
 
 class FlagError(ValueError):
-    """A bad flag, found before anything is loaded (the CLI prints it as one line)."""
+    """A bad option, found before anything is loaded: one line naming it.  The message marks
+    option names as `name`; ``str()`` gives them as Python's keywords (``zoom``), ``cli()`` as
+    the command line's flags (``--zoom``)."""
+
+    def __str__(self):
+        return re.sub(r"`(\w+)`", r"\1", self.args[0])
+
+    def cli(self):
+        return re.sub(r"`(\w+)`", lambda m: "--" + m.group(1).replace("_", "-"), self.args[0])
 
 
 def is_volume(path):
@@ -67,56 +76,56 @@ def check_flags(args):
     """Every volume flag checked (one line naming it), before anything is read.  A scene
     file takes none of them."""
     if not is_volume(args.scene):
-        given = [flag for flag, name, default in args.volume_flags if getattr(args, name) != default]
+        given = [name for flag, name, default in args.volume_flags if getattr(args, name) != default]
         if given:
-            raise FlagError(f"{given[0]}: applies to a volume file ({', '.join(VOLUME_SUFFIXES)}), "
+            raise FlagError(f"`{given[0]}`: applies to a volume file ({', '.join(VOLUME_SUFFIXES)}), "
                             f"not to the scene {args.scene}")
         return
     if args.define:
-        raise FlagError("-D: fills a scene file's $defaults; a volume takes flags (--size, --preset, ...)")
+        raise FlagError("-D: fills a scene file's $defaults; a volume takes flags (`size`, `preset`, ...)")
     if args.preset is not None and not args.preset.strip():
-        raise FlagError("--preset: an empty name (the presets: preint presets)")
+        raise FlagError("`preset`: an empty name (the presets: preint presets)")
     if getattr(args, "pan", None) is not None and not all(math.isfinite(v) and abs(v) <= 1e3 for v in args.pan):
-        raise FlagError(f"--pan: needs 2 finite numbers in [-1000, 1000] (box radii), got "
+        raise FlagError(f"`pan`: needs 2 finite numbers in [-1000, 1000] (box radii), got "
                         f"{' '.join(f'{v:g}' for v in args.pan)}")
     for name in ("azimuth", "elevation"):
         if not math.isfinite(getattr(args, name)):
-            raise FlagError(f"--{name}: must be a finite number, got {getattr(args, name)}")
+            raise FlagError(f"`{name}`: must be a finite number, got {getattr(args, name)}")
     if not (math.isfinite(args.zoom) and 1e-3 <= args.zoom <= 1e3):
-        raise FlagError(f"--zoom: must lie in [0.001, 1000], got {args.zoom:g}")
+        raise FlagError(f"`zoom`: must lie in [0.001, 1000], got {args.zoom:g}")
     if not (math.isfinite(args.step) and args.step > 0):
-        raise FlagError(f"--step: must be > 0 (voxels), got {args.step:g}")
+        raise FlagError(f"`step`: must be > 0 (voxels), got {args.step:g}")
     args.size_wh = parse_size(args.size)
     args.background_rgb = BACKGROUND if args.background is None else \
-        parse_numbers("--background", args.background, 3, lo=0.0)
-    args.light_angles = parse_numbers("--light", args.light, 2) if args.light else None
+        parse_numbers("`background`", args.background, 3, lo=0.0)
+    args.light_angles = parse_numbers("`light`", args.light, 2) if args.light else None
     if args.light and args.shading is None:        # a light is asked for: it shades the volume
         args.shading = "phong"
     args.shading = args.shading or "none"
     if args.shading not in LIT:
-        raise FlagError(f"--shading: one of {', '.join(LIT)}, got {str(args.shading)[:30]}")
+        raise FlagError(f"`shading`: one of {', '.join(LIT)}, got {str(args.shading)[:30]}")
     args.lit = LIT[args.shading]                   # read once: the rest asks args.lit
     if args.light and not args.lit:
-        raise FlagError("--light: lights the volume only with --shading phong (given --shading none)")
+        raise FlagError("`light`: lights the volume only with `shading` phong (given `shading` none)")
     if args.spacing is not None and not all(math.isfinite(v) and 0 < v <= 1e30 for v in args.spacing):
-        raise FlagError(f"--spacing: needs 3 finite numbers in (0, 1e30], got {' '.join(f'{v:g}' for v in args.spacing)}")
+        raise FlagError(f"`spacing`: needs 3 finite numbers in (0, 1e30], got {' '.join(f'{v:g}' for v in args.spacing)}")
     d = args.opacity_unit_distance
     if d is not None and not (math.isfinite(d) and 0 < d <= 1e30):
-        raise FlagError(f"--opacity-unit-distance: must lie in (0, 1e30] (world length), got {d:g}")
+        raise FlagError(f"`opacity_unit_distance`: must lie in (0, 1e30] (world length), got {d:g}")
     if args.range is not None and not (all(math.isfinite(v) for v in args.range) and args.range[0] < args.range[1]):
-        raise FlagError(f"--range: needs finite LO < HI, got {args.range[0]:g} {args.range[1]:g}")
+        raise FlagError(f"`range`: needs finite LO < HI, got {args.range[0]:g} {args.range[1]:g}")
     if args.tf is not None:
         from preint.files import problem     # (the variant is set: the library imports)
-        line = problem("--tf", args.tf, os.path.abspath(args.tf))
+        line = problem("`tf`", args.tf, os.path.abspath(args.tf))
         if line:
             raise FlagError(line)
     raw = (args.dimensions, args.dtype, args.byte_order, args.header_bytes)
     if any(v is not None for v in raw[1:]) and args.dimensions is None:
-        raise FlagError("--dtype, --byte-order and --header-bytes: describe a raw file; give --dimensions too")
+        raise FlagError("`dtype`, `byte_order` and `header_bytes`: describe a raw file; give `dimensions` too")
     if os.path.splitext(args.scene)[1].lower() == ".raw" and args.dimensions is None:
-        raise FlagError(f"--dimensions: a raw file needs its voxels X Y Z ({args.scene})")
+        raise FlagError(f"`dimensions`: a raw file needs its voxels X Y Z ({args.scene})")
     if args.save_scene and os.path.splitext(args.save_scene)[1].lower() != ".xml":
-        raise FlagError(f"--save-scene: must end in .xml, got '{args.save_scene}'")
+        raise FlagError(f"`save_scene`: must end in .xml, got '{args.save_scene}'")
 
 
 def parse_size(text):
@@ -124,9 +133,9 @@ def parse_size(text):
     try:
         w, h = (int(v) for v in parts)
     except ValueError:
-        raise FlagError(f"--size: expected WxH (e.g. 800x600), got '{text}'")
+        raise FlagError(f"`size`: expected WxH (e.g. 800x600), got '{text}'")
     if not (1 <= w <= MAX_SIZE and 1 <= h <= MAX_SIZE):
-        raise FlagError(f"--size: width and height must lie in [1, {MAX_SIZE}], got '{text}'")
+        raise FlagError(f"`size`: width and height must lie in [1, {MAX_SIZE}], got '{text}'")
     return w, h
 
 

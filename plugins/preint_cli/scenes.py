@@ -85,7 +85,7 @@ def check_scene(args):
     try:
         volume_scene.check_flags(args)
     except volume_scene.FlagError as e:
-        raise UsageError(str(e))
+        raise UsageError(e.cli())
     if getattr(args, "save_scene", None):
         check_output("--save-scene", args.save_scene, (".xml",))
 
@@ -103,7 +103,7 @@ def load_scene(args, mi):
         try:
             text = volume_scene.scene_xml(args, mi)
         except volume_scene.FlagError as e:
-            raise UsageError(str(e))
+            raise UsageError(e.cli())
         source = ("xml", text, {})
     try:
         if getattr(args, "bricks", None) is not None:
