@@ -356,6 +356,19 @@ def test_browser_drives_the_viewer(volume, tmp_path):
             img0 = page_pixels()
             xml, ref = saved_render()
             assert np.array_equal(img0, ref) and img0.shape[:2] == (64, 96)
+            # Save PNG at twice the view's size: the same view, finer (its 2x2 means near the frame's)
+            before = set(os.listdir(save))
+            page.get_by_label("PNG scale").select_option("2")
+            page.get_by_label("Save PNG").click()
+            for _ in range(600):
+                new = [f for f in set(os.listdir(save)) - before if f.endswith(".png")]
+                if new:
+                    break
+                time.sleep(0.1)
+            big = png_pixels((save / new[0]).read_bytes()).astype(np.float64)
+            assert big.shape[:2] == (128, 192)
+            halved = big.reshape(64, 2, 96, 2, -1).mean(axis=(1, 3))
+            assert np.abs(halved - img0.astype(np.float64)).mean() < 4.0     # of 255
             # drag: previews while moving, then a new final frame from another azimuth
             n = frame()
             box = page.get_by_label("Volume view").bounding_box()

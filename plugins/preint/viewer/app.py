@@ -25,6 +25,8 @@ AS_DEFAULT = {"composite": None, "preint": None}
 IDLE_S = 0.3
 #: A drag across the view's width turns the camera by this many degrees (VTK's trackball: ~200)
 DEGREES_PER_WIDTH = 200.0
+#: Save PNG's sizes: the view's times these
+PNG_SCALES = (1, 2, 4)
 
 
 class Refiner(threading.Thread):
@@ -122,6 +124,7 @@ class ViewerApp:
         st.scalar_range = list(s.raw_range())
         self._show_tf()
         st.point = 0
+        st.png_scale = 1
 
     def _show_tf(self):
         c, op = self.session.tf.widget_nodes(self.session.raw_of_s)
@@ -202,6 +205,10 @@ class ViewerApp:
                             f'@change="trigger(\'set_crop\', [{k}, Number($event.target.value)])"'])
                 with html.Div():
                     html.Button("Save PNG", click=(self.save_png,), raw_attrs=['aria-label="Save PNG"'])
+                    html.Label(" at ")
+                    with html.Select(v_model_number=("png_scale",), raw_attrs=['aria-label="PNG scale"']):
+                        for k in PNG_SCALES:
+                            html.Option(f"{k}x", value=k)
                     html.Button("Save scene", click=(self.save_scene,), raw_attrs=['aria-label="Save scene"'])
         self.state.size = list(self.session.size())
         self.ctrl.trigger("drag")(self.drag)
@@ -337,8 +344,11 @@ class ViewerApp:
 
     def save_png(self):
         try:
+            scale = self.state.png_scale
+            if scale not in PNG_SCALES:
+                raise PreintError(f"PNG scale: one of {', '.join(map(str, PNG_SCALES))}, got {str(scale)[:20]}")
             path = self._next_name(".png")
-            self.session.save_png(path)
+            self.session.save_png(path, scale=int(scale))
             self.state.status = f"saved {os.path.basename(path)}"
         except Exception as e:        # noqa: BLE001
             self.state.message = message_of(e)

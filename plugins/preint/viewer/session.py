@@ -329,7 +329,9 @@ class Session:
         w, h = self.size()
         with self.lock:
             text = self.xml(size_wh=(w * scale, h * scale))
-        srgb8(np.array(mi.render(mi.load_string(text)), np.float32)).write(path)
+        tmp = os.path.splitext(path)[0] + ".part.png"
+        srgb8(np.array(mi.render(mi.load_string(text)), np.float32)).write(tmp)
+        os.replace(tmp, path)                  # whole or not at all
         return path
 
     def close(self):
