@@ -266,3 +266,14 @@ def test_spacing_and_opacity_unit_distance_flags(tmp_path):
     assert np.allclose(k2, k0 * voxel / 0.25, rtol=1e-5, atol=1e-7) and k0.max() > 0
     one_line(run("render", v, "--spacing", 1, 0, 2, "-o", tmp_path / "o.png"), "--spacing", "1 0 2")
     one_line(run("render", v, "--opacity-unit-distance", "nan", "-o", tmp_path / "o.png"), "--opacity-unit-distance")
+
+
+def test_echoed_input_is_escaped_and_bounded(volume, tmp_path):
+    """What a user gave comes back in the error line escaped (no newline or terminal escape
+    reaches the terminal) and bounded (a 100 000-character name is shortened, saying so)."""
+    vol, _ = volume
+    name = "x" * 100_000 + "\x1b[31mred\nline"
+    line = one_line(run("render", vol, "-o", tmp_path / "o.png", "--preset", name), "no preset named", "more characters")
+    assert "\x1b" not in line and len(line) < 1000
+    line = one_line(run("render", vol, "-o", tmp_path / "o.png", "--size", "\x1b[2J3x\n4"), "--size", "\\x1b[2J3x\\n4")
+    assert not os.path.exists(tmp_path / "o.png")

@@ -10,6 +10,22 @@ class UsageError(ValueError):
     """A bad command line, found before any plugin is loaded."""
 
 
+#: A run of this many characters without a space (a value echoed back) is shortened
+LONGEST_RUN = 300
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
+_RUN = re.compile(r"\S{%d,}" % (LONGEST_RUN + 1))
+
+
+def one_line(text):
+    """``text`` safe to print as one line on a terminal: control characters (newlines,
+    escape sequences) written as escapes, and a run of more than LONGEST_RUN characters
+    without a space (a 100 000-character preset name) shortened, saying by how much."""
+    text = _CONTROL.sub(lambda m: {"\n": "\\n", "\t": "\\t", "\r": "\\r"}.get(m.group(), f"\\x{ord(m.group()):02x}"),
+                        str(text))
+    keep = LONGEST_RUN - 60
+    return _RUN.sub(lambda m: f"{m.group()[:keep]}...({len(m.group()) - keep} more characters)", text)
+
+
 def plugin_message(exc):
     """The plugin's own sentence from inside Mitsuba's XML-loader wrapper, if there is one."""
     text = str(exc)
@@ -47,7 +63,7 @@ def error_message(exc):
     while e is not None and id(e) not in seen:
         seen.add(id(e))
         if isinstance(e, UsageError) or type(e).__name__ == "PreintError":
-            return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            return str(e).strip() or type(e).__name__        # one line by design: a newline is the user's
         if plugin_message(e):
             return plugin_message(e)
         e = e.__cause__ or e.__context__

@@ -8,7 +8,7 @@ import sys
 import threading
 
 from . import animate, compare, example, presets, render, view
-from .errors import error_message
+from .errors import error_message, one_line
 from .output import remove_temp_files
 
 
@@ -26,7 +26,7 @@ class Parser(argparse.ArgumentParser):
         self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message):
-        sys.stderr.write(f"preint: error: {message.splitlines()[0] if message else 'bad arguments'} "
+        sys.stderr.write(f"preint: error: {one_line(message.splitlines()[0]) if message else 'bad arguments'} "
                          f"(see {self.prog} --help)\n")
         sys.exit(2)
 
@@ -100,7 +100,7 @@ def run_interruptible(work):
     if isinstance(e, MemoryError):
         print("preint: error: out of memory", file=sys.stderr)
     else:
-        message = error_message(e)       # the integrator's own "preint: ..." is the program's name here
+        message = one_line(error_message(e))   # the integrator's own "preint: ..." is the program's name here
         print(f"preint: error: {message[len('preint: '):] if message.startswith('preint: ') else message}",
               file=sys.stderr)
     return 2

@@ -80,7 +80,8 @@ class Refiner(threading.Thread):
 
 def message_of(e):
     text = str(e).splitlines()[0] if str(e) else type(e).__name__
-    return text[len("preint: "):] if text.startswith("preint: ") else text
+    text = text[len("preint: "):] if text.startswith("preint: ") else text
+    return text if len(text) <= 500 else text[:440] + f"...({len(text) - 440} more characters)"
 
 
 class ViewerApp:
