@@ -182,10 +182,10 @@ CASES = [
     ("macro-cell-1e7", "6 GiB on a 16^3 volume", medium_scene("m.xml", integrator='<integer name="macro_cell" value="10000000"/>'),
      [], 2, r"macro_cell: must be <= 32768 voxels, got 10000000"),
     ("macro-cell-1e4", "(a cell larger than the volume is the volume)", medium_scene("m4.xml", integrator='<integer name="macro_cell" value="10000"/>'),
-     [], 0, r"^preint: wrote"),
+     [], 0, r"(?m)^preint: wrote"),
     ("table-16M-1d", "3.1 GB peak", "scene.xml", ["-D", "mode=preint_1d"], None, None),   # replaced below
     ("range-float-max", "numpy overflow warning on stderr", medium_scene("rmax.xml", '<string name="range" value="0 3.4028235677973366e+38"/>'),
-     [], 0, r"^preint: wrote"),
+     [], 0, r"(?m)^preint: wrote"),
     ("range-inf", "NaN image", medium_scene("r.xml", '<string name="range" value="-inf inf"/>'), [], 2,
      r"range: expected 2 finite numbers, got '-inf inf'"),
     ("extinction-1e308", "NaN image", medium_scene("e.xml", tf="huge_ext.json"), [], 2,

@@ -277,3 +277,32 @@ def test_echoed_input_is_escaped_and_bounded(volume, tmp_path):
     assert "\x1b" not in line and len(line) < 1000
     line = one_line(run("render", vol, "-o", tmp_path / "o.png", "--size", "\x1b[2J3x\n4"), "--size", "\\x1b[2J3x\\n4")
     assert not os.path.exists(tmp_path / "o.png")
+
+
+def test_volume_line_says_what_a_slicer_preset_sees(tmp_path):
+    """Every volume render prints the voxel type, the raw range and, with an absolute
+    (Slicer) preset, the data values it reads and the share of voxels it makes visible
+    (numpy's count of voxels above CT-Bone's first non-zero opacity); without the rescale
+    of CT stored as HU + 1024 it warns of the opaque block, with one shifting the data far
+    below the preset it warns that almost nothing is visible."""
+    rng = np.random.default_rng(3)
+    raw = np.concatenate([rng.integers(0, 40, 6000), rng.integers(950, 1150, 3000), rng.integers(1500, 2500, 1000)])
+    raw = raw[rng.permutation(raw.size)][:4096].reshape(16, 16, 16).astype(np.uint16)
+    np.save(tmp_path / "ct.npy", raw)
+    first_visible = -16.4458            # CT-Bone: opacity 0 up to here, > 0 above (Slicer's presets.xml)
+
+    def render(*flags):
+        r = run("render", tmp_path / "ct.npy", "-o", tmp_path / "o.png", "--size", "16x16", "--preset", "CT-Bone",
+                *flags)
+        assert r.returncode == 0, r.stderr
+        return [ln for ln in r.stderr.splitlines() if ln.startswith("preint: ")]
+
+    lines = render()
+    assert lines[0] == (f"preint: ct.npy: uint16 16x16x16, raw values {raw.min()}..{raw.max()}; CT-Bone reads data "
+                        f"values {raw.min()}..{raw.max()} (--rescale 1 0); 100 % of the voxels visible")
+    assert "opaque block" in lines[1] and "--rescale 1 -1024" in lines[1]
+    lines = render("--rescale", "1", "-1024")
+    share = float(np.mean(raw.astype(np.float64) - 1024 > first_visible))
+    assert f"{100 * share:.3g} % of the voxels visible" in lines[0] and len(lines) == 1
+    lines = render("--rescale", "1", "-4000")
+    assert "only" in lines[1] and "need no --rescale" in lines[1]

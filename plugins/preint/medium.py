@@ -57,6 +57,7 @@ def read_volume_of(vol, props, p):
         data, spacing = read_array(vol.filename, p.raw, vol.budget_gib,
                                    need_spacing=p.spacing is None and p.honor_spacing, storage=storage, block=block)
         field, to_s = load_field(data, vol.filename, p.bits, p.value_range, p.storage, block=block)
+        vol.raw_dtype = str(data.dtype)
         #: how the file is read (bricks.brick_range reads a brick's part with it)
         vol.reader = (vol.filename, p.raw, p.bits, p.value_range, p.storage)
     else:
@@ -64,7 +65,7 @@ def read_volume_of(vol, props, p):
             raise PreintError("dimensions: describes a raw file, but the volume is given as 'data'")
         if spec is not None:
             raise PreintError("data: a volume in memory cannot be rendered as bricks (give it as a file)")
-        vol.filename = "<data>"
+        vol.filename, vol.raw_dtype = "<data>", "float32"
         s, to_s = normalise(tensor_prop(props, "data"), p.bits, p.value_range, "'data'", "data")
         field = texture.Field(mi.TensorXf(s[..., None]), "float32")
         spacing = None
@@ -258,6 +259,8 @@ class TFMedium(mi.Medium):
         self._place(field.shape, spacing, p.honor_spacing, p.to_world)
         tf = self._read_tf(props, p, field, to_s)
         self.tf_source = tf.source
+        #: the preset by name (None: a TF of points) and rescale's (slope, intercept): volume_info's
+        self.preset, self.rescale = p.preset, p.rescale
         #: a (Slicer) preset's shading coefficients, used when the integrator shades with none given
         self.preset_shading = getattr(tf, "preset_shading", None)
         s0, s1 = (float(v) for v in to_s(np.array([0.0, 1.0])))

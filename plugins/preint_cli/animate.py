@@ -11,7 +11,7 @@ from . import volume_flags
 from .cluster import brick_plan, check_cluster, cluster_flags, dask_client, render_bricks
 from .errors import UsageError, error_message
 from .output import check_output, read_frame, unwritable, write_image, write_video
-from .scenes import check_scene, check_spp, file_problem, load_scene, load_variant, save_scene
+from .scenes import check_scene, check_spp, describe_volume, file_problem, load_scene, load_variant, save_scene
 
 
 MAX_FRAMES = 100000
@@ -250,6 +250,7 @@ def run(args):
         # the plan's, on the whole volume's range)
         tf_of = tf_sweep(args.tf_sweep, args.frames, find_tfmedium(placed, "animate")) if args.tf_sweep else None
         change, n = frame_changes(mi, scene, poses, tf_of, args)
+        describe_volume(args, scene)                                       # every check passed
         os.makedirs(folder, exist_ok=True)                                 # checked above
         size = tuple(int(v) for v in scene.sensors()[0].film().size())
         todo = [k for k in range(n) if not frame_done(frame_path(args.output, k), size)]   # resume

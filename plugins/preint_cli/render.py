@@ -5,7 +5,7 @@ from . import volume_flags
 from .cluster import brick_plan, check_cluster, cluster_flags, dask_client, render_bricks
 from .errors import UsageError
 from .output import check_output, write_image
-from .scenes import check_scene, check_spp, load_scene, load_variant, parse_defines, save_scene
+from .scenes import check_scene, check_spp, describe_volume, load_scene, load_variant, parse_defines, save_scene
 
 
 def run(args):
@@ -29,6 +29,7 @@ def run(args):
         bar = ProgressBar(scene.integrator())
         img = mi.render(scene, spp=args.spp or 0)
         bar.close()
+        describe_volume(args, scene)       # (after the render: a run that fails says one line)
     write_image(img, args.output)
     save_scene(args, source)
     print(f"preint: wrote {args.output}" + (f" and {args.save_scene}" if args.save_scene and source[0] == "xml" else ""))

@@ -2,6 +2,7 @@
 -D defaults) or a scene made from a volume and its flags, checked before any work."""
 import os
 import re
+import sys
 
 from .errors import UsageError, error_message
 from .output import check_output, write_atomic
@@ -173,3 +174,19 @@ def load_source(mi, source):
             raise UsageError(f"sample_count: the {m.group(1)}'s sample_count is below 1 (Mitsuba rounded it "
                              f"to 1); give 1 or more")
     return scene
+
+
+def describe_volume(args, scene):
+    """The volume's line (voxel type, raw range, an absolute preset's data values, the share
+    of voxels visible) and a warning where the TF and the data barely meet, on stderr; not for
+    a bricked load (it read one voxel)."""
+    if getattr(args, "bricks", None) is not None:
+        return
+    from preint import volume_info, volume_scene
+    from preint.scene import find_tfmedium
+    info = volume_info.describe(find_tfmedium(scene, "volume"))
+    option = (lambda name: "--" + name.replace("_", "-")) if volume_scene.is_volume(args.scene) else (lambda n: n)
+    print(f"preint: {info.line(option)}", file=sys.stderr)
+    warning = info.warning(option)
+    if warning:
+        print(f"preint: warning: {warning}", file=sys.stderr)
