@@ -9,7 +9,7 @@
     <default name="tf" value="tf/ct_skin_bone.json"/>
     <default name="classification" value="preint"/>
     <default name="step" value="1"/>
-    <default name="table_size" value="256"/>
+    <default name="table_size" value="256"/>  <!-- the table path; -D table_size=0: the defaults (the exact TF) -->
     <default name="res" value="256"/>
     <default name="spp" value="1"/>
     <default name="emission" value="true"/>

@@ -82,3 +82,15 @@ def test_scene_publishes_the_medium_as_volume(generated, path):
     bytes_layout = find_tfmedium(sc, "test").field.layout == "bytes"
     assert bytes_layout == (os.path.basename(path) != "marschner_lobb.xml")
     assert keys == (expected - {"volume.data"} if bytes_layout else expected)
+
+
+@pytest.mark.parametrize("path", SCENES, ids=os.path.basename)
+def test_scene_renders_the_defaults_with_table_size_0(generated, path):
+    """``-D table_size=0`` switches a shipped scene to the defaults (the exact TF, no table),
+    close to the fine-step quadrature of the same scene (at an eighth of a voxel: the lit
+    scene's lighting, interpolated along a segment, converges at first order)."""
+    from preint import references
+    sc = load(path, generated, table_size="0", step="0.125")
+    assert sc.integrator().settings.tf_eval.name == "exact" and sc.integrator().settings.table_size is None
+    ref = references.fine_step_image(sc, 1 / 32, shading=references.scene_lighting(sc)).image
+    assert rel_rmse(render(sc), ref) < 0.01

@@ -127,7 +127,8 @@ class PreintIntegrator(FilmIntegrator):
      * - table_size
        - |int|
        - With ``tf_eval="table"``: entries per TF axis of every table (refused with the exact
-         TF). (Default: automatic per TF: the smallest power
+         TF); 0 is automatic, as not given (a scene's ``-D table_size=0`` renders the
+         defaults). (Default: automatic per TF: the smallest power
          of two from 256 whose entries keep the TF's extinction integral to 1 %, within
          ``max_table_mib`` -- a TF with narrow peaks gets a finer table)
      * - ert_threshold

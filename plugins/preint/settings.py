@@ -133,8 +133,10 @@ def _table_properties(props):
     max_table_bytes = int(get_float(props, "max_table_mib", tables.DEFAULT_MAX_TABLE_BYTES / 2**20,
                                     lo=0.0, hi=2**20, lo_open=True) * 2**20)
     table_size = get_int(props, "table_size", 256, hi=tables.MAX_TABLE_SIZE) if "table_size" in props else None
+    if table_size == 0:            # automatic, as not given: a scene's $table_size default can ask for it
+        table_size = None
     if table_size is not None and table_size < 2:
-        raise PreintError(f"table_size: needs at least 2 entries, got {table_size}")
+        raise PreintError(f"table_size: needs at least 2 entries (or 0: automatic), got {table_size}")
     ert = get_float(props, "ert_threshold", 1e-3)
     if not 0 <= ert < 1:
         raise PreintError(f"ert_threshold: must lie in [0, 1), got {ert:g}")
