@@ -171,6 +171,24 @@ def test_compare_cli(tmp_path):
         assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
 
 
+def test_flip_in_tiles_is_the_whole_images(monkeypatch):
+    """metrics.flip evaluates in tiles (bounded memory): its error map is flip-evaluator's of
+    the whole image, bit for bit, and its mean that map's mean (in float64: flip-evaluator's
+    own float32 mean drifts, 0.13 % at 4 Mpx)."""
+    import flip_evaluator
+    from preint import metrics
+    monkeypatch.setattr(metrics, "FLIP_TILE", 64)
+    rng = np.random.default_rng(2)
+    ref = rng.random((150, 130, 3)).astype(np.float32)
+    test = np.clip(ref + 0.05 * rng.standard_normal(ref.shape), 0, 1).astype(np.float32)
+    mean, heat = metrics.flip(test, ref)
+    r, t = (metrics.srgb(x.astype(np.float64)).astype(np.float32) for x in (ref, test))
+    error, _, _ = flip_evaluator.evaluate(r, t, "LDR", inputsRGB=True, applyMagma=False)
+    coloured, _, _ = flip_evaluator.evaluate(r, t, "LDR", inputsRGB=True, applyMagma=True)
+    assert mean == pytest.approx(float(np.asarray(error, np.float64).mean()), rel=1e-12)
+    assert np.array_equal(heat, np.asarray(coloured))
+
+
 def test_rotated_scaled_box_agrees_with_all_references(tmp_path):
     """A box rotated and stretched by to_world: the marcher, the quadrature, volpath and
     delta tracking all see the same volume."""

@@ -12,7 +12,9 @@ import numpy as np
 from .errors import PreintError
 
 
-#: Largest image compared (pixels): 8 K x 4 K; it is held as float64 RGB (800 MiB), twice
+#: Largest image compared (pixels): 8 K x 4 K; each is held as float32 RGB (400 MiB), the
+#: metrics read them in blocks and ꟻLIP in tiles (a compare of two such images peaks near
+#: 1.1 GiB, with a heatmap 1.5 GiB)
 MAX_IMAGE_PIXELS = 1 << 25
 IMAGE_SUFFIXES = (".exr", ".png", ".jpg", ".jpeg")
 
@@ -55,7 +57,7 @@ def image_size(path, name="image"):
 
 
 def read_image(path, name="image"):
-    """Linear RGB (H, W, 3) float64 from EXR (linear) or PNG/JPEG (sRGB decoded)."""
+    """Linear RGB (H, W, 3) float32 from EXR (linear) or PNG/JPEG (sRGB decoded)."""
     import mitsuba as mi
     if not os.path.isfile(path):
         raise PreintError(f"{name}: file not found: {path}")
@@ -70,7 +72,7 @@ def read_image(path, name="image"):
         bmp = bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False)
     except Exception as e:
         raise PreintError(f"{name}: cannot read image {path}: {e}")
-    return np.array(bmp, dtype=np.float64)
+    return np.array(bmp, dtype=np.float32)
 
 
 def srgb(linear):
@@ -79,18 +81,40 @@ def srgb(linear):
 
 
 def as_rgb(img):
-    img = np.asarray(img, dtype=np.float64)
+    """(H, W, 3) of a grey or RGB(A) image, without a copy where it already is one."""
+    img = np.asarray(img)
     if img.ndim == 2:
         img = img[..., None]
     return np.repeat(img, 3, axis=-1) if img.shape[-1] == 1 else img[..., :3]
 
 
+#: Rows of an image a metric reads at once (its float64 temporaries stay ~ 100 MB)
+ROWS_AT_ONCE = 1 << 22
+
+
+def _row_blocks(img):
+    rows = max(1, ROWS_AT_ONCE // max(1, img.shape[1] * img.shape[2]))
+    return [slice(y, y + rows) for y in range(0, img.shape[0], rows)]
+
+
+def _sum_sq(a, b=None):
+    """sum (a - b)^2 (or a^2) in float64, a block of rows at a time."""
+    total = 0.0
+    for rows in _row_blocks(a):
+        d = a[rows].astype(np.float64) if b is None else a[rows].astype(np.float64) - b[rows]
+        d = d.ravel()
+        total += float(np.dot(d, d))
+    return total
+
+
 def rmse(test, ref):
-    return float(np.sqrt(np.mean((as_rgb(test) - as_rgb(ref)) ** 2)))
+    test, ref = as_rgb(test), as_rgb(ref)
+    return float(np.sqrt(_sum_sq(test, ref) / test.size))
 
 
 def rel_rmse(test, ref):
-    return rmse(test, ref) / max(float(np.sqrt(np.mean(as_rgb(ref) ** 2))), 1e-30)
+    ref = as_rgb(ref)
+    return rmse(test, ref) / max(float(np.sqrt(_sum_sq(ref) / ref.size)), 1e-30)
 
 
 def psnr(test, ref):
@@ -99,13 +123,33 @@ def psnr(test, ref):
     return float("inf") if mse == 0 else float(10 * np.log10(peak * peak / mse))
 
 
-def flip(test, ref):
-    """(mean ꟻLIP, error map (H, W, 3) with the magma colour map)."""
+#: ꟻLIP is evaluated in tiles of this side with this margin each side: its filters reach
+#: fewer than 16 pixels at its default 67 pixels per degree, so the tiles' interiors are the
+#: whole image's error, bit for bit (measured), and its ~110 bytes a pixel of buffers are a
+#: tile's only
+FLIP_TILE, FLIP_MARGIN = 1024, 32
+
+
+def flip(test, ref, heatmap=True):
+    """(mean ꟻLIP, error map (H, W, 3) with the magma colour map, or None unless ``heatmap``)."""
     import flip_evaluator
-    error_map, mean, _ = flip_evaluator.evaluate(
-        srgb(as_rgb(ref)).astype(np.float32), srgb(as_rgb(test)).astype(np.float32), "LDR",
-        inputsRGB=True, applyMagma=True)
-    return float(mean), np.asarray(error_map)
+    test, ref = as_rgb(test), as_rgb(ref)
+    H, W = ref.shape[:2]
+    total = 0.0
+    out = np.empty((H, W, 3), np.float32) if heatmap else None
+    for y0 in range(0, H, FLIP_TILE):
+        for x0 in range(0, W, FLIP_TILE):
+            y1, x1 = min(y0 + FLIP_TILE, H), min(x0 + FLIP_TILE, W)
+            ya, xa, yb, xb = max(0, y0 - FLIP_MARGIN), max(0, x0 - FLIP_MARGIN), min(H, y1 + FLIP_MARGIN), \
+                min(W, x1 + FLIP_MARGIN)
+            r, t = (srgb(im[ya:yb, xa:xb].astype(np.float64)).astype(np.float32) for im in (ref, test))
+            inner = (slice(y0 - ya, y1 - ya), slice(x0 - xa, x1 - xa))
+            error, _, _ = flip_evaluator.evaluate(r, t, "LDR", inputsRGB=True, applyMagma=False)
+            total += float(np.asarray(error, np.float64)[inner].sum())
+            if heatmap:
+                coloured, _, _ = flip_evaluator.evaluate(r, t, "LDR", inputsRGB=True, applyMagma=True)
+                out[y0:y1, x0:x1] = np.asarray(coloured)[inner]
+    return total / (H * W), out
 
 
 def compare(test, ref, with_flip=True):
@@ -115,5 +159,5 @@ def compare(test, ref, with_flip=True):
                           f"vs {ref.shape[1]}x{ref.shape[0]}")
     out = {"rmse": rmse(test, ref), "rel_rmse": rel_rmse(test, ref), "psnr": psnr(test, ref)}
     if with_flip:
-        out["flip"] = flip(test, ref)[0]
+        out["flip"] = flip(test, ref, heatmap=False)[0]
     return out

@@ -40,7 +40,7 @@ def run(args):
         raise UsageError(f"compare: the reference image {args.reference} is zero everywhere: relative RMSE and "
                          f"PSNR have no scale (compare against a reference with signal)")
     result = metrics.compare(test, ref, with_flip=False)
-    result["flip"], flip_map = metrics.flip(test, ref)
+    result["flip"], flip_map = metrics.flip(test, ref, heatmap=bool(args.heatmap))
     result = {k: (v if np.isfinite(v) else None) if isinstance(v, float) else v for k, v in result.items()}
     fmt = lambda v, f: "inf" if v is None else format(v, f)    # PSNR of identical images
     rows = [("RMSE", fmt(result['rmse'], ".6g")), ("relative RMSE", fmt(result['rel_rmse'], ".6g")),
