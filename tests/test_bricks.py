@@ -75,6 +75,33 @@ def test_bricks_equal_one_process(tmp_path, case):
         assert stats["rendered"] >= 2
 
 
+@pytest.mark.parametrize("case", ["preint-cubic", "1d-jitter"])
+def test_bricks_composite_in_chunks_of_samples(tmp_path, monkeypatch, case):
+    """The samples go through the waves in chunks (bounded client memory): chunks of 333
+    samples (not whole rows, nor a divisor of the frame) give the one process's image."""
+    np.save(tmp_path / "v.npy", volume())
+    path = scene(tmp_path, CASES[case])
+    monkeypatch.setattr(distributed, "CHUNK_LANES", 333)
+    for count in (2,):
+        stats = {}
+        img = np.asarray(distributed.render(*_plan(path, count), stats=stats))
+        assert np.abs(img - one_process(path)).max() <= TOL, (count, np.abs(img - one_process(path)).max())
+        assert len({tuple(b["lanes"]) for b in stats["bricks"]}) == -(-48 * 40 // 333)   # every chunk marched
+
+
+def test_bricked_frame_too_large_for_the_client_is_refused_first(tmp_path, monkeypatch):
+    """A bricked frame whose samples the client cannot hold is refused before any brick
+    marches, naming spp."""
+    np.save(tmp_path / "v.npy", volume())
+    path = scene(tmp_path)
+    plan, run = _plan(path, 2)
+    monkeypatch.setattr(distributed, "default_budget_gib", lambda: 1e-5)
+    marched = []
+    with pytest.raises(distributed.PreintError, match=r"^spp: a bricked frame of 1920 samples needs about"):
+        distributed.render(plan, lambda tasks: marched.extend(tasks) or run(tasks))
+    assert not marched
+
+
 def _plan(path, count):
     source = ("file", path, {})
     plan = distributed.Plan(source, count, mi.variant(), distributed.ranges_here)

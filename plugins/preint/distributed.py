@@ -9,7 +9,10 @@ T_in, the transmittance at its front; it returns the running (C'_b, T'_b) -- pre
 colour and transmittance after it, T_in included.  "Over" is associative, so whatever T_in
 was, the brick's own part is C_b = C'_b / T_in, T_b = T'_b / T_in, and the client
 composites C = sum_b T_before(b) C_b, T = prod_b T_b in the order of the rays' entries
-into the boxes.  Then L = C + T L_bg, splatted by the film as in one process.
+into the boxes.  Then L = C + T L_bg, splatted by the film as in one process.  The samples
+go in chunks (CHUNK_LANES), each through all the waves: the client holds the frame's rays
+and L (~180 bytes a sample) and one chunk's parts of one wave, not every brick's part of
+every sample (``client_gib``, checked before the work).
 
 Early termination crosses bricks: bricks go in waves of their distance (in bricks) from the
 camera; a brick's T_in on a ray is T'_f of the nearest brick f already done in front of it
@@ -41,7 +44,7 @@ from .frames import FrameParams, load_source
 from .segments import SEGMENTS
 from .settings import require
 from .geometry import box_segment, brick_window, local_planes
-from .volume import warn_clipped
+from .volume import default_budget_gib, warn_clipped
 
 #: Resident memory of a worker process with Mitsuba, Dr.Jit and Dask loaded, before any
 #: brick (measured here: ~0.45 GiB), with a margin
@@ -108,16 +111,22 @@ def apply_change(scene, change):
         FrameParams(scene).apply(change)
 
 
-def march_brick(scene, spp, seed, T_in=None):
+def march_brick(scene, spp, seed, T_in=None, lanes=None):
     """(C' (n, channels), T' (n,)): the running colour and transmittance after the brick's part
     of every sample's ray, begun from ``T_in`` (1 where None): the samples of
-    ``FilmIntegrator.render``'s one pass (same sampler, seed, order)."""
+    ``FilmIntegrator.render``'s one pass (same sampler, seed, order); ``lanes`` (a, b): those
+    samples only (a lane's march is the same bits whatever others run beside it)."""
     integ, sensor = scene.integrator(), scene.sensors()[0]
     with dr.suspend_grad():
         _, spp, octants = integ.check_render(scene, sensor, spp)
         sampler, spp = integ.prepare(sensor=sensor, seed=seed, spp=spp, aovs=[])
         ray, _, _ = integ.sample_rays(scene, sensor, sampler)
         u = sampler.next_1d() if integ.settings.jitter else None
+        if lanes is not None:
+            dr.eval(ray, u)
+            idx = lane_range(*lanes)
+            ray = dr.gather(type(ray), ray, idx)
+            u = None if u is None else dr.gather(mi.Float, u, idx)
         L, T, _, _ = integ.radiance(scene, sampler, ray, mi.Bool(True), octants, u,
                                  T_in=None if T_in is None else mi.Float(T_in))
         dr.eval(L, T)
@@ -125,14 +134,21 @@ def march_brick(scene, spp, seed, T_in=None):
     return C, np.array(T, dtype=np.float32)
 
 
-def brick_task(plan_id, source, variant, spec, change, spp, seed, T_in, keep_gib):
-    """A Dask task: brick ``spec``'s part of a frame (its scene loaded once a process and plan)."""
+def lane_range(a, b):
+    """UInt32 a..b-1 with ``a`` opaque: the kernels of every chunk are one (a literal offset
+    compiled each chunk's anew)."""
+    return dr.arange(mi.UInt32, int(b) - int(a)) + dr.opaque(mi.UInt32, int(a))
+
+
+def brick_task(plan_id, source, variant, spec, change, spp, seed, T_in, keep_gib, lanes=None):
+    """A Dask task: brick ``spec``'s part of a frame's samples ``lanes`` (all: None; its
+    scene loaded once a process and plan)."""
     if not isinstance(spec, bricks.BrickSpec):
         spec = bricks.BrickSpec(*spec)
     t = time.perf_counter()
     scene = KEPT.get(plan_id, source, spec, keep_gib)
     apply_change(scene, change)
-    C, T = march_brick(scene, spp, seed, T_in)
+    C, T = march_brick(scene, spp, seed, T_in, lanes)
     return {"C": C, "T": T, "seconds": time.perf_counter() - t, "peak_gib": peak_gib()}
 
 
@@ -230,14 +246,32 @@ def _eye_index(sensor, o, w, specs, dual):
     return tuple(eye)
 
 
+#: Samples a bricked frame composites at once: the client holds each brick's part of a
+#: chunk only, whatever the film, spp and bricks
+CHUNK_LANES = 1 << 21
+#: The client's bytes a sample of the frame (its rays, weights, film positions, the
+#: composited L and T: measured ~170 at 4096^2) and a sample of a chunk and brick of a wave
+#: (the brick's C', T', T_in, window, hit; the running C, T)
+FRAME_BYTES, CHUNK_BYTES, PART_BYTES = 180, 64, 48
+
+
+def client_gib(n_lanes, wave):
+    """What a bricked frame of ``n_lanes`` samples needs in the client (GiB), ``wave`` the
+    most bricks in one wave."""
+    chunk = min(n_lanes, CHUNK_LANES)
+    return (n_lanes * FRAME_BYTES + chunk * (CHUNK_BYTES + PART_BYTES * wave)) / 2**30
+
+
 def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
     """The frame's image (as ``mi.render``): ``run_bricks(tasks)`` runs brick_task's
-    argument tuples (on Dask or here) and returns their results in order."""
+    argument tuples (on Dask or here) and returns their results in order.  The samples go
+    in chunks of CHUNK_LANES, each through every wave of bricks and composited at once."""
     from .scene import background
     scene = plan.scene
     apply_change(scene, change)
     vol, integ, sensor = scene_medium(scene), scene.integrator(), scene.sensors()[0]
     st = integ.settings
+    dual = SEGMENTS[st.segments].dual
     with dr.suspend_grad():
         _, spp_c, _ = integ.check_render(scene, sensor, spp)
         film = sensor.film()
@@ -246,54 +280,51 @@ def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
         if n_lanes > MAX_LANES:
             raise PreintError(f"spp: a bricked frame takes one pass of at most {MAX_LANES} (2^24) samples, "
                               f"got {n_lanes}")
+        # before any work (a wave holds at most count^2 bricks: a plane's worth)
+        need, budget = client_gib(n_lanes, plan.count ** 2), default_budget_gib()
+        if need > budget:
+            raise PreintError(f"spp: a bricked frame of {n_lanes} samples needs about {need:.3g} GiB in this process, "
+                              f"over its budget of {budget:.3g} GiB (half the machine's memory); lower spp or the "
+                              f"film size")
         sampler, spp_c = integ.prepare(sensor=sensor, seed=seed, spp=spp_c, aovs=[])
         ray, weight, pos = integ.sample_rays(scene, sensor, sampler)
-        bg = background(scene, ray, mi.Bool(True)) + dr.zeros(mi.Spectrum, n_lanes)
-        o_l, w_l, t0, t1, _, inside = box_segment(vol, ray, True, None, local_planes(vol, st.clip_planes))
-        W0, HIT = [], []
-        for spec in plan.specs:
-            (w0, w1), hit = brick_window(spec, o_l, w_l, SEGMENTS[st.segments].dual)
-            hit &= inside & (w1 > t0) & (w0 < t1)
-            W0.append(np.array(w0))
-            HIT.append(np.array(hit))
-        bg = np.array(bg, dtype=np.float64).reshape(-1, n_lanes).T
-    eye = _eye_index(sensor, np.array(o_l), np.array(w_l), plan.specs, SEGMENTS[st.segments].dual)
+        dr.eval(ray)
+        planes = local_planes(vol, st.clip_planes)
+
+        def rays_of(a, b):
+            """The samples a..b's rays in the unit cube, their box interval, background."""
+            r = dr.gather(type(ray), ray, lane_range(a, b))
+            o, w, t0, t1, _, inside = box_segment(vol, r, True, None, planes)
+            return (o, w, inside & mi.Bool(True), t0, t1), background(scene, r, mi.Bool(True)) + dr.zeros(mi.Spectrum, b - a)
+        (o0, w0, _, _, _), _ = rays_of(0, 1)
+        # the waves' origin from the first ray (a pinhole's rays share its origin; an
+        # orthographic camera's their direction)
+        eye = _eye_index(sensor, np.array(o0).reshape(3, 1), np.array(w0).reshape(3, 1), plan.specs, dual)
     key = [sum(abs(a - b) for a, b in zip(s.index, eye)) for s in plan.specs]
-    ert = st.ert_threshold
-    done = {}                                   # brick -> (C', T', T_in)
-    skipped = {"empty": 0, "occluded": 0, "missed": 0}
-    for wave in sorted(set(key)):
-        todo = []
-        for b in (b for b, k in enumerate(key) if k == wave):
-            lo, hi = plan.ranges[b]
-            if not HIT[b].any():
-                skipped["missed"] += 1
-                continue
-            if kappa_zero(vol.tf, lo, hi):
-                skipped["empty"] += 1
-                continue
-            T_in = _T_in(done, W0, HIT, b, n_lanes)
-            if ert > 0 and np.all(T_in[HIT[b]] < ert):
-                skipped["occluded"] += 1
-                continue
-            todo.append((b, T_in))
-        results = run_bricks([(plan.id, plan.source, plan.variant, plan.specs[b], change, spp, seed,
-                               None if np.all(T_in == 1.0) else T_in, plan.keep_gib) for b, T_in in todo])
-        for (b, T_in), r in zip(todo, results):
-            done[b] = (r["C"].astype(np.float64), r["T"], T_in)
-            if stats is not None:
-                stats.setdefault("bricks", []).append({"brick": list(plan.specs[b].index), "seconds": r["seconds"],
-                                                       "peak_gib": r["peak_gib"]})
+    channels = dr.size_v(mi.Spectrum)
+    L = np.empty((n_lanes, channels), np.float32)
+    T = np.empty(n_lanes, np.float32)
+    counts = {"empty": set(), "occluded": set(), "missed": set()}
+    rendered = set()
+    for a in range(0, n_lanes, CHUNK_LANES):
+        b_ = min(a + CHUNK_LANES, n_lanes)
+        with dr.suspend_grad():
+            rays, bg = rays_of(a, b_)
+            bg_c = np.array(bg, dtype=np.float64).reshape(-1, b_ - a).T
+        C, T_c = _chunk(plan, run_bricks, (a, b_), key, rays, dual, vol, st.ert_threshold,
+                        (change, spp, seed), (counts, rendered, stats, n_lanes, channels))
+        L[a:b_] = C + T_c[:, None] * bg_c
+        T[a:b_] = T_c
+        del rays, bg, bg_c, C, T_c
     if stats is not None:
-        stats.update(skipped=skipped, rendered=len(done), waves={b: key[b] for b in done})
-        if "parts" in stats:                   # each brick's running C' (its part of the image), for figures
-            stats["parts"] = {plan.specs[b].index: done[b][0] for b in done}
-    C, T = _composite(done, W0, HIT, n_lanes, bg.shape[1])
-    L = C + T[:, None] * bg
+        stats.update(skipped={k: len(v - rendered) for k, v in counts.items()}, rendered=len(rendered),
+                     waves={b: key[b] for b in sorted(rendered)})
     with dr.suspend_grad():
-        L_dr = mi.Spectrum(*[mi.Float(L[:, c].astype(np.float32)) for c in range(L.shape[1])]) \
-            if L.shape[1] > 1 else mi.Spectrum(mi.Float(L[:, 0].astype(np.float32)))
-        T_dr = mi.Float(T.astype(np.float32))
+        L_dr = mi.Spectrum(*[mi.Float(L[:, c]) for c in range(L.shape[1])]) \
+            if L.shape[1] > 1 else mi.Spectrum(mi.Float(L[:, 0]))
+        T_dr = mi.Float(T)
+        dr.eval(L_dr, T_dr)
+        del L, T
         img = integ.develop(film, pos, ray, L_dr * weight, 1.0 - T_dr,
                             direct=spp_c == 1 and integ.one_pixel_a_sample(film))
     bad = int(np.count_nonzero(~np.isfinite(np.asarray(img))))
@@ -302,39 +333,80 @@ def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
     return img
 
 
-def _T_in(done, W0, HIT, b, n):
-    """Brick b's T_in per sample (float32): T' of the nearest brick done in front of it on
-    the sample's ray, 1 where none is."""
-    T_in, nearest = np.ones(n, np.float32), np.full(n, -np.inf, np.float32)
-    for f, (_, T_f, _) in done.items():
-        front = HIT[f] & (W0[f] < W0[b]) & (W0[f] >= nearest)      # (a window can begin at -inf)
-        T_in[front], nearest[front] = T_f[front], W0[f][front]
-    return T_in
-
-
-def _composite(done, W0, HIT, n, channels):
-    """(C, T) per sample: the bricks' parts in the order of their windows along each ray,
-    each brick's running (C', T') rescaled by T / T_in (exactly 1 where T_in was complete)."""
+def _chunk(plan, run_bricks, lanes, key, rays, dual, vol, ert, frame, seen):
+    """(C (n, channels) float64, T (n,) float64) of the samples ``lanes``: the waves of bricks
+    in order, each wave's parts composited into the running (C, T) per sample in the order
+    of their windows along its ray (along every ray from the eye a brick's distance grows:
+    a wave is behind the ones before it), each brick's T_in the T' of the last brick
+    composited in front of it on the ray (``T_last``, its window's start ``W_last``)."""
+    o, w, inside, t0, t1 = rays
+    change, spp, seed = frame
+    counts, rendered, stats, n_lanes, channels = seen
+    n = lanes[1] - lanes[0]
     C, T = np.zeros((n, channels)), np.ones(n)
-    if not done:
-        return C, T
-    ids = sorted(done)
-    starts = np.stack([np.where(HIT[b], W0[b], np.inf) for b in ids])
-    order = np.argsort(starts, axis=0, kind="stable")
-    lanes = np.arange(n)
-    Cs = np.stack([done[b][0] for b in ids])
-    Ts = np.stack([done[b][1] for b in ids]).astype(np.float64)
-    T_ins = np.stack([done[b][2] for b in ids]).astype(np.float64)
-    hits = np.stack([HIT[b] for b in ids])
-    for j in range(len(ids)):
-        idx = order[j]
-        T_in, hit = T_ins[idx, lanes], hits[idx, lanes]
-        # T_in >= the true T in front (a missing brick only leaves a factor out): T_in = 0
-        # means an opaque front, where the brick adds nothing
-        f = np.divide(T, T_in, out=np.zeros(n), where=hit & (T_in > 0.0))
-        C += f[:, None] * Cs[idx, lanes]
-        T = np.where(hit, f * Ts[idx, lanes], T)
+    T_last, W_last = np.ones(n, np.float32), np.full(n, -np.inf, np.float32)
+    for wave in sorted(set(key)):
+        todo = []
+        for b in (b for b, k in enumerate(key) if k == wave):
+            lo, hi = plan.ranges[b]
+            with dr.suspend_grad():
+                (w0, w1), hit = brick_window(plan.specs[b], o, w, dual)
+                hit &= inside & (w1 > t0) & (w0 < t1)
+            W0, HIT = np.array(w0), np.array(hit)
+            if not HIT.any():
+                counts["missed"].add(b)
+                continue
+            if kappa_zero(vol.tf, lo, hi):
+                counts["empty"].add(b)
+                continue
+            T_in = np.where(W_last < W0, T_last, np.float32(1.0))
+            if ert > 0 and np.all(T_in[HIT] < ert):
+                counts["occluded"].add(b)
+                continue
+            todo.append((b, T_in, W0, HIT))
+        results = run_bricks([(plan.id, plan.source, plan.variant, plan.specs[b], change, spp, seed,
+                               None if np.all(T_in == 1.0) else T_in, plan.keep_gib,
+                               None if lanes == (0, n_lanes) else lanes)
+                              for b, T_in, _, _ in todo])
+        if not todo:
+            continue
+        for (b, _, _, _), r in zip(todo, results):
+            rendered.add(b)
+            if stats is not None:
+                stats.setdefault("bricks", []).append({"brick": list(plan.specs[b].index), "seconds": r["seconds"],
+                                                       "peak_gib": r["peak_gib"], "lanes": list(lanes)})
+                if "parts" in stats:            # each brick's running C' (its part of the image), for figures
+                    stats["parts"] = stats["parts"] or {}
+                    part = stats["parts"].setdefault(plan.specs[b].index, np.zeros((n_lanes, channels)))
+                    part[lanes[0]:lanes[1]] = r["C"]
+        # the wave's parts in window order per sample: bricks of one wave seldom share a ray,
+        # so a sample one brick of the wave holds is composited at once, and only samples
+        # several hold are sorted by their windows' starts
+        shared = np.sum([HIT for _, _, _, HIT in todo], axis=0) > 1
+        for k, (_, T_in, W0, HIT) in enumerate(todo):
+            C, T, T_last, W_last = _over_part(C, T, T_last, W_last, HIT & ~shared, T_in, W0, results[k])
+        if shared.any():
+            starts = np.stack([np.where(HIT & shared, W0, np.inf) for _, _, W0, HIT in todo])
+            order = np.argsort(starts, axis=0, kind="stable")
+            for j in range(len(todo)):
+                for k, (_, T_in, W0, HIT) in enumerate(todo):
+                    sel = shared & (order[j] == k) & HIT
+                    if sel.any():
+                        C, T, T_last, W_last = _over_part(C, T, T_last, W_last, sel, T_in, W0, results[k])
     return C, T
+
+
+def _over_part(C, T, T_last, W_last, hit, T_in, W0, r):
+    """A brick's part (its result ``r``: C', T' begun from T_in) composited behind (C, T) on
+    the samples ``hit``.  T_in >= the true T in front (a missing brick only leaves a factor
+    out): T_in = 0 means an opaque front, where the brick adds nothing."""
+    if not hit.any():
+        return C, T, T_last, W_last
+    f = np.divide(T[hit], T_in[hit], out=np.zeros(int(hit.sum())), where=T_in[hit] > 0.0)
+    C[hit] += f[:, None] * r["C"][hit].astype(np.float64)
+    T[hit] = f * r["T"][hit].astype(np.float64)
+    T_last[hit], W_last[hit] = r["T"][hit], W0[hit]
+    return C, T, T_last, W_last
 
 
 # -- runners ------------------------------------------------------------------------
