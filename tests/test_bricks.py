@@ -164,6 +164,7 @@ def cli(*args):
 @pytest.mark.parametrize("flags,message", [
     (["--bricks", "0"], r"--bricks: bricks an axis must lie in \[1, 16\], got 0"),
     (["--bricks", "12"], r"--bricks: 12 bricks an axis is more than the volume's 8 voxels"),
+    (["--bricks", "3"], r"--bricks: 3 bricks an axis leave bricks of 2 voxels .* at most 2 here"),
     (["--bricks", "2", "--worker-memory", "lots"], r"--worker-memory: cannot read 'lots' as a memory size"),
     (["--bricks", "2", "--worker-memory", "100MiB"], r"--worker-memory: 0.0977 GiB is too small for brick 0,0,0 "
                                                       r"\(8 x 8 x 8 voxels with its ghost\), which needs about 0.6 GiB"),

@@ -95,7 +95,7 @@ def random_scene(rng, folder):
     path = os.path.join(folder, "s.xml")
     with open(path, "w") as f:
         f.write(xml)
-    count = int(rng.integers(2, min(4, min(v.shape)) + 1))
+    count = int(rng.integers(2, min(4, min(v.shape) // 4) + 1))       # bricks of >= 4 voxels an axis
     return path, count, f"{v.dtype}{v.shape} {segments} inside={inside} ortho={ortho} count={count}\n{xml}"
 
 

@@ -69,6 +69,11 @@ def with_range(spec, s_range):
     return replace(spec, s_range=s_range)
 
 
+#: The fewest voxels a brick holds an axis (its ghost is about as many on each side): a
+#: brick costs ~0.4 s whatever its size, so 8^3 bricks of a 16^3 volume took minutes
+MIN_BRICK_VOXELS = 4
+
+
 def layout(shape, count, ghost, s_range=None):
     """The count^3 bricks of a (nz, ny, nx) volume with ``ghost`` voxels each side."""
     nz, ny, nx = (int(v) for v in shape)
@@ -77,6 +82,12 @@ def layout(shape, count, ghost, s_range=None):
     if count > min(nx, ny, nz):
         raise PreintError(f"bricks: {count} bricks an axis is more than the volume's {min(nx, ny, nz)} voxels "
                           f"along its shortest axis ({nx} x {ny} x {nz})")
+    if count > 1 and min(nx, ny, nz) < MIN_BRICK_VOXELS * count:
+        most = max(1, min(nx, ny, nz) // MIN_BRICK_VOXELS)
+        raise PreintError(f"bricks: {count} bricks an axis leave bricks of {min(nx, ny, nz) // count} voxels along "
+                          f"the volume's shortest axis ({nx} x {ny} x {nz}), mostly ghost voxels, each costing "
+                          f"~0.4 s to load and march: at most {most} here (bricks of >= {MIN_BRICK_VOXELS} "
+                          f"voxels an axis; bricks pay off for volumes larger than one process holds)")
     cuts = [split(n, count) for n in (nx, ny, nz)]
     out = []
     for k in range(count):
