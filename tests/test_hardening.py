@@ -306,3 +306,22 @@ def test_volume_line_says_what_a_slicer_preset_sees(tmp_path):
     assert f"{100 * share:.3g} % of the voxels visible" in lines[0] and len(lines) == 1
     lines = render("--rescale", "1", "-4000")
     assert "only" in lines[1] and "need no --rescale" in lines[1]
+
+
+def test_the_culprit_is_the_one_given(volume, tmp_path):
+    """A preset range of +-1e308 (its width overflows), an opacity unit distance of 1e-30
+    (the preset's extinction it makes), a plane normal of 1e-320 (not zero: too small) and a
+    --range whose width overflows are each named for what they are, before any render."""
+    vol, _ = volume
+    out = tmp_path / "o.png"
+    preset = tmp_path / "p.json"
+    preset.write_text(json.dumps([{"Name": "X", "RGBPoints": [-1e308, 0, 0, 0, 1e308, 1, 1, 1],
+                                   "Points": [-1e308, 0, 0.5, 0, 1e308, 1, 0.5, 0]}]))
+    line = one_line(run("render", vol, "-o", out, "--tf", preset), "the preset's points span -1e+308 .. 1e+308")
+    assert "Warning" not in line
+    one_line(run("render", vol, "-o", out, "--opacity-unit-distance", "1e-30"), "opacity_unit_distance: ")
+    one_line(run("render", vol, "-o", out, "--clip", "1e-320", "0", "0", "0"), "plane 0 has a normal of length",
+             "too small")
+    one_line(run("render", vol, "-o", out, "--clip", "0", "0", "0", "1"), "plane 0 has a zero normal")
+    one_line(run("render", vol, "-o", out, "--range", "-1e308", "1e308"), "tf_range: ", "difference finite")
+    assert not out.exists()

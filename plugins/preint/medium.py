@@ -103,8 +103,10 @@ def tf_placement(vol, p, field, to_s):
     rescale, the file's colour space."""
     if p.tf_range is not None:
         s_range = tuple(float(v) for v in to_s(np.asarray(p.tf_range)))
-        if not s_range[1] > s_range[0]:
-            raise PreintError(f"tf_range: needs lo < hi, got {p.tf_range[0]:g} {p.tf_range[1]:g}")
+        if not (s_range[1] > s_range[0] and np.isfinite(s_range[1] - s_range[0])
+                and np.isfinite(p.tf_range[1] - p.tf_range[0])):
+            raise PreintError(f"tf_range: needs lo < hi, their difference finite, got {p.tf_range[0]:g} "
+                              f"{p.tf_range[1]:g}")
     elif vol.brick is not None and vol.brick.s_range is not None:
         s_range = vol.brick.s_range            # the whole volume's (bricks.py), not the brick's
     else:
@@ -269,8 +271,9 @@ class TFMedium(mi.Medium):
         go = p.gradient_opacity if p.gradient_opacity is not None else getattr(tf, "preset_gradient_opacity", None)
         # checked here too, before _derive, to name the file rather than the tensor
         scale_ok = self._optical_depth(tf.max_extinction, field.shape) <= self.MAX_OPTICAL_DEPTH
-        self._check_optical_depth(tf.max_extinction * p.scale, field.shape, "extinction_scale" if scale_ok else
-                                  (p.tf_path and f"transfer_function {p.tf_path}" or "tf_extinction"))
+        culprit = "extinction_scale" if scale_ok else "opacity_unit_distance" if p.unit_distance is not None else \
+            (p.tf_path and f"transfer_function {p.tf_path}" or "tf_extinction")
+        self._check_optical_depth(tf.max_extinction * p.scale, field.shape, culprit)
 
         # -- published parameters (Dr.Jit), then everything derived from them --
         self.field = field

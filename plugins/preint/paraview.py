@@ -98,7 +98,7 @@ def _quads(preset, key, width, source):
     a = a.reshape(-1, width)
     if not np.all(np.isfinite(a)):
         raise PreintError(f"{source}: '{key}' contains NaN or infinite values")
-    if np.any(np.diff(a[:, 0]) < 0):
+    if np.any(a[1:, 0] < a[:-1, 0]):          # (compared, not subtracted: +-1e308 overflows)
         raise PreintError(f"{source}: '{key}' x values must be sorted")
     return a
 
@@ -335,6 +335,9 @@ def preset_curve(preset, s_range, unit_distance, source, samples=4096, raw_of_s=
     if not (x_hi > x_lo and s_hi > s_lo):
         raise PreintError(f"{source}: the preset or the data has an empty scalar range "
                           f"(constant data?); give tf_range \"lo hi\"")
+    if not np.isfinite(x_hi / 2 - x_lo / 2) or abs(x_hi / 2 - x_lo / 2) > 8e307:
+        raise PreintError(f"{source}: the preset's points span {x_lo:g} .. {x_hi:g}, a width that overflows "
+                          f"(keep its x within +-1e307)")
     to_x = lambda s: x_lo + (s - s_lo) / (s_hi - s_lo) * (x_hi - x_lo)
     to_s = lambda x: s_lo + (x - x_lo) / (x_hi - x_lo) * (s_hi - s_lo)
     nodes = np.concatenate([to_s(rgb[:, 0]), to_s(op[:, 0])])

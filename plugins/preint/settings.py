@@ -216,9 +216,12 @@ def _clip_planes(props):
         if not (np.all(np.isfinite(p)) and np.all(np.abs(p) < 1e30)):     # before the norm overflows
             raise PreintError(f"clip_planes: plane {k // 4} ('{' '.join(f'{x:g}' for x in p)}') must be finite, "
                               f"each number within 1e30")
-        n = float(np.linalg.norm(p[:3]))
-        if n == 0.0:
-            raise PreintError(f"clip_planes: plane {k // 4} has a zero normal ('{' '.join(f'{x:g}' for x in p)}')")
+        scale = float(np.max(np.abs(p[:3])))          # (a norm of 1e-320's square underflows to 0)
+        n = scale * float(np.linalg.norm(p[:3] / scale)) if scale > 0 else 0.0
+        if n < 1e-30:           # (1e-320 is not zero, but its length underflows the render's float32)
+            what = "a zero normal" if not np.any(p[:3]) else \
+                f"a normal of length {n:g}, too small to normalise in float32 (give a unit-scale normal)"
+            raise PreintError(f"clip_planes: plane {k // 4} has {what} ('{' '.join(f'{x:g}' for x in p)}')")
         planes.append(tuple(float(x) for x in p / n))
     return tuple(planes)
 
