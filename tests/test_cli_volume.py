@@ -316,3 +316,15 @@ def test_the_headlight_turns_with_a_turntable(tmp_path):
         frame, still = (np.array(mi.Bitmap(str(tmp_path / f"{n}_{k:02d}.png" if n == "f" else tmp_path / f"r_{k}.png")),
                                  dtype=np.float64) for n in ("f", "r"))
         assert np.abs(frame - still).max() <= 1.0, (k, np.abs(frame - still).max())
+
+
+def test_python_gets_the_missing_volume_hint_too(tmp_path):
+    """The README's first Python snippet, on a clone without the CT head or the generated
+    volumes: the exception says how to get one (as the command line does)."""
+    scenes = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scenes")
+    from preint import PreintError  # noqa: F401
+    with pytest.raises(Exception, match=r"a scene with a \$volume default takes another: mi.load_file\(scene, "
+                                        r"volume='/path/to/volume'\)"):
+        mi.load_file(os.path.join(scenes, "headsq.xml"), volume=str(tmp_path / "nothere.nrrd"))
+    with pytest.raises(Exception, match=r"write it with: preint example phantom -o .*preint.synthetic.ensure_generated"):
+        mi.load_file(os.path.join(scenes, "phantom.xml"), volume=str(tmp_path / "phantom.npy"))

@@ -41,6 +41,21 @@ def read_crop(props):
     return lo, hi
 
 
+def missing_volume_hint(message):
+    """How to get a volume a scene misses: the example volumes the package writes, or the
+    scene's $volume default given another value (the shipped scenes declare one)."""
+    import os
+    from .synthetic import GENERATED
+    if "file not found: " not in message:
+        return ""
+    path = message.split("file not found: ", 1)[1].split(" (given as")[0]
+    if os.path.basename(path) in GENERATED:
+        return (f"; write it with: preint example {os.path.splitext(os.path.basename(path))[0]} -o {path} "
+                f"(Python: preint.synthetic.ensure_generated('{os.path.dirname(path)}'))")
+    return ("; a scene with a $volume default takes another: mi.load_file(scene, volume='/path/to/volume') "
+            "(preint render: -D volume=/path/to/volume)")
+
+
 def read_volume_of(vol, props, p):
     """TFMedium._read_volume: (field, spacing or None, raw value of s): the volume, a file or a tensor in memory;
     in a brick's load (bricks.py), only the brick's block of the file."""
@@ -48,7 +63,10 @@ def read_volume_of(vol, props, p):
     #: the brick this medium holds (bricks.BrickSpec), None: the whole volume
     vol.brick = spec = load_spec()
     if p.volume_src == "filename":
-        vol.filename = resolve_path(get_string(props, "filename"), "filename")
+        try:
+            vol.filename = resolve_path(get_string(props, "filename"), "filename")
+        except PreintError as e:
+            raise PreintError(str(e) + missing_volume_hint(str(e))) from None
 
         def storage(dtype):
             packed = volume.bytes_layout(dtype, p.bits, p.value_range) if p.storage == "auto" else None

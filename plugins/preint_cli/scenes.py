@@ -117,6 +117,8 @@ def load_scene(args, mi):
         message = error_message(e)
         if "filename: file not found: " not in message:
             raise
+        for python_hint in ("; write it with: ", "; a scene with a $volume default"):   # the medium's, for Python
+            message = message.split(python_hint)[0]
         raise UsageError(message + missing_volume_hint(args.scene, message)) from e
     import preint
     preint.check(scene)                     # the cube, film, step, emitters: before any work
