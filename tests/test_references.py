@@ -171,6 +171,24 @@ def test_compare_cli(tmp_path):
         assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
 
 
+def test_monte_carlo_references_write_as_exr(tmp_path):
+    """volpath_image returns float32 (as mi.render): Mitsuba's EXR writer takes it (a float64
+    array is refused: '[Bitmap] Unexpected field type!'), and the file reads back the image."""
+    from preint import references
+    np.save(tmp_path / "v.npy", np.linspace(0, 1, 6 ** 3, dtype=np.float32).reshape(6, 6, 6))
+    sc = mi.load_string(f"""<scene version="3.0.0"><integrator type="preint"/>
+        <sensor type="perspective"><transform name="to_world"><lookat origin="0.5, 0.5, 3" target="0.5, 0.5, 0.5"
+        up="0, 1, 0"/></transform><film type="hdrfilm"><integer name="width" value="8"/><integer name="height"
+        value="8"/></film></sensor><emitter type="constant"><rgb name="radiance" value="0.2"/></emitter>
+        <shape type="cube"><transform name="to_world"><scale value="0.5"/><translate value="0.5, 0.5, 0.5"/>
+        </transform><bsdf type="null"/><medium type="tfmedium" name="interior"><string name="filename"
+        value="{tmp_path / 'v.npy'}"/><string name="tf_preset" value="Inferno"/></medium></shape></scene>""")
+    img, se = references.volpath_image(sc, 16, seed=1)
+    assert img.dtype == np.float32 and se.dtype == np.float64
+    mi.util.write_bitmap(str(tmp_path / "v.exr"), img, write_async=False)
+    assert np.array_equal(np.array(mi.Bitmap(str(tmp_path / "v.exr"))), img)
+
+
 def test_flip_in_tiles_is_the_whole_images(monkeypatch):
     """metrics.flip evaluates in tiles (bounded memory): its error map is flip-evaluator's of
     the whole image, bit for bit, and its mean that map's mean (in float64: flip-evaluator's

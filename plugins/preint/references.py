@@ -328,7 +328,9 @@ def blend_image(scene, blend, h_voxels=1 / 64):
 def mc_image(scene, integrator, spp, seed=0, lanes=1 << 20):
     """Mean and standard error per pixel of a Monte-Carlo integrator through the pixel
     centres (the rays of ``camera_rays``), with an independent sampler.
-    Returns (mean (H, W, C), stderr (H, W, C))."""
+    Returns (mean (H, W, C) float32, as ``mi.render``'s images are, stderr (H, W, C) float64).
+    (Mitsuba's bitmap writer refuses float64: ``mi.util.write_bitmap`` of a float64 array
+    fails in its writer thread, leaving an empty file.)"""
     import drjit as dr
     import mitsuba as mi
     o, d, (H, W) = camera_rays(scene)
@@ -353,7 +355,7 @@ def mc_image(scene, integrator, spp, seed=0, lanes=1 << 20):
     mean = total / n
     var = np.maximum(total_sq / n - mean ** 2, 0.0) * n / max(n - 1, 1)
     to_img = lambda a: np.moveaxis(a, 0, -1).reshape(H, W, -1)
-    return to_img(mean), to_img(np.sqrt(var / n))
+    return to_img(mean).astype(np.float32), to_img(np.sqrt(var / n))
 
 
 def volpath_image(scene, spp, seed=0):
