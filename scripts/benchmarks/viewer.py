@@ -1,4 +1,5 @@
 """What the viewer's frames cost (issue 37): a drag over the default view of a 256^3 volume
+(and the CT head)
 as the page's renderer thread sees it (``Session.update`` of the camera, then a preview, its
 time as the status line reports it), and the final frame once input stops.  The preview
 film is the one the session picks from the times it measured, as in the page."""
@@ -32,12 +33,12 @@ def _drag(session, steps):
 
 
 def _volumes(ctx):
-    """(name, path): Marschner-Lobb at the bench's largest size, and the CT head (256x256x94,
-    16-bit NRRD as a user opens it) where ../shared has it."""
+    """(name, path): Marschner-Lobb at the bench's largest size, and the CT head (headsq.nrrd,
+    64x64x93 16-bit, as a user opens it) where ../shared has it."""
     out = [(f"Marschner-Lobb {ctx['ml_n']}^3", ctx["ml_path"])]
     head = os.path.join(SHARED, "headsq.nrrd")
     if os.path.isfile(head):
-        out.append(("CT head 256x256x94", head))
+        out.append(("CT head 64x64x93", head))
     return out
 
 
