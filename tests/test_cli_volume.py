@@ -328,3 +328,49 @@ def test_python_gets_the_missing_volume_hint_too(tmp_path):
         mi.load_file(os.path.join(scenes, "headsq.xml"), volume=str(tmp_path / "nothere.nrrd"))
     with pytest.raises(Exception, match=r"write it with: preint example phantom -o .*preint.synthetic.ensure_generated"):
         mi.load_file(os.path.join(scenes, "phantom.xml"), volume=str(tmp_path / "phantom.npy"))
+
+
+def _lookat(xml_path):
+    import re
+    m = re.search(r'<lookat origin="([^"]+)" target="([^"]+)" up="([^"]+)"', open(xml_path).read())
+    return [np.array([float(v) for v in g.split(",")]) for g in m.groups()]
+
+
+def _nrrd(path, space, directions):
+    v = np.arange(8 * 6 * 4, dtype=np.uint8).reshape(4, 6, 8)            # x 8, y 6, z 4 voxels
+    head = f"NRRD0004\ntype: uint8\ndimension: 3\nsizes: 8 6 4\nspace: {space}\nspace directions: {directions}\n" \
+           "encoding: raw\n\n"
+    path.write_bytes(head.encode() + v.tobytes())
+    return path
+
+
+@pytest.mark.parametrize("space,directions,view,side,up", [
+    (None, None, "anterior", (0, -1, 0), (0, 0, 1)),                       # no frame: the axes are LPS
+    (None, None, "superior", (0, 0, 1), (0, -1, 0)),                       # anterior up
+    ("right-anterior-superior", "(1,0,0) (0,1,0) (0,0,1)", "anterior", (0, 1, 0), (0, 0, 1)),
+    ("left-posterior-superior", "(0,2,0) (1.5,0,0) (0,0,3)", "anterior", (-1, 0, 0), (0, 0, 1)),
+    ("LPS", "(1,0,0) (0,1,0) (0,0,1)", "left", (1, 0, 0), (0, 0, 1)),
+])
+def test_slicer_views_in_the_patient_frame(tmp_path, space, directions, view, side, up):
+    """--view NAME: the camera on that side of the patient with that up, in the frame the
+    NRRD header gives (space, space directions: axis k's patient direction); the distance
+    ParaView's (the box's bounding sphere fills 30 degrees)."""
+    if space is None:
+        np.save(tmp_path / "v.npy", np.linspace(0, 1, 4 * 6 * 8, dtype=np.float32).reshape(4, 6, 8))
+        vol = tmp_path / "v.npy"
+    else:
+        vol = _nrrd(tmp_path / "v.nrrd", space, directions)
+    r = run("render", vol, "--view", view, "--size", "8x8", "-o", tmp_path / "o.png", "--save-scene", tmp_path / "s.xml")
+    assert r.returncode == 0, r.stderr
+    origin, target, up_xml = _lookat(tmp_path / "s.xml")
+    offset = origin - target
+    radius = np.linalg.norm(offset) * np.sin(np.radians(15))
+    np.testing.assert_allclose(offset / np.linalg.norm(offset), side, atol=1e-9)
+    np.testing.assert_allclose(up_xml, up, atol=1e-9)
+    assert radius > 0
+
+
+def test_bad_view_is_refused(tmp_path):
+    np.save(tmp_path / "v.npy", np.zeros((4, 4, 4), np.float32))
+    r = run("render", tmp_path / "v.npy", "--view", "front", "-o", tmp_path / "o.png")
+    assert r.returncode == 2 and "--view" in r.stderr and "anterior" in r.stderr and not (tmp_path / "o.png").exists()

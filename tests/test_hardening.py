@@ -325,3 +325,12 @@ def test_the_culprit_is_the_one_given(volume, tmp_path):
     one_line(run("render", vol, "-o", out, "--clip", "0", "0", "0", "1"), "plane 0 has a zero normal")
     one_line(run("render", vol, "-o", out, "--range", "-1e308", "1e308"), "tf_range: ", "difference finite")
     assert not out.exists()
+
+
+def test_a_constant_volume_is_named_not_the_preset(tmp_path):
+    """A preset maps onto the data's range: a constant volume's message names the volume and
+    its one value (it named the package's preset file)."""
+    np.save(tmp_path / "c.npy", np.full((4, 4, 4), 0.3, np.float32))
+    line = one_line(run("render", tmp_path / "c.npy", "-o", tmp_path / "o.png"),
+                    f"filename: {tmp_path / 'c.npy'} holds the one value 0.3", "tf_range")
+    assert "paraview.json" not in line

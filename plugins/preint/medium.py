@@ -110,8 +110,16 @@ def read_tf_of(vol, props, p, field, to_s):
         albedo = tensor_prop(props, "tf_albedo") if "tf_albedo" in props else None
         return TransferFunction.from_tensors(*(tensor_prop(props, k) for k in vol.TF_KEYS), albedo=albedo)
     vol.tf_placement = tf_placement(vol, p, field, to_s)
-    return TransferFunction.from_json(p.tf_path, p.preset, **vol.tf_placement,
-                                      preset_only=[k for k in PRESET_ONLY if k in props])
+    try:
+        return TransferFunction.from_json(p.tf_path, p.preset, **vol.tf_placement,
+                                          preset_only=[k for k in PRESET_ONLY if k in props])
+    except PreintError as e:
+        lo, hi = vol.tf_placement["s_range"]
+        if "empty scalar range" in str(e) and not hi > lo:       # the data's fault, not the preset's
+            raw = float(vol.tf_placement["raw_of_s"](lo))
+            raise PreintError(f"filename: {vol.filename} holds the one value {raw:g}: a preset is mapped onto the "
+                              f"data's range, which is empty; give tf_range \"lo hi\" (raw values)") from None
+        raise
 
 
 def tf_placement(vol, p, field, to_s):

@@ -8,7 +8,9 @@ degree vertical view angle (``vtkRenderer::ResetCamera``); ``--azimuth`` rotates
 the view-up axis through the centre, then ``--elevation`` about its right axis
 (``vtkCamera::Azimuth``, ``Elevation``; positive elevation moves the camera up);
 ``--zoom`` divides the view angle (or, with ``--ortho``, the parallel scale) as
-``vtkCamera::Zoom`` does.  The scene is written as Mitsuba XML (``--save-scene``) and the
+``vtkCamera::Zoom`` does.  ``--view anterior|posterior|left|right|superior|inferior`` starts
+from 3D Slicer's view instead, in the patient frame a NRRD header gives (else the axes are
+taken as LPS: x to the patient's left, y posterior, z superior).  The scene is written as Mitsuba XML (``--save-scene``) and the
 render loads that very text, so the saved scene renders the same image.
 """
 import math
@@ -28,13 +30,19 @@ BACKGROUND_DISPLAY = (0.32, 0.34, 0.43)
 #: linear toe): a PNG then shows ParaView's (82, 87, 110), not (153, 157, 175)
 BACKGROUND = tuple(round(((v + 0.055) / 1.055) ** 2.4, 6) for v in BACKGROUND_DISPLAY)
 DEFAULT_PRESET = "Cool to Warm"
+#: 3D Slicer's views: (the camera's side of the volume, the view's up) in the patient frame
+#: (LPS: x to the patient's left, y posterior, z superior); a superior or inferior view has
+#: the anterior up
+VIEWS = {"anterior": ((0, -1, 0), (0, 0, 1)), "posterior": ((0, 1, 0), (0, 0, 1)),
+         "left": ((1, 0, 0), (0, 0, 1)), "right": ((-1, 0, 0), (0, 0, 1)),
+         "superior": ((0, 0, 1), (0, -1, 0)), "inferior": ((0, 0, -1), (0, -1, 0))}
 MAX_SIZE = 16384
 
 
 #: Every option and its default, as ``preint render``'s flags give them (``preint_cli.volume_flags``;
 #: a test checks that the two agree)
 DEFAULTS = dict(preset=None, tf=None, range=None, rescale=None, spacing=None, opacity_unit_distance=None,
-                crop=None, clip=None, size="512x512", azimuth=0.0, elevation=0.0, zoom=1.0, pan=None, ortho=False,
+                crop=None, clip=None, size="512x512", view=None, azimuth=0.0, elevation=0.0, zoom=1.0, pan=None, ortho=False,
                 background=None, classification=None, blend=None, step=1.0, shading=None, light=None, bits=None,
                 dimensions=None, dtype=None, byte_order=None, header_bytes=None, save_scene=None)
 
@@ -88,6 +96,8 @@ def check_flags(args):
     if getattr(args, "pan", None) is not None and not all(math.isfinite(v) and abs(v) <= 1e3 for v in args.pan):
         raise FlagError(f"`pan`: needs 2 finite numbers in [-1000, 1000] (box radii), got "
                         f"{' '.join(f'{v:g}' for v in args.pan)}")
+    if getattr(args, "view", None) is not None and args.view not in VIEWS:
+        raise FlagError(f"`view`: one of {', '.join(VIEWS)}, got '{str(args.view)[:40]}'")
     for name in ("azimuth", "elevation"):
         if not math.isfinite(getattr(args, name)):
             raise FlagError(f"`{name}`: must be a finite number, got {getattr(args, name)}")
@@ -165,16 +175,62 @@ def rotation(axis, degrees):
     return np.eye(3) + math.sin(t) * K + (1 - math.cos(t)) * K @ K
 
 
-def camera(box_min, box_max, azimuth=0.0, elevation=0.0, zoom=1.0, ortho=False, pan=None):
+#: A NRRD 'space' -> the signs that take its axes to left-posterior-superior (DICOM's, LPS)
+PATIENT_SPACES = {"left-posterior-superior": (1, 1, 1), "lps": (1, 1, 1),
+                  "right-anterior-superior": (-1, -1, 1), "ras": (-1, -1, 1),
+                  "left-anterior-superior": (1, -1, 1), "las": (1, -1, 1)}
+
+
+def patient_axes(path):
+    """3x3 whose column k is the patient-frame (LPS) direction of the volume's axis k (x, y,
+    z of its box), from a NRRD header's 'space' and 'space directions'; None where the file
+    gives no patient frame (then the axes are taken as LPS themselves)."""
+    if os.path.splitext(path)[1].lower() not in (".nrrd", ".nhdr"):
+        return None
+    from .volume import nrrd_fields
+    fields = nrrd_fields(path) or {}
+    signs = PATIENT_SPACES.get(fields.get("space", "").lower())
+    dirs = re.findall(r"\(([^)]*)\)", fields.get("space directions", ""))
+    if signs is None or len(dirs) != 3:
+        return None
+    try:
+        D = np.array([[float(v) for v in d.split(",")] for d in dirs]).T      # columns: the axes
+    except ValueError:
+        return None
+    if D.shape != (3, 3) or not np.all(np.isfinite(D)) or abs(np.linalg.det(D)) < 1e-12 * np.abs(D).max() ** 3:
+        return None
+    D = np.diag(np.asarray(signs, np.float64)) @ D
+    return D / np.linalg.norm(D, axis=0, keepdims=True)
+
+
+def view_vectors(path, view):
+    """(the camera's side, up) in the box's frame for a Slicer view name (VIEWS), through the
+    file's patient frame (``volume.patient_axes``; none: the axes are LPS); None: ParaView's
+    +z with +y up."""
+    if view is None:
+        return None
+    A = patient_axes(path)
+    side, up = (np.asarray(v, np.float64) for v in VIEWS[view])
+    if A is not None:
+        side, up = np.linalg.solve(A, side), np.linalg.solve(A, up)
+    side = side / np.linalg.norm(side)
+    up = up - side * float(up @ side)
+    return side, up / np.linalg.norm(up)
+
+
+def camera(box_min, box_max, azimuth=0.0, elevation=0.0, zoom=1.0, ortho=False, pan=None, view=None):
     """(origin, target, up, view angle in degrees or parallel scale) of ParaView's camera
-    reset onto the box, turned by azimuth then elevation, zoomed; ``pan`` (dx, dy) moves the
-    camera and its focal point along the view's right and up by these multiples of the box's
-    bounding radius (the viewer's shift-drag)."""
+    reset onto the box (from +z, +y up; or from ``view``'s (side, up), ``view_vectors``),
+    turned by azimuth then elevation, zoomed; ``pan`` (dx, dy) moves the camera and its
+    focal point along the view's right and up by these multiples of the box's bounding
+    radius (the viewer's shift-drag)."""
     lo, hi = np.asarray(box_min, np.float64), np.asarray(box_max, np.float64)
     focal = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo))
     distance = radius / math.sin(math.radians(VIEW_ANGLE) / 2)
     offset, up = np.array([0.0, 0.0, distance]), np.array([0.0, 1.0, 0.0])
+    if view is not None:
+        offset, up = distance * np.asarray(view[0], np.float64), np.asarray(view[1], np.float64)
     R = rotation(up, azimuth)                    # about the view up, through the focal point
     offset, up = R @ offset, R @ up
     right = np.cross(-offset, up)                # the direction of projection x view up
@@ -231,7 +287,7 @@ def scene_xml(args, mi):
     medium = mi.load_string('<medium version="3.0.0" type="tfmedium">' + "".join(med) + "</medium>")
     ext = [float(v) for v in medium.extent]
     origin, target, up, scale = camera([0, 0, 0], ext, args.azimuth, args.elevation, args.zoom, args.ortho,
-                                       getattr(args, "pan", None))
+                                       getattr(args, "pan", None), view_vectors(path, getattr(args, "view", None)))
     w, h = args.size_wh
     vec = lambda v: ", ".join(repr(float(x)) for x in v)
     if args.ortho:   # Mitsuba's orthographic film spans x in [-1, 1]: scale by the half-width

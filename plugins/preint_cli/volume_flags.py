@@ -23,6 +23,9 @@ def add_flags(p):
     g.add_argument("--clip", nargs=4, type=float, action="append", metavar=("A", "B", "C", "D"),
                    help="keep A x + B y + C z + D >= 0 (world space; up to 6 times)")
     g.add_argument("--size", default="512x512", metavar="WxH", help="image size (default 512x512)")
+    g.add_argument("--view", default=None, choices=("anterior", "posterior", "left", "right", "superior", "inferior"),
+                   help="start from 3D Slicer's view of the patient (the NRRD header's patient frame; else the axes "
+                        "are LPS: x left, y posterior, z superior); --azimuth/--elevation turn from there")
     g.add_argument("--azimuth", type=float, default=0.0, metavar="DEG")
     g.add_argument("--elevation", type=float, default=0.0, metavar="DEG")
     g.add_argument("--zoom", type=float, default=1.0, metavar="F")

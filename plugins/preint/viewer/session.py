@@ -218,7 +218,7 @@ class Session:
         (ParaView's, as the XML)."""
         o = self.opts
         origin, target, up, scale = volume_scene.camera([0, 0, 0], self.extent, o.azimuth, o.elevation, o.zoom,
-                                                        o.ortho, o.pan)
+                                                        o.ortho, o.pan, self._view(o.view))
         look = mi.ScalarTransform4f().look_at(origin=[float(v) for v in origin], target=[float(v) for v in target],
                                               up=[float(v) for v in up])
         if o.ortho:
@@ -226,6 +226,14 @@ class Session:
             return preview_sensor({"type": "orthographic", "to_world": look @ mi.ScalarTransform4f().scale(
                 [half_w, half_w, 1])}, w, h), look
         return preview_sensor({"type": "perspective", "fov": scale, "fov_axis": "y", "to_world": look}, w, h), look
+
+    def _view(self, view):
+        """The Slicer view's vectors (the file's header read once a view)."""
+        if getattr(self, "_views", None) is None:
+            self._views = {}
+        if view not in self._views:
+            self._views[view] = volume_scene.view_vectors(os.path.abspath(self.opts.scene), view)
+        return self._views[view]
 
     def size(self):
         return self.opts.size_wh
