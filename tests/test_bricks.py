@@ -332,6 +332,10 @@ def test_cli_renders_and_animates_bricks_as_one_process(tmp_path):
         r = cli("render", path, "-o", tmp_path / "b.exr", "--bricks", 2, *flags)
         assert r.returncode == 0, r.stderr[-2000:]
         assert np.abs(exr(tmp_path / "b.exr") - ref).max() <= TOL
+        import re                   # what the bricks did: every brick rendered or skipped for a reason
+        m = re.search(r"preint: bricks: (\d+) of 8 rendered \((\d+) empty for the TF, (\d+) behind opaque ones, "
+                      r"(\d+) outside the view\) in \d+ waves; slowest brick [\d.]+ s, largest worker peak", r.stderr)
+        assert m and sum(int(v) for v in m.groups()) == 8 and int(m.group(1)) >= 1, r.stderr[-2000:]
     one, two = tmp_path / "one", tmp_path / "two"
     assert cli("animate", path, "--turntable", 2, "-o", one / "f_%02d.exr").returncode == 0
     r = cli("animate", path, "--turntable", 2, "-o", two / "f_%02d.exr", "--bricks", 2)

@@ -262,10 +262,11 @@ def client_gib(n_lanes, wave):
     return (n_lanes * FRAME_BYTES + chunk * (CHUNK_BYTES + PART_BYTES * wave)) / 2**30
 
 
-def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
+def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None, progress=None):
     """The frame's image (as ``mi.render``): ``run_bricks(tasks)`` runs brick_task's
     argument tuples (on Dask or here) and returns their results in order.  The samples go
-    in chunks of CHUNK_LANES, each through every wave of bricks and composited at once."""
+    in chunks of CHUNK_LANES, each through every wave of bricks and composited at once;
+    ``progress(fraction)`` is called after each wave of each chunk."""
     from .scene import background
     scene = plan.scene
     apply_change(scene, change)
@@ -306,13 +307,15 @@ def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
     T = np.empty(n_lanes, np.float32)
     counts = {"empty": set(), "occluded": set(), "missed": set()}
     rendered = set()
-    for a in range(0, n_lanes, CHUNK_LANES):
+    chunks, waves = -(-n_lanes // CHUNK_LANES), len(set(key))
+    for c, a in enumerate(range(0, n_lanes, CHUNK_LANES)):
         b_ = min(a + CHUNK_LANES, n_lanes)
         with dr.suspend_grad():
             rays, bg = rays_of(a, b_)
             bg_c = np.array(bg, dtype=np.float64).reshape(-1, b_ - a).T
+        told = None if progress is None else (lambda w, c=c: progress((c * waves + w + 1) / (chunks * waves)))
         C, T_c = _chunk(plan, run_bricks, (a, b_), key, rays, dual, vol, st.ert_threshold,
-                        (change, spp, seed), (counts, rendered, stats, n_lanes, channels))
+                        (change, spp, seed), (counts, rendered, stats, n_lanes, channels), told)
         L[a:b_] = C + T_c[:, None] * bg_c
         T[a:b_] = T_c
         del rays, bg, bg_c, C, T_c
@@ -333,7 +336,7 @@ def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None):
     return img
 
 
-def _chunk(plan, run_bricks, lanes, key, rays, dual, vol, ert, frame, seen):
+def _chunk(plan, run_bricks, lanes, key, rays, dual, vol, ert, frame, seen, told=None):
     """(C (n, channels) float64, T (n,) float64) of the samples ``lanes``: the waves of bricks
     in order, each wave's parts composited into the running (C, T) per sample in the order
     of their windows along its ray (along every ray from the eye a brick's distance grows:
@@ -345,7 +348,9 @@ def _chunk(plan, run_bricks, lanes, key, rays, dual, vol, ert, frame, seen):
     n = lanes[1] - lanes[0]
     C, T = np.zeros((n, channels)), np.ones(n)
     T_last, W_last = np.ones(n, np.float32), np.full(n, -np.inf, np.float32)
-    for wave in sorted(set(key)):
+    for j_wave, wave in enumerate(sorted(set(key))):
+        if told is not None and j_wave:
+            told(j_wave - 1)                    # (the one before is composited)
         todo = []
         for b in (b for b, k in enumerate(key) if k == wave):
             lo, hi = plan.ranges[b]
@@ -393,6 +398,8 @@ def _chunk(plan, run_bricks, lanes, key, rays, dual, vol, ert, frame, seen):
                     sel = shared & (order[j] == k) & HIT
                     if sel.any():
                         C, T, T_last, W_last = _over_part(C, T, T_last, W_last, sel, T_in, W0, results[k])
+    if told is not None:
+        told(len(set(key)) - 1)
     return C, T
 
 

@@ -2,6 +2,7 @@
 client of a local or a running cluster, and the library's argument names as flags."""
 import contextlib
 import re
+import sys
 
 from .errors import UsageError
 
@@ -138,8 +139,30 @@ def brick_plan(args, source, client, header):
     return plan, run_bricks
 
 
-def render_bricks(plan, run_bricks, spp, seed=0, change=None):
-    """A frame of ``plan`` (``preint.distributed.render``), its errors naming flags."""
+def render_bricks(plan, run_bricks, spp, seed=0, change=None, report=False):
+    """A frame of ``plan`` (``preint.distributed.render``), its errors naming flags; with
+    ``report``, a progress bar over its waves and a line of what the bricks did."""
     from preint import distributed
+    from .output import ProgressBar
+    stats, bar = {}, ProgressBar(None) if report else None
     with as_flags():
-        return distributed.render(plan, run_bricks, spp=spp or 0, seed=seed, change=change)
+        img = distributed.render(plan, run_bricks, spp=spp or 0, seed=seed, change=change, stats=stats,
+                                 progress=bar.update if bar else None)
+    if report:
+        bar.close()
+        print(f"preint: {brick_report(plan, stats)}", file=sys.stderr)
+    return img
+
+
+def brick_report(plan, stats):
+    """One line: the bricks rendered and skipped, the waves, the slowest task and the largest
+    worker peak."""
+    skipped = stats.get("skipped", {})
+    tasks = stats.get("bricks", [])
+    line = (f"bricks: {stats.get('rendered', 0)} of {len(plan.specs)} rendered ({skipped.get('empty', 0)} empty for "
+            f"the TF, {skipped.get('occluded', 0)} behind opaque ones, {skipped.get('missed', 0)} outside the view) "
+            f"in {len(set(stats.get('waves', {}).values()))} waves")
+    if tasks:
+        line += (f"; slowest brick {max(t['seconds'] for t in tasks):.2f} s, largest worker peak "
+                 f"{max(t['peak_gib'] for t in tasks):.2f} GiB")
+    return line

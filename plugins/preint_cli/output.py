@@ -1,8 +1,9 @@
 """Files the command line writes: checked before any work, written through a temporary
 file beside the target and renamed into place, so that a failed or interrupted run
-leaves nothing behind."""
+leaves nothing behind; and the progress bar of a long render."""
 import os
 import re
+import sys
 import tempfile
 
 import numpy as np
@@ -162,3 +163,24 @@ def write_video(frames, path, fps):
         finally:
             writer.close()
     write_atomic(path, write)
+
+
+class ProgressBar:
+    """A tqdm bar on stderr for a long preint render: the integrator reports the fraction
+    done (in lane chunks, only when the frame has much work); short renders show nothing."""
+
+    def __init__(self, integrator):
+        self.bar = None
+        if hasattr(integrator, "progress"):
+            integrator.progress = self.update
+
+    def update(self, fraction):
+        if self.bar is None:
+            from tqdm import tqdm
+            self.bar = tqdm(total=1000, desc="render", unit="‰", file=sys.stderr, disable=None,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]")
+        self.bar.update(int(round(fraction * 1000)) - self.bar.n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()

@@ -1,10 +1,8 @@
 """``preint render``: a scene file, or a volume with ParaView's camera, to EXR or PNG."""
-import sys
-
 from . import volume_flags
 from .cluster import brick_plan, check_cluster, cluster_flags, dask_client, render_bricks
 from .errors import UsageError
-from .output import check_output, write_image
+from .output import ProgressBar, check_output, write_image
 from .scenes import check_scene, check_spp, describe_volume, load_scene, load_variant, parse_defines, save_scene
 
 
@@ -22,7 +20,7 @@ def run(args):
     if args.bricks is not None:
         with dask_client(args, args.worker_gib) as client:
             plan, run_bricks = brick_plan(args, source, client, scene)
-            img = render_bricks(plan, run_bricks, args.spp)
+            img = render_bricks(plan, run_bricks, args.spp, report=True)
     else:
         if args.workers or args.scheduler:
             raise UsageError("--workers / --scheduler: preint render spreads a frame over workers as --bricks N")
@@ -33,27 +31,6 @@ def run(args):
     write_image(img, args.output)
     save_scene(args, source)
     print(f"preint: wrote {args.output}" + (f" and {args.save_scene}" if args.save_scene and source[0] == "xml" else ""))
-
-
-class ProgressBar:
-    """A tqdm bar on stderr for a long preint render: the integrator reports the fraction
-    done (in lane chunks, only when the frame has much work); short renders show nothing."""
-
-    def __init__(self, integrator):
-        self.bar = None
-        if hasattr(integrator, "progress"):
-            integrator.progress = self.update
-
-    def update(self, fraction):
-        if self.bar is None:
-            from tqdm import tqdm
-            self.bar = tqdm(total=1000, desc="render", unit="‰", file=sys.stderr, disable=None,
-                            bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]")
-        self.bar.update(int(round(fraction * 1000)) - self.bar.n)
-
-    def close(self):
-        if self.bar is not None:
-            self.bar.close()
 
 
 def add_parser(sub):
