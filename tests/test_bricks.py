@@ -358,3 +358,21 @@ def test_cli_bricks_map_a_preset_onto_the_volumes_range(tmp_path, preset):
     assert r.returncode == 0, r.stderr[-2000:]
     a, b = (np.asarray(mi.Bitmap(str(tmp_path / f))) for f in ("a.exr", "b.exr"))
     assert a[..., :3].std() > 0.01 and np.abs(a - b).max() <= TOL
+
+
+def test_interrupted_dask_bricks_say_one_line(tmp_path):
+    """SIGINT during a bricked frame on local Dask workers: exit 130, one line, no output,
+    no Dask warnings ("Sending large graph") nor the resource tracker's leaked semaphores."""
+    import signal
+    import time
+    pytest.importorskip("dask.distributed")
+    np.save(tmp_path / "v.npy", volume((40, 40, 40)).astype(np.float32) / 255)
+    p = subprocess.Popen([sys.executable, "-m", "preint_cli", "render", str(tmp_path / "v.npy"), "--size", "1024x1024",
+                          "--spp", "16", "-o", str(tmp_path / "o.png"), "--bricks", "2", "--workers", "2"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(12)
+    assert p.poll() is None, p.stderr.read()
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and err.strip().splitlines() == ["preint: interrupted by SIGINT, nothing written"], err
+    assert not (tmp_path / "o.png").exists()

@@ -70,7 +70,15 @@ def dask_client(args, memory_gib=None):
         from dask.distributed import Client, LocalCluster
     except ImportError:
         raise UsageError("--workers / --scheduler: needs dask.distributed (pip install -e '.[distributed]')")
-    cluster = None
+    import warnings
+    # a frame's tasks carry its samples' T_in (MBs): Dask's "Sending large graph" is noise here
+    warnings.filterwarnings("ignore", message=".*Sending large graph.*")
+    # an interrupt exits at once (run_interruptible): multiprocessing's resource tracker, a
+    # process of its own started with these -W options, would then list the workers'
+    # semaphores, which the OS reclaims
+    if "ignore:resource_tracker:UserWarning" not in sys.warnoptions:
+        sys.warnoptions.append("ignore:resource_tracker:UserWarning")
+    cluster = client = None
     try:
         if args.scheduler:
             client = connect(Client, args.scheduler, args.connect_timeout)
@@ -80,10 +88,13 @@ def dask_client(args, memory_gib=None):
                                    host="127.0.0.1", dashboard_address=None, silence_logs=50)
             client = Client(cluster)
         yield client
-        client.close()
-    finally:
-        if cluster is not None:
-            cluster.close()
+    finally:                         # closed on an error or an interrupt too (no leaked workers)
+        for c in (client, cluster):
+            if c is not None:
+                try:
+                    c.close()
+                except Exception:   # noqa: BLE001  (closing after a failure: the failure is the message)
+                    pass
 
 
 def connect(Client, address, timeout):
