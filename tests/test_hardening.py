@@ -334,3 +334,13 @@ def test_a_constant_volume_is_named_not_the_preset(tmp_path):
     line = one_line(run("render", tmp_path / "c.npy", "-o", tmp_path / "o.png"),
                     f"filename: {tmp_path / 'c.npy'} holds the one value 0.3", "tf_range")
     assert "paraview.json" not in line
+
+
+def test_nrrd_sizes_beyond_an_axis_bound_are_named(tmp_path):
+    """NRRD sizes of 2^63 - 1 (numpy's int64 wrapped them: 'shape [2, 2, -9223372036854775808]')
+    are refused naming the field and the bound."""
+    bad = tmp_path / "big.nrrd"
+    bad.write_bytes(b"NRRD0004\ntype: uint8\ndimension: 3\nsizes: 9223372036854775807 2 2\nencoding: raw\n\n")
+    line = one_line(run("render", bad, "-o", tmp_path / "o.png"), "NRRD 'sizes: 9223372036854775807 2 2'",
+                    "at most 32768 voxels an axis")
+    assert "-9223372036854775808" not in line

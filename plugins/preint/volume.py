@@ -162,6 +162,9 @@ def check_nrrd_fields(path):
     sizes = fields.get("sizes", "").split()
     if not sizes or not all(s.isdigit() and int(s) > 0 for s in sizes):
         raise PreintError(f"filename: {path}: NRRD 'sizes: {fields.get('sizes', '')[:60]}' must be whole numbers > 0")
+    if any(int(s) > MAX_DIMENSION for s in sizes):        # (before numpy's int64 wraps 2^63 - 1)
+        raise PreintError(f"filename: {path}: NRRD 'sizes: {fields['sizes'][:60]}': at most {MAX_DIMENSION} "
+                          f"voxels an axis")
     dim = fields.get("dimension", "")
     if not dim.isdigit() or int(dim) != len(sizes):
         raise PreintError(f"filename: {path}: NRRD 'dimension: {dim[:20]}' but {len(sizes)} sizes "
