@@ -198,6 +198,7 @@ def test_bad_input_fails_before_serving(volume, tmp_path):
 # -- a scene file ---------------------------------------------------------------------------
 def saved_scene(volume, folder, **flags):
     """``preint render VOLUME --save-scene`` into ``folder``, the volume beside it by a relative name."""
+    folder.mkdir(exist_ok=True)
     shutil.copy(volume, folder / "vol.npy")
     xml = folder / "scene.xml"
     extra = [x for k, v in flags.items() for x in (("--" + k,) if v is True else ("--" + k, str(v)))]
@@ -251,6 +252,10 @@ def test_scene_file_view_refuses_what_it_cannot_change(volume, tmp_path):
     s = FileSession(str(xml))
     with pytest.raises(preint.PreintError, match="shading"):
         s.update(shading="phong")
+    lit = FileSession(str(saved_scene(volume, tmp_path / "lit", shading="phong")))
+    lit.update(blend="average", shading="phong", light="0,0")      # what the page sends with shading on
+    with pytest.raises(preint.PreintError, match="shading"):
+        lit.update(shading="phong", light="30,0")
     s.update(blend="mip")
     assert 'name="blend" value="mip"' in s.xml()
     text = xml.read_text()

@@ -198,7 +198,8 @@ class FileSession(Session):
             raise PreintError(f"step: must be > 0 (voxels), got {o.step:g}")
         if o.crop is not None and not (len(o.crop) == 6 and all(math.isfinite(v) for v in o.crop)):
             raise PreintError("crop: needs 6 finite numbers")
-        if (o.shading or "none") != (self.initial.shading or "none") or o.light is not None:
+        # (the page sends its light angles with shading on: 0,0 until they are edited)
+        if (o.shading or "none") != (self.initial.shading or "none") or o.light not in (None, "0,0"):
             raise PreintError("shading: a scene file's shading and lights are its own (edit the file, or view a volume)")
         changed = [k for k in INTEGRATOR if getattr(o, k) != getattr(self.initial, k)]
         if changed and self.file.integrator_type != "preint":
