@@ -339,3 +339,19 @@ def test_camera_paths_that_block_or_lie_are_refused(tmp_path):
         assert message in str(e.value), (name, str(e.value))
     (tmp_path / "ok.json").write_text(json.dumps([pose]))
     assert len(camera_path(str(tmp_path / "ok.json"))) == 1
+
+
+def test_a_broken_video_encoder_is_refused_before_any_frame(scene, tmp_path):
+    """imageio-ffmpeg's ffmpeg (IMAGEIO_FFMPEG_EXE) that does not run as ffmpeg: one line
+    naming --video and the encoder, before any frame renders (it was 'IndexError: list index
+    out of range' after all of them)."""
+    import os
+    fake = tmp_path / "ffmpeg"
+    fake.write_text("#!/bin/sh\nexit 0\n")
+    fake.chmod(0o755)
+    r = subprocess.run([sys.executable, "-m", "preint_cli", "animate", str(scene), "--turntable", "2", "-o",
+                        str(tmp_path / "f" / "f_%02d.png"), "--video", str(tmp_path / "t.mp4")],
+                       capture_output=True, text=True, timeout=300, env=dict(os.environ, IMAGEIO_FFMPEG_EXE=str(fake)))
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and f"--video: the encoder {fake}" in lines[0], r.stderr
+    assert "IndexError" not in r.stderr and not (tmp_path / "f").exists()

@@ -128,10 +128,27 @@ def check_animate(args):
     if args.video:
         check_output("--video", args.video, (".mp4", ".mkv", ".mov"), create=True)
         try:
-            import imageio_ffmpeg  # noqa: F401
+            import imageio_ffmpeg
         except ImportError:
             raise UsageError("--video: needs imageio-ffmpeg (pip install -e '.[video]')")
+        check_encoder(imageio_ffmpeg)
     check_cluster(args)
+
+
+def check_encoder(imageio_ffmpeg):
+    """The ffmpeg imageio-ffmpeg runs answers with its version, before any frame renders (a
+    broken one made imageio-ffmpeg raise IndexError at the end)."""
+    try:
+        exe = imageio_ffmpeg.get_ffmpeg_exe()
+    except Exception as e:                  # noqa: BLE001  (imageio-ffmpeg's own reasons)
+        raise UsageError(f"--video: no ffmpeg found for imageio-ffmpeg ({error_message(e)})")
+    try:
+        version = imageio_ffmpeg.get_ffmpeg_version()
+    except Exception:                       # noqa: BLE001  (it parses ffmpeg's output: IndexError when none)
+        version = None
+    if not version:
+        raise UsageError(f"--video: the encoder {exe} (imageio-ffmpeg's ffmpeg, IMAGEIO_FFMPEG_EXE) does not "
+                         f"run as ffmpeg: it gave no version")
 
 
 def frame_done(p, size):
