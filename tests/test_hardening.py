@@ -344,3 +344,15 @@ def test_nrrd_sizes_beyond_an_axis_bound_are_named(tmp_path):
     line = one_line(run("render", bad, "-o", tmp_path / "o.png"), "NRRD 'sizes: 9223372036854775807 2 2'",
                     "at most 32768 voxels an axis")
     assert "-9223372036854775808" not in line
+
+
+def test_scene_includes_are_checked_before_the_loader(tmp_path):
+    """An <include> of a FIFO blocked Mitsuba's loader for ever; it is named (as a scene file
+    of its kind would be), as is an include that includes itself, within seconds."""
+    os.mkfifo(tmp_path / "fifo.xml")
+    (tmp_path / "inc.xml").write_text('<scene version="3.0.0"><include filename="fifo.xml"/></scene>')
+    (tmp_path / "loop.xml").write_text('<scene version="3.0.0"><include filename="loop.xml"/></scene>')
+    one_line(run("render", tmp_path / "inc.xml", "-o", tmp_path / "o.png"), "include in inc.xml",
+             "fifo.xml is a FIFO, not a file")
+    one_line(run("render", tmp_path / "loop.xml", "-o", tmp_path / "o.png"), "include in loop.xml", "a loop?")
+    assert not (tmp_path / "o.png").exists()

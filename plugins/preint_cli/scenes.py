@@ -77,12 +77,39 @@ def check_format(path):
                          f"and a scene Mitsuba XML (convert e.g. a .npz or NIfTI volume with numpy.save to .npy)")
 
 
+#: How deep includes of includes are followed (Mitsuba's own loader has no bound)
+MAX_INCLUDE_DEPTH = 16
+
+
+def check_includes(path, depth=0):
+    """Every ``<include filename=...>`` of a scene file (and theirs) a regular file, before
+    Mitsuba's loader opens them: an include of a FIFO blocked it for ever.  A name with a
+    $default is left to the loader."""
+    import xml.etree.ElementTree as ET
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError, UnicodeError):
+        return                              # the loader's own message names what is wrong
+    for el in root.iter("include"):
+        name = el.get("filename") or ""
+        if not name or "$" in name:
+            continue
+        full = name if os.path.isabs(name) else os.path.join(os.path.dirname(os.path.abspath(path)), name)
+        file_problem(f"include in {os.path.basename(path)}", full)
+        if depth >= MAX_INCLUDE_DEPTH:
+            raise UsageError(f"include in {os.path.basename(path)}: includes nest deeper than {MAX_INCLUDE_DEPTH} "
+                             f"(a loop?): {full}")
+        check_includes(full, depth + 1)
+
+
 def check_scene(args):
     """The scene file or volume and its flags, checked before anything is loaded."""
     from preint import volume_scene
     file_problem("volume" if volume_scene.is_volume(args.scene) else "scene", args.scene,
                  os.path.abspath(args.scene))
     check_format(args.scene)
+    if not volume_scene.is_volume(args.scene):
+        check_includes(args.scene)
     try:
         volume_scene.check_flags(args)
     except volume_scene.FlagError as e:
