@@ -411,7 +411,8 @@ def test_browser_drives_the_viewer(volume, tmp_path):
             tab.goto(url)
             tab.wait_for_function("n => { const e = document.querySelector('[aria-label=\"Render status\"]'); "
                                   "return e && +e.dataset.frame >= n; }", arg=frame(), timeout=60000)
-            assert tab.get_by_label("Volume view").get_attribute("src") == page.get_by_label("Volume view").get_attribute("src")
+            same = "s => document.querySelector('[aria-label=\"Volume view\"]').src === s"   # (state reaches a tab in its time)
+            tab.wait_for_function(same, arg=page.get_by_label("Volume view").get_attribute("src"), timeout=30000)
             n = frame()
             box2 = tab.get_by_label("Volume view").bounding_box()
             tab.mouse.move(box2["x"] + 40, box2["y"] + 30)
@@ -423,7 +424,7 @@ def test_browser_drives_the_viewer(volume, tmp_path):
             page.wait_for_function(FINAL_AFTER, arg=n, timeout=120000)
             xml4, ref4 = saved_render()
             assert np.array_equal(page_pixels(), ref4) and not np.array_equal(ref4, ref3)
-            assert tab.get_by_label("Volume view").get_attribute("src") == page.get_by_label("Volume view").get_attribute("src")
+            tab.wait_for_function(same, arg=page.get_by_label("Volume view").get_attribute("src"), timeout=30000)
             tab.close()
             # a hostile message: refused in the page, the server keeps running
             page.evaluate("window.trame.trigger('drag', [NaN, 0, false, 100, 100])")
@@ -438,3 +439,49 @@ def test_browser_drives_the_viewer(volume, tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_sixteen_bit_volume_and_mip_preview(tmp_path):
+    """A 16-bit CT-like volume (its texels are bytes: no 'data' parameter) gives the page its
+    histogram over the raw values (the most populated bin numpy's), and a blend other than
+    composite previews (it takes no segment kind) close to its final frame."""
+    rng = np.random.default_rng(4)
+    raw = np.concatenate([rng.integers(0, 60, 3096), rng.integers(1000, 1200, 1000)]).astype(np.uint16)
+    np.save(tmp_path / "ct.npy", rng.permutation(raw).reshape(16, 16, 16))
+    s = Session(volume_scene.options(str(tmp_path / "ct.npy"), size="32x32"))
+    hist = np.array(s.histogram(bins=64))
+    counts, edges = np.histogram(raw, bins=64, range=s.raw_range())
+    assert np.argmax(hist[:, 1]) == np.argmax(counts) and hist[:, 1].max() == 1.0
+    assert edges[0] <= raw.min() and raw.max() <= edges[-1]
+    s.update(blend="mip")
+    s.preview_side = 10 ** 6
+    preview, final = s.render_preview(), s.render_final()
+    assert np.abs(preview.image - final.image).mean() < 0.02
+    s.close()
+
+
+def test_scene_file_with_defaults_and_a_blend(volume, tmp_path):
+    """A scene file whose TF and classification come from <default>s ($tf, $mode): the viewer
+    reads them; picking mip leaves the file's classification out (mip takes none), and the
+    final frame is the saved scene's render."""
+    from preint.viewer.scene_file import FileSession
+    a = tmp_path / "a"
+    xml = saved_scene(volume, a)
+    json_tf = a / "tf.json"
+    json_tf.write_text('{"points": [0, 0.5, 1], "color": [[0, 0, 0], [1, 0.5, 0.2], [1, 1, 1]], '
+                       '"extinction": [0, 6, 12]}')
+    text = xml.read_text().replace('<string name="tf_preset" value="Cool to Warm"/>',
+                                   '<string name="transfer_function" value="$tf"/>')
+    text = text.replace('<integrator type="preint">', '<default name="tf" value="tf.json"/>'
+                        '<default name="mode" value="preint"/><integrator type="preint">'
+                        '<string name="classification" value="$mode"/>')
+    xml.write_text(text)
+    s = FileSession(str(xml))
+    assert s.opts.tf == str(json_tf) and s.opts.classification == "preint"
+    s.update(blend="mip", classification=None)
+    assert 'name="classification"' not in s.xml()
+    s.render_preview()
+    final = s.render_final().image
+    s.save_scene(str(tmp_path / "saved.xml"))
+    assert np.array_equal(final, np.array(mi.render(mi.load_file(str(tmp_path / "saved.xml"))), np.float32))
+    s.close()

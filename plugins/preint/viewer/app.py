@@ -79,7 +79,12 @@ class Refiner(threading.Thread):
 
 
 def message_of(e):
-    text = str(e).splitlines()[0] if str(e) else type(e).__name__
+    """One line for the page: our own sentence (dug out of Mitsuba's loader wrapper, which
+    holds it after 'PreintError: '), else the exception's first line."""
+    full = str(e)
+    mark = full.rfind(PreintError.MARK)
+    text = full[mark + len(PreintError.MARK):].strip() if mark >= 0 else full
+    text = text.splitlines()[0] if text else type(e).__name__
     text = text[len("preint: "):] if text.startswith("preint: ") else text
     return text if len(text) <= 500 else text[:440] + f"...({len(text) - 440} more characters)"
 

@@ -17,6 +17,7 @@ is the file's own; options that would change them are refused in the page.
 import copy
 import math
 import os
+import re
 import types
 import xml.etree.ElementTree as ET
 
@@ -26,14 +27,17 @@ import numpy as np
 from .. import volume_scene
 from ..errors import PreintError
 from ..scene import find_tfmedium
-from .session import BLENDS, CLASSIFICATIONS, Session, preview_sensor
+from .session import BLENDS, CLASSIFICATIONS, Session, composites, preview_sensor
 
-#: The sensors the viewer can turn
-SENSORS = ("perspective", "orthographic")
+#: The sensors the viewer can turn (plugin types), and the integrator's whose options it sets
+PERSPECTIVE, ORTHOGRAPHIC = "perspective", "orthographic"
+SENSORS = (PERSPECTIVE, ORTHOGRAPHIC)
+PREINT = "preint"
 #: The tfmedium's properties that say what its TF is, and how a preset is placed on the data
 TF_PROPS = ("transfer_function", "tf_preset", "tf_points", "tf_color", "tf_extinction", "tf_albedo")
 PLACEMENT = ("tf_range", "rescale", "opacity_unit_distance")
 #: A preint integrator's properties the page sets: option -> (property, XML tag, the integrator's default)
+#: (an option set back to None leaves the property out: the integrator's default)
 INTEGRATOR = {"classification": ("classification", "string", "preint"), "blend": ("blend", "string", "composite"),
               "step": ("step_size", "float", 1.0)}
 
@@ -82,21 +86,27 @@ class SceneFile:
             raise PreintError(f"scene: preint view edits the tfmedium written in {self.path} (found {len(media)}; "
                               f"one inside an <include> is not edited)")
         self.medium_index = list(self.root.iter()).index(media[0])
+        #: the file's <default name=... value=...>: what its $name references are
+        self.defaults = {d.get("name"): d.get("value") for d in self.root.findall("default") if d.get("name")}
         integrators = self.root.findall("integrator")
         self.integrator_type = integrators[0].get("type") if integrators else None
         self.medium = media[0]
 
+    def resolved(self, value):
+        """``value`` with its $name references replaced by the file's defaults."""
+        return None if value is None else re.sub(r"\$(\w+)", lambda m: self.defaults.get(m.group(1), m.group(0)), value)
+
     def medium_value(self, name):
-        return _value(self.medium, name)
+        return self.resolved(_value(self.medium, name))
 
     def integrator_props(self):
         """The preint integrator's simple properties as a dict (for the preview's integrator)."""
         el = self.root.find("integrator")
         out = {}
-        if el is None or el.get("type") != "preint":
+        if el is None or el.get("type") != PREINT:
             return out
         for c in el:
-            name, value = c.get("name"), c.get("value")
+            name, value = c.get("name"), self.resolved(c.get("value"))
             if name is None or value is None or "$" in value:
                 continue
             try:
@@ -140,7 +150,11 @@ class SceneFile:
         if integrator:
             el = root.find("integrator")
             for name, (tag, value) in integrator.items():
-                _set(el, tag, name, value)
+                if value is None:
+                    for c in _children(el, name):
+                        el.remove(c)
+                else:
+                    _set(el, tag, name, value)
         ET.indent(root)
         return ET.tostring(root, encoding="unicode") + "\n"
 
@@ -155,7 +169,7 @@ def options(path):
         tf = os.path.join(f.folder, tf)
     return types.SimpleNamespace(
         scene=f.path, spp=None, define=None, save_scene=None, azimuth=0.0, elevation=0.0, zoom=1.0, pan=None,
-        ortho=f.sensor_type == "orthographic", step=float(props.get("step_size", INTEGRATOR["step"][2])),
+        ortho=f.sensor_type == ORTHOGRAPHIC, step=float(props.get("step_size", INTEGRATOR["step"][2])),
         classification=props.get("classification"), blend=props.get("blend"),
         shading=props.get("shading", "none"), lit=props.get("shading", "none") != "none", light=None,
         light_angles=None, crop=None, clip=None, preset=f.medium_value("tf_preset"), tf=tf, range=None, rescale=None,
@@ -202,7 +216,7 @@ class FileSession(Session):
         if (o.shading or "none") != (self.initial.shading or "none") or o.light not in (None, "0,0"):
             raise PreintError("shading: a scene file's shading and lights are its own (edit the file, or view a volume)")
         changed = [k for k in INTEGRATOR if getattr(o, k) != getattr(self.initial, k)]
-        if changed and self.file.integrator_type != "preint":
+        if changed and self.file.integrator_type != PREINT:
             raise PreintError(f"{changed[0]}: the scene's integrator is '{self.file.integrator_type}'; the page sets "
                               f"a preint integrator's options only")
         if o.classification is not None and o.classification not in CLASSIFICATIONS:
@@ -229,7 +243,7 @@ class FileSession(Session):
             T[:3, 3] += self.radius * (o.pan[0] * right3 / np.linalg.norm(right3) + o.pan[1] * up3)
         M = T @ M
         y_fov = None
-        if self.sensor_type == "orthographic":
+        if self.sensor_type == ORTHOGRAPHIC:
             M = M @ np.diag([1.0 / o.zoom, 1.0 / o.zoom, 1.0, 1.0])
         elif o.zoom != 1.0:
             y_fov = self.y_fov0 / o.zoom                     # vtkCamera::Zoom divides the view angle
@@ -245,9 +259,9 @@ class FileSession(Session):
         M, y_fov = self._camera() if moved else (None, None)
         integrator = {}
         for k, (prop, tag, default) in INTEGRATOR.items():
-            if getattr(o, k) != getattr(o0, k):
+            if getattr(o, k) != getattr(o0, k):      # None: the integrator's default (the property left out)
                 v = getattr(o, k)
-                integrator[prop] = (tag, repr(float(v)) if tag == "float" else str(default if v is None else v))
+                integrator[prop] = (tag, None if v is None else repr(float(v)) if tag == "float" else str(v))
         if tf is None and o.preset != o0.preset and o.preset:
             tf = ("preset", o.preset)
         return dict(to_world=M, y_fov=y_fov, tf=tf, crop=o.crop, integrator=integrator, size=size)
@@ -268,18 +282,24 @@ class FileSession(Session):
     def _sensor(self, w, h):
         M, y_fov = self._camera()
         d = {"type": self.sensor_type, "to_world": mi.ScalarTransform4f(mi.ScalarMatrix4f(M.astype(np.float32)))}
-        if self.sensor_type == "perspective":
+        if self.sensor_type == PERSPECTIVE:
             d.update(fov=y_fov or self.y_fov0, fov_axis="y")
         return preview_sensor(d, w, h), d["to_world"]
 
     def _integrator_dict(self, preview):
-        d = dict(self.file.integrator_props(), type="preint")
+        d = dict(self.file.integrator_props(), type=PREINT)
         for k, (prop, _, _) in INTEGRATOR.items():
             v = getattr(self.opts, k)
             if v is not None:
                 d[prop] = float(v) if prop == "step_size" else v
-        if preview:
-            d.update(segments="even", tf_eval="table")
+            elif getattr(self.initial, k) is not None:      # set back to the default: left out
+                d.pop(prop, None)
+        if preview:                 # (a blend other than composite takes no segment kind: its own pieces)
+            d.update(tf_eval="table")
+            if composites(d.get("blend")):
+                d["segments"] = "even"
+            else:
+                d.pop("segments", None)
         return d
 
     def _initial_preset(self):

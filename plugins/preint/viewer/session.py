@@ -129,7 +129,10 @@ class Session:
 
     def histogram(self, bins=128):
         """(x, count) pairs of the data's raw values: the editor's background."""
-        s = np.asarray(self.params.scene[self.params.tf_prefix + "data"]).ravel()
+        field = self.medium.field               # (8/16-bit volumes publish no 'data': their texels)
+        t = field.texels
+        step = max(1, int(np.ceil((t.size / (1 << 24)) ** (1 / 3))))        # a strided sample of ~2^24 voxels
+        s = np.asarray(t[::step, ::step, ::step], np.float64).ravel() * (1.0 if field.layout == "float32" else field.scale)
         lo, hi = self.raw_range()
         counts, edges = np.histogram(self.raw_of_s(s), bins=bins, range=(lo, hi))
         y = np.log1p(counts) / max(np.log1p(counts).max(), 1e-30)
@@ -272,8 +275,8 @@ class Session:
     def _integrator_dict(self, preview):
         o = self.opts
         d = {"type": "preint", "step_size": float(o.step)}
-        if preview:
-            d.update(segments="even", tf_eval="table")
+        if preview:                 # (a blend other than composite takes no segment kind: its own pieces)
+            d.update(tf_eval="table", **({"segments": "even"} if composites(o.blend) else {}))
         for name, value in (("classification", o.classification), ("blend", o.blend),
                             ("shading", "phong" if o.lit else None)):
             if value is not None:
@@ -345,6 +348,12 @@ class Session:
     def close(self):
         import shutil
         shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def composites(blend):
+    """Does the blend (a name, None: the default) composite segments (its trait)?"""
+    from ..blend import BLENDS as KINDS, Integral
+    return KINDS.get(blend or Integral.name, Integral).composites
 
 
 def preview_sensor(d, w, h):
