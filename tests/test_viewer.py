@@ -331,6 +331,15 @@ def test_browser_drives_the_viewer(volume, tmp_path):
             def frame():
                 return int(status.get_attribute("data-frame"))
 
+            def saved_file(before, ext, seconds):
+                """The name of the file ending in ``ext`` that appeared in the save folder."""
+                for _ in range(int(seconds * 10)):
+                    new = [f for f in set(os.listdir(save)) - before if f.endswith(ext) and ".part" not in f]
+                    if new:
+                        return new[0]
+                    time.sleep(0.1)
+                raise AssertionError(f"no {ext} file saved within {seconds} s")
+
             def saved_render():
                 """Save scene, render it with preint render, compare with the page's PNG."""
                 for _ in range(60):           # settled: a final frame, and no other for a second
@@ -341,12 +350,7 @@ def test_browser_drives_the_viewer(volume, tmp_path):
                 before = set(os.listdir(save))
                 shown = page.get_by_label("Volume view").get_attribute("src")
                 page.get_by_label("Save scene").click()
-                for _ in range(300):
-                    new = [f for f in set(os.listdir(save)) - before if f.endswith(".xml")]
-                    if new:
-                        break
-                    time.sleep(0.1)
-                xml = new[0]
+                xml = saved_file(before, ".xml", 30)
                 assert page.get_by_label("Volume view").get_attribute("src") == shown   # no frame came meanwhile
                 out = str(tmp_path / (xml + ".png"))
                 r = run_cli("render", save / xml, "-o", out)
@@ -365,12 +369,7 @@ def test_browser_drives_the_viewer(volume, tmp_path):
             before = set(os.listdir(save))
             page.get_by_label("PNG scale").select_option("2")
             page.get_by_label("Save PNG").click()
-            for _ in range(600):
-                new = [f for f in set(os.listdir(save)) - before if f.endswith(".png")]
-                if new:
-                    break
-                time.sleep(0.1)
-            big = png_pixels((save / new[0]).read_bytes()).astype(np.float64)
+            big = png_pixels((save / saved_file(before, ".png", 60)).read_bytes()).astype(np.float64)
             assert big.shape[:2] == (128, 192)
             halved = big.reshape(64, 2, 96, 2, -1).mean(axis=(1, 3))
             assert np.abs(halved - img0.astype(np.float64)).mean() < 4.0     # of 255

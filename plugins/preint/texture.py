@@ -102,6 +102,13 @@ class Field:
         t = self.texels
         return t if self.layout == "float32" else (t.astype(np.float32) * np.float32(self.scale))
 
+    def sampled_texels(self, limit=1 << 24):
+        """(texels, k): about ``limit`` of the stored texels, every n-th along each axis (a
+        view, no copy), and s per texel unit (1 for float32)."""
+        t = self.texels
+        step = max(1, int(np.ceil((t.size / limit) ** (1 / 3))))
+        return t[::step, ::step, ::step], 1.0 if self.layout == "float32" else self.scale
+
     def s_range(self):
         """(min, max) of the stored s."""
         t, k = self.texels, 1.0 if self.layout == "float32" else self.scale

@@ -62,15 +62,13 @@ def describe(vol):
     """The VolumeInfo of a loaded tfmedium."""
     from . import paraview
     field = vol.field
-    t = field.texels
-    step = max(1, int(np.ceil((t.size / SAMPLE) ** (1 / 3))))
-    sample = t[::step, ::step, ::step]
+    sample, k = field.sampled_texels(SAMPLE)
     if field.layout == "float32":
         counts, edges = np.histogram(sample, bins=4096, range=(0.0, 1.0))
         s = 0.5 * (edges[1:] + edges[:-1])
     else:
         counts = np.bincount(sample.ravel().astype(np.int64))
-        s = np.arange(len(counts)) * field.scale
+        s = np.arange(len(counts)) * k
     kappa, _ = vol.tf(s)
     # (a preset's extinction has a floor, 1e-7 of its largest, where its opacity is 0)
     visible = float(counts[kappa > VISIBLE * vol.tf.max_extinction].sum() / max(counts.sum(), 1))

@@ -93,18 +93,9 @@ def check_flags(args):
         raise FlagError("-D: fills a scene file's $defaults; a volume takes flags (`size`, `preset`, ...)")
     if args.preset is not None and not args.preset.strip():
         raise FlagError("`preset`: an empty name (the presets: preint presets)")
-    if getattr(args, "pan", None) is not None and not all(math.isfinite(v) and abs(v) <= 1e3 for v in args.pan):
-        raise FlagError(f"`pan`: needs 2 finite numbers in [-1000, 1000] (box radii), got "
-                        f"{' '.join(f'{v:g}' for v in args.pan)}")
     if getattr(args, "view", None) is not None and args.view not in VIEWS:
         raise FlagError(f"`view`: one of {', '.join(VIEWS)}, got '{str(args.view)[:40]}'")
-    for name in ("azimuth", "elevation"):
-        if not math.isfinite(getattr(args, name)):
-            raise FlagError(f"`{name}`: must be a finite number, got {getattr(args, name)}")
-    if not (math.isfinite(args.zoom) and 1e-3 <= args.zoom <= 1e3):
-        raise FlagError(f"`zoom`: must lie in [0.001, 1000], got {args.zoom:g}")
-    if not (math.isfinite(args.step) and args.step > 0):
-        raise FlagError(f"`step`: must be > 0 (voxels), got {args.step:g}")
+    check_camera(args)
     args.size_wh = parse_size(args.size)
     args.background_rgb = BACKGROUND if args.background is None else \
         parse_numbers("`background`", args.background, 3, lo=0.0)
@@ -136,6 +127,20 @@ def check_flags(args):
         raise FlagError(f"`dimensions`: a raw file needs its voxels X Y Z ({args.scene})")
     if args.save_scene and os.path.splitext(args.save_scene)[1].lower() != ".xml":
         raise FlagError(f"`save_scene`: must end in .xml, got '{args.save_scene}'")
+
+
+def check_camera(args):
+    """The camera's turn, zoom and pan and the step (a volume's, or the viewer's of a scene file)."""
+    if getattr(args, "pan", None) is not None and not all(math.isfinite(v) and abs(v) <= 1e3 for v in args.pan):
+        raise FlagError(f"`pan`: needs 2 finite numbers in [-1000, 1000] (box radii), got "
+                        f"{' '.join(f'{v:g}' for v in args.pan)}")
+    for name in ("azimuth", "elevation"):
+        if not math.isfinite(getattr(args, name)):
+            raise FlagError(f"`{name}`: must be a finite number, got {getattr(args, name)}")
+    if not (math.isfinite(args.zoom) and 1e-3 <= args.zoom <= 1e3):
+        raise FlagError(f"`zoom`: must lie in [0.001, 1000], got {args.zoom:g}")
+    if not (math.isfinite(args.step) and args.step > 0):
+        raise FlagError(f"`step`: must be > 0 (voxels), got {args.step:g}")
 
 
 def parse_size(text):

@@ -27,7 +27,7 @@ import numpy as np
 from .. import volume_scene
 from ..errors import PreintError
 from ..scene import find_tfmedium
-from .session import BLENDS, CLASSIFICATIONS, Session, composites, preview_sensor
+from .session import Session, check_choices, composites, preview_sensor
 
 #: The sensors the viewer can turn (plugin types), and the integrator's whose options it sets
 PERSPECTIVE, ORTHOGRAPHIC = "perspective", "orthographic"
@@ -201,15 +201,10 @@ class FileSession(Session):
 
     # -- the scene -----------------------------------------------------------------------
     def _check(self, o):
-        for name in ("azimuth", "elevation", "zoom", "step"):
-            if not math.isfinite(getattr(o, name)):
-                raise PreintError(f"{name}: must be a finite number, got {getattr(o, name)}")
-        if not 1e-3 <= o.zoom <= 1e3:
-            raise PreintError(f"zoom: must lie in [0.001, 1000], got {o.zoom:g}")
-        if o.pan is not None and not all(math.isfinite(v) and abs(v) <= 1e3 for v in o.pan):
-            raise PreintError("pan: needs 2 finite numbers in [-1000, 1000] (box radii)")
-        if not o.step > 0:
-            raise PreintError(f"step: must be > 0 (voxels), got {o.step:g}")
+        try:
+            volume_scene.check_camera(o)
+        except volume_scene.FlagError as e:
+            raise PreintError(str(e)) from None
         if o.crop is not None and not (len(o.crop) == 6 and all(math.isfinite(v) for v in o.crop)):
             raise PreintError("crop: needs 6 finite numbers")
         # (the page sends its light angles with shading on: 0,0 until they are edited)
@@ -219,10 +214,7 @@ class FileSession(Session):
         if changed and self.file.integrator_type != PREINT:
             raise PreintError(f"{changed[0]}: the scene's integrator is '{self.file.integrator_type}'; the page sets "
                               f"a preint integrator's options only")
-        if o.classification is not None and o.classification not in CLASSIFICATIONS:
-            raise PreintError(f"classification: one of {', '.join(CLASSIFICATIONS)}, got {str(o.classification)[:30]}")
-        if o.blend is not None and o.blend not in BLENDS:
-            raise PreintError(f"blend: one of {', '.join(BLENDS)}, got {str(o.blend)[:30]}")
+        check_choices(o)
 
     def _camera(self):
         """(to_world 4x4, perspective vertical fov or None): the file's camera turned, zoomed and panned."""

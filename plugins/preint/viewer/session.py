@@ -21,6 +21,8 @@ import mitsuba as mi
 import numpy as np
 
 from .. import frames, paraview, volume_scene
+from ..blend import BLENDS as BLEND_KINDS, Integral
+from ..classify import MODES
 from ..errors import PreintError
 from ..tf import TransferFunction
 from .editor import EditorTF
@@ -34,9 +36,9 @@ PREVIEW_MIN, PREVIEW_START, PREVIEW_TARGET_S = 64, 256, 0.1
 PREVIEW_SIDES = (64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096)
 #: A final frame is marched in this many lane ranges: a newer input waits at most one
 FINAL_CHUNKS = 8
-#: What the page may choose among (the integrator checks the rest)
-CLASSIFICATIONS = ("preint", "preint_nosa", "preint_1d", "post", "pre")
-BLENDS = ("composite", "mip", "minip", "average")
+#: What the page may choose among, from the integrator's registries (it checks the rest)
+CLASSIFICATIONS = tuple(MODES)
+BLENDS = tuple(BLEND_KINDS)
 
 
 class Cancelled(Exception):
@@ -129,10 +131,8 @@ class Session:
 
     def histogram(self, bins=128):
         """(x, count) pairs of the data's raw values: the editor's background."""
-        field = self.medium.field               # (8/16-bit volumes publish no 'data': their texels)
-        t = field.texels
-        step = max(1, int(np.ceil((t.size / (1 << 24)) ** (1 / 3))))        # a strided sample of ~2^24 voxels
-        s = np.asarray(t[::step, ::step, ::step], np.float64).ravel() * (1.0 if field.layout == "float32" else field.scale)
+        t, k = self.medium.field.sampled_texels()        # (8/16-bit volumes publish no 'data': their texels)
+        s = np.asarray(t, np.float64).ravel() * k
         lo, hi = self.raw_range()
         counts, edges = np.histogram(self.raw_of_s(s), bins=bins, range=(lo, hi))
         y = np.log1p(counts) / max(np.log1p(counts).max(), 1e-30)
@@ -190,10 +190,7 @@ class Session:
             volume_scene.check_flags(o)
         except volume_scene.FlagError as e:
             raise PreintError(str(e))
-        if o.classification is not None and o.classification not in CLASSIFICATIONS:
-            raise PreintError(f"classification: one of {', '.join(CLASSIFICATIONS)}, got {str(o.classification)[:30]}")
-        if o.blend is not None and o.blend not in BLENDS:
-            raise PreintError(f"blend: one of {', '.join(BLENDS)}, got {str(o.blend)[:30]}")
+        check_choices(o)
 
     def set_tf(self, tf):
         """The editor's new TF (an EditorTF), checked by building the renderer's."""
@@ -350,10 +347,17 @@ class Session:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
+def check_choices(o):
+    """The page's classification and blend among the registries' (None: the default)."""
+    if o.classification is not None and o.classification not in CLASSIFICATIONS:
+        raise PreintError(f"classification: one of {', '.join(CLASSIFICATIONS)}, got {str(o.classification)[:30]}")
+    if o.blend is not None and o.blend not in BLENDS:
+        raise PreintError(f"blend: one of {', '.join(BLENDS)}, got {str(o.blend)[:30]}")
+
+
 def composites(blend):
     """Does the blend (a name, None: the default) composite segments (its trait)?"""
-    from ..blend import BLENDS as KINDS, Integral
-    return KINDS.get(blend or Integral.name, Integral).composites
+    return BLEND_KINDS.get(blend or Integral.name, Integral).composites
 
 
 def preview_sensor(d, w, h):
