@@ -184,20 +184,19 @@ class FileSession(Session):
     def __init__(self, path):
         opts, self.file = options(path)
         self.initial = copy.copy(opts)
-        scene = mi.load_file(opts.scene)           # the file as written: its sensor, film, medium
-        sensor = scene.sensors()[0]
-        opts.size_wh = tuple(int(v) for v in sensor.film().size())
+        super().__init__(opts)        # loads the preview scene: the file's own sensor, film and medium
+        sensor = self.scene.sensors()[0]
+        self.opts.size_wh = tuple(int(v) for v in sensor.film().size())
         params = mi.traverse(sensor)
         self.to_world0 = np.array(params["to_world"].matrix, np.float64).reshape(4, 4)
         self.y_fov0 = None
         if "x_fov" in params.keys():           # the vertical view angle (ParaView's, which zoom divides)
             x_fov = math.radians(float(params["x_fov"][0]))
-            w, h = opts.size_wh
+            w, h = self.opts.size_wh
             self.y_fov0 = math.degrees(2 * math.atan(math.tan(x_fov / 2) * h / w))
-        box = find_tfmedium(scene, "scene").bbox
+        box = find_tfmedium(self.scene, "scene").bbox
         self.centre = np.array(box.center(), np.float64)
         self.radius = 0.5 * float(np.linalg.norm(np.array(box.max, np.float64) - np.array(box.min, np.float64)))
-        super().__init__(opts)
 
     # -- the scene -----------------------------------------------------------------------
     def _check(self, o):
