@@ -367,6 +367,13 @@ def test_interrupted_dask_bricks_say_one_line(tmp_path):
     import time
     pytest.importorskip("dask.distributed")
     np.save(tmp_path / "v.npy", volume((40, 40, 40)).astype(np.float32) / 255)
+    import socket
+    busy = socket.socket()          # port 8787 taken (another Dask's dashboard): no warning about it either
+    try:
+        busy.bind(("", 8787))
+        busy.listen()
+    except OSError:
+        pass
     p = subprocess.Popen([sys.executable, "-m", "preint_cli", "render", str(tmp_path / "v.npy"), "--size", "1024x1024",
                           "--spp", "16", "-o", str(tmp_path / "o.png"), "--bricks", "2", "--workers", "2"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -374,5 +381,6 @@ def test_interrupted_dask_bricks_say_one_line(tmp_path):
     assert p.poll() is None, p.stderr.read()
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=60)
+    busy.close()
     assert p.returncode == 130 and err.strip().splitlines() == ["preint: interrupted by SIGINT, nothing written"], err
     assert not (tmp_path / "o.png").exists()

@@ -73,6 +73,8 @@ def dask_client(args, memory_gib=None):
     import warnings
     # a frame's tasks carry its samples' T_in (MBs): Dask's "Sending large graph" is noise here
     warnings.filterwarnings("ignore", message=".*Sending large graph.*")
+    # the local scheduler's HTTP server (no dashboard) moves off a taken port 8787 with a warning
+    warnings.filterwarnings("ignore", message="Port .* is already in use")
     # an interrupt exits at once (run_interruptible): multiprocessing's resource tracker, a
     # process of its own started with these -W options, would then list the workers'
     # semaphores, which the OS reclaims
