@@ -257,12 +257,21 @@ class LinearTF:
         value, slope = _cubic(p)
         e_lo, e_hi = _extrema(p)
         fast, fast_state = self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved)
-        walked = lambda st, active: self._walk_cubic(p, value, slope, e_lo, e_hi, D, K, add, st, active)
-        return self._branch(fast, fast_state, walked, state, "exact TF cubic walk")
+        walk = lambda st, active: self._walk_cubic(p, value, slope, e_lo, e_hi, D, K, add, st, active)
+        if K != 1 or self.unrolled:
+            return self._branch(fast, fast_state, walk, state, "exact TF cubic walk")
+
+        def walked(st, active):
+            # most pieces that hold a control point are monotone and hold one: two parts, no
+            # loop (a packet with a lane that crossed two points walked them all, the loop
+            # running to that lane's end)
+            single, single_state = self._one_crossing(p, value, slope, e_lo, D, add, st)
+            return self._branch(single | fast, single_state, walk, st, "exact TF cubic walk")
+        return self._branch(fast, fast_state, walked, state, "exact TF cubic crossing")
 
     def _walk_cubic(self, p, value, slope, e_lo, e_hi, D, K, add, state, active):
         """``walk_cubic``'s walk for the lanes ``active``."""
-        p0, p1, p2, p3 = p
+        s0 = p[0]
 
         def next_break(u):
             grid = (dr.floor(u * K + 1e-4) + 1.0) / K
@@ -277,7 +286,6 @@ class LinearTF:
             k_e, c_e = self.at(j, s_e)
             return u_e, s_e, j, k_e, c_e
 
-        s0 = p0
         j0 = self.interval(s0)
         k0, c0 = self.at(j0, s0)
         u_e, s_e, j_e, k_e, c_e = piece_end(mi.Float(0.0))
@@ -291,24 +299,7 @@ class LinearTF:
             u_x = _root(value, slope, x, u_a, u_e, s_a, s_e)
             u_b = dr.select(cross, u_x, u_e)
             s_b, k_b, c_b = dr.select(cross, x, s_e), dr.select(cross, k_x, k_e), dr.select(cross, c_x, c_e)
-            # kappa is linear in s, s is not linear in u: the part's mean kappa is the chord's
-            # plus (dkappa/ds) (mean s - chord's mean), and mean s - chord's mean is
-            # -q2 / 6 - q3 / 4 for the cubic's Taylor terms at u_a; the part's kappa profile is
-            # scaled to that mean (a scale keeps it >= 0 where a peak's foot is 0): its
-            # optical depth is then exact
-            du = u_b - u_a
-            q2 = (p2 + 3.0 * p3 * u_a) * du * du
-            dev = -q2 / 6.0 - (p3 * du * du * du) / 4.0
-            ds = s_b - s_a
-            flat = dr.abs(ds) <= 1e-7
-            per_ds = lambda x: dr.select(flat, 0.0, x / dr.select(flat, 1.0, ds))     # d(x)/ds of the part
-            g = per_ds(k_b - ka)
-            mean = 0.5 * (ka + k_b)
-            f = dr.select(mean > 0.0, dr.maximum(1.0 + g * dev / dr.maximum(mean, 1e-30), 0.0), 1.0)
-            # the part's exact profile: s - s_a = q1 v + q2 v^2 + q3 v^3 on v in [0, 1], kappa and
-            # c linear in s (a mode may integrate it itself: ``Curve``)
-            curve = Curve(slope(u_a) * du, q2, p3 * du * du * du, ka, g, ca, per_ds(c_b - ca))
-            new = add(state, (ka * f, ca), (k_b * f, c_b), D * du, u_a, u_b, curve)
+            new = add(state, *_curved(p, slope, u_a, u_b, s_a, s_b, (ka, ca), (k_b, c_b), D))
             state = tuple(dr.select(active, n_, o_) for n_, o_ in zip(new, state))
             # past the part's end: the next monotone part, its first crossing from s_e
             n_e, n_s, n_j, n_k, n_c = piece_end(u_e)
@@ -323,6 +314,30 @@ class LinearTF:
         loop = (mi.Float(0.0), s0, k0, c0, u_e, s_e, j_e, k_e, c_e, k, active, tuple(state))
         # bound: every crossable point up to three times (three monotone parts), K grid cuts
         return self._loop(loop, body, 3 * self.crossable + K + 3, "exact TF cubic parts")
+
+    def _one_crossing(self, p, value, slope, e_lo, D, add, state):
+        """(single, state): the monotone piece (K = 1) whose s-range holds one control point
+        strictly inside, x_1 of the intervals [x_0, x_1], [x_1, x_2] of its ends, as the two
+        parts the walk would make of it (the crossing found on the cubic: ``_root``)."""
+        p0 = p[0]
+        s1 = value(mi.Float(1.0))
+        up = s1 > p0
+        s_lo, s_hi = dr.minimum(p0, s1), dr.maximum(p0, s1)
+        j = self.interval(s_lo)
+        x0, k0, c0, x1, k1, c1 = self.span(j)
+        _, _, _, x2, k2, c2 = self.span(dr.minimum(j + 1, self._last + 1))
+        single = ((e_lo > 1.5) & (s_lo >= x0) & (x0 < x1) & (s_lo < x1) & (x1 < s_hi)
+                  & ((s_hi <= x2) | (j >= self._last)))
+        # kappa and c at s in [x_0, x_1] or [x_1, x_2] as ``at`` computes them
+        lerp = lambda a, b, ka, kb, ca, cb, s_: (lambda w: (dr.lerp(ka, kb, w), dr.lerp(ca, cb, w)))(
+            dr.clip((s_ - a) / (b - a), 0.0, 1.0))
+        lo_at = lambda s_: lerp(x0, x1, k0, k1, c0, c1, s_)
+        hi_at = lambda s_: dr.select(x2 > x1, lerp(x1, x2, k1, k2, c1, c2, s_), (k1, c1))
+        kf, cf = (lambda lo, hi: (dr.select(up, lo[0], hi[0]), dr.select(up, lo[1], hi[1])))(lo_at(p0), hi_at(p0))
+        kb, cb = (lambda lo, hi: (dr.select(up, hi[0], lo[0]), dr.select(up, hi[1], lo[1])))(lo_at(s1), hi_at(s1))
+        u_x = _root(value, slope, x1, mi.Float(0.0), mi.Float(1.0), p0, s1)
+        state = add(state, *_curved(p, slope, mi.Float(0.0), u_x, p0, x1, (kf, cf), (k1, c1), D))
+        return single, add(state, *_curved(p, slope, u_x, mi.Float(1.0), x1, s1, (k1, c1), (kb, cb), D))
 
     def _one_interval(self, p, value, e_lo, e_hi, D, K, add, state, curved):
         """(fast, state): the piece as one part where its s-range [s_lo, s_hi] holds no control
@@ -357,6 +372,30 @@ class LinearTF:
             monotone |= D * mean * f < QUADRATURE_DEPTH
         curve = Curve(p1, p2, p3, ka, g, ca, g_c)
         return one & monotone, add(state, (ka * f, ca), (kb * f, cb), D, mi.Float(0.0), mi.Float(1.0), curve)
+
+
+def _curved(p, slope, u_a, u_b, s_a, s_b, f, b, D):
+    """``add``'s arguments after the state for the part u in [u_a, u_b] of the cubic piece p
+    (length D) from s_a to s_b, kappa and c linear in s from f = (kappa, c) to b there.
+    kappa is linear in s, s is not linear in u: the part's mean kappa is the chord's plus
+    (dkappa/ds) (mean s - chord's mean), and mean s - chord's mean is -q2 / 6 - q3 / 4 for
+    the cubic's Taylor terms at u_a; the part's kappa profile is scaled to that mean (a scale
+    keeps it >= 0 where a peak's foot is 0): its optical depth is then exact."""
+    _, _, p2, p3 = p
+    (ka, ca), (kb, cb) = f, b
+    du = u_b - u_a
+    q2, q3 = (p2 + 3.0 * p3 * u_a) * du * du, p3 * du * du * du
+    dev = -q2 / 6.0 - q3 / 4.0
+    ds = s_b - s_a
+    flat = dr.abs(ds) <= 1e-7
+    per_ds = lambda x: dr.select(flat, 0.0, x / dr.select(flat, 1.0, ds))     # d(x)/ds of the part
+    g = per_ds(kb - ka)
+    mean = 0.5 * (ka + kb)
+    scale = dr.select(mean > 0.0, dr.maximum(1.0 + g * dev / dr.maximum(mean, 1e-30), 0.0), 1.0)
+    # the part's exact profile: s - s_a = q1 v + q2 v^2 + q3 v^3 on v in [0, 1], kappa and c
+    # linear in s (a mode may integrate it itself: ``Curve``)
+    curve = Curve(slope(u_a) * du, q2, q3, ka, g, ca, per_ds(cb - ca))
+    return (ka * scale, ca), (kb * scale, cb), D * du, u_a, u_b, curve
 
 
 # -- what each mode folds over the parts -----------------------------------------------------
