@@ -162,3 +162,27 @@ def test_pre_cubic_converges_to_the_preclassified_model(ml):
     cells = rel_rmse(render(ml_scene(ml, "pre", 1.0, "cells", table_size=256)), ref)
     cubic = [rel_rmse(render(ml_scene(ml, "pre", st, "cubic", table_size=256)), ref) for st in (1.0, 0.25)]
     assert cubic[0] < cells / 2 and cubic[1] < cubic[0] / 2, (cells, cubic)
+
+
+def test_cubic_pieces_cut_at_control_points_are_the_walk_and_the_reference(ml, ml_reference, monkeypatch):
+    """The default (exact TF, one part a piece): the march cuts a monotone piece at each
+    control point it crosses and composites the rest, a cubic of its own, in its next
+    iteration.  The image is the walk's (no cut: the crossings walked inside the piece) to
+    float32 precision, and as close to the fine-step reference (1.4e-6 here) as the walk's."""
+    import drjit as dr
+    import mitsuba as mi
+    from preint import exact, tfeval
+    cuts = dr.zeros(mi.UInt32, 1)
+    first_crossing = exact.LinearTF.first_crossing
+
+    def counted(self, p, u_a):
+        u_b = first_crossing(self, p, u_a)
+        dr.scatter_add(cuts, dr.select(u_b < 1.0, mi.UInt32(1), mi.UInt32(0)), mi.UInt32(0))
+        return u_b
+    monkeypatch.setattr(exact.LinearTF, "first_crossing", counted)
+    cut = render(ml_scene(ml, "preint", 1.0, "cubic"))
+    assert int(np.array(cuts)[0]) > 100                      # the march did cut pieces
+    monkeypatch.setattr(tfeval.ExactTF, "piece_cut", lambda self, cls, K: None)
+    walked = render(ml_scene(ml, "preint", 1.0, "cubic"))
+    assert np.abs(cut - walked).max() < 2e-6
+    assert rel_rmse(cut, ml_reference) < 5e-6 and rel_rmse(walked, ml_reference) < 5e-6

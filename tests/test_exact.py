@@ -396,3 +396,18 @@ def test_a_budget_that_caps_the_automatic_table_says_so(ramp, capfd):
     out = capfd.readouterr()
     text = out.out + out.err
     assert "max_table_mib: 0.001 MiB caps the automatic table_size at 8 entries" in text, text[-500:]
+
+
+def test_a_sub_range_of_a_cubic_is_the_cubic_there():
+    """cubic.restrict(p, u_a, u_b) is p(u_a + (u_b - u_a) v) (numpy's polynomial), and p itself,
+    bit for bit, on [0, 1]."""
+    from preint import cubic
+    p = random_cubics(64)
+    u_a, u_b = RNG.uniform(0, 0.6, 64), RNG.uniform(0.6, 1.0, 64)
+    q = np.array([np.array(c) for c in cubic.restrict(tuple(device(*p.T)), mi.Float(u_a), mi.Float(u_b))]).T
+    v = np.linspace(0, 1, 7)
+    for i in range(64):
+        expected = np.polyval(p[i][::-1], u_a[i] + (u_b[i] - u_a[i]) * v)
+        np.testing.assert_allclose(np.polyval(q[i][::-1], v), expected, atol=2e-6)
+    same = np.array([np.array(c) for c in cubic.restrict(tuple(device(*p.T)), mi.Float(0.0), mi.Float(1.0))]).T
+    np.testing.assert_array_equal(same, p.astype(np.float32))

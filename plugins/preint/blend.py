@@ -18,7 +18,7 @@ an entry of ``BLENDS``.
 import drjit as dr
 import mitsuba as mi
 
-from .exact import _cubic, _extrema
+from .cubic import extrema, value_slope
 from .weights import one_minus_exp
 
 
@@ -61,8 +61,8 @@ class Maximum(Blend):
 
     def add_cubic(self, p, dt):
         """The piece's extremum: at its ends or at the roots of p' inside it."""
-        e1, e2 = _extrema(p)
-        value, _ = _cubic(p)
+        e1, e2 = extrema(p)
+        value, _ = value_slope(p)
         v = self.extreme(p[0], p[0] + p[1] + p[2] + p[3])
         v = dr.select(e1 < 2.0, self.extreme(v, value(e1)), v)
         v = dr.select(e2 < 2.0, self.extreme(v, value(e2)), v)

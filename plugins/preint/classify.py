@@ -143,10 +143,10 @@ class Classifier:
         """What a sample stores at p, where the scalar s is known."""
         return s
 
-    def corners(self, p):
+    def corners(self, p, active=True):
         """The stored values of the 8 voxels of the cell around p (bit 0 of a corner's
         index is x, bit 1 y, bit 2 z): what one trilinear lookup reads."""
-        return self.field.eval_fetch(p)
+        return self.field.eval_fetch(p, active)
 
     def _u(self, s):
         return mi.Point1f(tables.coord(s, self.n))
@@ -188,6 +188,10 @@ class Classifier:
         """(C, alpha) of a cell piece of length dt whose stored value is the cubic
         sum_k p_k u^k (u in [0, 1], ``segments="cubic"``)."""
         return self.tf_eval.piece(self, cubic, dt, K)
+
+    def piece_cut(self, K):
+        """None, or where the march cuts a cell piece (``ExactTF.piece_cut``)."""
+        return self.tf_eval.piece_cut(self, K)
 
     def _exact_segment(self, ltf, s_f, s_b, dt):
         """A segment with the exact TF: by default the mode's own (post and pre read the TF
@@ -302,8 +306,8 @@ class Pre(Classifier):
     def value_at(self, p, s):
         return self.stored(p)
 
-    def corners(self, p):
-        return [mi.Vector4f(v[0], v[1], v[2], v[3]) for v in self.vol_tex.eval_fetch(self.field.local(p))]
+    def corners(self, p, active=True):
+        return [mi.Vector4f(v[0], v[1], v[2], v[3]) for v in self.vol_tex.eval_fetch(self.field.local(p), active)]
 
     def _segment(self, s_f, s_b, dt=None):
         length = self.d if dt is None else dt

@@ -21,13 +21,16 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .cubic import extrema, root, value_slope
 from .weights import one_minus_exp, part
 
 #: Below this optical depth a curved part's colour is integrated over its exact profile
 #: (``full_curved_part``); above, the part is nearly opaque and its colour is its front's
 QUADRATURE_DEPTH = 4.0
-#: Safeguarded Newton steps that find a control-point crossing on a monotone cubic part
-ROOT_STEPS = 8
+#: How far (in s) a cell piece's part may reach past a control point and still be one part:
+#: the march cuts a piece at its crossings (``first_crossing``), and the rest of it, a cubic of
+#: its own, begins and ends within a few float32 ulps of the points it was cut at
+CUT_TOL = 2e-6
 #: Largest TF differentiated with the exact forms: a derivative pass unrolls the walk over
 #: the parts (reverse-mode AD does not cross a symbolic loop), one part per control point.
 MAX_GRAD_POINTS = 64
@@ -226,7 +229,22 @@ class LinearTF:
 
             loop = (k, s_f, kf, cf, mi.Float(0.0), active, tuple(state))
             return self._loop(loop, body, self.crossable + 1, "exact TF parts")
-        return self._branch(~crosses, one, walked, state, "exact TF walk")
+        if self.unrolled:
+            return self._branch(~crosses, one, walked, state, "exact TF walk")
+
+        def crossed(state, active):
+            # most segments that cross a control point cross one: two parts, no loop (as in
+            # walk_cubic, a packet with a lane that crosses two walks them all)
+            k = self._beyond(j_f, x0, x1, s_f, up)
+            x, k_x, c_x, valid = self.point(k)
+            x_n, _, _, valid_n = self.point(k + dr.select(up, mi.Int32(1), mi.Int32(-1)))
+            single = valid & between(x) & ~(valid_n & between(x_n))
+            ds = s_b - s_f
+            u_x = (x - s_f) * dr.select(ds != 0.0, dr.rcp(dr.select(ds != 0.0, ds, 1.0)), 0.0)
+            two = add(state, (kf, cf), (k_x, c_x), D * u_x, mi.Float(0.0), u_x)
+            two = add(two, (k_x, c_x), self(s_b), D * (1.0 - u_x), u_x, mi.Float(1.0))
+            return self._branch(single | ~crosses, two, walked, state, "exact TF walk")
+        return self._branch(~crosses, one, crossed, state, "exact TF crossing")
 
     def _branch(self, fast, fast_state, walked, state, label):
         """``fast_state`` where ``fast``, else ``walked(state, active)``: in the primal only in
@@ -254,20 +272,11 @@ class LinearTF:
         these cuts.  A piece whose s-range holds no control point (the common case) is one
         part and never walks, with K = 1 where it is monotone or ``curved`` (``add``
         integrates a thin part over its exact profile, which need not be monotone)."""
-        value, slope = _cubic(p)
-        e_lo, e_hi = _extrema(p)
+        value, slope = value_slope(p)
+        e_lo, e_hi = extrema(p)
         fast, fast_state = self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved)
         walk = lambda st, active: self._walk_cubic(p, value, slope, e_lo, e_hi, D, K, add, st, active)
-        if K != 1 or self.unrolled:
-            return self._branch(fast, fast_state, walk, state, "exact TF cubic walk")
-
-        def walked(st, active):
-            # most pieces that hold a control point are monotone and hold one: two parts, no
-            # loop (a packet with a lane that crossed two points walked them all, the loop
-            # running to that lane's end)
-            single, single_state = self._one_crossing(p, value, slope, e_lo, D, add, st)
-            return self._branch(single | fast, single_state, walk, st, "exact TF cubic walk")
-        return self._branch(fast, fast_state, walked, state, "exact TF cubic crossing")
+        return self._branch(fast, fast_state, walk, state, "exact TF cubic walk")
 
     def _walk_cubic(self, p, value, slope, e_lo, e_hi, D, K, add, state, active):
         """``walk_cubic``'s walk for the lanes ``active``."""
@@ -296,7 +305,7 @@ class LinearTF:
             up = s_e > s_a
             x, k_x, c_x, valid = self.point(k)
             cross = valid & dr.select(up, (x > s_a) & (x < s_e), (x < s_a) & (x > s_e))
-            u_x = _root(value, slope, x, u_a, u_e, s_a, s_e)
+            u_x = root(value, slope, x, u_a, u_e, s_a, s_e)
             u_b = dr.select(cross, u_x, u_e)
             s_b, k_b, c_b = dr.select(cross, x, s_e), dr.select(cross, k_x, k_e), dr.select(cross, c_x, c_e)
             new = add(state, *_curved(p, slope, u_a, u_b, s_a, s_b, (ka, ca), (k_b, c_b), D))
@@ -315,29 +324,31 @@ class LinearTF:
         # bound: every crossable point up to three times (three monotone parts), K grid cuts
         return self._loop(loop, body, 3 * self.crossable + K + 3, "exact TF cubic parts")
 
-    def _one_crossing(self, p, value, slope, e_lo, D, add, state):
-        """(single, state): the monotone piece (K = 1) whose s-range holds one control point
-        strictly inside, x_1 of the intervals [x_0, x_1], [x_1, x_2] of its ends, as the two
-        parts the walk would make of it (the crossing found on the cubic: ``_root``)."""
-        p0 = p[0]
-        s1 = value(mi.Float(1.0))
-        up = s1 > p0
-        s_lo, s_hi = dr.minimum(p0, s1), dr.maximum(p0, s1)
-        j = self.interval(s_lo)
-        x0, k0, c0, x1, k1, c1 = self.span(j)
-        _, _, _, x2, k2, c2 = self.span(dr.minimum(j + 1, self._last + 1))
-        single = ((e_lo > 1.5) & (s_lo >= x0) & (x0 < x1) & (s_lo < x1) & (x1 < s_hi)
-                  & ((s_hi <= x2) | (j >= self._last)))
-        # kappa and c at s in [x_0, x_1] or [x_1, x_2] as ``at`` computes them
-        lerp = lambda a, b, ka, kb, ca, cb, s_: (lambda w: (dr.lerp(ka, kb, w), dr.lerp(ca, cb, w)))(
-            dr.clip((s_ - a) / (b - a), 0.0, 1.0))
-        lo_at = lambda s_: lerp(x0, x1, k0, k1, c0, c1, s_)
-        hi_at = lambda s_: dr.select(x2 > x1, lerp(x1, x2, k1, k2, c1, c2, s_), (k1, c1))
-        kf, cf = (lambda lo, hi: (dr.select(up, lo[0], hi[0]), dr.select(up, lo[1], hi[1])))(lo_at(p0), hi_at(p0))
-        kb, cb = (lambda lo, hi: (dr.select(up, hi[0], lo[0]), dr.select(up, hi[1], lo[1])))(lo_at(s1), hi_at(s1))
-        u_x = _root(value, slope, x1, mi.Float(0.0), mi.Float(1.0), p0, s1)
-        state = add(state, *_curved(p, slope, mi.Float(0.0), u_x, p0, x1, (kf, cf), (k1, c1), D))
-        return single, add(state, *_curved(p, slope, u_x, mi.Float(1.0), x1, s1, (k1, c1), (kb, cb), D))
+    def first_crossing(self, p, u_a):
+        """u_b in (u_a, 1]: where the monotone cubic piece p first crosses a control point after
+        u_a, more than CUT_TOL in s from either end of [s(u_a), s(1)]; 1 where it crosses none
+        (or has an extremum: ``walk_cubic`` walks it whole).  The march composites [u_a, u_b]
+        and then the rest, one part an iteration, so a piece that holds a point costs a lane
+        one more iteration, not every lane of its packet a walk."""
+        p = tuple(dr.detach(c) for c in p)
+        value, slope = value_slope(p)
+        e_lo, _ = extrema(p)
+        s_a, s1 = value(u_a), value(mi.Float(1.0))
+        up = s1 > s_a
+        s_from = s_a + dr.select(up, CUT_TOL, -CUT_TOL)          # past a point it was cut at
+        j = self.interval(s_from)
+        x0, _, _, x1, _, _ = self.span(j)
+        x, _, _, valid = self.point(self._beyond(j, x0, x1, s_from, up))
+        cut = (e_lo > 1.5) & valid & dr.select(up, (x > s_from) & (x < s1 - CUT_TOL), (x < s_from) & (x > s1 + CUT_TOL))
+
+        def at_point(u_a, x, s_a, s1):
+            # a cut only where the root lands on the point (then the next cut is at another
+            # point: at most one a control point a piece) and leaves a rest (u_b > u_a)
+            u = root(value, slope, x, u_a, mi.Float(1.0), s_a, s1)
+            return dr.select((dr.abs(value(u) - x) <= 0.5 * CUT_TOL) & (u > u_a), u, 1.0)
+        if self.unrolled:
+            return dr.select(cut, at_point(u_a, x, s_a, s1), 1.0)
+        return dr.if_stmt((u_a, x, s_a, s1), cut, at_point, lambda *_: mi.Float(1.0), label="exact TF cut")
 
     def _one_interval(self, p, value, e_lo, e_hi, D, K, add, state, curved):
         """(fast, state): the piece as one part where its s-range [s_lo, s_hi] holds no control
@@ -352,6 +363,9 @@ class LinearTF:
         v_lo, v_hi = value(dr.select(has(e_lo), e_lo, 0.0)), value(dr.select(has(e_hi), e_hi, 0.0))
         s_lo = dr.minimum(dr.minimum(p0, s1), dr.minimum(v_lo, v_hi))
         s_hi = dr.maximum(dr.maximum(p0, s1), dr.maximum(v_lo, v_hi))
+        # within CUT_TOL of a point counts as on it (the rest of a cut piece: ``first_crossing``)
+        tol = dr.minimum(CUT_TOL, 0.5 * (s_hi - s_lo))
+        s_lo, s_hi = s_lo + tol, s_hi - tol
         x0, k0, c0, x1, k1, c1 = self.span(self.interval(s_lo))
         one = dr.select(s_lo < x0, s_hi <= x0, (s_hi <= x1) | (s_lo >= x1))
         inside = (s_lo >= x0) & (s_hi <= x1) & (x1 > x0)
@@ -360,8 +374,11 @@ class LinearTF:
         outside = dr.select(s_lo < x0, 0.0, 1.0)          # beyond the TF's ends: its end values
 
         def at(s_):
-            w = dr.select(inside, dr.clip((s_ - x0) * inv, 0.0, 1.0), outside)
-            return dr.lerp(k0, k1, w), dr.lerp(c0, c1, w)
+            # not clipped to the interval: the rest of a cut piece begins and ends within
+            # CUT_TOL of its points, and a derivative pass differentiates kappa there along
+            # the interval's own slope (a clip's is 0 on one side, as float rounding falls)
+            w = dr.select(inside, (s_ - x0) * inv, outside)
+            return dr.maximum(dr.lerp(k0, k1, w), 0.0), dr.lerp(c0, c1, w)
         (ka, ca), (kb, cb) = at(p0), at(s1)
         # the exact optical depth: the chord's kappa profile scaled to the mean of kappa(s(u))
         dev = -p2 / 6.0 - p3 / 4.0                  # mean s - the chord's mean
@@ -446,43 +463,6 @@ def mean1d_part(f, b, D):
     """(C, alpha) of one linear part: the means of 1 - exp(-kappa D) and c (1 - exp(-kappa D))."""
     m, _ = _mean1d_part(f, b, D)
     return mi.Color3f(m[1], m[2], m[3]), m[0]
-
-
-def _cubic(p):
-    """(value, slope) of the cubic sum p_k u^k as functions of u."""
-    p0, p1, p2, p3 = p
-    return (lambda u: ((p3 * u + p2) * u + p1) * u + p0), (lambda u: (3.0 * p3 * u + 2.0 * p2) * u + p1)
-
-
-def _extrema(p):
-    """(e_lo, e_hi): the cubic's extrema in (0, 1), roots of 3 p3 u^2 + 2 p2 u + p1 (2: none),
-    by the cancellation-free form of the quadratic's roots."""
-    _, p1, p2, p3 = p
-    a, b, c = 3.0 * p3, 2.0 * p2, p1
-    disc = b * b - 4.0 * a * c
-    sq = dr.sqrt(dr.maximum(disc, 0.0))
-    q = -0.5 * (b + dr.copysign(sq, b))
-    quad = dr.abs(a) > 1e-12 * (dr.abs(b) + dr.abs(c))
-    r1 = dr.select(quad, q / dr.select(a != 0.0, a, 1.0), dr.select(b != 0.0, -c / dr.select(b != 0.0, b, 1.0), 2.0))
-    r2 = dr.select(quad & (q != 0.0), c / dr.select(q != 0.0, q, 1.0), 2.0)
-    ok = lambda r: (disc >= 0.0) & (r > 1e-6) & (r < 1.0 - 1e-6)
-    r1, r2 = dr.select(ok(r1), r1, 2.0), dr.select(ok(r2), r2, 2.0)
-    return dr.minimum(r1, r2), dr.maximum(r1, r2)
-
-
-def _root(value, slope, x, lo, hi, s_lo, s_hi):
-    """u in [lo, hi] with value(u) = x, the cubic monotone there from s_lo to s_hi: Newton from
-    the chord's guess, kept inside the shrinking bracket (a step outside it bisects)."""
-    u = lo + (hi - lo) * dr.clip((x - s_lo) / dr.select(s_hi != s_lo, s_hi - s_lo, 1.0), 0.0, 1.0)
-    rising = s_hi > s_lo
-    for _ in range(ROOT_STEPS):
-        f = value(u) - x
-        below = dr.select(rising, f < 0.0, f > 0.0)
-        lo, hi = dr.select(below, u, lo), dr.select(below, hi, u)
-        fp = slope(u)
-        n = u - f / dr.select(fp != 0.0, fp, 1.0)
-        u = dr.select((fp != 0.0) & (n >= lo) & (n <= hi), n, 0.5 * (lo + hi))
-    return u
 
 
 class Curve:

@@ -66,17 +66,17 @@ def march(it, acc):
     ert = it.wf.ert
     active = mi.Bool(it.ray.active)
     st, acc, fetches = it.start(acc)
-    marching = active & it.more(st) & (acc.T >= ert) & it.ray.before_end(st.t)
+    marching = active & it.going(st) & (acc.T >= ert)
     pending = mi.Bool(False)              # st holds a segment not composited yet
     while dr.hint(marching, label="preint_march"):
         nxt, skip = it.advance(st)
         if dr.hint(it.wf.count_fetches, mode="scalar"):
-            fetches += 1
+            fetches += it.fetch_count(st)
         if pending & it.owns(st):
             acc = it.add(acc, st)
         pending = ~skip                   # a jump leaves no segment behind
         st = nxt
-        marching &= it.more(st) & (acc.T >= ert) & it.ray.before_end(st.t)
+        marching &= it.going(st) & (acc.T >= ert)
     if active & pending & (acc.T >= ert) & it.owns(st):
         acc = it.add(acc, st)
     acc, fetches = it.finish(st, acc, fetches)

@@ -21,6 +21,8 @@ import copy
 import drjit as dr
 import mitsuba as mi
 
+from .cubic import restrict
+
 
 #: Within this much of a face (texel-centre units) a point counts as on it: the next face
 #: is then the one after, so a step always advances by nearly a whole cell or a piece.
@@ -112,6 +114,14 @@ class Segments:
     def more(self, st):
         """The march goes on while the front lies before the ray's end."""
         return st.t < self.ray.t1
+
+    def fetch_count(self, st):
+        """The volume fetches of an iteration of the march (diagnostics)."""
+        return 1
+
+    def going(self, st):
+        """The march goes on: the front before the ray's end and the window's."""
+        return self.more(st) & self.ray.before_end(st.t)
 
     def owns(self, st):
         """Is the pending segment [t_p, t] this ray's to composite?  Its front in the window;
@@ -336,6 +346,16 @@ class CubicState:
         return self.t - self.dt_p
 
 
+class CutCubicState(CubicState):
+    """CubicState of a piece cut at its control-point crossings: the pending part is
+    [u_a, u_b] of the pending piece (u_b = 1: its last)."""
+    DRJIT_STRUCT = dict(CubicState.DRJIT_STRUCT, u_a=mi.Float, u_b=mi.Float)
+
+    def __init__(self, t=None, cubic=None, dt_p=None, u_a=None, u_b=None):
+        CubicState.__init__(self, t, cubic, dt_p)
+        self.u_a, self.u_b = u_a, u_b
+
+
 class CubicSegments(Segments):
     """The pieces of ``CellSegments``, each from the exact s(t) inside its cell: a cubic in
     t fixed by the cell's 8 voxels, whose one fetch (``eval_fetch``, the texels one
@@ -362,25 +382,61 @@ class CubicSegments(Segments):
         self.walk_cells()
 
     def start(self, acc):
+        # the mode's cut at control points (exact TF): a blend takes the whole piece
+        self.cut = None if getattr(acc, "wants_cubic", False) else self.cls.piece_cut(self.K)
         t = self.lead_in()
-        return CubicState(t, self.piece_cubic(t, t), mi.Float(0.0)), acc, mi.UInt32(0)
+        return self.state(t, self.piece_cubic(t, t), mi.Float(0.0)), acc, mi.UInt32(0)
+
+    def state(self, t, cubic, dt_p, u_a=None, whole=None):
+        """The march state whose pending piece is ``cubic`` from u_a (cut where the mode cuts
+        it, unless ``whole``: a jump over empty space, which is not composited)."""
+        if self.cut is None:
+            return CubicState(t, cubic, dt_p)
+        u_a = mi.Float(0.0) if u_a is None else u_a
+        u_b = self.cut(cubic, u_a)
+        return CutCubicState(t, cubic, dt_p, u_a, u_b if whole is None else dr.select(whole, 1.0, u_b))
+
+    def rest(self, st):
+        """Does the pending piece have a rest after its part (cut at a control point)?"""
+        return False if self.cut is None else st.u_b < 1.0
+
+    def going(self, st):
+        """... or a cut piece's rest still to composite."""
+        going = Segments.going(self, st)
+        return going if self.cut is None else going | self.rest(st)
+
+    def fetch_count(self, st):
+        """A rest's iteration fetches nothing."""
+        return 1 if self.cut is None else dr.select(self.rest(st), mi.UInt32(0), mi.UInt32(1))
 
     def advance(self, st):
         t_next, skip = next_piece(self.dda, st.t, self.ray.t1, self.d, self.grid, self.ray_g)
-        return CubicState(t_next, self.piece_cubic(st.t, t_next), t_next - st.t), skip
+        if self.cut is None:
+            return CubicState(t_next, self.piece_cubic(st.t, t_next), t_next - st.t), skip
+        # a piece cut at a control point: this iteration composites its rest and fetches
+        # nothing (the next piece is fetched in the next)
+        rest = self.rest(st)
+        fetched = (t_next, self.piece_cubic(st.t, t_next, ~rest), t_next - st.t)
+        t, dt_p = dr.select(rest, st.t, fetched[0]), dr.select(rest, st.dt_p, fetched[2])
+        cubic = tuple(dr.select(rest, a, b) for a, b in zip(st.cubic, fetched[1]))
+        skip &= ~rest
+        return self.state(t, cubic, dt_p, dr.select(rest, st.u_b, 0.0), skip), skip
 
     def add(self, acc, st):
         if getattr(acc, "wants_cubic", False):        # a blend mode (blend.py): s itself, exactly
             return acc.add_cubic(st.cubic, st.dt_p)
         cls, K = self.cls, self.K
         dt = gradient_opacity(cls, self.ray, st.t_p, st.t, st.dt_p)
-        C_i, alpha_i = cls.piece(st.cubic, dt, K)
+        part = (lambda p: p) if self.cut is None else (lambda p: restrict(p, st.u_a, st.u_b))
+        if self.cut is not None:
+            dt = dt * (st.u_b - st.u_a)
+        C_i, alpha_i = cls.piece(part(st.cubic), dt, K)
         # a derivative pass's recomputation: the cubic fetched afresh when it depends on what
         # is differentiated (the voxels, pre's classified volume)
-        again = lambda: cls.piece(self.piece_cubic(st.t_p, st.t) if cls.refetch else st.cubic, dt, K)
+        again = lambda: cls.piece(part(self.piece_cubic(st.t_p, st.t) if cls.refetch else st.cubic), dt, K)
         return acc.add(C_i, alpha_i, again)
 
-    def piece_cubic(self, t_a, t_b):
+    def piece_cubic(self, t_a, t_b, active=True):
         """(p_0, p_1, p_2, p_3): what a sample stores (s, or pre's (kappa, kappa c)) on the
         piece [t_a, t_b] inside one cell as the cubic sum_k p_k u^k, u in [0, 1]: the
         trilinear interpolant of the cell's 8 voxels, fetched once at the piece's midpoint,
@@ -388,7 +444,7 @@ class CubicSegments(Segments):
         Taylor expansion at a ends at the mixed third derivative."""
         x0, wn = self.dda[0], self.dda[1]
         m = 0.5 * (t_a + t_b)
-        c = self.cls.corners(self.ray.at(m))
+        c = self.cls.corners(self.ray.at(m), active)
         a = dr.fma(wn, t_a, x0) - dr.floor(dr.fma(wn, m, x0))      # the piece's start in the cell
         e = wn * (t_b - t_a)                                        # and its extent
         # s = c0 + B x + C y + D z + E xy + F xz + G yz + H xyz; its derivatives at a

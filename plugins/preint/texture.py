@@ -81,10 +81,10 @@ class Field:
         """s(p), trilinear, at whole-volume unit-cube points p."""
         return self._s(self.tex.eval(self.local(p)))
 
-    def eval_fetch(self, p):
+    def eval_fetch(self, p, active=True):
         """s at the 8 voxels of the cell around p (bit 0 of a corner's index is x, bit 1 y,
-        bit 2 z): what one trilinear lookup reads."""
-        return [self._s(v) for v in self.tex.eval_fetch(self.local(p))]
+        bit 2 z): what one trilinear lookup reads (none where not ``active``)."""
+        return [self._s(v) for v in self.tex.eval_fetch(self.local(p), active)]
 
     def gather(self, idx):
         """s at flat indices (z, y, x order) of the stored block's voxels."""

@@ -82,6 +82,11 @@ class TableTF:
     def piece(cls, cubic, dt, K):
         return cls._piece(cubic, dt, K)
 
+    @staticmethod
+    def piece_cut(cls, K):
+        """None: a table's piece is never cut (``ExactTF.piece_cut``)."""
+        return None
+
 
 class ExactTF:
     """The TF's control points: every length and every linear part taken exactly."""
@@ -119,6 +124,15 @@ class ExactTF:
         if cls.linear_part is None:
             return cls._piece(cubic, dt, K)
         return exact_tf.piece(self.ltf, cubic, dt, K, type(cls).linear_part, type(cls).curved_part)
+
+    def piece_cut(self, cls, K):
+        """``cut(cubic, u_a) -> u_b``: where a cell piece's part that begins at u_a ends, at its
+        next control-point crossing (``LinearTF.first_crossing``), for the march to composite
+        the rest in its next iteration; None where the mode's piece is not its exact parts
+        composited (post, pre; K > 1)."""
+        if cls.linear_part is None or K != 1:
+            return None
+        return self.ltf.first_crossing
 
 
 #: tf_eval's values -> their strategies
