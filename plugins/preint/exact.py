@@ -325,21 +325,24 @@ class LinearTF:
         return self._loop(loop, body, 3 * self.crossable + K + 3, "exact TF cubic parts")
 
     def first_crossing(self, p, u_a):
-        """u_b in (u_a, 1]: where the monotone cubic piece p first crosses a control point after
-        u_a, more than CUT_TOL in s from either end of [s(u_a), s(1)]; 1 where it crosses none
-        (or has an extremum: ``walk_cubic`` walks it whole).  The march composites [u_a, u_b]
-        and then the rest, one part an iteration, so a piece that holds a point costs a lane
-        one more iteration, not every lane of its packet a walk."""
+        """u_b in (u_a, 1]: where the cubic piece p crosses the first control point beyond s(u_a)
+        towards s(1), more than CUT_TOL in s from either; 1 where there is none.  The march
+        composites [u_a, u_b] and then the rest, one part an iteration, so a piece that holds a
+        point costs a lane one more iteration, not every lane of its packet a walk.  (A piece
+        with an extremum may cross other points first, or this one again: ``walk_cubic`` walks
+        such a part; the root is then one of the crossings, and each is exact.)"""
         p = tuple(dr.detach(c) for c in p)
         value, slope = value_slope(p)
-        e_lo, _ = extrema(p)
         s_a, s1 = value(u_a), value(mi.Float(1.0))
         up = s1 > s_a
         s_from = s_a + dr.select(up, CUT_TOL, -CUT_TOL)          # past a point it was cut at
+        # the first point beyond s_from is an end of its interval (two reads of the points, not
+        # records); below s_from's interval's front going down (s_from on a point) it is the
+        # one before, which is not read: that piece is not cut, and the walk takes it
         j = self.interval(s_from)
-        x0, _, _, x1, _, _ = self.span(j)
-        x, _, _, valid = self.point(self._beyond(j, x0, x1, s_from, up))
-        cut = (e_lo > 1.5) & valid & dr.select(up, (x > s_from) & (x < s1 - CUT_TOL), (x < s_from) & (x > s1 + CUT_TOL))
+        x0, x1 = dr.gather(mi.Float, self.X, j), dr.gather(mi.Float, self.X, j + 1)
+        x = dr.select(up, dr.select(s_from < x0, x0, x1), dr.select(s_from > x1, x1, x0))
+        cut = dr.select(up, (x > s_from) & (x < s1 - CUT_TOL), (x < s_from) & (x > s1 + CUT_TOL))
 
         def at_point(u_a, x, s_a, s1):
             # a cut only where the root lands on the point (then the next cut is at another
