@@ -156,6 +156,35 @@ def test_brick_reads_only_its_block(tmp_path):
     assert np.array_equal(f.texels, v[z0:z1, y0:y1, x0:x1])
 
 
+def test_two_threads_load_their_own_bricks(tmp_path):
+    """The brick reaches a load through its thread's context, not the process: two threads
+    that load bricks of one scene at once each get their own block, and a third thread's
+    plain load at the same time gets the whole volume."""
+    import threading
+    from preint import bricks
+    from preint.frames import load_source
+    v = volume()
+    np.save(tmp_path / "v.npy", v)
+    source = ("file", scene(tmp_path), {})
+    specs = bricks.layout(v.shape, 2, 4)
+    wanted = {0: specs[0], 1: specs[7], 2: None}
+    start, got = threading.Barrier(3), {}
+
+    def load(k):
+        start.wait()
+        for _ in range(3):
+            sc = load_source(source, wanted[k])
+            got.setdefault(k, []).append(sc.shapes()[0].interior_medium().field.local_shape)
+    threads = [threading.Thread(target=load, args=(k,)) for k in wanted]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    block = lambda spec: tuple(b - a for a, b in spec.block)
+    assert got == {0: [block(specs[0])] * 3, 1: [block(specs[7])] * 3, 2: [v.shape] * 3}
+    assert block(specs[0]) != v.shape and block(specs[7]) != v.shape
+
+
 def cli(*args):
     return subprocess.run([sys.executable, "-m", "preint_cli", *map(str, args)], capture_output=True, text=True,
                           timeout=300)

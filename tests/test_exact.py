@@ -260,12 +260,12 @@ def test_defaults_are_exact_cubic_and_cells_when_lit(ramp):
     vol, tf_path, _ = ramp
     sc = scene(vol, tf_path, {"type": "preint"})
     s = sc.integrator().settings
-    assert (s.tf_eval.name, s.mode, s.segments, s.step_size) == ("exact", "preint", "cubic", 1.0)
+    assert (s.tf_eval.name, s.mode.name, s.segments.name, s.step_size) == ("exact", "preint", "cubic", 1.0)
     s = scene(vol, tf_path, {"type": "preint", "shading": "phong"},
               emitters={"sun": {"type": "directional", "direction": [0, 0, -1]}}).integrator().settings
-    assert (s.tf_eval.name, s.segments) == ("exact", "cells")
+    assert (s.tf_eval.name, s.segments.name) == ("exact", "cells")
     s = scene(vol, tf_path, {"type": "preint", "table_size": 512}).integrator().settings
-    assert (s.tf_eval.name, s.segments) == ("table", "even")
+    assert (s.tf_eval.name, s.segments.name) == ("table", "even")
 
 
 def test_exact_with_a_table_size_is_refused(ramp):

@@ -6,13 +6,14 @@ unit cube, [i0 / n, i1 / n) ...) and stores them with ``ghost`` voxels more on e
 every segment it owns (front in its box; a cell piece's midpoint in its ``dual_box``) read
 only those (``ghost_voxels``).
 
-A brick's medium is made by the plugin's own constructor, from the scene's own XML, while
-``loading(spec)`` is active (the one place a load is told which brick it is: Mitsuba's
-loader builds plugins from properties alone); the medium reads ``spec.block`` of its file
+A brick's medium is made by the plugin's own constructor, from the scene's own XML, in a
+load given the brick (``frames.load_source(source, brick)``: Mitsuba's loader builds
+plugins from properties alone, so the spec reaches the constructor through ``loading``'s
+context variable, in the loading thread only); the medium reads ``spec.block`` of its file
 and nothing else.  Rendering and compositing are ``distributed.py``'s.
 """
-import threading
 from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -111,27 +112,26 @@ def ghost_voxels(step_voxels, dual):
     return int(np.ceil(reach)) + 3
 
 
-_LOCK = threading.Lock()
-_SPEC = None
+#: The brick of the load in progress in this thread's context (None: the whole volume)
+_SPEC = ContextVar("preint_brick", default=None)
 
 
 @contextmanager
 def loading(spec):
-    """Loads inside this block make their tfmedium hold brick ``spec`` only.  Mitsuba may
-    build plugins in its own threads, so the spec is process-wide for the block's
-    duration (and the lock keeps two loads of one process apart)."""
-    global _SPEC
-    with _LOCK:
-        _SPEC = spec
-        try:
-            yield
-        finally:
-            _SPEC = None
+    """Loads inside this block, in this thread, make their tfmedium hold brick ``spec`` only
+    (``frames.load_source`` loads a brick's scene on the calling thread: Mitsuba's parallel
+    loader would construct the medium where this context is not).  Two threads' loads keep
+    their own bricks; nothing is process-wide."""
+    token = _SPEC.set(spec)
+    try:
+        yield
+    finally:
+        _SPEC.reset(token)
 
 
 def load_spec():
     """The brick a tfmedium being constructed holds, or None (the whole volume)."""
-    return _SPEC
+    return _SPEC.get()
 
 
 def owned_block(spec):

@@ -41,7 +41,6 @@ import numpy as np
 from . import bricks
 from .errors import PreintError
 from .frames import FrameParams, load_source
-from .segments import SEGMENTS
 from .settings import require
 from .geometry import box_segment, brick_window, local_planes
 from .volume import default_budget_gib, warn_clipped
@@ -70,8 +69,7 @@ def check_supported(scene):
 # -- the worker's side -------------------------------------------------------------
 def _load(source, spec):
     """The scene of ``source`` (kind, value, defines) with its tfmedium holding ``spec``."""
-    with bricks.loading(spec):
-        return load_source(source)
+    return load_source(source, spec)
 
 
 class _Kept:
@@ -206,7 +204,7 @@ class Plan:
         scene = header if header is not None else _load(source, header_spec())
         check_supported(scene)
         vol, st = scene_medium(scene), scene.integrator().settings
-        ghost = bricks.ghost_voxels(st.step_size, SEGMENTS[st.segments].dual)
+        ghost = bricks.ghost_voxels(st.step_size, st.segments.dual)
         self.specs = bricks.layout(vol.shape, count, ghost)
         derived = DERIVED_BYTES if st.classification.classifies_voxels or st.phong is not None else 0
         self.need = [brick_need_gib(vol, s, derived) for s in self.specs]
@@ -272,7 +270,7 @@ def render(plan, run_bricks, spp=0, seed=0, change=None, stats=None, progress=No
     apply_change(scene, change)
     vol, integ, sensor = scene_medium(scene), scene.integrator(), scene.sensors()[0]
     st = integ.settings
-    dual = SEGMENTS[st.segments].dual
+    dual = st.segments.dual
     with dr.suspend_grad():
         _, spp_c, _ = integ.check_render(scene, sensor, spp)
         film = sensor.film()

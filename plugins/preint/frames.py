@@ -10,10 +10,16 @@ import mitsuba as mi
 import numpy as np
 
 
-def load_source(source):
-    """The scene of ``source`` (kind, value, defines)."""
+def load_source(source, brick=None):
+    """The scene of ``source`` (kind, value, defines); with ``brick`` (bricks.BrickSpec) its
+    tfmedium holds that brick's voxels only (loaded on this thread: ``bricks.loading``)."""
     kind, value, defines = source
-    return mi.load_file(value, **defines) if kind == "file" else mi.load_string(value)
+    load = lambda **kw: mi.load_file(value, **kw, **defines) if kind == "file" else mi.load_string(value, **kw)
+    if brick is None:
+        return load()
+    from .bricks import loading
+    with loading(brick):
+        return load(parallel=False)
 
 
 def as_transform(matrix):

@@ -21,7 +21,6 @@ from .march import Wavefront, composite, transmittance
 from .render import MAX_LANES, FilmIntegrator, Seen
 from .scene import background, find_tfmedium
 from .geometry import box_segment, brick_window, local_planes
-from .segments import SEGMENTS
 from .settings import CUBIC_PARTS, MIN_STEP, Settings  # noqa: F401  (MIN_STEP, CUBIC_PARTS: public)
 
 #: Segments along the box diagonal: the march's float32 sample index stays exact, and
@@ -253,10 +252,10 @@ class PreintIntegrator(FilmIntegrator):
         self.light_grids_kept = {}       # light-transmittance grids by what they depend on
 
     # the settings as the integrator's attributes (read-only), for scripts and messages
-    mode = property(lambda self: self.settings.mode)
+    mode = property(lambda self: self.settings.mode.name)
     step_size = property(lambda self: self.settings.step_size)
     table_size = property(lambda self: self.settings.table_size)
-    segments = property(lambda self: self.settings.segments)
+    segments = property(lambda self: self.settings.segments.name)
     jitter = property(lambda self: self.settings.jitter)
 
     def classifier(self, medium, lit, octants=range(8), ad=None):
@@ -454,7 +453,7 @@ class PreintIntegrator(FilmIntegrator):
             u = sampler.next_1d(active) if self.settings.jitter else mi.Float(1.0)
         window = None
         if vol.brick is not None:     # the segments that lie in the brick's box (SegmentRay.window)
-            window, hit = brick_window(vol.brick, o_l, w_l, SEGMENTS[self.settings.segments].dual)
+            window, hit = brick_window(vol.brick, o_l, w_l, self.settings.segments.dual)
             inside &= hit
         acc, fetches = composite(cls, wf, o_l, w_l, t0, t1, inside, u, acc, window, T_in)
         seen = Seen(grid is not None, fetches if count_fetches else None)
@@ -495,10 +494,10 @@ class PreintIntegrator(FilmIntegrator):
 
     def to_string(self):
         st = self.settings
-        return (f"PreintIntegrator[classification='{st.mode}', step_size={st.step_size:g}, "
+        return (f"PreintIntegrator[classification='{st.mode.name}', step_size={st.step_size:g}, "
                 f"table_size={st.table_size or 'auto'}, ert_threshold={st.ert_threshold:g}, "
                 f"empty_space_skipping={'auto' if st.skipping is None else st.skipping}, "
-                f"macro_cell={st.macro_cell or 'auto'}, segments='{st.segments}', jitter={st.jitter}, "
+                f"macro_cell={st.macro_cell or 'auto'}, segments='{st.segments.name}', jitter={st.jitter}, "
                 f"shading='{st.shading}']")
 
 

@@ -11,7 +11,7 @@ import mitsuba as mi
 
 from .compositing import Composite
 from .geometry import box_segment
-from .segments import SEGMENTS, SegmentRay
+from .segments import SegmentRay
 
 
 class Wavefront:
@@ -19,7 +19,7 @@ class Wavefront:
     Not a dataclass: Dr.Jit traverses dataclasses as loop and branch state, and this is a
     Python-level switchboard, not a Dr.Jit value."""
     FIELDS = {
-        "segments": None,        # the segment kind (segments.SEGMENTS)
+        "segments": None,        # the segment kind's class (segments.SEGMENTS)
         "ert": 0.0,              # early ray termination below this transmittance
         "jitter": False,         # the first segment's length is a random fraction of d
         "grid": None,            # the macro grid when skipping, else None
@@ -89,7 +89,7 @@ def composite(cls, wf, o, w, t0, t1, active, u, acc=None, window=None, T_in=None
     (``SegmentRay``); ``T_in``: a brick's rays' transmittance at its front, the running
     product of the bricks before it, which the primal compositor starts from -- so that T,
     and early termination's cut, are the very floats of one process's march."""
-    it = SEGMENTS[wf.segments](cls, wf, SegmentRay(o, w, t0, t1, active, u, window))
+    it = wf.segments(cls, wf, SegmentRay(o, w, t0, t1, active, u, window))
     if acc is None:
         acc = Composite(T=None if T_in is None else mi.Float(T_in))
     return march(it, acc)

@@ -44,7 +44,7 @@ class Iso:
 
 @dataclass(frozen=True)
 class Settings:
-    mode: str                       # classification name (classify.MODES)
+    mode: type                      # the classification's class (classify.MODES; .name its name)
     step_size: float                # voxel lengths
     table_size: Optional[int]       # None: automatic per TF (tables.auto_size)
     tf_eval: type                   # tfeval.ExactTF (the piecewise-linear TF, exact.py) or TableTF
@@ -54,7 +54,7 @@ class Settings:
     skipping: Optional[bool]        # None: decided per volume and TF
     macro_cell: Optional[int]       # None: automatic
     jitter: bool
-    segments: str                   # segments.SEGMENTS
+    segments: type                  # the segment kind's class (segments.SEGMENTS; .name its name)
     cubic_parts: int
     shading: str
     phong: Optional[tuple]          # the volume's (ka, kd, ks, p), None when unlit
@@ -72,8 +72,8 @@ class Settings:
 
     @property
     def classification(self):
-        """The mode's class (its registry entry)."""
-        return MODES[self.mode]
+        """The mode's class (its registry entry): ``mode``."""
+        return self.mode
 
     @classmethod
     def from_props(cls, props):
@@ -110,10 +110,10 @@ class Settings:
             _check_table_budget(MODES[mode].table_kind, table_size, max_table_bytes)
         if not (mi.is_rgb or mi.is_monochromatic) or mi.is_polarized:
             raise PreintError(f"preint: variant '{mi.variant()}' is not supported (use an RGB or mono variant)")
-        return cls(mode=mode, step_size=step_size, table_size=table_size, tf_eval=TF_EVALS[tf_eval],
+        return cls(mode=MODES[mode], step_size=step_size, table_size=table_size, tf_eval=TF_EVALS[tf_eval],
                    max_table_bytes=max_table_bytes,
                    ert_threshold=ert, emission=emission, skipping=skipping, macro_cell=macro_cell,
-                   jitter=jitter, segments=segments, cubic_parts=cubic_parts, shading=shading_model,
+                   jitter=jitter, segments=SEGMENTS[segments], cubic_parts=cubic_parts, shading=shading_model,
                    phong=coefficients if shading_model == "phong" else None, surface_phong=coefficients,
                    phong_given=any(k in props for k in shading.DEFAULTS),
                    iso=iso, scattering=scattering.SCATTERING[scatter], shadows=scattering.SHADOWS[shadows],
@@ -302,7 +302,7 @@ REQUIREMENTS = {
          lambda st: "scattering: gradients are available without single scattering only"),
         (lambda st: st.blend.differentiable,
          lambda st: f"blend: gradients are available with blend 'composite' only (not '{st.blend.name}')"),
-        (lambda st: SEGMENTS[st.segments].differentiable,
+        (lambda st: st.segments.differentiable,
          lambda st: "segments: gradients are available with " +
          " and ".join(repr(k) for k, v in SEGMENTS.items() if v.differentiable) + " segments"),
     ),

@@ -134,12 +134,11 @@ def load_scene(args, mi):
             raise UsageError(e.cli())
         source = ("xml", text, {})
     try:
-        if getattr(args, "bricks", None) is not None:
-            from preint import bricks, distributed
-            with bricks.loading(distributed.header_spec()):
-                scene = load_source(mi, source)
-        else:
-            scene = load_source(mi, source)
+        brick = None
+        if getattr(args, "bricks", None) is not None:    # the client reads one voxel of the volume
+            from preint import distributed
+            brick = distributed.header_spec()
+        scene = load_source(mi, source, brick)
     except Exception as e:                  # a missing volume: say how to give one
         message = error_message(e)
         if "filename: file not found: " not in message:
@@ -175,7 +174,7 @@ def missing_volume_hint(scene, message):
     return "; point the scene at your volume with -D volume=/path/to/volume" if declares else ""
 
 
-def load_source(mi, source):
+def load_source(mi, source, brick=None):
     """The scene; a sampler whose sample_count Mitsuba rounded up from 0 or less (it warns
     "rounding to 1" only then: 1 is square) is refused, where it rendered 1 spp."""
     from preint.frames import load_source as load
@@ -194,7 +193,7 @@ def load_source(mi, source):
     warnings, logger = Warnings(), mi.logger()
     logger.add_appender(warnings)
     try:
-        scene = load(source)
+        scene = load(source, brick)
     finally:
         logger.remove_appender(warnings)
     for text in warnings.seen:
