@@ -17,7 +17,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bench", action="store_true", help="run scripts/bench.py --only quality first")
     ap.add_argument("--only", nargs="+", choices=FIGURES)
+    ap.add_argument("--report", action="store_true",
+                    help="regenerate no figure: rewrite README.md's block from the numbers already in results/")
     args = ap.parse_args(argv)
+    if args.report:
+        report()
+        return 0
     if args.bench:
         subprocess.run([sys.executable, os.path.join(HERE, "bench.py"), "--only", "quality", "--write"], check=True)
     sys.path.insert(0, HERE)
