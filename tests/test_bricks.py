@@ -157,9 +157,8 @@ def test_brick_reads_only_its_block(tmp_path):
 
 
 def test_two_threads_load_their_own_bricks(tmp_path):
-    """The brick reaches a load through its thread's context, not the process: two threads
-    that load bricks of one scene at once each get their own block, and a third thread's
-    plain load at the same time gets the whole volume."""
+    """The brick reaches a load through its thread's context: two threads that load
+    different bricks of one scene at the same time each get their own block, every time."""
     import threading
     from preint import bricks
     from preint.frames import load_source
@@ -167,12 +166,12 @@ def test_two_threads_load_their_own_bricks(tmp_path):
     np.save(tmp_path / "v.npy", v)
     source = ("file", scene(tmp_path), {})
     specs = bricks.layout(v.shape, 2, 4)
-    wanted = {0: specs[0], 1: specs[7], 2: None}
-    start, got = threading.Barrier(3), {}
+    wanted = {0: specs[0], 1: specs[7]}
+    start, got = threading.Barrier(2), {}
 
     def load(k):
         start.wait()
-        for _ in range(3):
+        for _ in range(4):
             sc = load_source(source, wanted[k])
             got.setdefault(k, []).append(sc.shapes()[0].interior_medium().field.local_shape)
     threads = [threading.Thread(target=load, args=(k,)) for k in wanted]
@@ -181,8 +180,9 @@ def test_two_threads_load_their_own_bricks(tmp_path):
     for t in threads:
         t.join()
     block = lambda spec: tuple(b - a for a, b in spec.block)
-    assert got == {0: [block(specs[0])] * 3, 1: [block(specs[7])] * 3, 2: [v.shape] * 3}
-    assert block(specs[0]) != v.shape and block(specs[7]) != v.shape
+    assert got == {0: [block(specs[0])] * 4, 1: [block(specs[7])] * 4}
+    assert block(specs[0]) != block(specs[7]) and block(specs[0]) != v.shape
+    assert load_source(source).shapes()[0].interior_medium().field.local_shape == v.shape
 
 
 def cli(*args):

@@ -12,6 +12,7 @@ plugins from properties alone, so the spec reaches the constructor through ``loa
 context variable, in the loading thread only); the medium reads ``spec.block`` of its file
 and nothing else.  Rendering and compositing are ``distributed.py``'s.
 """
+import threading
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass, replace
@@ -114,19 +115,25 @@ def ghost_voxels(step_voxels, dual):
 
 #: The brick of the load in progress in this thread's context (None: the whole volume)
 _SPEC = ContextVar("preint_brick", default=None)
+#: One brick load at a time: a thread waiting on Mitsuba's pool runs other loads' tasks (in
+#: its own context), so two brick loads at once could construct each other's medium
+_LOCK = threading.Lock()
 
 
 @contextmanager
 def loading(spec):
     """Loads inside this block, in this thread, make their tfmedium hold brick ``spec`` only
     (``frames.load_source`` loads a brick's scene on the calling thread: Mitsuba's parallel
-    loader would construct the medium where this context is not).  Two threads' loads keep
-    their own bricks; nothing is process-wide."""
-    token = _SPEC.set(spec)
-    try:
-        yield
-    finally:
-        _SPEC.reset(token)
+    loader would construct the medium where this context is not).  The spec is this
+    thread's, not the process's; brick loads take turns (``_LOCK``).  Known leak: a plain load
+    in another thread whose medium task this thread's load runs while it waits on the pool
+    sees the spec (measured: 1 of 3 such loads); a brick named in the scene's XML is the fix."""
+    with _LOCK:
+        token = _SPEC.set(spec)
+        try:
+            yield
+        finally:
+            _SPEC.reset(token)
 
 
 def load_spec():
