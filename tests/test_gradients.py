@@ -105,6 +105,29 @@ def check_components(sc, name, eps, tol=0.02):
     return params, w, x0, g
 
 
+def test_tf_gradients_of_a_16_bit_volume_match_finite_differences(tmp_path):
+    """pre classifies the voxels in its derivative pass: of a 16-bit volume (its texels are
+    bytes, the medium publishes no ``data``) as of a float one (an AttributeError before)."""
+    vol = (1000 + 60000 * np.random.default_rng(2).random((10, 11, 12))).astype(np.uint16)
+    np.save(tmp_path / "v16.npy", vol)
+    sc = make_scene("pre", table_size=None)
+    d = mi.traverse(sc)
+    col = np.array(d[KEY + "tf_color"]).reshape(-1, 3)
+    sc = mi.load_dict({
+        "type": "scene", "integrator": {"type": "preint", "classification": "pre"}, "sensor": perspective(res=RES),
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": [0.5] * 3}},
+        "cube": {"type": "cube", "to_world": UNIT_CUBE, "bsdf": {"type": "null"},
+                 "interior": {"type": "tfmedium", "filename": str(tmp_path / "v16.npy"),
+                              "tf_points": mi.TensorXf(PTS.astype(np.float32)),
+                              "tf_color": mi.TensorXf(col.astype(np.float32)),
+                              "tf_extinction": mi.TensorXf(EXT.astype(np.float32))}}})
+    assert "data" not in [k.split(".")[-1] for k in mi.traverse(sc).keys()]
+    params, w, x0, g = check_components(sc, "tf_extinction", 1e-2)
+    v = np.random.default_rng(3).standard_normal(x0.size)
+    t = forward(sc, params, "tf_extinction", v, w)           # forward mode agrees with reverse
+    assert abs(t - g @ v) <= 1e-4 * max(abs(g @ v), np.abs(g).sum() * 1e-2), (t, g @ v)
+
+
 @pytest.mark.parametrize("mode", MODES)
 def test_tf_gradients_match_finite_differences(mode):
     """tf_extinction (zero control values included), tf_color and extinction_scale, with

@@ -501,8 +501,9 @@ class DiffTables:
         return leaf
 
     def data(self):
-        """The voxels the march reads: a leaf when ``data`` is differentiated."""
-        return self.data_leaf.array if self.data_leaf is not None else dr.detach(self.vol.data.array)
+        """The voxels the march reads as a leaf when ``data`` is differentiated, else None (the
+        medium's own field: an 8- or 16-bit volume's texels are bytes, with no ``data``)."""
+        return self.data_leaf.array if self.data_leaf is not None else None
 
     def __enter__(self):
         """The scalar field of the data leaf, for the pass's classifier to read (``field``),
@@ -550,10 +551,11 @@ class DiffTables:
                     x = getattr(self.vol, name)
                     if dr.grad_enabled(x):
                         seeds.append((x.array if isinstance(x, mi.TensorXf) else x, _array(g.astype(np.float32).ravel())))
-            if self.data_leaf is not None and dr.grad_enabled(self.vol.data):
-                seeds.append((self.vol.data.array, dr.grad(self.data_leaf.array)))
-            if g_s is not None and dr.grad_enabled(self.vol.data):
-                seeds.append((self.vol.data.array, _array(g_s.astype(np.float32))))
+            data = getattr(self.vol, "data", None)          # none: an 8- or 16-bit volume's bytes
+            if self.data_leaf is not None and dr.grad_enabled(data):
+                seeds.append((data.array, dr.grad(self.data_leaf.array)))
+            if g_s is not None and data is not None and dr.grad_enabled(data):
+                seeds.append((data.array, _array(g_s.astype(np.float32))))
             for x, g in seeds:
                 dr.accum_grad(x, g)
                 dr.enqueue(dr.ADMode.Backward, x)
@@ -579,7 +581,8 @@ class DiffTables:
                 t = leaf_jvp(kind, kappa, color, d, dk, dc)
                 dr.set_grad(leaf, mi.TensorXf(_array(np.asarray(t, dtype=np.float32).ravel()), shape=leaf.shape))
             if self.data_leaf is not None or self.pre is not None:
-                ds = tangent("data")
+                # an 8- or 16-bit volume publishes no data (its bytes): no voxel tangent
+                ds = tangent("data") if hasattr(self.vol, "data") else np.zeros(self.vol.scalar.size)
             if self.data_leaf is not None:
                 dr.set_grad(self.data_leaf, mi.TensorXf(_array(ds.astype(np.float32)), shape=self.data_leaf.shape))
             if self.pre is not None:

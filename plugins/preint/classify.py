@@ -288,7 +288,8 @@ class Pre(Classifier):
         j = dr.arange(mi.UInt32, 4 * nx * ny * nz)
         ch = j & 3
         with dr.suspend_grad():       # a derivative pass chains it itself (adjoint.Classified)
-            s = dr.gather(mi.Float, ad.data(), j >> 2) if ad is not None else field.gather(j >> 2)
+            leaf = ad.data() if ad is not None else None
+            s = field.gather(j >> 2) if leaf is None else dr.gather(mi.Float, leaf, j >> 2)
             kappa, c = self._tf(s)     # the N-entry TF every mode reads
             vox = kappa * dr.select(ch == 0, 1.0, dr.select(ch == 1, c.x, dr.select(ch == 2, c.y, c.z)))
         if ad is not None:
