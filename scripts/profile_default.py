@@ -40,13 +40,13 @@ def patch(ablation):
     import mitsuba as mi
     from preint import classify, cubic, exact, weights
     if ablation in ("no walk", "no cut and no walk"):
-        def walk_cubic(self, p, D, K, add, state, curved=False):
+        def walk_cubic(self, p, D, K, add, state, curved=False, j=None):
             value, _ = cubic.value_slope(p)
             e_lo, e_hi = cubic.extrema(p)
             return self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved)[1]
         exact.LinearTF.walk_cubic = walk_cubic
         if ablation == "no cut and no walk":
-            exact.LinearTF.first_crossing = lambda self, p, u_a: dr.full(mi.Float, 1.0, dr.width(u_a))
+            exact.LinearTF.first_crossing = lambda self, p, u_a: (dr.full(mi.Float, 1.0, dr.width(u_a)), dr.zeros(mi.UInt32, dr.width(u_a)))
     elif ablation == "no weights":
         def part(kappa_f, kappa_b, D):
             a = weights.one_minus_exp(0.5 * (kappa_f + kappa_b) * D)

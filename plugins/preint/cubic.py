@@ -29,12 +29,13 @@ def extrema(p):
     return dr.minimum(r1, r2), dr.maximum(r1, r2)
 
 
-def root(value, slope, x, lo, hi, s_lo, s_hi):
-    """u in [lo, hi] with value(u) = x, the cubic monotone there from s_lo to s_hi: Newton from
-    the chord's guess, kept inside the shrinking bracket (a step outside it bisects)."""
+def root(value, slope, x, lo, hi, s_lo, s_hi, steps=ROOT_STEPS):
+    """u in [lo, hi] with value(u) = x, the cubic monotone there from s_lo to s_hi: ``steps``
+    Newton steps from the chord's guess, kept inside the shrinking bracket (a step outside it
+    bisects)."""
     u = lo + (hi - lo) * dr.clip((x - s_lo) / dr.select(s_hi != s_lo, s_hi - s_lo, 1.0), 0.0, 1.0)
     rising = s_hi > s_lo
-    for _ in range(ROOT_STEPS):
+    for _ in range(steps):
         f = value(u) - x
         below = dr.select(rising, f < 0.0, f > 0.0)
         lo, hi = dr.select(below, u, lo), dr.select(below, hi, u)

@@ -22,7 +22,12 @@ import mitsuba as mi
 import numpy as np
 
 from .cubic import extrema, root, value_slope
-from .weights import one_minus_exp, part
+
+#: Newton steps of the cut's root (``first_crossing``): from the chord's guess on a piece
+#: inside one cell, 4 land within float32's rounding of 8 (a lane they leave more than
+#: CUT_TOL/2 from the point is not cut, and its walk is exact)
+CUT_ROOT_STEPS = 4
+from .weights import one_minus_exp, part, part_alpha
 
 #: Below this optical depth a curved part's colour is integrated over its exact profile
 #: (``full_curved_part``); above, the part is nearly opaque and its colour is its front's
@@ -264,17 +269,18 @@ class LinearTF:
             return loop[-1]
         return dr.while_loop(loop, lambda *l: l[-2], lambda *l: body(*l), label=label)[-1]
 
-    def walk_cubic(self, p, D, K, add, state, curved=False):
+    def walk_cubic(self, p, D, K, add, state, curved=False, j=None):
         """``walk`` along a cell piece whose s is the cubic p(u) = sum p_k u^k, u in [0, 1],
         over length D: cut at the cubic's extrema (each part monotone), at u = j / K, and at
         the control points it crosses -- found on the cubic itself (safeguarded Newton), so
         that a narrow TF peak lands where the cubic puts it; s is taken linear only between
         these cuts.  A piece whose s-range holds no control point (the common case) is one
         part and never walks, with K = 1 where it is monotone or ``curved`` (``add``
-        integrates a thin part over its exact profile, which need not be monotone)."""
+        integrates a thin part over its exact profile, which need not be monotone).  ``j``:
+        the interval that ``first_crossing`` found the piece's s-range in (looked up if None)."""
         value, slope = value_slope(p)
         e_lo, e_hi = extrema(p)
-        fast, fast_state = self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved)
+        fast, fast_state = self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved, j)
         walk = lambda st, active: self._walk_cubic(p, value, slope, e_lo, e_hi, D, K, add, st, active)
         return self._branch(fast, fast_state, walk, state, "exact TF cubic walk")
 
@@ -308,7 +314,7 @@ class LinearTF:
             u_x = root(value, slope, x, u_a, u_e, s_a, s_e)
             u_b = dr.select(cross, u_x, u_e)
             s_b, k_b, c_b = dr.select(cross, x, s_e), dr.select(cross, k_x, k_e), dr.select(cross, c_x, c_e)
-            new = add(state, *_curved(p, slope, u_a, u_b, s_a, s_b, (ka, ca), (k_b, c_b), D))
+            new = add(state, *_curved(p, slope, u_a, u_b, s_a, s_b, (ka, ca), (k_b, c_b), D, self.unrolled))
             state = tuple(dr.select(active, n_, o_) for n_, o_ in zip(new, state))
             # past the part's end: the next monotone part, its first crossing from s_e
             n_e, n_s, n_j, n_k, n_c = piece_end(u_e)
@@ -325,8 +331,10 @@ class LinearTF:
         return self._loop(loop, body, 3 * self.crossable + K + 3, "exact TF cubic parts")
 
     def first_crossing(self, p, u_a):
-        """u_b in (u_a, 1]: where the cubic piece p crosses the first control point beyond s(u_a)
-        towards s(1), more than CUT_TOL in s from either; 1 where there is none.  The march
+        """(u_b, j): u_b in (u_a, 1] where the cubic piece p crosses the first control point beyond
+        s(u_a) towards s(1), more than CUT_TOL in s from either, 1 where there is none; j the
+        interval s lies in just past u_a, which [u_a, u_b] lies in unless an extremum takes it out
+        (``_one_interval`` checks, and reads it instead of looking it up again).  The march
         composites [u_a, u_b] and then the rest, one part an iteration, so a piece that holds a
         point costs a lane one more iteration, not every lane of its packet a walk.  (A piece
         with an extremum may cross other points first, or this one again: ``walk_cubic`` walks
@@ -347,17 +355,19 @@ class LinearTF:
         def at_point(u_a, x, s_a, s1):
             # a cut only where the root lands on the point (then the next cut is at another
             # point: at most one a control point a piece) and leaves a rest (u_b > u_a)
-            u = root(value, slope, x, u_a, mi.Float(1.0), s_a, s1)
+            u = root(value, slope, x, u_a, mi.Float(1.0), s_a, s1, CUT_ROOT_STEPS)
             return dr.select((dr.abs(value(u) - x) <= 0.5 * CUT_TOL) & (u > u_a), u, 1.0)
         if self.unrolled:
-            return dr.select(cut, at_point(u_a, x, s_a, s1), 1.0)
-        return dr.if_stmt((u_a, x, s_a, s1), cut, at_point, lambda *_: mi.Float(1.0), label="exact TF cut")
+            return dr.select(cut, at_point(u_a, x, s_a, s1), 1.0), j
+        return dr.if_stmt((u_a, x, s_a, s1), cut, at_point, lambda *_: mi.Float(1.0), label="exact TF cut"), j
 
-    def _one_interval(self, p, value, e_lo, e_hi, D, K, add, state, curved):
+    def _one_interval(self, p, value, e_lo, e_hi, D, K, add, state, curved, j=None):
         """(fast, state): the piece as one part where its s-range [s_lo, s_hi] holds no control
         point strictly inside -- kappa and c are then linear in s over the whole piece, and the
         interval's ends (one gather) give them at any s -- and where one part integrates it
-        as the walk would: K = 1, and a monotone s or a thin part of a ``curved`` fold."""
+        as the walk would: K = 1, and a monotone s or a thin part of a ``curved`` fold.  ``j``:
+        the interval to try (``first_crossing``'s): where the range does not lie in it, the
+        piece walks (exact as well)."""
         if K != 1:
             return mi.Bool(False), state
         p0, p1, p2, p3 = p
@@ -369,9 +379,11 @@ class LinearTF:
         # within CUT_TOL of a point counts as on it (the rest of a cut piece: ``first_crossing``)
         tol = dr.minimum(CUT_TOL, 0.5 * (s_hi - s_lo))
         s_lo, s_hi = s_lo + tol, s_hi - tol
-        x0, k0, c0, x1, k1, c1 = self.span(self.interval(s_lo))
-        one = dr.select(s_lo < x0, s_hi <= x0, (s_hi <= x1) | (s_lo >= x1))
+        j = self.interval(s_lo) if j is None else mi.UInt32(j)
+        x0, k0, c0, x1, k1, c1 = self.span(j)
         inside = (s_lo >= x0) & (s_hi <= x1) & (x1 > x0)
+        # in the interval, or beyond the TF's first or last point (no point inside either way)
+        one = inside | ((j == 0) & (s_hi <= x0)) | ((j == self._last) & (s_lo >= x1))
         inv = dr.select(inside, dr.rcp(dr.select(inside, x1 - x0, 1.0)), 0.0)
         g, g_c = (k1 - k0) * inv, (c1 - c0) * inv                  # d kappa / ds, d c / ds
         outside = dr.select(s_lo < x0, 0.0, 1.0)          # beyond the TF's ends: its end values
@@ -390,11 +402,11 @@ class LinearTF:
         monotone = ~has(e_lo)
         if curved:
             monotone |= D * mean * f < QUADRATURE_DEPTH
-        curve = Curve(p1, p2, p3, ka, g, ca, g_c)
+        curve = Curve(p1, p2, p3, ka, g, ca, g_c, self.unrolled)
         return one & monotone, add(state, (ka * f, ca), (kb * f, cb), D, mi.Float(0.0), mi.Float(1.0), curve)
 
 
-def _curved(p, slope, u_a, u_b, s_a, s_b, f, b, D):
+def _curved(p, slope, u_a, u_b, s_a, s_b, f, b, D, unrolled):
     """``add``'s arguments after the state for the part u in [u_a, u_b] of the cubic piece p
     (length D) from s_a to s_b, kappa and c linear in s from f = (kappa, c) to b there.
     kappa is linear in s, s is not linear in u: the part's mean kappa is the chord's plus
@@ -414,7 +426,7 @@ def _curved(p, slope, u_a, u_b, s_a, s_b, f, b, D):
     scale = dr.select(mean > 0.0, dr.maximum(1.0 + g * dev / dr.maximum(mean, 1e-30), 0.0), 1.0)
     # the part's exact profile: s - s_a = q1 v + q2 v^2 + q3 v^3 on v in [0, 1], kappa and c
     # linear in s (a mode may integrate it itself: ``Curve``)
-    curve = Curve(slope(u_a) * du, q2, q3, ka, g, ca, per_ds(cb - ca))
+    curve = Curve(slope(u_a) * du, q2, q3, ka, g, ca, per_ds(cb - ca), unrolled)
     return (ka * scale, ca), (kb * scale, cb), D * du, u_a, u_b, curve
 
 
@@ -470,10 +482,12 @@ def mean1d_part(f, b, D):
 
 class Curve:
     """A part of a cubic piece as it is: s - s_a = q1 v + q2 v^2 + q3 v^3 for v in [0, 1],
-    kappa = kappa_a + g (s - s_a), c = c_a + g_c (s - s_a)."""
+    kappa = kappa_a + g (s - s_a), c = c_a + g_c (s - s_a).  ``unrolled``: in a derivative pass
+    (no symbolic branch to tape: ``LinearTF._branch``)."""
 
-    def __init__(self, q1, q2, q3, kappa_a, g, c_a, g_c):
+    def __init__(self, q1, q2, q3, kappa_a, g, c_a, g_c, unrolled=False):
         self.q1, self.q2, self.q3, self.kappa_a, self.g, self.c_a, self.g_c = q1, q2, q3, kappa_a, g, c_a, g_c
+        self.unrolled = unrolled
 
     def ds(self, v):
         return ((self.q3 * v + self.q2) * v + self.q1) * v
@@ -492,9 +506,10 @@ def full_curved_part(f, b, D, curve):
     depth; C by quadrature of c kappa e^-tau over the part's exact profile where the part is thin
     (optical depth < QUADRATURE_DEPTH: near an extremum of s(t), s is quadratic in t at every scale, and
     no linear profile holds the colour's distribution), else the linear profile's closed form
-    (an opaque part's colour is its front's)."""
-    alpha, _, R, _ = part(f[0], b[0], D)
-    C_lin = alpha * (b[1] + R * (f[1] - b[1]))
+    (an opaque part's colour is its front's).  The closed form's weight lookup runs only in the
+    SIMD packets that hold a thick part (a symbolic branch): a thin part, nearly every one,
+    never reads the weight table."""
+    alpha = part_alpha(f[0], b[0], D)
     tau1 = D * curve.depth(1.0)
     # the emission's weights kappa e^-tau at the nodes, normalised to the exact alpha: C is
     # alpha times their weighted mean colour (exact for a constant c at any depth)
@@ -507,16 +522,21 @@ def full_curved_part(f, b, D, curve):
         W += weight
     C_q = alpha * (curve.c_a + curve.g_c * (S / dr.maximum(W, 1e-30)))
     thin = (tau1 < QUADRATURE_DEPTH) & (W > 0.0)
-    return dr.select(thin, C_q, C_lin), alpha
+    lin = lambda f, b, D, C_q: full_part(f, b, D)[0]
+    if curve.unrolled:
+        return dr.select(thin, C_q, lin(f, b, D, C_q)), alpha
+    C = dr.if_stmt((f, b, D, C_q), ~thin, lin, lambda f, b, D, C_q: C_q, label="thick curved part")
+    return C, alpha
 
 
-def piece(ltf, cubic, D, K, linear_part, curved_part=None):
+def piece(ltf, cubic, D, K, linear_part, curved_part=None, j=None):
     """(C, alpha) of a cell piece (s the cubic ``cubic`` over length D): its parts between the
     cubic's extrema, u = j / K and its control-point crossings composited front to back, each
-    by ``curved_part(f, b, D_i, curve)`` or else ``linear_part(f, b, D_i)``."""
+    by ``curved_part(f, b, D_i, curve)`` or else ``linear_part(f, b, D_i)``; ``j``: the
+    interval its s-range is likely in (``LinearTF.first_crossing``)."""
     def add(state, f, b, D_i, u_a, u_b, curve):
         return _over(state, *(curved_part(f, b, D_i, curve) if curved_part is not None else linear_part(f, b, D_i)))
-    C, T = ltf.walk_cubic(cubic, D, K, add, (mi.Color3f(0.0), mi.Float(1.0)), curved=curved_part is not None)
+    C, T = ltf.walk_cubic(cubic, D, K, add, (mi.Color3f(0.0), mi.Float(1.0)), curved=curved_part is not None, j=j)
     return C, 1.0 - T
 
 

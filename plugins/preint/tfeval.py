@@ -79,7 +79,7 @@ class TableTF:
         return cls._parts(s_f, s_b, dt)
 
     @staticmethod
-    def piece(cls, cubic, dt, K):
+    def piece(cls, cubic, dt, K, j=None):
         return cls._piece(cubic, dt, K)
 
     @staticmethod
@@ -118,17 +118,17 @@ class ExactTF:
     def parts(self, cls, s_f, s_b, dt):
         return cls._exact_parts(self.ltf, s_f, s_b, dt)
 
-    def piece(self, cls, cubic, dt, K):
+    def piece(self, cls, cubic, dt, K, j=None):
         """Cut at the cubic's control-point crossings, each part exact, where the mode has an
         exact linear part; else (post, pre) K equal parts of the mode's own segment."""
         if cls.linear_part is None:
             return cls._piece(cubic, dt, K)
-        return exact_tf.piece(self.ltf, cubic, dt, K, type(cls).linear_part, type(cls).curved_part)
+        return exact_tf.piece(self.ltf, cubic, dt, K, type(cls).linear_part, type(cls).curved_part, j)
 
     def piece_cut(self, cls, K):
-        """``cut(cubic, u_a) -> u_b``: where a cell piece's part that begins at u_a ends, at its
-        next control-point crossing (``LinearTF.first_crossing``), for the march to composite
-        the rest in its next iteration; None where the mode's piece is not its exact parts
+        """``cut(cubic, u_a) -> (u_b, j)``: where a cell piece's part that begins at u_a ends, at
+        its next control-point crossing (``LinearTF.first_crossing``), for the march to composite
+        the rest in its next iteration, and the TF interval the part lies in; None where the mode's piece is not its exact parts
         composited (post, pre; K > 1)."""
         if cls.linear_part is None or K != 1:
             return None

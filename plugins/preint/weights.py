@@ -170,11 +170,16 @@ def one_minus_exp(x):
     return dr.select(x < 0.1, series_, 1.0 - dr.exp(-x))
 
 
+def part_alpha(kappa_f, kappa_b, D):
+    """alpha of a part of length D with kappa linear from kappa_f to kappa_b (``part``'s own)."""
+    return one_minus_exp(0.5 * (kappa_f * D + kappa_b * D))
+
+
 def part(kappa_f, kappa_b, D):
     """(alpha, zeta, R, M) of a part of length D with kappa linear from kappa_f to kappa_b."""
     tau_f, tau_b = kappa_f * D, kappa_b * D
     sigma = tau_f + tau_b
-    alpha = one_minus_exp(0.5 * sigma)
+    alpha = part_alpha(kappa_f, kappa_b, D)
     # (sigma clamped: sqrt's derivative is infinite at 0, and an empty part's tangent must stay 0)
     # (r not clipped: tau_f >= 0 keeps it in [0, 1], and a clip at r = 0 would drop the
     # derivative of a part whose front is transparent)
