@@ -8,9 +8,9 @@ The scene is the issue's: a smooth random 128^3 volume (Gaussian-filtered noise,
 5-point TF, a perspective 384^2 view, ERT off.  An ablation replaces one phase by a stand-in
 of no cost (its image is wrong; only its time is read): "no walk" integrates every piece as
 one part, "no weights" gives every part constant weights R, M (no table lookup), "no curved
-quadrature" integrates a thin curved part as its chord.  Each ablation runs in its own
-process (it patches the package), interleaved with the unpatched defaults there, so its row
-is a ratio measured side by side.
+quadrature" gives a thin curved part its mean colour (no exponential, no weight lookup).  Each
+ablation runs in its own process, its frames alternating with the unpatched defaults' (the
+stand-in is patched in for its frame only), so its row is a ratio measured side by side.
 """
 import argparse
 import json
@@ -34,8 +34,9 @@ def smooth_volume(path, n=128, seed=1):
     np.save(path, ((v - v.min()) / (v.max() - v.min())).astype(np.float32))
 
 
-def patch(ablation):
-    """Replace one phase of a cubic piece by a stand-in of no cost (see the module's doc)."""
+def patches(ablation):
+    """[(owner, attribute, stand-in)]: one phase of a cubic piece replaced by a stand-in of no
+    cost (see the module's doc)."""
     import drjit as dr
     import mitsuba as mi
     from preint import classify, cubic, exact, weights
@@ -44,19 +45,22 @@ def patch(ablation):
             value, _ = cubic.value_slope(p)
             e_lo, e_hi = cubic.extrema(p)
             return self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved)[1]
-        exact.LinearTF.walk_cubic = walk_cubic
+        out = [(exact.LinearTF, "walk_cubic", walk_cubic)]
         if ablation == "no cut and no walk":
-            exact.LinearTF.first_crossing = lambda self, p, u_a: (dr.full(mi.Float, 1.0, dr.width(u_a)), dr.zeros(mi.UInt32, dr.width(u_a)))
-    elif ablation == "no weights":
+            out.append((exact.LinearTF, "first_crossing",
+                        lambda self, p, u_a: (dr.full(mi.Float, 1.0, dr.width(u_a)), dr.zeros(mi.UInt32, dr.width(u_a)))))
+        return out
+    if ablation == "no weights":
         def part(kappa_f, kappa_b, D):
             a = weights.one_minus_exp(0.5 * (kappa_f + kappa_b) * D)
             return a, 1.0 - a, dr.full(type(a), 0.5, dr.width(a)), dr.full(type(a), 0.3, dr.width(a))
-        exact.part = part
-    elif ablation == "no curved quadrature":
-        def curved(f, b, D, curve):
-            alpha, _, R, _ = exact.part(f[0], b[0], D)
-            return alpha * (b[1] + R * (f[1] - b[1])), alpha
-        classify.Preint.curved_part = staticmethod(curved)
+        return [(exact, "part", part)]
+    if ablation == "no curved quadrature":
+        def curved(f, b, D, curve):          # the mean colour: no exponential, no lookup
+            alpha = exact.part_alpha(f[0], b[0], D)
+            return alpha * (0.5 * (f[1] + b[1])), alpha
+        return [(classify.Preint, "curved_part", staticmethod(curved))]
+    raise ValueError(ablation)
 
 
 def walk_share(sc):
@@ -109,14 +113,22 @@ def one_process(args):
                                 cwd=os.path.dirname(os.path.dirname(os.path.abspath(preint.__file__)))).stdout.strip()
         return {"median_s": {k: v["median_s"] for k, v in st.items()}, "walk_share": share, "pieces": pieces,
                 "commit": commit or "?"}
-    base, abl = make({}), make({})
-    mi.render(base)                   # the unpatched kernel first (its own cache entry)
-    import drjit as dr
-    dr.eval()
-    st0 = interleaved({"default": lambda: mi.render(base)}, args.reps)
-    patch(args.child)
-    st1 = interleaved({"ablated": lambda: mi.render(abl)}, args.reps)
-    return {"default_s": st0["default"]["median_s"], "ablated_s": st1["ablated"]["median_s"]}
+    sc = make({})
+    stand_ins = patches(args.child)
+
+    def ablated():
+        # the stand-ins in place for this frame only (a frame traces its kernel anew, and the
+        # kernel cache holds both), so the two configurations alternate frame by frame
+        saved = [(o, n, getattr(o, n)) for o, n, _ in stand_ins]
+        for o, n, v in stand_ins:
+            setattr(o, n, v)
+        try:
+            mi.render(sc)
+        finally:
+            for o, n, v in saved:
+                setattr(o, n, v)
+    st = interleaved({"default": lambda: mi.render(sc), "ablated": ablated}, args.reps)
+    return {"default_s": st["default"]["median_s"], "ablated_s": st["ablated"]["median_s"]}
 
 
 def main(argv=None):

@@ -345,3 +345,47 @@ def test_a_nearly_opaque_volume_without_early_termination():
                   sensor=perspective(res=16))
         ad, fd = extinction_scale_gradient(sc)
         assert ad == pytest.approx(fd, rel=0.02)
+
+
+def test_primal_state_is_handed_to_the_derivative_pass(monkeypatch):
+    """render_measured(..., keep_primal=True) returns the PrimalState that render_backward and
+    render_forward take as state_in: then they march no primal (counted), and the gradient
+    and the tangent are finite differences' (the explicit state is the render's own L).  A
+    state of another render is refused in one line; a plain render keeps nothing."""
+    from preint.render import PrimalState
+    sc = make_scene("preint")
+    integrator = sc.integrator()
+    params = mi.traverse(sc)
+    w = weights()
+    x = params[KEY + "tf_extinction"]
+    x0 = np.array(x, dtype=np.float64)
+    dr.enable_grad(x)
+    params.update()
+    _, stats = integrator.render_measured(sc, seed=0, spp=1, keep_primal=True)
+    assert isinstance(stats.primal, PrimalState) and integrator.op_primal is None
+    primals = []
+    sample = type(integrator).sample
+
+    def counted(self, mode, *args, **kwargs):
+        primals.append(mode == dr.ADMode.Primal)
+        return sample(self, mode, *args, **kwargs)
+    monkeypatch.setattr(type(integrator), "sample", counted)
+    integrator.render_backward(sc, params, mi.TensorXf(w), 0, 0, 1, state_in=stats.primal)
+    g = np.array(dr.grad(x), dtype=np.float64)
+    dr.set_grad(x, mi.TensorXf(np.eye(x0.size)[4].astype(np.float32)))
+    tangent = integrator.render_forward(sc, params, 0, 0, 1, state_in=stats.primal)
+    t = float(np.sum(np.array(tangent, dtype=np.float64) * w))
+    assert primals == [False, False]                     # the replays only, no primal march
+    with pytest.raises(PreintError, match=r"^state_in: the primal state of another render"):
+        integrator.render_backward(sc, params, mi.TensorXf(w), 0, 0, 4, state_in=stats.primal)
+    with pytest.raises(PreintError, match=r"^state_in: a PrimalState"):
+        integrator.render_backward(sc, params, mi.TensorXf(w), 0, 0, 1, state_in=np.zeros(3))
+    dr.disable_grad(x)
+    params.update()
+    integrator.render(sc, seed=0, spp=1)                 # a plain render keeps nothing
+    assert integrator.op_primal is None
+    f = at(sc, params, "tf_extinction", np.array(params[KEY + "tf_extinction"]), w)
+    ref = np.array([fd(f, x0, np.eye(x0.size)[k], 1e-2) for k in range(x0.size)])
+    big = np.abs(ref) > 1e-2 * np.abs(ref).max()
+    assert np.max(np.abs(g - ref)[big] / np.abs(ref)[big]) <= 0.02, (g, ref)
+    assert abs(t - ref[4]) <= 0.02 * abs(ref[4]), (t, ref[4])

@@ -31,45 +31,42 @@ class Seen(NamedTuple):
     fetches: Optional[object] = None
 
 
+class PrimalState(NamedTuple):
+    """What a derivative pass needs of the primal render before it (its ``state_in``, as
+    Mitsuba's ``sample(..., state_in)`` is handed L): which render it was (scene, sensor,
+    seed, spp, TF and data), its camera rays, and L per sample."""
+    key: tuple
+    ray: object
+    L: object
+
+    @staticmethod
+    def key_of(scene, sensor, seed, spp, jitter):
+        vol = find_tfmedium(scene, "preint")
+        return (id(scene), id(sensor), int(seed) if jitter else None, spp, vol.tf.key, vol.data_key)
+
+    def radiance_of(self, key, ray):
+        """L when this state is of the render ``key`` and its rays are ``ray``, else None."""
+        if self.key == key and dr.width(self.ray.o) == dr.width(ray.o) \
+                and bool(dr.all(dr.all((self.ray.o == ray.o) & (self.ray.d == ray.d)), axis=None)):
+            return self.L
+        return None
+
+
 @dataclass(frozen=True)
 class RenderStats:
     """What a render measured (``render_measured``): samples per pixel and passes; whether
     empty space was skipped, the macro grid's empty fraction for the TF and its cell
-    (voxels x, y, z; None when skipping was off); and with ``count_fetches`` the volume
-    fetches of each camera sample's ray (numpy, the last pass's; None otherwise)."""
+    (voxels x, y, z; None when skipping was off); with ``count_fetches`` the volume
+    fetches of each camera sample's ray (numpy, the last pass's; None otherwise); with
+    ``keep_primal`` the ``PrimalState`` a derivative pass of the same render is handed
+    (``render_backward(..., state_in=stats.primal)``; None otherwise)."""
     spp: int
     passes: int
     skipping: bool
     empty_fraction: Optional[float]
     macro_cell: Optional[tuple]
     fetches: Optional[np.ndarray]
-
-
-class PrimalCache:
-    """L per sample of the last render, kept for the derivative pass that follows it."""
-
-    def __init__(self):
-        self.kept = None                 # (key, rays, L)
-
-    @staticmethod
-    def key(scene, sensor, seed, spp, jitter):
-        vol = find_tfmedium(scene, "preint")
-        return (id(scene), id(sensor), int(seed) if jitter else None, spp, vol.tf.key, vol.data_key)
-
-    def clear(self):
-        self.kept = None
-
-    def keep(self, key, ray, L):
-        self.kept = (key, mi.Ray3f(ray.o, ray.d), L)
-
-    def take(self, key, ray):
-        """L of the rays ``ray`` when the last render marched them for ``key``, else None
-        (either way the kept radiance is dropped)."""
-        kept, self.kept = self.kept, None
-        if kept is not None and kept[0] == key and dr.width(kept[1].o) == dr.width(ray.o) \
-                and bool(dr.all(dr.all((kept[1].o == ray.o) & (kept[1].d == ray.d)), axis=None)):
-            return kept[2]
-        return None
+    primal: Optional[PrimalState] = None
 
 
 class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
@@ -82,7 +79,10 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
         # CppADIntegrator's, not ADIntegrator's: that one reads max_depth / rr_depth,
         # which mean nothing here and must stay "unreferenced" when given
         mi.CppADIntegrator.__init__(self, props)
-        self.primal = PrimalCache()
+        # the PrimalState of the render mi.render's differentiable op made (``render`` with
+        # evaluate=False), for the op's derivative call, which Mitsuba makes without it; taken
+        # by that call, dropped by the next render
+        self.op_primal = None
         # callable(fraction done), set by the CLI for long renders; an exception it raises stops
         # the render (the viewer cancels a stale frame so)
         self.progress = None
@@ -92,11 +92,20 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """ADIntegrator.render, but alpha is the volume's opacity 1 - T, work is checked
-        before it starts, large sample counts run in passes, and a non-finite image raises."""
-        return self.render_measured(scene, sensor, seed, spp, develop)[0]
+        before it starts, large sample counts run in passes, and a non-finite image raises.
+        ``evaluate=False`` is how mi.render calls it (from its differentiable op, which has no
+        way to hand the primal to its derivative call): with a parameter to differentiate, the
+        primal state is then kept for that call (``op_primal``)."""
+        img, stats = self.render_measured(scene, sensor, seed, spp, develop, keep_primal=not evaluate)
+        self.op_primal = stats.primal
+        return img
 
-    def render_measured(self, scene, sensor=0, seed=0, spp=0, develop=True, count_fetches=False):
-        """(image, RenderStats): ``render``'s image and what the render measured."""
+    def render_measured(self, scene, sensor=0, seed=0, spp=0, develop=True, count_fetches=False,
+                        keep_primal=False):
+        """(image, RenderStats): ``render``'s image and what the render measured; with
+        ``keep_primal`` (and a parameter to differentiate, and one pass of samples) the stats
+        hold the ``PrimalState`` that ``render_backward`` / ``render_forward`` take as
+        ``state_in``, saving them a primal march."""
         if not develop:
             raise PreintError("develop: the preint integrator returns developed images only")
         if isinstance(sensor, int):
@@ -104,10 +113,10 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
         vol, spp, octants = self.check_render(scene, sensor, spp)
         film = sensor.film()
         pixels = int(dr.prod(film.crop_size()))
-        keep = bool(adjoint.wanted(vol)) and spp * pixels <= MAX_LANES
+        keep = keep_primal and bool(adjoint.wanted(vol)) and spp * pixels <= MAX_LANES
         if keep:                               # a derivative pass will follow: refuse it now
             adjoint.check_integrator(self.settings, scene)
-        self.primal.clear()
+        self.op_primal = primal = None
         per_pass = max(1, min(spp, MAX_LANES // pixels))
         direct = spp == 1 and self.one_pixel_a_sample(film)      # one pass, each sample its pixel
         with dr.suspend_grad():
@@ -125,7 +134,8 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
                 L, T, seen = self.radiance_in_chunks(scene, sampler, ray, u, octants, vol, done / spp, k / spp,
                                                      count_fetches)
                 if keep:                   # a derivative pass follows: it needs L per sample
-                    self.primal.keep(self.primal.key(scene, sensor, seed, spp, self.settings.jitter), ray, L)
+                    primal = PrimalState(PrimalState.key_of(scene, sensor, seed, spp, self.settings.jitter),
+                                         mi.Ray3f(ray.o, ray.d), L)
                 if direct:
                     block = self.block_of(film, L * weight, 1.0 - T)
                 else:
@@ -146,7 +156,7 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
                                   f"emitter or surface behind the volume is the likely cause")
             grid = self.grids.grid if self.settings.skipping is not False else None
             return img, RenderStats(spp, passes, seen.skipped, None if grid is None else grid.empty_fraction,
-                                    None if grid is None else tuple(grid.block), fetches)
+                                    None if grid is None else tuple(grid.block), fetches, primal)
 
     def radiance_in_chunks(self, scene, sampler, ray, u, octants, vol, start, share, count_fetches=False):
         """(L, T, Seen) of every lane; with a ``progress`` callback (set by the CLI) and much
@@ -198,19 +208,19 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
         ray, weight, pos = self.sample_rays(scene, sensor, sampler)
         return sensor, sensor.film(), sampler, spp, ray, weight, pos
 
-    def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
-        """The image's tangent (RBIntegrator.render_forward, checked first, the primal
-        radiance taken from the render just before when it is the same one)."""
+    def render_forward(self, scene, params, sensor=0, seed=0, spp=0, state_in=None):
+        """The image's tangent (RBIntegrator.render_forward, checked first); ``state_in``: the
+        primal render's ``PrimalState`` (``primal_radiance``)."""
         with dr.suspend_grad():
             sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, params, sensor, seed, spp)
-            L = self.primal_radiance(scene, sensor, seed, spp, sampler, ray)
+            L = self.primal_radiance(scene, sensor, seed, spp, sampler, ray, state_in)
             δL, valid, _, _ = self.sample(dr.ADMode.Forward, scene, sampler, ray, state_in=L)
             return self.develop(film, pos, ray, δL * weight, dr.select(valid, 1.0, 0.0),
                                 direct=spp == 1 and self.one_pixel_a_sample(film))
 
-    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
-        """Gradients into the parameters (RBIntegrator.render_backward, checked first, the
-        primal radiance taken from the render just before when it is the same one)."""
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0, state_in=None):
+        """Gradients into the parameters (RBIntegrator.render_backward, checked first);
+        ``state_in``: the primal render's ``PrimalState`` (``primal_radiance``)."""
         with dr.suspend_grad():
             sensor, film, sampler, spp, ray, weight, pos = self.derivative_rays(scene, params, sensor, seed, spp)
             if spp == 1 and mi.is_rgb and self.one_pixel_a_sample(film):
@@ -230,16 +240,29 @@ class FilmIntegrator(mi.ad.integrators.common.RBIntegrator):
                     dr.traverse(dr.ADMode.Backward)
                     δL = dr.grad(L)
                 film.clear()
-            L = self.primal_radiance(scene, sensor, seed, spp, sampler, ray)
+            L = self.primal_radiance(scene, sensor, seed, spp, sampler, ray, state_in)
             self.sample(dr.ADMode.Backward, scene, sampler, ray, δL=δL, state_in=L)
             dr.eval()
 
-    def primal_radiance(self, scene, sensor, seed, spp, sampler, ray):
-        """L per sample: kept from the render just before when it marched the same rays
-        (mi.render draws the derivative pass's samples with another seed: with a
-        deterministic sampler -- stratified, no jitter -- they are the same rays), else
-        marched again (on a clone of the sampler: the same samples as the replay)."""
-        L = self.primal.take(self.primal.key(scene, sensor, seed, spp, self.settings.jitter), ray)
+    def primal_radiance(self, scene, sensor, seed, spp, sampler, ray, state_in=None):
+        """L per sample: the primal state's when it is of this render and these rays --
+        ``state_in``, or else the one mi.render's op kept (``op_primal``: mi.render draws the
+        derivative pass's samples with another seed; with a deterministic sampler --
+        stratified, no jitter -- they are the same rays) --, else marched again (on a clone
+        of the sampler: the same samples as the replay).  A ``state_in`` of another render
+        is refused."""
+        key = PrimalState.key_of(scene, sensor, seed, spp, self.settings.jitter)
+        if state_in is not None:
+            if not isinstance(state_in, PrimalState):
+                raise PreintError(f"state_in: a PrimalState (RenderStats.primal of render_measured(..., "
+                                  f"keep_primal=True)) or None, not {type(state_in).__name__}")
+            L = state_in.radiance_of(key, ray)
+            if L is None:
+                raise PreintError("state_in: the primal state of another render (its scene, sensor, seed, spp, "
+                                  "TF, data or rays differ from this derivative pass's)")
+            return L
+        kept, self.op_primal = self.op_primal, None
+        L = None if kept is None else kept.radiance_of(key, ray)
         if L is not None:
             return L
         return self.sample(dr.ADMode.Primal, scene, sampler.clone(), ray)[0]
