@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from preint import distributed
+from preint.errors import PreintError
 
 TOL = 1e-5
 
@@ -156,9 +157,11 @@ def test_brick_reads_only_its_block(tmp_path):
     assert np.array_equal(f.texels, v[z0:z1, y0:y1, x0:x1])
 
 
-def test_two_threads_load_their_own_bricks(tmp_path):
-    """The brick reaches a load through its thread's context: two threads that load
-    different bricks of one scene at the same time each get their own block, every time."""
+def test_threads_load_their_own_bricks(tmp_path):
+    """The brick reaches its load as a property written into the scene's XML: three threads
+    that load, at the same time, two bricks of one scene and the whole volume (a plain load,
+    whose medium Mitsuba's pool may construct on a brick load's thread) each get their own
+    block, every time."""
     import threading
     from preint import bricks
     from preint.frames import load_source
@@ -166,23 +169,45 @@ def test_two_threads_load_their_own_bricks(tmp_path):
     np.save(tmp_path / "v.npy", v)
     source = ("file", scene(tmp_path), {})
     specs = bricks.layout(v.shape, 2, 4)
-    wanted = {0: specs[0], 1: specs[7]}
-    start, got = threading.Barrier(2), {}
+    wanted = {0: specs[0], 1: specs[7], 2: None}
+    start, got, failed = threading.Barrier(3), {}, []
 
     def load(k):
         start.wait()
-        for _ in range(4):
-            sc = load_source(source, wanted[k])
-            got.setdefault(k, []).append(sc.shapes()[0].interior_medium().field.local_shape)
+        try:
+            for _ in range(6):
+                sc = load_source(source, wanted[k])
+                got.setdefault(k, []).append(sc.shapes()[0].interior_medium().field.local_shape)
+        except Exception as e:              # reported below (a thread's exception is lost)
+            failed.append(e)
     threads = [threading.Thread(target=load, args=(k,)) for k in wanted]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
+    assert not failed, failed
     block = lambda spec: tuple(b - a for a, b in spec.block)
-    assert got == {0: [block(specs[0])] * 4, 1: [block(specs[7])] * 4}
+    assert got == {0: [block(specs[0])] * 6, 1: [block(specs[7])] * 6, 2: [v.shape] * 6}
     assert block(specs[0]) != block(specs[7]) and block(specs[0]) != v.shape
-    assert load_source(source).shapes()[0].interior_medium().field.local_shape == v.shape
+
+
+def test_brick_property_is_checked(tmp_path):
+    """The ``brick`` property round-trips its spec, and a bad one is refused in one line that
+    names it; a scene whose XML holds no tfmedium element cannot be given a brick."""
+    from preint import bricks
+    from preint.frames import with_brick
+    spec = bricks.with_range(bricks.layout((8, 9, 10), 2, 4)[5], (0.25, 0.75))
+    assert bricks.BrickSpec.from_property(spec.to_property()) == spec
+    v = volume()
+    np.save(tmp_path / "v.npy", v)
+    text = open(scene(tmp_path)).read()
+    bad = spec.to_property().replace('"block":[[', '"block":[[-3,')
+    for prop, message in [("{", r"brick: not JSON"), (bad, r"brick: needs a block of 3 \(start, end\) pairs")]:
+        xml = text.replace('name="interior">', f'name="interior"><string name="brick" value=\'{prop}\'/>')
+        with pytest.raises(Exception, match=message):
+            mi.load_string(xml)
+    with pytest.raises(PreintError, match=r'^bricks: the scene holds no <medium type="tfmedium"> element'):
+        with_brick('<scene version="3.0.0"/>', spec, "the scene")
 
 
 def cli(*args):

@@ -6,15 +6,14 @@ unit cube, [i0 / n, i1 / n) ...) and stores them with ``ghost`` voxels more on e
 every segment it owns (front in its box; a cell piece's midpoint in its ``dual_box``) read
 only those (``ghost_voxels``).
 
-A brick's medium is made by the plugin's own constructor, from the scene's own XML, in a
-load given the brick (``frames.load_source(source, brick)``: Mitsuba's loader builds
-plugins from properties alone, so the spec reaches the constructor through ``loading``'s
-context variable, in the loading thread only); the medium reads ``spec.block`` of its file
-and nothing else.  Rendering and compositing are ``distributed.py``'s.
+A brick's medium is made by the plugin's own constructor, from the scene's own XML with the
+brick written into its tfmedium as the ``brick`` property (``frames.load_source(source,
+brick)``; ``BrickSpec.to_property``): Mitsuba's loader builds plugins from properties alone,
+so the spec travels as one, and a load in another thread, at the same time or in Mitsuba's
+pool, sees only its own XML.  The medium reads ``spec.block`` of its file and nothing else.
+Rendering and compositing are ``distributed.py``'s.
 """
-import threading
-from contextlib import contextmanager
-from contextvars import ContextVar
+import json
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -59,6 +58,50 @@ class BrickSpec:
 
     def name(self):
         return f"brick {self.index[0]},{self.index[1]},{self.index[2]}"
+
+    def to_property(self):
+        """The spec as the tfmedium's ``brick`` property (JSON; ``from_property`` reads it)."""
+        return json.dumps({"index": self.index, "count": self.count, "lo": self.lo, "hi": self.hi,
+                           "block": self.block, "shape": self.shape, "s_range": self.s_range},
+                          separators=(",", ":"))
+
+    @staticmethod
+    def from_property(text):
+        """The spec of a ``brick`` property (``to_property``'s JSON), checked: counts, the owned box
+        and the stored block inside the volume's shape; a PreintError naming the property."""
+        def bad(why):
+            short = text if len(text) <= 80 else text[:77] + "..."
+            return PreintError(f"brick: {why}, got {short!r} (the property is written by the brick loader, "
+                               f"frames.load_source)")
+        try:
+            d = json.loads(text)
+        except ValueError:
+            raise bad("not JSON") from None
+        ints = lambda v, n: isinstance(v, list) and len(v) == n and all(type(x) is int for x in v)
+        keys = {"index", "count", "lo", "hi", "block", "shape", "s_range"}
+        if not isinstance(d, dict) or set(d) != keys:
+            raise bad(f"needs the keys {sorted(keys)}")
+        shape, block, count, index = d["shape"], d["block"], d["count"], d["index"]
+        # a header load's spec (distributed.header_spec) reads one voxel of a volume whose
+        # shape is not known yet: no index, count 0, no shape
+        if type(count) is not int or count < 0 or not (shape is None or (ints(shape, 3) and all(n >= 1 for n in shape))):
+            raise bad("needs a count >= 0 and a shape of 3 positive integers (or null)")
+        if not (index is None or (ints(index, 3) and all(0 <= i < count for i in index))):
+            raise bad("needs an index of 3 integers in [0, count) (or null)")
+        n_xyz = [None] * 3 if shape is None else shape[::-1]
+        inside = lambda a, b, n: 0 <= a < b and (n is None or b <= n)
+        if not (ints(d["lo"], 3) and ints(d["hi"], 3) and all(inside(a, b, n) for a, b, n in zip(d["lo"], d["hi"], n_xyz))):
+            raise bad("needs lo < hi inside the volume's shape")
+        if not (isinstance(block, list) and len(block) == 3 and all(ints(p, 2) for p in block)
+                and all(inside(a, b, n) for (a, b), n in zip(block, n_xyz[::-1]))):
+            raise bad("needs a block of 3 (start, end) pairs inside the volume's shape")
+        s_range = d["s_range"]
+        if s_range is not None and not (isinstance(s_range, list) and len(s_range) == 2
+                                        and all(isinstance(x, (int, float)) and np.isfinite(x) for x in s_range)):
+            raise bad("needs an s_range of 2 finite numbers or null")
+        return BrickSpec(None if index is None else tuple(index), count, tuple(d["lo"]), tuple(d["hi"]),
+                         tuple(tuple(p) for p in block), None if shape is None else tuple(shape),
+                         None if s_range is None else tuple(float(x) for x in s_range))
 
 
 def split(n, count):
@@ -111,34 +154,6 @@ def ghost_voxels(step_voxels, dual):
     reach half a voxel below the box, the lead-in (``Segments.lead_in``) one cell more."""
     reach = 1.0 if dual else float(step_voxels)
     return int(np.ceil(reach)) + 3
-
-
-#: The brick of the load in progress in this thread's context (None: the whole volume)
-_SPEC = ContextVar("preint_brick", default=None)
-#: One brick load at a time: a thread waiting on Mitsuba's pool runs other loads' tasks (in
-#: its own context), so two brick loads at once could construct each other's medium
-_LOCK = threading.Lock()
-
-
-@contextmanager
-def loading(spec):
-    """Loads inside this block, in this thread, make their tfmedium hold brick ``spec`` only
-    (``frames.load_source`` loads a brick's scene on the calling thread: Mitsuba's parallel
-    loader would construct the medium where this context is not).  The spec is this
-    thread's, not the process's; brick loads take turns (``_LOCK``).  Known leak: a plain load
-    in another thread whose medium task this thread's load runs while it waits on the pool
-    sees the spec (measured: 1 of 3 such loads); a brick named in the scene's XML is the fix."""
-    with _LOCK:
-        token = _SPEC.set(spec)
-        try:
-            yield
-        finally:
-            _SPEC.reset(token)
-
-
-def load_spec():
-    """The brick a tfmedium being constructed holds, or None (the whole volume)."""
-    return _SPEC.get()
 
 
 def owned_block(spec):

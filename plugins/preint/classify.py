@@ -185,9 +185,8 @@ class Classifier:
         return self.tf_eval.parts(self, s_f, s_b, dt)
 
     def piece(self, cubic, dt, K, j=None):
-        """(C, alpha) of a cell piece of length dt whose stored value is the cubic
-        sum_k p_k u^k (u in [0, 1], ``segments="cubic"``); ``j``: the TF interval the march's
-        cut found it in (``ExactTF.piece_cut``), None where it does not cut."""
+        """(C, alpha) of a cell piece of length dt whose stored value is the cubic sum_k p_k u^k
+        (u in [0, 1], ``segments="cubic"``); ``j``: its TF interval found by the cut, or None."""
         return self.tf_eval.piece(self, cubic, dt, K, j)
 
     def piece_cut(self, K):

@@ -6,20 +6,62 @@ value})`` or ``("xml", text, {})``, so that another process (a Dask worker) load
 same scene.  A change is a dict: ``{"to_world": 4x4 list}`` or ``{"tf": (points, color,
 extinction, albedo)}``.
 """
+import os
+import threading
+import xml.etree.ElementTree as ET
+
 import mitsuba as mi
 import numpy as np
+
+from .errors import PreintError
+
+#: Brick loads of files swap Mitsuba's file resolver (process-wide in 3.9) one at a time
+_RESOLVER = threading.Lock()
 
 
 def load_source(source, brick=None):
     """The scene of ``source`` (kind, value, defines); with ``brick`` (bricks.BrickSpec) its
-    tfmedium holds that brick's voxels only (loaded on this thread: ``bricks.loading``)."""
+    tfmedium holds that brick's voxels only: the brick is written into the scene's XML as the
+    medium's ``brick`` property (``with_brick``), so that it reaches that medium and no other
+    load's."""
     kind, value, defines = source
-    load = lambda **kw: mi.load_file(value, **kw, **defines) if kind == "file" else mi.load_string(value, **kw)
     if brick is None:
-        return load()
-    from .bricks import loading
-    with loading(brick):
-        return load(parallel=False)
+        return mi.load_file(value, **defines) if kind == "file" else mi.load_string(value)
+    if kind != "file":
+        return mi.load_string(with_brick(value, brick, "the scene"))
+    try:
+        with open(value, encoding="utf-8") as f:
+            text = with_brick(f.read(), brick, value)
+    except OSError as e:
+        raise PreintError(f"bricks: cannot read the scene {value}: {e.strerror or e}") from None
+    # as mi.load_file does: the scene's folder resolves its relative paths during the load
+    with _RESOLVER:
+        saved = mi.file_resolver()
+        fr = mi.FileResolver(saved)
+        fr.append(os.path.dirname(os.path.abspath(value)))
+        mi.set_file_resolver(fr)
+        try:
+            return mi.load_string(text, **defines)
+        finally:
+            mi.set_file_resolver(saved)
+
+
+def with_brick(xml, brick, where):
+    """The scene XML ``xml`` with ``brick`` (bricks.BrickSpec) as the ``brick`` property of
+    each of its tfmedium elements (one in an included file is not reached: refused)."""
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError as e:
+        raise PreintError(f"bricks: {where} is not XML Mitsuba can read ({e})") from None
+    media = [el for el in root.iter("medium") if el.get("type") == "tfmedium"]
+    if not media:
+        raise PreintError(f"bricks: {where} holds no <medium type=\"tfmedium\"> element to give the brick "
+                          f"(one in an included file is not reached)")
+    for el in media:
+        for old in [c for c in el if c.get("name") == "brick"]:
+            el.remove(old)
+        ET.SubElement(el, "string", name="brick", value=brick.to_property())
+    return ET.tostring(root, encoding="unicode")
 
 
 def as_transform(matrix):

@@ -58,10 +58,9 @@ def missing_volume_hint(message):
 
 def read_volume_of(vol, props, p):
     """TFMedium._read_volume: (field, spacing or None, raw value of s): the volume, a file or a tensor in memory;
-    in a brick's load (bricks.py), only the brick's block of the file."""
-    from .bricks import load_spec
-    #: the brick this medium holds (bricks.BrickSpec), None: the whole volume
-    vol.brick = spec = load_spec()
+    with a ``brick`` property (bricks.py), only the brick's block of the file."""
+    from .bricks import BrickSpec       # the brick this medium holds, None: the whole volume
+    vol.brick = spec = BrickSpec.from_property(get_string(props, "brick")) if "brick" in props else None
     if p.volume_src == "filename":
         try:
             vol.filename = resolve_path(get_string(props, "filename"), "filename")
@@ -243,6 +242,10 @@ class TFMedium(mi.Medium):
      * - to_world
        - |transform|
        - Maps the unit cube [0, 1]^3 to the world, as in ``gridvolume``. (Default: identity)
+     * - brick
+       - |string|
+       - The brick this medium holds (``bricks.BrickSpec`` as JSON), written into the scene's
+         XML by ``frames.load_source``, not by hand. (Default: the whole volume)
 
     ``mi.traverse`` publishes ``data``, ``tf_points``, ``tf_color``, ``tf_extinction``,
     ``tf_albedo``, ``extinction_scale`` and ``gradient_opacity`` (``data``, ``tf_color``,
