@@ -481,7 +481,8 @@ class DiffTables:
             self.linear = (kappa, color)
         # the walks meet the scalar's values only (trilinear interpolation stays inside them)
         s = np.asarray(self.vol.scalar)
-        return LinearTF(tf, kappa, mi.Color3f(*color), unrolled=True, s_range=(float(s.min()), float(s.max())))
+        return LinearTF(tf, kappa, mi.Color3f(*color), unrolled=True, s_range=(float(s.min()), float(s.max())),
+                        branched="data" not in self.wrt)
 
     def _entries(self):
         """(Entries, kappa, color, points): what the leaves' gradients are per entry of."""

@@ -79,10 +79,11 @@ class LinearTF:
     segment.  ``kappa`` / ``color`` (Dr.Jit arrays) replace the TF's values when given:
     a derivative pass's leaves."""
 
-    def __init__(self, tf, kappa=None, color=None, unrolled=False, s_range=None):
+    def __init__(self, tf, kappa=None, color=None, unrolled=False, s_range=None, branched=True):
         """``s_range``: (lo, hi) of the scalar the walks meet (the data's): with ``unrolled``
         (a derivative pass) a walk takes one step per control point strictly inside it, not
-        per point of the TF."""
+        per point of the TF; ``branched``: a derivative pass may walk a cell piece in a
+        symbolic branch (not where the voxels are differentiated: ``_branch``)."""
         points = np.asarray(tf.points, np.float64)
         k, c = np.asarray(tf.extinction, np.float64), np.asarray(tf.color, np.float64)
         if len(points) == 1:      # a constant TF: one part everywhere
@@ -95,7 +96,7 @@ class LinearTF:
         self.X = mi.Float(points.astype(np.float32))
         self.kappa = kappa if kappa is not None else mi.Float(k.astype(np.float32))
         self.color = color if color is not None else mi.Color3f(*(c[:, i].astype(np.float32) for i in range(3)))
-        self.unrolled = unrolled
+        self.unrolled, self.branched = unrolled, branched
         lo, hi = s_range if s_range is not None else (-1.0, 2.0)
         #: the control points a walk can cross (those strictly inside the scalar's range)
         self.crossable = int(np.count_nonzero((points > lo) & (points < hi)))
@@ -234,8 +235,8 @@ class LinearTF:
 
             loop = (k, s_f, kf, cf, mi.Float(0.0), active, tuple(state))
             return self._loop(loop, body, self.crossable + 1, "exact TF parts")
-        if self.unrolled:
-            return self._branch(~crosses, one, walked, state, "exact TF walk")
+        if self.unrolled:   # every lane through both (see _branch)
+            return tuple(dr.select(~crosses, f_, w_) for f_, w_ in zip(one, walked(state, crosses)))
 
         def crossed(state, active):
             # most segments that cross a control point cross one: two parts, no loop (as in
@@ -252,10 +253,15 @@ class LinearTF:
         return self._branch(~crosses, one, crossed, state, "exact TF crossing")
 
     def _branch(self, fast, fast_state, walked, state, label):
-        """``fast_state`` where ``fast``, else ``walked(state, active)``: in the primal only in
-        the SIMD packets that have a lane left for it (a symbolic branch); in a derivative pass
-        every lane through both (no branch to tape)."""
-        if self.unrolled:
+        """``fast_state`` where ``fast``, else ``walked(state, active)``, only in the SIMD packets
+        that have a lane left for it (a symbolic branch).  A cell piece's derivative pass
+        branches too: its terms are built and consumed in one scope, the compositor's
+        (``compositing.py``), and Dr.Jit differentiates the branch both ways there (the walk's
+        loop unrolled inside it).  Not where the voxels are differentiated (``branched``
+        False), nor the linear walk's derivative pass: there the reverse pass fails to compile
+        in Dr.Jit 1.5 ("Instruction does not dominate all uses"), so every lane goes through
+        both."""
+        if self.unrolled and not self.branched:
             return tuple(dr.select(fast, f_, w_) for f_, w_ in zip(fast_state, walked(state, ~fast)))
         return dr.if_stmt((tuple(state), tuple(fast_state)), fast, lambda _, f_: f_,
                           lambda st, _: walked(st, dr.full(mi.Bool, True, dr.width(st[-1]))), label=label)
@@ -314,7 +320,7 @@ class LinearTF:
             u_x = root(value, slope, x, u_a, u_e, s_a, s_e)
             u_b = dr.select(cross, u_x, u_e)
             s_b, k_b, c_b = dr.select(cross, x, s_e), dr.select(cross, k_x, k_e), dr.select(cross, c_x, c_e)
-            new = add(state, *_curved(p, slope, u_a, u_b, s_a, s_b, (ka, ca), (k_b, c_b), D, self.unrolled))
+            new = add(state, *_curved(p, slope, u_a, u_b, s_a, s_b, (ka, ca), (k_b, c_b), D))
             state = tuple(dr.select(active, n_, o_) for n_, o_ in zip(new, state))
             # past the part's end: the next monotone part, its first crossing from s_e
             n_e, n_s, n_j, n_k, n_c = piece_end(u_e)
@@ -357,8 +363,6 @@ class LinearTF:
             # point: at most one a control point a piece) and leaves a rest (u_b > u_a)
             u = root(value, slope, x, u_a, mi.Float(1.0), s_a, s1, CUT_ROOT_STEPS)
             return dr.select((dr.abs(value(u) - x) <= 0.5 * CUT_TOL) & (u > u_a), u, 1.0)
-        if self.unrolled:
-            return dr.select(cut, at_point(u_a, x, s_a, s1), 1.0), j
         return dr.if_stmt((u_a, x, s_a, s1), cut, at_point, lambda *_: mi.Float(1.0), label="exact TF cut"), j
 
     def _one_interval(self, p, value, e_lo, e_hi, D, K, add, state, curved, j=None):
@@ -402,11 +406,11 @@ class LinearTF:
         monotone = ~has(e_lo)
         if curved:
             monotone |= D * mean * f < QUADRATURE_DEPTH
-        curve = Curve(p1, p2, p3, ka, g, ca, g_c, self.unrolled)
+        curve = Curve(p1, p2, p3, ka, g, ca, g_c)
         return one & monotone, add(state, (ka * f, ca), (kb * f, cb), D, mi.Float(0.0), mi.Float(1.0), curve)
 
 
-def _curved(p, slope, u_a, u_b, s_a, s_b, f, b, D, unrolled):
+def _curved(p, slope, u_a, u_b, s_a, s_b, f, b, D):
     """``add``'s arguments after the state for the part u in [u_a, u_b] of the cubic piece p
     (length D) from s_a to s_b, kappa and c linear in s from f = (kappa, c) to b there.
     kappa is linear in s, s is not linear in u: the part's mean kappa is the chord's plus
@@ -426,7 +430,7 @@ def _curved(p, slope, u_a, u_b, s_a, s_b, f, b, D, unrolled):
     scale = dr.select(mean > 0.0, dr.maximum(1.0 + g * dev / dr.maximum(mean, 1e-30), 0.0), 1.0)
     # the part's exact profile: s - s_a = q1 v + q2 v^2 + q3 v^3 on v in [0, 1], kappa and c
     # linear in s (a mode may integrate it itself: ``Curve``)
-    curve = Curve(slope(u_a) * du, q2, q3, ka, g, ca, per_ds(cb - ca), unrolled)
+    curve = Curve(slope(u_a) * du, q2, q3, ka, g, ca, per_ds(cb - ca))
     return (ka * scale, ca), (kb * scale, cb), D * du, u_a, u_b, curve
 
 
@@ -482,12 +486,10 @@ def mean1d_part(f, b, D):
 
 class Curve:
     """A part of a cubic piece as it is: s - s_a = q1 v + q2 v^2 + q3 v^3 for v in [0, 1],
-    kappa = kappa_a + g (s - s_a), c = c_a + g_c (s - s_a).  ``unrolled``: in a derivative pass
-    (no symbolic branch to tape: ``LinearTF._branch``)."""
+    kappa = kappa_a + g (s - s_a), c = c_a + g_c (s - s_a)."""
 
-    def __init__(self, q1, q2, q3, kappa_a, g, c_a, g_c, unrolled=False):
+    def __init__(self, q1, q2, q3, kappa_a, g, c_a, g_c):
         self.q1, self.q2, self.q3, self.kappa_a, self.g, self.c_a, self.g_c = q1, q2, q3, kappa_a, g, c_a, g_c
-        self.unrolled = unrolled
 
     def ds(self, v):
         return ((self.q3 * v + self.q2) * v + self.q1) * v
@@ -523,8 +525,6 @@ def full_curved_part(f, b, D, curve):
     C_q = alpha * (curve.c_a + curve.g_c * (S / dr.maximum(W, 1e-30)))
     thin = (tau1 < QUADRATURE_DEPTH) & (W > 0.0)
     lin = lambda f, b, D, C_q: full_part(f, b, D)[0]
-    if curve.unrolled:
-        return dr.select(thin, C_q, lin(f, b, D, C_q)), alpha
     C = dr.if_stmt((f, b, D, C_q), ~thin, lin, lambda f, b, D, C_q: C_q, label="thick curved part")
     return C, alpha
 
