@@ -45,15 +45,19 @@ def case_throughput(ctx):
             "target": ">= 0.9 x the baseline", "pass": all(r >= 0.9 for r in ratios.values())}
 
 
-def _vtk_frames(vtk, numpy_support, data, path, tf_path, res, reps):
-    """VTK's fixed-point caster and the defaults on one volume (float32 in [0, 1], the unit
-    cube), looking down z orthographically, both at one voxel (the shortest edge)."""
+def _vtk_pipeline(vtk, numpy_support, data, tf_path, res, background=None):
+    """(window, mapper) of VTK's fixed-point caster on one volume (float32 in [0, 1], the unit
+    cube), looking down z orthographically at one voxel a sample (the shortest edge); its
+    points where our voxel centres are (one voxel = 1), so its box is the unit cube less half a
+    voxel a side."""
     nz, ny, nx = data.shape
     tf = TransferFunction.from_json(tf_path)
     img = vtk.vtkImageData()
     img.SetDimensions(nx, ny, nz)
     n = max(nx, ny, nz)
     img.SetSpacing(n / nx, n / ny, n / nz)            # the unit cube, scaled: one voxel = 1
+    # voxel centre i at (i + 1/2) / nx of the unit cube, i.e. (i + 1/2) n / nx - 1/2 in VTK's frame
+    img.SetOrigin(*(0.5 * n / m - 0.5 for m in (nx, ny, nz)))
     img.GetPointData().SetScalars(numpy_support.numpy_to_vtk(data.ravel(), deep=True, array_type=vtk.VTK_FLOAT))
     voxel = 1.0 / n
     ctf, otf = vtk.vtkColorTransferFunction(), vtk.vtkPiecewiseFunction()
@@ -76,6 +80,8 @@ def _vtk_frames(vtk, numpy_support, data, path, tf_path, res, reps):
     volume.SetProperty(prop)
     ren = vtk.vtkRenderer()
     ren.AddVolume(volume)
+    if background is not None:
+        ren.SetBackground(*background)
     win = vtk.vtkRenderWindow()
     win.SetOffScreenRendering(1)
     win.SetSize(res, res)
@@ -88,6 +94,14 @@ def _vtk_frames(vtk, numpy_support, data, path, tf_path, res, reps):
     cam.SetViewUp(0, 1, 0)
     cam.SetParallelScale(n / 2)
     ren.ResetCameraClippingRange()
+    return win, mapper
+
+
+def _vtk_frames(vtk, numpy_support, data, path, tf_path, res, reps):
+    """VTK's fixed-point caster and the defaults on one volume, the same view and sample
+    distance (``_vtk_pipeline``)."""
+    win, _ = _vtk_pipeline(vtk, numpy_support, data, tf_path, res)
+    cam = win.GetRenderers().GetFirstRenderer().GetActiveCamera()
     sc = make_scene(path, tf_path, {"type": "preint"}, res)
 
     def vtk_frame():
@@ -95,13 +109,65 @@ def _vtk_frames(vtk, numpy_support, data, path, tf_path, res, reps):
         win.Render()
 
     st = interleaved({"vtk_fixed_point": vtk_frame, "preint": lambda: mi.render(sc)}, reps)
-    return {"shape": [nz, ny, nx], "timings": st,
+    return {"shape": list(data.shape), "timings": st,
             "preint_speedup_over_vtk": st["vtk_fixed_point"]["median_s"] / st["preint"]["median_s"]}
+
+
+#: VTK's sample distances (voxels) measured for its error
+VTK_SAMPLE_DISTANCES = (1.0, 0.5, 0.25, 0.125)
+
+
+def _vtk_error(vtk, numpy_support, data, path, tf_path, res=64):
+    """VTK's image error and the defaults' against one fine-step reference (relative RMS, the
+    defaults case's metric), on VTK's own box: our scene cropped to the unit cube less half
+    a voxel a side (where VTK has no points), the same orthographic view and background, the
+    pixels inside the box; VTK at each of VTK_SAMPLE_DISTANCES (its frame buffer is 8-bit)."""
+    from preint import metrics
+    nz, ny, nx = data.shape
+    lo, hi = [0.5 / m for m in (nx, ny, nz)], [1.0 - 0.5 / m for m in (nx, ny, nz)]
+    crop = {"crop": " ".join(f"{v}" for v in lo + hi)}
+    ref = references.fine_step_image(make_scene(path, tf_path, preint_int("post"), res, medium=crop),
+                                     tol=2e-4, h_max=1 / 128)
+    ours = render(make_scene(path, tf_path, {"type": "preint"}, res, medium=crop))
+    c = (np.arange(res) + 0.5) / res
+    # rows run down y, columns along x; a pixel's margin keeps the box's edge out
+    inside = (c[::-1, None] > lo[1] + 1.0 / res) & (c[::-1, None] < hi[1] - 1.0 / res) \
+        & (c[None, :] > lo[0] + 1.0 / res) & (c[None, :] < hi[0] - 1.0 / res)
+    err = lambda img: metrics.rel_rmse(img[inside], ref.image[inside])
+    win, mapper = _vtk_pipeline(vtk, numpy_support, data, tf_path, res, background=(0.3, 0.3, 0.3))
+    grab = vtk.vtkWindowToImageFilter()
+    grab.SetInput(win)
+    grab.SetInputBufferTypeToRGB()
+    grab.ReadFrontBufferOff()
+    vtk_err = {}
+    for d in VTK_SAMPLE_DISTANCES:
+        mapper.SetSampleDistance(d)
+        win.Render()
+        grab.Modified()
+        grab.Update()
+        rgb = numpy_support.vtk_to_numpy(grab.GetOutput().GetPointData().GetScalars()).reshape(res, res, 3)
+        vtk_err[str(d)] = err(rgb[::-1].astype(np.float64) / 255.0)      # VTK's rows run bottom-up
+    return {"pixels": f"{res}x{res}", "reference": f"voxel/{1 / ref.h_voxels:.0f}, last halving {ref.change:.1e}",
+            "default_rel_rmse": err(ours), "vtk_rel_rmse": vtk_err}
+
+
+def _vtk_at_finest(vtk, numpy_support, data, path, tf_path, res, reps):
+    """Frame times of VTK at its finest sample distance and of the defaults, interleaved."""
+    win, mapper = _vtk_pipeline(vtk, numpy_support, data, tf_path, res)
+    mapper.SetSampleDistance(VTK_SAMPLE_DISTANCES[-1])
+    cam = win.GetRenderers().GetFirstRenderer().GetActiveCamera()
+    sc = make_scene(path, tf_path, {"type": "preint"}, res)
+
+    def vtk_frame():
+        cam.Azimuth(1e-3)
+        win.Render()
+    return interleaved({"vtk_finest": vtk_frame, "preint": lambda: mi.render(sc)}, max(2, reps // 2))
 
 
 def case_vtk(ctx):
     """VTK's vtkFixedPointVolumeRayCastMapper against the defaults ({"type": "preint"}) on the
-    same volume, view and sample distance: Marschner-Lobb and the CT head (float32)."""
+    same volume, view and sample distance: Marschner-Lobb and the CT head (float32); and at
+    equal error: both against one fine-step reference on VTK's box, VTK down to 1/8 voxel."""
     try:
         import vtk
         from vtk.util import numpy_support
@@ -114,8 +180,14 @@ def case_vtk(ctx):
         volumes.append(("CT head", head))
     rows = {}
     for name, path in volumes:
-        rows[name] = _vtk_frames(vtk, numpy_support, np.load(path), path, ctx["tf_smooth"], ctx["res"], ctx["reps"])
+        data = np.load(path)
+        rows[name] = _vtk_frames(vtk, numpy_support, data, path, ctx["tf_smooth"], ctx["res"], ctx["reps"])
         log(f"  vtk, {name}: preint {rows[name]['preint_speedup_over_vtk']:.2f}x faster")
+        e = _vtk_error(vtk, numpy_support, data, path, ctx["tf_smooth"])
+        e["finest_timings"] = _vtk_at_finest(vtk, numpy_support, data, path, ctx["tf_smooth"], ctx["res"], ctx["reps"])
+        e["vtk_reaches_default"] = min(e["vtk_rel_rmse"].values()) <= e["default_rel_rmse"]
+        rows[name]["equal_error"] = e
+        log(f"  vtk, {name}: error default {e['default_rel_rmse']:.1e}, VTK {e['vtk_rel_rmse']}")
     return {"pixels": f"{ctx['res']}x{ctx['res']}", "sample_distance_voxels": 1, "integrator": {"type": "preint"},
             "vtk_version": vtk.vtkVersion.GetVTKVersion(), "rows": rows,
             "target": "faster per frame than VTK", "pass": all(r["preint_speedup_over_vtk"] > 1.0 for r in rows.values())}
@@ -298,6 +370,16 @@ def rows_vtk(r):
                  f"{r['pixels']}, same view and sample distance | VTK {t['vtk_fixed_point']['median_s'] * 1e3:.0f} ms, "
                  f"preint {t['preint']['median_s'] * 1e3:.0f} ms per frame: {row['preint_speedup_over_vtk']:.2f}x | "
                  f"faster | {yes(row['preint_speedup_over_vtk'] > 1.0)} |")
+        e = row.get("equal_error")
+        if e is not None:
+            errs = ", ".join(f"{float(d):g}: {v:.1e}" for d, v in e["vtk_rel_rmse"].items())
+            ft = e["finest_timings"]
+            L.append(f"| VTK against the defaults at equal error, {name}: both against one fine-step reference "
+                     f"({e['reference']}) on VTK's box, {e['pixels']} | default {e['default_rel_rmse']:.1e}; VTK at "
+                     f"sample distance (voxels) {errs} (8-bit frame buffer); VTK at "
+                     f"{VTK_SAMPLE_DISTANCES[-1]:g} voxel {ft['vtk_finest']['median_s'] * 1e3:.0f} ms, the default "
+                     f"{ft['preint']['median_s'] * 1e3:.0f} ms ({r['pixels']}) | VTK reaches the default's error | "
+                     f"{'yes' if e['vtk_reaches_default'] else 'never'} |")
     return L
 
 
