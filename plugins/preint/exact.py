@@ -22,12 +22,12 @@ import mitsuba as mi
 import numpy as np
 
 from .cubic import extrema, root, value_slope
+from .weights import one_minus_exp, part, part_alpha
 
 #: Newton steps of the cut's root (``first_crossing``): from the chord's guess on a piece
 #: inside one cell, 4 land within float32's rounding of 8 (a lane they leave more than
 #: CUT_TOL/2 from the point is not cut, and its walk is exact)
 CUT_ROOT_STEPS = 4
-from .weights import one_minus_exp, part, part_alpha
 
 #: Below this optical depth a curved part's colour is integrated over its exact profile
 #: (``full_curved_part``); above, the part is nearly opaque and its colour is its front's
