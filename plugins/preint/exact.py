@@ -236,7 +236,7 @@ class LinearTF:
             loop = (k, s_f, kf, cf, mi.Float(0.0), active, tuple(state))
             return self._loop(loop, body, self.crossable + 1, "exact TF parts")
         if self.unrolled:   # every lane through both (see _branch)
-            return tuple(dr.select(~crosses, f_, w_) for f_, w_ in zip(one, walked(state, crosses)))
+            return self._both(~crosses, one, walked, state)
 
         def crossed(state, active):
             # most segments that cross a control point cross one: two parts, no loop (as in
@@ -262,9 +262,14 @@ class LinearTF:
         in Dr.Jit 1.5 ("Instruction does not dominate all uses"), so every lane goes through
         both."""
         if self.unrolled and not self.branched:
-            return tuple(dr.select(fast, f_, w_) for f_, w_ in zip(fast_state, walked(state, ~fast)))
+            return self._both(fast, fast_state, walked, state)
         return dr.if_stmt((tuple(state), tuple(fast_state)), fast, lambda _, f_: f_,
                           lambda st, _: walked(st, dr.full(mi.Bool, True, dr.width(st[-1]))), label=label)
+
+    @staticmethod
+    def _both(fast, fast_state, walked, state):
+        """``_branch`` without the branch: every lane through both, ``fast_state`` selected."""
+        return tuple(dr.select(fast, f_, w_) for f_, w_ in zip(fast_state, walked(state, ~fast)))
 
     def _loop(self, loop, body, bound, label):
         """Run ``body`` while loop[-2] (active): a symbolic loop, or in a derivative pass

@@ -97,18 +97,24 @@ def _vtk_pipeline(vtk, numpy_support, data, tf_path, res, background=None):
     return win, mapper
 
 
-def _vtk_frames(vtk, numpy_support, data, path, tf_path, res, reps):
-    """VTK's fixed-point caster and the defaults on one volume, the same view and sample
-    distance (``_vtk_pipeline``)."""
-    win, _ = _vtk_pipeline(vtk, numpy_support, data, tf_path, res)
+def _vtk_timings(vtk, numpy_support, data, path, tf_path, res, reps, sample_distance=1.0):
+    """Frame times of VTK's fixed-point caster at ``sample_distance`` voxels (key
+    "vtk_fixed_point") and of the defaults ("preint") on one volume and view, interleaved."""
+    win, mapper = _vtk_pipeline(vtk, numpy_support, data, tf_path, res)
+    mapper.SetSampleDistance(sample_distance)
     cam = win.GetRenderers().GetFirstRenderer().GetActiveCamera()
     sc = make_scene(path, tf_path, {"type": "preint"}, res)
 
     def vtk_frame():
         cam.Azimuth(1e-3)      # a new view each frame: nothing cached
         win.Render()
+    return interleaved({"vtk_fixed_point": vtk_frame, "preint": lambda: mi.render(sc)}, reps)
 
-    st = interleaved({"vtk_fixed_point": vtk_frame, "preint": lambda: mi.render(sc)}, reps)
+
+def _vtk_frames(vtk, numpy_support, data, path, tf_path, res, reps):
+    """VTK's fixed-point caster and the defaults on one volume, the same view and sample
+    distance (``_vtk_pipeline``)."""
+    st = _vtk_timings(vtk, numpy_support, data, path, tf_path, res, reps)
     return {"shape": list(data.shape), "timings": st,
             "preint_speedup_over_vtk": st["vtk_fixed_point"]["median_s"] / st["preint"]["median_s"]}
 
@@ -151,19 +157,6 @@ def _vtk_error(vtk, numpy_support, data, path, tf_path, res=64):
             "default_rel_rmse": err(ours), "vtk_rel_rmse": vtk_err}
 
 
-def _vtk_at_finest(vtk, numpy_support, data, path, tf_path, res, reps):
-    """Frame times of VTK at its finest sample distance and of the defaults, interleaved."""
-    win, mapper = _vtk_pipeline(vtk, numpy_support, data, tf_path, res)
-    mapper.SetSampleDistance(VTK_SAMPLE_DISTANCES[-1])
-    cam = win.GetRenderers().GetFirstRenderer().GetActiveCamera()
-    sc = make_scene(path, tf_path, {"type": "preint"}, res)
-
-    def vtk_frame():
-        cam.Azimuth(1e-3)
-        win.Render()
-    return interleaved({"vtk_finest": vtk_frame, "preint": lambda: mi.render(sc)}, max(2, reps // 2))
-
-
 def case_vtk(ctx):
     """VTK's vtkFixedPointVolumeRayCastMapper against the defaults ({"type": "preint"}) on the
     same volume, view and sample distance: Marschner-Lobb and the CT head (float32); and at
@@ -184,7 +177,9 @@ def case_vtk(ctx):
         rows[name] = _vtk_frames(vtk, numpy_support, data, path, ctx["tf_smooth"], ctx["res"], ctx["reps"])
         log(f"  vtk, {name}: preint {rows[name]['preint_speedup_over_vtk']:.2f}x faster")
         e = _vtk_error(vtk, numpy_support, data, path, ctx["tf_smooth"])
-        e["finest_timings"] = _vtk_at_finest(vtk, numpy_support, data, path, ctx["tf_smooth"], ctx["res"], ctx["reps"])
+        finest = _vtk_timings(vtk, numpy_support, data, path, ctx["tf_smooth"], ctx["res"], max(2, ctx["reps"] // 2),
+                              VTK_SAMPLE_DISTANCES[-1])
+        e["finest_timings"] = {"vtk_finest": finest["vtk_fixed_point"], "preint": finest["preint"]}
         e["vtk_reaches_default"] = min(e["vtk_rel_rmse"].values()) <= e["default_rel_rmse"]
         rows[name]["equal_error"] = e
         log(f"  vtk, {name}: error default {e['default_rel_rmse']:.1e}, VTK {e['vtk_rel_rmse']}")
