@@ -39,12 +39,10 @@ def patches(ablation):
     cost (see the module's doc)."""
     import drjit as dr
     import mitsuba as mi
-    from preint import classify, cubic, exact, weights
+    from preint import classify, exact, weights
     if ablation in ("no walk", "no cut and no walk"):
         def walk_cubic(self, p, D, K, add, state, curved=False, j=None):
-            value, _ = cubic.value_slope(p)
-            e_lo, e_hi = cubic.extrema(p)
-            return self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved)[1]
+            return self._one_part(p, D, K, add, state, curved, j)[1]
         out = [(exact.LinearTF, "walk_cubic", walk_cubic)]
         if ablation == "no cut and no walk":
             out.append((exact.LinearTF, "first_crossing",
@@ -54,9 +52,9 @@ def patches(ablation):
         def part(kappa_f, kappa_b, D):
             a = weights.one_minus_exp(0.5 * (kappa_f + kappa_b) * D)
             return a, 1.0 - a, dr.full(type(a), 0.5, dr.width(a)), dr.full(type(a), 0.3, dr.width(a))
-        return [(exact, "part", part)]
+        return [(exact, "part", part), (weights, "part", part)]
     if ablation == "no curved quadrature":
-        def curved(f, b, D, curve):          # the mean colour: no exponential, no lookup
+        def curved(f, b, D, curve, thin=False):          # the mean colour: no exponential, no lookup
             alpha = exact.part_alpha(f[0], b[0], D)
             return alpha * (0.5 * (f[1] + b[1])), alpha
         return [(classify.Preint, "curved_part", staticmethod(curved))]
@@ -65,24 +63,27 @@ def patches(ablation):
 
 def walk_share(sc):
     """The share of the parts of cubic pieces (a piece cut at its control-point crossings is
-    several) whose s-range still holds a control point or that need the monotone split (they
+    several) that leave the fast path (``CubicPieces._one_part``): an s-range that may still
+    hold a control point, or a thick part (they take the branch with the extrema and the
     walk), counted in the fast path's test (a scatter_add per part)."""
     import drjit as dr
     import mitsuba as mi
     from preint import exact
     counts = dr.zeros(mi.UInt32, 2)
-    orig = exact.LinearTF._one_interval
+    # (an earlier tree's fast path: _one_interval)
+    name = "_one_part" if hasattr(exact.LinearTF, "_one_part") else "_one_interval"
+    orig = getattr(exact.LinearTF, name)
 
     def counted(self, *args):
         fast, state = orig(self, *args)
         dr.scatter_add(counts, mi.UInt32(1), dr.select(fast, mi.UInt32(0), mi.UInt32(1)))
         return fast, state
-    exact.LinearTF._one_interval = counted
+    setattr(exact.LinearTF, name, counted)
     try:
         mi.render(sc)
         dr.eval(counts)
     finally:
-        exact.LinearTF._one_interval = orig
+        setattr(exact.LinearTF, name, orig)
     c = np.array(counts, np.float64)
     return float(c[1] / max(c.sum(), 1.0)), int(c.sum())
 
@@ -168,8 +169,8 @@ def main(argv=None):
             row += f" {b[k] * 1e3:.0f} ms | {b[k] / b['minimal marcher']:.2f}x |"
         L.append(row)
     L += ["", f"Parts of the cubic pieces of a default frame (a piece is cut at its control-point crossings): "
-          f"{kinds['pieces']}; walking the control points (s-range holding one, or a thick non-monotone "
-          f"part): {100 * kinds['walk_share']:.2f} %"
+          f"{kinds['pieces']}; leaving the fast path (an s-range that may hold a control point, or a "
+          f"thick part): {100 * kinds['walk_share']:.2f} %"
           + (f" (before: {before['pieces']} parts, {100 * before['walk_share']:.2f} %)." if before else "."), "",
           "| phase (ablated in its own process) | default | without the phase | the phase's share |", "|---|---|---|---|"]
     for a, r in ablations.items():

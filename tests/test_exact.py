@@ -11,7 +11,7 @@ import pytest
 
 import test_gradients as grad
 from helpers import MODES, UNIT_CUBE, ortho_z, perspective, preint_integrator, render, rel_rmse, scene, write_tf
-from preint import exact, tables, weights
+from preint import exact, exact_piece, tables, weights
 from preint.tf import TransferFunction
 
 RNG = np.random.default_rng(11)
@@ -208,7 +208,7 @@ def test_cubic_pieces_are_exact_where_thin_and_keep_the_optical_depth_where_thic
         refs = [composite_ref(lambda u, q=q: np.polyval(q[::-1], u), tf, D) for q in p]
         C_ref, a_ref = np.array([r[0] for r in refs]), np.array([r[1] for r in refs])
         for K in (1, 8):
-            C, alpha = exact.piece(ltf, tuple(device(*p.T)), mi.Float(D), K, exact.full_part, exact.full_curved_part)
+            C, alpha = exact.piece(ltf, tuple(device(*p.T)), mi.Float(D), K, exact.full_part, exact_piece.full_curved_part)
             C, alpha = np.array(C).T, np.array(alpha)
             assert np.abs(alpha - a_ref).max() < 5e-5, (D, K)      # float32 products over the parts
             assert np.abs(C[:8] - C_ref[:8]).max() < 2e-5 * max(1.0, C_ref[:8].max()), (D, K)   # linear s

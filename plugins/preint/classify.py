@@ -23,7 +23,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import exact as exact_tf, iso as isosurfaces, tables
+from . import exact as exact_tf, exact_piece, iso as isosurfaces, tables
 from .scattering import ScatterSample
 from .shading import LitSample
 from .tfeval import TableTF, texture1d
@@ -68,7 +68,7 @@ class Classifier:
     #: piece is then cut at its cubic's control-point crossings (tfeval.ExactTF).  None: K
     #: equal parts.
     linear_part = None
-    #: ... and of a part of a cubic piece, given its exact profile (exact.Curve); None: linear
+    #: ... and of a part of a cubic piece, given its exact profile (exact_piece.Curve); None: linear
     curved_part = None
 
     def __init__(self, medium, n, d, max_table_bytes=tables.DEFAULT_MAX_TABLE_BYTES, lit=False,
@@ -325,7 +325,7 @@ class Preint(Classifier):
     table_kind = "full2d"
     tables_for_d = True
     linear_part = staticmethod(exact_tf.full_part)
-    curved_part = staticmethod(exact_tf.full_curved_part)
+    curved_part = staticmethod(exact_piece.full_curved_part)
 
     def build(self, tf, max_table_bytes, ad, cubic):
         n, d = self.n, self.d

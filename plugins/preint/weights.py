@@ -190,3 +190,9 @@ def part(kappa_f, kappa_b, D):
     w = lookup(X, Y)
     R0, M0 = series(r, 1.0 - dr.rcp(1.0 + sigma))
     return alpha, 1.0 - alpha, dr.clip(R0 + w[0], 0.0, 1.0), dr.clip(M0 + w[1], 0.0, 1.0)
+
+
+def full_part(f, b, D):
+    """(C, alpha) of one linear part, self-attenuating (full pre-integration)."""
+    alpha, _, R, _ = part(f[0], b[0], D)
+    return alpha * (b[1] + R * (f[1] - b[1])), alpha
