@@ -45,8 +45,10 @@ def patches(ablation):
             return self._one_part(p, D, K, add, state, curved, j)[1]
         out = [(exact.LinearTF, "walk_cubic", walk_cubic)]
         if ablation == "no cut and no walk":
-            out.append((exact.LinearTF, "first_crossing",
-                        lambda self, p, u_a: (dr.full(mi.Float, 1.0, dr.width(u_a)), dr.zeros(mi.UInt32, dr.width(u_a)))))
+            def first_crossing(self, p, u_a):       # (u_b, j, p_j, p_j+1): no cut, one interval
+                n = dr.width(u_a)
+                return dr.full(mi.Float, 1.0, n), dr.zeros(mi.UInt32, n), dr.zeros(mi.Float, n), dr.full(mi.Float, 1.0, n)
+            out.append((exact.LinearTF, "first_crossing", first_crossing))
         return out
     if ablation == "no weights":
         def part(kappa_f, kappa_b, D):

@@ -176,9 +176,9 @@ def test_cubic_pieces_cut_at_control_points_are_the_walk_and_the_reference(ml, m
     first_crossing = exact.LinearTF.first_crossing
 
     def counted(self, p, u_a):
-        u_b, j = first_crossing(self, p, u_a)
-        dr.scatter_add(cuts, dr.select(u_b < 1.0, mi.UInt32(1), mi.UInt32(0)), mi.UInt32(0))
-        return u_b, j
+        out = first_crossing(self, p, u_a)
+        dr.scatter_add(cuts, dr.select(out[0] < 1.0, mi.UInt32(1), mi.UInt32(0)), mi.UInt32(0))
+        return out
     monkeypatch.setattr(exact.LinearTF, "first_crossing", counted)
     cut = render(ml_scene(ml, "preint", 1.0, "cubic"))
     assert int(np.array(cuts)[0]) > 100                      # the march did cut pieces

@@ -32,9 +32,10 @@ SKIP_BINS = 4096
 #: Largest index from s to the control-point interval (uint32 entries, 256 KiB): with the
 #: points at least two bins apart a lookup is two reads; closer points take a binary search.
 MAX_INDEX_BINS = 1 << 16
-#: Floats of a control point's record (10 used): a power of two, so that a gather of one is a
-#: packet gather
-RECORD = 16
+#: Floats of an interval's record: kappa and c of its ends interleaved (8, one packet gather:
+#: Dr.Jit 1.5 gathers a record of 2, 4 or 8 floats as one vector load a lane and a transpose,
+#: one of 16 as a gather per float); its ends' positions are read from the points
+RECORD = 8
 
 
 def _gauss_legendre(n):
@@ -103,14 +104,14 @@ class LinearTF(CubicPieces):
         if self.M:
             first = np.searchsorted(points, np.arange(self.M) / self.M, side="right") - 1
             self.first = mi.UInt32(np.clip(first, 0, self.P - 2).astype(np.uint32))
-        # the primal's records: point j and j + 1 side by side [p, kappa, c] x 2, padded to
-        # RECORD floats, one packet gather (a power of two: one vector load a lane)
+        # the primal's records of interval j: kappa and c of points j and j + 1 interleaved,
+        # [kappa_j, kappa_j+1, r_j, r_j+1, g_j, g_j+1, b_j, b_j+1], one packet gather (RECORD)
         self.records = None
         if kappa is None:
-            r = np.concatenate([points[:, None], k[:, None], c], axis=1)
-            r2 = np.concatenate([r, r[np.minimum(np.arange(self.P) + 1, self.P - 1)]], axis=1)
-            r2 = np.concatenate([r2, np.zeros((self.P, RECORD - 10))], axis=1)
-            self.records = mi.Float(r2.astype(np.float32).ravel())
+            nxt = np.minimum(np.arange(self.P) + 1, self.P - 1)
+            cols = [k, c[:, 0], c[:, 1], c[:, 2]]
+            r = np.stack([a for col in cols for a in (col, col[nxt])], axis=1).astype(np.float32)
+            self.records = mi.Float(r.ravel())
 
     # -- evaluation ------------------------------------------------------------------
     def interval(self, s):
@@ -172,16 +173,30 @@ class LinearTF(CubicPieces):
         """(p_k, kappa_k, c_k) of control point k (clamped to the points), and whether k is one."""
         kk = mi.UInt32(dr.clip(k, 0, self._P - 1))
         if self.records is not None:
-            r = dr.gather(mi.ArrayXf, self.records, kk, shape=(RECORD, dr.width(kk)))
-            return r[0], r[1], mi.Color3f(r[2], r[3], r[4]), (k >= 0) & (k < self._P)
+            r = self._record(kk)
+            return dr.gather(mi.Float, self.X, kk), r[0], mi.Color3f(r[2], r[4], r[6]), (k >= 0) & (k < self._P)
         return (dr.gather(mi.Float, self.X, kk), dr.gather(mi.Float, self.kappa, kk),
                 dr.gather(mi.Color3f, self.color, kk), (k >= 0) & (k < self._P))
 
-    def span(self, j):
-        """(x_j, kappa_j, c_j, x_j+1, kappa_j+1, c_j+1): interval j's ends, one gather."""
+    def _record(self, j):
+        """Interval j's record (``RECORD``), one packet gather."""
+        return dr.gather(mi.ArrayXf, self.records, j, shape=(RECORD, dr.width(j)))
+
+    def span_values(self, j):
+        """(kappa_j, c_j, kappa_j+1, c_j+1): interval j's ends' values (the primal: one packet
+        gather), where their positions are known."""
         if self.records is not None:
-            r = dr.gather(mi.ArrayXf, self.records, j, shape=(RECORD, dr.width(j)))
-            return r[0], r[1], mi.Color3f(r[2], r[3], r[4]), r[5], r[6], mi.Color3f(r[7], r[8], r[9])
+            r = self._record(j)
+            return r[0], mi.Color3f(r[2], r[4], r[6]), r[1], mi.Color3f(r[3], r[5], r[7])
+        _, k0, c0, _ = self.point(mi.Int32(j))
+        _, k1, c1, _ = self.point(mi.Int32(j) + 1)
+        return k0, c0, k1, c1
+
+    def span(self, j):
+        """(x_j, kappa_j, c_j, x_j+1, kappa_j+1, c_j+1): interval j's ends."""
+        if self.records is not None:
+            k0, c0, k1, c1 = self.span_values(j)
+            return dr.gather(mi.Float, self.X, j), k0, c0, dr.gather(mi.Float, self.X, j + 1), k1, c1
         x0, k0, c0, _ = self.point(mi.Int32(j))
         x1, k1, c1, _ = self.point(mi.Int32(j) + 1)
         return x0, k0, c0, x1, k1, c1
@@ -316,7 +331,7 @@ def piece(ltf, cubic, D, K, linear_part, curved_part=None, j=None):
     """(C, alpha) of a cell piece (s the cubic ``cubic`` over length D): its parts between the
     cubic's extrema, u = j / K and its control-point crossings composited front to back, each
     by ``curved_part(f, b, D_i, curve)`` or else ``linear_part(f, b, D_i)``; ``j``: the
-    interval its s-range is likely in (``LinearTF.first_crossing``)."""
+    interval its s-range is likely in, or that and its ends' positions (``LinearTF.first_crossing``)."""
     def add(state, f, b, D_i, u_a, u_b, curve, thin=False):
         return _over(state, *(curved_part(f, b, D_i, curve, thin) if curved_part is not None else linear_part(f, b, D_i)))
     C, T = ltf.walk_cubic(cubic, D, K, add, (mi.Color3f(0.0), mi.Float(1.0)), curved=curved_part is not None, j=j)

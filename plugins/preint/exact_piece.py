@@ -17,9 +17,10 @@ from .cubic import extrema, root, value_slope
 from .weights import full_part, part_alpha
 
 #: Newton steps of the cut's root (``first_crossing``): from the chord's guess on a piece
-#: inside one cell, 4 land within float32's rounding of 8 (a lane they leave more than
-#: CUT_TOL/2 from the point is not cut, and its walk is exact)
-CUT_ROOT_STEPS = 4
+#: inside one cell, 3 land within float32's rounding of 8 (a lane they leave more than
+#: CUT_TOL/2 from the point is not cut, and its walk is exact; on the profile scene the
+#: parts that walk are as many with 3 steps as with 4: 6295 and 6332 of 17.1 million)
+CUT_ROOT_STEPS = 3
 #: Below this optical depth a curved part's colour is integrated over its exact profile
 #: (``full_curved_part``); above, the part is nearly opaque and its colour is its front's
 QUADRATURE_DEPTH = 4.0
@@ -42,8 +43,8 @@ class CubicPieces:
         part and never walks: ``_one_part`` takes it where it is thin (``curved``: ``add``
         integrates it over its exact profile, which need not be monotone) or monotone, with no
         extrema found; the other lanes of a SIMD packet that has any take the rest of the walk
-        in a branch.  ``j``: the interval that ``first_crossing`` found the piece's s-range in
-        (looked up if None)."""
+        in a branch.  ``j``: the interval that ``first_crossing`` found the piece's s-range in, or
+        (j, p_j, p_j+1) with its ends' positions (looked up if None)."""
         fast, fast_state = self._one_part(p, D, K, add, state, curved, j)
 
         def slow(state, active):
@@ -85,8 +86,12 @@ class CubicPieces:
         kappa and c are then linear in s there, from the interval's ends (one gather)."""
         tol = dr.minimum(CUT_TOL, 0.5 * (s_hi - s_lo))
         s_lo, s_hi = s_lo + tol, s_hi - tol
-        j = self.interval(s_lo) if j is None else mi.UInt32(j)
-        x0, k0, c0, x1, k1, c1 = self.span(j)
+        if isinstance(j, tuple):      # the interval and its ends' positions (``first_crossing``)
+            j, x0, x1 = j
+            k0, c0, k1, c1 = self.span_values(j)
+        else:
+            j = self.interval(s_lo) if j is None else mi.UInt32(j)
+            x0, k0, c0, x1, k1, c1 = self.span(j)
         inside = (s_lo >= x0) & (s_hi <= x1) & (x1 > x0)
         one = inside | ((j == 0) & (s_hi <= x0)) | ((j == self._last) & (s_lo >= x1))
         inv = dr.select(inside, dr.rcp(dr.select(inside, x1 - x0, 1.0)), 0.0)
@@ -147,10 +152,10 @@ class CubicPieces:
         return self._loop(loop, body, 3 * self.crossable + K + 3, "exact TF cubic parts")
 
     def first_crossing(self, p, u_a):
-        """(u_b, j): u_b in (u_a, 1] where the cubic piece p crosses the first control point beyond
-        s(u_a) towards s(1), more than CUT_TOL in s from either, 1 where there is none; j the
-        interval s lies in just past u_a, which [u_a, u_b] lies in unless an extremum takes it out
-        (``_one_interval`` checks, and reads it instead of looking it up again).  The march
+        """(u_b, j, p_j, p_j+1): u_b in (u_a, 1] where the cubic piece p crosses the first control
+        point beyond s(u_a) towards s(1), more than CUT_TOL in s from either, 1 where there is none;
+        j the interval s lies in just past u_a, which [u_a, u_b] lies in unless an extremum takes it
+        out (``_one_part`` checks, and reads it and its ends instead of looking them up again).  The march
         composites [u_a, u_b] and then the rest, one part an iteration, so a piece that holds a
         point costs a lane one more iteration, not every lane of its packet a walk.  (A piece
         with an extremum may cross other points first, or this one again: ``walk_cubic`` walks
@@ -173,7 +178,7 @@ class CubicPieces:
             # point: at most one a control point a piece) and leaves a rest (u_b > u_a)
             u = root(value, slope, x, u_a, mi.Float(1.0), s_a, s1, CUT_ROOT_STEPS)
             return dr.select((dr.abs(value(u) - x) <= 0.5 * CUT_TOL) & (u > u_a), u, 1.0)
-        return dr.if_stmt((u_a, x, s_a, s1), cut, at_point, lambda *_: mi.Float(1.0), label="exact TF cut"), j
+        return dr.if_stmt((u_a, x, s_a, s1), cut, at_point, lambda *_: mi.Float(1.0), label="exact TF cut"), j, x0, x1
 
     def _one_interval(self, p, value, e_lo, e_hi, D, K, add, state, curved, j=None):
         """(fast, state): ``_one_part`` with the cubic's extrema: the piece as one part where its

@@ -348,12 +348,13 @@ class CubicState:
 
 class CutCubicState(CubicState):
     """CubicState of a piece cut at its control-point crossings: the pending part is
-    [u_a, u_b] of the pending piece (u_b = 1: its last), in the TF's interval j."""
-    DRJIT_STRUCT = dict(CubicState.DRJIT_STRUCT, u_a=mi.Float, u_b=mi.Float, j=mi.UInt32)
+    [u_a, u_b] of the pending piece (u_b = 1: its last), in the TF's interval j, whose ends
+    lie at x_j, x_j1 (read by the cut: the part's lookup reads only their values)."""
+    DRJIT_STRUCT = dict(CubicState.DRJIT_STRUCT, u_a=mi.Float, u_b=mi.Float, j=mi.UInt32, x_j=mi.Float, x_j1=mi.Float)
 
-    def __init__(self, t=None, cubic=None, dt_p=None, u_a=None, u_b=None, j=None):
+    def __init__(self, t=None, cubic=None, dt_p=None, u_a=None, u_b=None, j=None, x_j=None, x_j1=None):
         CubicState.__init__(self, t, cubic, dt_p)
-        self.u_a, self.u_b, self.j = u_a, u_b, j
+        self.u_a, self.u_b, self.j, self.x_j, self.x_j1 = u_a, u_b, j, x_j, x_j1
 
 
 class CubicSegments(Segments):
@@ -393,8 +394,8 @@ class CubicSegments(Segments):
         if self.cut is None:
             return CubicState(t, cubic, dt_p)
         u_a = mi.Float(0.0) if u_a is None else u_a
-        u_b, j = self.cut(cubic, u_a)
-        return CutCubicState(t, cubic, dt_p, u_a, u_b if whole is None else dr.select(whole, 1.0, u_b), j)
+        u_b, j, x_j, x_j1 = self.cut(cubic, u_a)
+        return CutCubicState(t, cubic, dt_p, u_a, u_b if whole is None else dr.select(whole, 1.0, u_b), j, x_j, x_j1)
 
     def rest(self, st):
         """Does the pending piece have a rest after its part (cut at a control point)?"""
@@ -430,7 +431,7 @@ class CubicSegments(Segments):
         part = (lambda p: p) if self.cut is None else (lambda p: restrict(p, st.u_a, st.u_b))
         if self.cut is not None:
             dt = dt * (st.u_b - st.u_a)
-        j = None if self.cut is None else st.j
+        j = None if self.cut is None else (st.j, st.x_j, st.x_j1)
         C_i, alpha_i = cls.piece(part(st.cubic), dt, K, j)
         # a derivative pass's recomputation: the cubic fetched afresh when it depends on what
         # is differentiated (the voxels, pre's classified volume)
