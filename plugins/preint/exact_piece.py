@@ -43,18 +43,21 @@ class CubicPieces:
         part and never walks: ``_one_part`` takes it where it is thin (``curved``: ``add``
         integrates it over its exact profile, which need not be monotone) or monotone, with no
         extrema found; the other lanes of a SIMD packet that has any take the rest of the walk
-        in a branch.  ``j``: the interval that ``first_crossing`` found the piece's s-range in, or
+        in a branch (a derivative pass finds the extrema of every piece: one branch, cheaper
+        there).  ``j``: the interval that ``first_crossing`` found the piece's s-range in, or
         (j, p_j, p_j+1) with its ends' positions (looked up if None)."""
-        fast, fast_state = self._one_part(p, D, K, add, state, curved, j)
-
-        def slow(state, active):
+        def with_extrema(state):
             # a thick part (its closed form, where s is monotone), or the walk
             value, slope = value_slope(p)
             e_lo, e_hi = extrema(p)
             one, one_state = self._one_interval(p, value, e_lo, e_hi, D, K, add, state, curved, j)
             walk = lambda st, act: self._walk_cubic(p, value, slope, e_lo, e_hi, D, K, add, st, act)
             return self._branch(one, one_state, walk, state, "exact TF cubic walk")
-        return self._branch(fast, fast_state, slow, state, "exact TF cubic piece")
+        if self.unrolled:
+            # a derivative pass: one branch (nested ones made a comb TF's gradient 11 % dearer)
+            return with_extrema(state)
+        fast, fast_state = self._one_part(p, D, K, add, state, curved, j)
+        return self._branch(fast, fast_state, lambda st, active: with_extrema(st), state, "exact TF cubic piece")
 
     def _one_part(self, p, D, K, add, state, curved, j=None):
         """(fast, state): the piece as one part where its s-range lies in one TF interval and
