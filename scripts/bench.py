@@ -87,10 +87,15 @@ def main(argv=None):
     ap.add_argument("--report", action="store_true",
                     help="only rebuild results/bench/README.md and the README's block from results/bench/*.json")
     ap.add_argument("--base", metavar="TREE", help="case against_base: the checkout to compare with")
+    ap.add_argument("--reps", type=int, metavar="N", help="frames a timed configuration is measured over "
+                    "(interleaved, after a warm-up; default 5, 3 with --quick): more where frames here vary "
+                    "by more than the ratios asked of them")
     ap.add_argument("--against-once", metavar="TREE", help=argparse.SUPPRESS)   # one process of against_base
     args = ap.parse_args(argv)
     if args.report:
         args.only = []
+    if args.reps is not None and not 1 <= args.reps <= 100:
+        ap.error(f"--reps: {args.reps} is not a number of frames from 1 to 100")
     if args.quick and args.write:
         ap.error("--write: a --quick run's numbers are not the results (written to a temporary folder)")
     write = (args.write or args.report) and not args.quick
@@ -109,7 +114,7 @@ def main(argv=None):
     tmp = tempfile.mkdtemp(prefix="preint-bench-")
     ctx = {"ml_paths": ml_paths, "ml_n": sizes[-1], "ml_path": ml_paths[sizes[-1]],
            "res": 128 if args.quick else 512, "quality_res": 48 if args.quick else 128,
-           "reps": 3 if args.quick else 5, "tmp": tmp,
+           "reps": args.reps or (3 if args.quick else 5), "tmp": tmp,
            "tf_smooth": write_tf(os.path.join(tmp, "smooth.json"), **SMOOTH), "base": args.base}
     if args.quick:
         ctx["ml_paths"][128] = ml_paths[sizes[-1]]

@@ -11,8 +11,8 @@ import numpy as np
 from preint import references, tables
 from preint.tf import TransferFunction
 
-from .common import (SHARED, Case, baseline_frame, head_scene, interleaved, log, make_scene, medium_of, preint_int,
-    render, save_plot, write_tf, yes)
+from .common import (ROOT, SHARED, Case, baseline_frame, head_scene, interleaved, log, make_scene, medium_of,
+                     preint_int, render, save_plot, write_tf, yes)
 
 
 def _t(sc, ctx):
@@ -317,7 +317,8 @@ def case_against_base(ctx):
         return {"skipped": "give --base TREE (a checkout of the commit to compare with)"}
     runs = []
     for _ in range(AGAINST_BASE_PROCESSES):
-        cmd = [sys.executable, os.path.abspath(__file__), "--against-once", ctx["base"]] + \
+        # one process of bench.py (this module is not a script: run as one, it sets no variant)
+        cmd = [sys.executable, os.path.join(ROOT, "scripts", "bench.py"), "--against-once", ctx["base"]] + \
             (["--quick"] if ctx["res"] < 512 else [])
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
         if r.returncode:
