@@ -74,13 +74,9 @@ class CubicPieces:
         monotone = dr.abs(p1) > 2.0 * dr.abs(p2) + 3.0 * dr.abs(p3)
         B = dr.select(monotone, 0.0, 0.25 * dr.maximum(dr.abs(p2 + p3), dr.abs(p2 + 2.0 * p3)))
         s_lo, s_hi = dr.minimum(p0, s1) - B, dr.maximum(p0, s1) + B
-        fast, (ka, ca), (kb, cb), g, g_c = self._linear_over(s_lo, s_hi, p0, s1, j)
-        # the exact optical depth: the chord's kappa profile scaled to the mean of kappa(s(u))
-        mean = 0.5 * (ka + kb)
-        f = dr.select(mean > 0.0, dr.maximum(1.0 + g * (-p2 / 6.0 - p3 / 4.0) / dr.maximum(mean, 1e-30), 0.0), 1.0)
-        fast &= (D * mean * f < QUADRATURE_DEPTH) if curved else monotone
-        curve = Curve(p1, p2, p3, ka, g, ca, g_c)
-        return fast, add(state, (ka * f, ca), (kb * f, cb), D, mi.Float(0.0), mi.Float(1.0), curve, thin=curved)
+        fast, f, b, g, g_c = self._linear_over(s_lo, s_hi, p0, s1, j)
+        depth, state = _as_one_part(p, D, add, state, f, b, g, g_c, thin=curved)
+        return fast & ((depth < QUADRATURE_DEPTH) if curved else monotone), state
 
     def _linear_over(self, s_lo, s_hi, s_a, s_b, j=None):
         """(one, (kappa, c) at s_a, at s_b, dkappa/ds, dc/ds): whether [s_lo, s_hi] holds no
@@ -190,40 +186,53 @@ class CubicPieces:
         linear profile's closed form)."""
         if K != 1:
             return mi.Bool(False), state
-        p0, p1, p2, p3 = p
+        p0 = p[0]
         s1 = value(mi.Float(1.0))
         has = lambda e: e < 1.5
         v_lo, v_hi = value(dr.select(has(e_lo), e_lo, 0.0)), value(dr.select(has(e_hi), e_hi, 0.0))
         s_lo = dr.minimum(dr.minimum(p0, s1), dr.minimum(v_lo, v_hi))
         s_hi = dr.maximum(dr.maximum(p0, s1), dr.maximum(v_lo, v_hi))
-        one, (ka, ca), (kb, cb), g, g_c = self._linear_over(s_lo, s_hi, p0, s1, j)
-        mean = 0.5 * (ka + kb)
-        f = dr.select(mean > 0.0, dr.maximum(1.0 + g * (-p2 / 6.0 - p3 / 4.0) / dr.maximum(mean, 1e-30), 0.0), 1.0)
+        one, f, b, g, g_c = self._linear_over(s_lo, s_hi, p0, s1, j)
+        depth, state = _as_one_part(p, D, add, state, f, b, g, g_c)
         monotone = ~has(e_lo)
         if curved:
-            monotone |= D * mean * f < QUADRATURE_DEPTH
-        curve = Curve(p1, p2, p3, ka, g, ca, g_c)
-        return one & monotone, add(state, (ka * f, ca), (kb * f, cb), D, mi.Float(0.0), mi.Float(1.0), curve)
+            monotone |= depth < QUADRATURE_DEPTH
+        return one & monotone, state
+
+
+def _mean_scale(ka, kb, g, q2, q3):
+    """(mean, scale): the chord's mean kappa over a part, and the scale of its kappa profile
+    to the exact mean of kappa(s(u)): kappa is linear in s, s is not linear in u, and mean s -
+    the chord's mean is -q2 / 6 - q3 / 4 for the cubic's Taylor terms at the part's front (a
+    scale keeps kappa >= 0 where a peak's foot is 0): its optical depth is then exact."""
+    mean = 0.5 * (ka + kb)
+    return mean, dr.select(mean > 0.0, dr.maximum(1.0 + g * (-q2 / 6.0 - q3 / 4.0) / dr.maximum(mean, 1e-30), 0.0), 1.0)
+
+
+def _as_one_part(p, D, add, state, f, b, g, g_c, thin=False):
+    """(optical depth, ``add``'s state): the whole piece p (length D) as one part, kappa and c
+    linear in s from f = (kappa, c) at its front to b at its back (slopes g, g_c)."""
+    _, p1, p2, p3 = p
+    (ka, ca), (kb, cb) = f, b
+    mean, scale = _mean_scale(ka, kb, g, p2, p3)
+    curve = Curve(p1, p2, p3, ka, g, ca, g_c)
+    return D * mean * scale, add(state, (ka * scale, ca), (kb * scale, cb), D, mi.Float(0.0), mi.Float(1.0), curve,
+                                 thin=thin)
 
 
 def _curved(p, slope, u_a, u_b, s_a, s_b, f, b, D):
     """``add``'s arguments after the state for the part u in [u_a, u_b] of the cubic piece p
-    (length D) from s_a to s_b, kappa and c linear in s from f = (kappa, c) to b there.
-    kappa is linear in s, s is not linear in u: the part's mean kappa is the chord's plus
-    (dkappa/ds) (mean s - chord's mean), and mean s - chord's mean is -q2 / 6 - q3 / 4 for
-    the cubic's Taylor terms at u_a; the part's kappa profile is scaled to that mean (a scale
-    keeps it >= 0 where a peak's foot is 0): its optical depth is then exact."""
+    (length D) from s_a to s_b, kappa and c linear in s from f = (kappa, c) to b there; its
+    kappa profile scaled to its exact mean (``_mean_scale``)."""
     _, _, p2, p3 = p
     (ka, ca), (kb, cb) = f, b
     du = u_b - u_a
     q2, q3 = (p2 + 3.0 * p3 * u_a) * du * du, p3 * du * du * du
-    dev = -q2 / 6.0 - q3 / 4.0
     ds = s_b - s_a
     flat = dr.abs(ds) <= 1e-7
     per_ds = lambda x: dr.select(flat, 0.0, x / dr.select(flat, 1.0, ds))     # d(x)/ds of the part
     g = per_ds(kb - ka)
-    mean = 0.5 * (ka + kb)
-    scale = dr.select(mean > 0.0, dr.maximum(1.0 + g * dev / dr.maximum(mean, 1e-30), 0.0), 1.0)
+    _, scale = _mean_scale(ka, kb, g, q2, q3)
     # the part's exact profile: s - s_a = q1 v + q2 v^2 + q3 v^3 on v in [0, 1], kappa and c
     # linear in s (a mode may integrate it itself: ``Curve``)
     curve = Curve(slope(u_a) * du, q2, q3, ka, g, ca, per_ds(cb - ca))
@@ -248,7 +257,7 @@ class Curve:
 def _gauss_lobatto(n):
     """n-point Gauss-Lobatto rule on [0, 1] (its ends and the roots of P'_{n-1}; exact for
     degree 2 n - 3): ((node, weight), ...) as Python floats."""
-    from numpy.polynomial import legendre
+    legendre = np.polynomial.legendre
     c = np.zeros(n)
     c[-1] = 1.0
     x = np.concatenate([[-1.0], np.sort(legendre.legroots(legendre.legder(c))), [1.0]])

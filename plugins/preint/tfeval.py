@@ -128,8 +128,8 @@ class ExactTF:
     def piece_cut(self, cls, K):
         """``cut(cubic, u_a) -> (u_b, j, x_j, x_j1)``: where a cell piece's part that begins at u_a
         ends, at its next control-point crossing (``LinearTF.first_crossing``), for the march to
-        composite the rest in its next iteration, and the TF interval the part lies in, with its ends; None where the mode's piece is not its exact parts
-        composited (post, pre; K > 1)."""
+        composite the rest in its next iteration, and the TF interval the part lies in, with its
+        ends; None where the mode's piece is not its exact parts composited (post, pre; K > 1)."""
         if cls.linear_part is None or K != 1:
             return None
         return self.ltf.first_crossing
